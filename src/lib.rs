@@ -1,0 +1,13 @@
+//! afford2act: a simulation-first benchmark for affordance-guided keypoint policies.
+//!
+//! The modules follow the data: `config` (files) -> `sim` (rapier world, UR3e, gripper,
+//! kinematics) -> `env` (the Gymnasium-like interface shared with the real robot).
+
+pub mod bench;
+pub mod config;
+pub mod env;
+pub mod error;
+pub mod math;
+pub mod sim;
+
+pub use error::{Error, Result};

@@ -1,0 +1,520 @@
+//! The rapier world: table, the position-controlled UR3e, a force-limited parallel gripper and
+//! dynamic objects.
+//!
+//! The arm is driven like the real robot: joint targets are tracked by a velocity- and
+//! acceleration-limited servo at the physics rate and its links are kinematic bodies, so they
+//! push objects but are never pushed back (a UR3e's position loop is far stiffer than anything
+//! on the table). The fingers are dynamic bodies on prismatic joints whose motors are capped at
+//! the gripper's force limit: a grasp holds only through pad friction, and slips when the
+//! friction or the force is too low for the load.
+
+use std::sync::Arc;
+
+use nalgebra::Vector3;
+use rapier3d::prelude::*;
+
+use crate::config::scene::{ObjectConfig, SceneConfig, ShapeConfig};
+use crate::env::Action;
+use crate::error::{Error, Result};
+use crate::math::{Iso, apply_delta, from_rapier, iso_from_xyz_rpy, to_rapier};
+use crate::sim::kinematics::{IkParams, IkSolution};
+use crate::sim::robot::Robot;
+use crate::sim::urdf::{Geom, JointKind, Shape};
+
+const ROBOT: Group = Group::GROUP_1;
+const TABLE: Group = Group::GROUP_2;
+const OBJECTS: Group = Group::GROUP_3;
+
+/// Finger motor stiffness (N/m) and damping (N s/m): stiff enough that the force limit, not the
+/// spring, sets the grip force once the pads touch an object.
+const FINGER_STIFFNESS: f32 = 4000.0;
+const FINGER_DAMPING: f32 = 40.0;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct ObjectId(pub usize);
+
+struct Finger {
+    link: usize,
+    body: RigidBodyHandle,
+    joint: ImpulseJointHandle,
+    multiplier: f64,
+    offset: f64,
+    pads: Vec<ColliderHandle>,
+}
+
+struct Object {
+    name: String,
+    body: RigidBodyHandle,
+    collider: ColliderHandle,
+}
+
+pub struct World {
+    pw: PhysicsWorld,
+    robot: Arc<Robot>,
+    arm_bodies: Vec<(usize, RigidBodyHandle)>,
+    gripper_bodies: Vec<(usize, RigidBodyHandle)>,
+    fingers: Vec<Finger>,
+    objects: Vec<Object>,
+    q: Vec<f64>,
+    qd: Vec<f64>,
+    q_target: Vec<f64>,
+    vmax: Vec<f64>,
+    amax: Vec<f64>,
+    grip_cmd: f64,
+    finger_setpoint: f64,
+    pad_friction: f32,
+    dt: f64,
+    steps: u64,
+}
+
+fn volume(shape: &Shape) -> f64 {
+    use std::f64::consts::PI;
+    match *shape {
+        Shape::Box { half } => 8.0 * half[0] * half[1] * half[2],
+        Shape::Cylinder { radius, length } => PI * radius * radius * length,
+        Shape::Capsule { radius, length } => PI * radius * radius * (length + 4.0 / 3.0 * radius),
+        Shape::Sphere { radius } => 4.0 / 3.0 * PI * radius.powi(3),
+    }
+}
+
+/// Collider for a URDF primitive; rapier cylinders run along y, URDF ones along z.
+fn geom_collider(g: &Geom) -> ColliderBuilder {
+    let (builder, local) = match g.shape {
+        Shape::Box { half } => (ColliderBuilder::cuboid(half[0] as f32, half[1] as f32, half[2] as f32), Iso::identity()),
+        Shape::Cylinder { radius, length } => (
+            ColliderBuilder::cylinder(length as f32 / 2.0, radius as f32),
+            iso_from_xyz_rpy([0.0; 3], [std::f64::consts::FRAC_PI_2, 0.0, 0.0]),
+        ),
+        Shape::Capsule { radius, length } => (ColliderBuilder::capsule_z(length as f32 / 2.0, radius as f32), Iso::identity()),
+        Shape::Sphere { radius } => (ColliderBuilder::ball(radius as f32), Iso::identity()),
+    };
+    builder.position(to_rapier(&(g.origin * local)))
+}
+
+fn object_collider(shape: &ShapeConfig) -> (ColliderBuilder, f64) {
+    use std::f64::consts::PI;
+    match *shape {
+        ShapeConfig::Box { size } => (
+            ColliderBuilder::cuboid(size[0] as f32 / 2.0, size[1] as f32 / 2.0, size[2] as f32 / 2.0),
+            size[0] * size[1] * size[2],
+        ),
+        ShapeConfig::Cylinder { radius, height } => (
+            ColliderBuilder::cylinder(height as f32 / 2.0, radius as f32)
+                .position(to_rapier(&iso_from_xyz_rpy([0.0; 3], [std::f64::consts::FRAC_PI_2, 0.0, 0.0]))),
+            PI * radius * radius * height,
+        ),
+        ShapeConfig::Sphere { radius } => (ColliderBuilder::ball(radius as f32), 4.0 / 3.0 * PI * radius.powi(3)),
+    }
+}
+
+impl World {
+    /// Builds the world of a scene file: its robot, table and objects.
+    pub fn from_scene(scene: &SceneConfig) -> Result<Self> {
+        let robot = Arc::new(Robot::load(&scene.robot_path())?);
+        Self::new(scene, robot)
+    }
+
+    pub fn new(scene: &SceneConfig, robot: Arc<Robot>) -> Result<Self> {
+        let cfg = &robot.config;
+        let mut pw = PhysicsWorld::new();
+        let g = scene.physics.gravity;
+        pw.gravity = Vector::new(g[0] as f32, g[1] as f32, g[2] as f32);
+        let dt = 1.0 / cfg.control.physics_hz;
+        pw.integration_parameters.dt = dt as f32;
+        pw.integration_parameters.num_solver_iterations = scene.physics.solver_iterations;
+
+        let t = &scene.table;
+        let table_body = pw.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(
+            t.center[0] as f32,
+            t.center[1] as f32,
+            (t.top_z - t.size[2] / 2.0) as f32,
+        )));
+        let table = ColliderBuilder::cuboid(t.size[0] as f32 / 2.0, t.size[1] as f32 / 2.0, t.size[2] as f32 / 2.0)
+            .friction(t.friction as f32)
+            .collision_groups(InteractionGroups::new(TABLE, Group::ALL, InteractionTestMode::And));
+        pw.colliders.insert_with_parent(table, table_body, &mut pw.bodies);
+
+        let q = robot.home().to_vec();
+        let scale = cfg.limits.joint_speed_scale;
+        let vmax = robot.chain.velocity.iter().map(|v| v * scale).collect();
+        let amax = cfg.limits.joint_acceleration.clone();
+        let (arm_poses, grip_poses) = robot.link_poses(&q, 0.0);
+
+        let arm_groups = InteractionGroups::new(ROBOT, OBJECTS, InteractionTestMode::And);
+        let mut arm_bodies = Vec::new();
+        for (l, link) in robot.arm.links.iter().enumerate() {
+            if link.collisions.is_empty() {
+                continue;
+            }
+            let body = pw.bodies.insert(RigidBodyBuilder::kinematic_position_based().pose(to_rapier(&arm_poses[l])));
+            for geom in &link.collisions {
+                pw.colliders.insert_with_parent(geom_collider(geom).collision_groups(arm_groups), body, &mut pw.bodies);
+            }
+            arm_bodies.push((l, body));
+        }
+
+        // Gripper: links moved by the finger joint (or its mimics) are dynamic fingers; the rest
+        // is bolted to the flange and moves kinematically with it.
+        let gm = &robot.gripper;
+        let mut gripper_bodies = Vec::new();
+        let mut link_body = vec![None; gm.links.len()];
+        let finger_of = |l: usize| gm.parent_joint[l].filter(|&j| gm.joints[j].kind != JointKind::Fixed);
+        for (l, link) in gm.links.iter().enumerate() {
+            if finger_of(l).is_some() {
+                continue;
+            }
+            let body = pw.bodies.insert(RigidBodyBuilder::kinematic_position_based().pose(to_rapier(&grip_poses[l])));
+            for geom in &link.collisions {
+                pw.colliders.insert_with_parent(geom_collider(geom).collision_groups(arm_groups), body, &mut pw.bodies);
+            }
+            link_body[l] = Some(body);
+            gripper_bodies.push((l, body));
+        }
+        let pad_friction = cfg.gripper.pad_friction as f32;
+        let finger_groups = InteractionGroups::new(ROBOT, OBJECTS | TABLE, InteractionTestMode::And);
+        let mut fingers = Vec::new();
+        for (l, link) in gm.links.iter().enumerate() {
+            let Some(j) = finger_of(l) else { continue };
+            let jm = &gm.joints[j];
+            let parent_body = link_body[jm.parent].ok_or_else(|| {
+                Error::invalid(&gm.path, format!("joint '{}'.parent", jm.name), "a finger must hang from a link bolted to the flange")
+            })?;
+            if jm.origin.rotation.angle() > 1e-9 {
+                return Err(Error::invalid(&gm.path, format!("joint '{}'.origin.rpy", jm.name), "finger joints must have rpy = 0 0 0"));
+            }
+            let vol: f64 = link.collisions.iter().map(|g| volume(&g.shape)).sum();
+            if vol <= 0.0 || link.mass <= 0.0 {
+                return Err(Error::invalid(&gm.path, format!("link '{}'", link.name), "a finger needs collision geometry and mass"));
+            }
+            let density = (link.mass / vol) as f32;
+            let body = pw.bodies.insert(RigidBodyBuilder::dynamic().pose(to_rapier(&grip_poses[l])).can_sleep(false));
+            let pads = link
+                .collisions
+                .iter()
+                .map(|geom| {
+                    let c = geom_collider(geom)
+                        .density(density)
+                        .friction(pad_friction)
+                        .friction_combine_rule(CoefficientCombineRule::Multiply)
+                        .collision_groups(finger_groups);
+                    pw.colliders.insert_with_parent(c, body, &mut pw.bodies)
+                })
+                .collect();
+            let axis = jm.axis.into_inner().cast::<f32>();
+            let anchor = jm.origin.translation.vector.cast::<f32>();
+            let joint = PrismaticJointBuilder::new(Vector::new(axis.x, axis.y, axis.z))
+                .local_anchor1(Vector::new(anchor.x, anchor.y, anchor.z))
+                .local_anchor2(Vector::ZERO)
+                .limits([jm.lower as f32, jm.upper as f32])
+                .motor_model(MotorModel::ForceBased)
+                .motor_position(0.0, FINGER_STIFFNESS, FINGER_DAMPING)
+                .motor_max_force(cfg.gripper.max_force as f32)
+                .contacts_enabled(false);
+            let joint = pw.impulse_joints.insert(parent_body, body, joint, true);
+            let (multiplier, offset) = jm.mimic.as_ref().map_or((1.0, 0.0), |m| (m.multiplier, m.offset));
+            fingers.push(Finger { link: l, body, joint, multiplier, offset, pads });
+        }
+
+        let n = robot.dof();
+        let mut world = World {
+            pw,
+            robot,
+            arm_bodies,
+            gripper_bodies,
+            fingers,
+            objects: Vec::new(),
+            q_target: q.clone(),
+            q,
+            qd: vec![0.0; n],
+            vmax,
+            amax,
+            grip_cmd: 0.0,
+            finger_setpoint: 0.0,
+            pad_friction,
+            dt,
+            steps: 0,
+        };
+        for o in &scene.objects {
+            world.add_object(o, scene.table.top_z)?;
+        }
+        Ok(world)
+    }
+
+    /// Places an object resting on the plane z = `surface_z`.
+    pub fn add_object(&mut self, o: &ObjectConfig, surface_z: f64) -> Result<ObjectId> {
+        if self.object_id(&o.name).is_some() {
+            return Err(Error::Runtime(format!("an object named '{}' already exists", o.name)));
+        }
+        let pose = iso_from_xyz_rpy([o.xy[0], o.xy[1], surface_z + o.shape.rest_height()], [0.0, 0.0, o.yaw]);
+        let body = self.pw.bodies.insert(RigidBodyBuilder::dynamic().pose(to_rapier(&pose)));
+        let (builder, vol) = object_collider(&o.shape);
+        let c = builder
+            .density((o.mass / vol) as f32)
+            .friction(o.friction as f32)
+            .collision_groups(InteractionGroups::new(OBJECTS, Group::ALL, InteractionTestMode::And));
+        let collider = self.pw.colliders.insert_with_parent(c, body, &mut self.pw.bodies);
+        self.objects.push(Object { name: o.name.clone(), body, collider });
+        Ok(ObjectId(self.objects.len() - 1))
+    }
+
+    pub fn robot(&self) -> &Arc<Robot> {
+        &self.robot
+    }
+
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
+    pub fn time(&self) -> f64 {
+        self.steps as f64 * self.dt
+    }
+
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+
+    /// Physics steps per control step.
+    pub fn substeps(&self) -> usize {
+        (self.robot.config.control.physics_hz / self.robot.config.control.rate_hz).round().max(1.0) as usize
+    }
+
+    pub fn q(&self) -> &[f64] {
+        &self.q
+    }
+
+    pub fn qd(&self) -> &[f64] {
+        &self.qd
+    }
+
+    pub fn q_target(&self) -> &[f64] {
+        &self.q_target
+    }
+
+    pub fn tcp_pose(&self) -> Iso {
+        self.robot.tcp(&self.q)
+    }
+
+    pub fn gripper_command(&self) -> f64 {
+        self.grip_cmd
+    }
+
+    /// Measured travel of each finger from open (m).
+    pub fn finger_travel(&self) -> Vec<f64> {
+        let gm = &self.robot.gripper;
+        self.fingers
+            .iter()
+            .map(|f| {
+                let j = &gm.joints[gm.parent_joint[f.link].expect("finger has a joint")];
+                let base = self.gripper_base_pose();
+                let rest = base * j.origin;
+                let now = from_rapier(self.pw.bodies[f.body].position());
+                (rest.inverse() * now).translation.vector.dot(&j.axis)
+            })
+            .collect()
+    }
+
+    /// Distance between the pad faces (m): 0.085 when open for the 2F-85.
+    pub fn gripper_opening(&self) -> f64 {
+        let j = &self.robot.gripper.joints[self.robot.finger_joint];
+        let stroke = 2.0 * (j.upper - j.lower);
+        stroke - self.finger_travel().iter().sum::<f64>()
+    }
+
+    fn gripper_base_pose(&self) -> Iso {
+        let (_, grip) = self.robot.link_poses(&self.q, 0.0);
+        grip[self.robot.gripper.root]
+    }
+
+    pub fn object_id(&self, name: &str) -> Option<ObjectId> {
+        self.objects.iter().position(|o| o.name == name).map(ObjectId)
+    }
+
+    pub fn object_names(&self) -> Vec<&str> {
+        self.objects.iter().map(|o| o.name.as_str()).collect()
+    }
+
+    pub fn object_pose(&self, id: ObjectId) -> Iso {
+        from_rapier(self.pw.bodies[self.objects[id.0].body].position())
+    }
+
+    pub fn set_object_pose(&mut self, id: ObjectId, pose: &Iso) {
+        let b = &mut self.pw.bodies[self.objects[id.0].body];
+        b.set_position(to_rapier(pose), true);
+        b.set_linvel(Vector::ZERO, true);
+        b.set_angvel(Vector::ZERO, true);
+    }
+
+    /// For each finger, whether one of its pads touches the object.
+    pub fn pad_contacts(&self, id: ObjectId) -> Vec<bool> {
+        let obj = self.objects[id.0].collider;
+        self.fingers
+            .iter()
+            .map(|f| {
+                f.pads.iter().any(|&p| {
+                    self.pw.narrow_phase.contact_pair(p, obj).is_some_and(|c| c.has_any_active_contact())
+                })
+            })
+            .collect()
+    }
+
+    /// Changes the pad friction of both fingers (e.g. to study slip).
+    pub fn set_pad_friction(&mut self, mu: f64) {
+        self.pad_friction = mu as f32;
+        for f in &self.fingers {
+            for &p in &f.pads {
+                self.pw.colliders[p].set_friction(mu as f32);
+            }
+        }
+    }
+
+    pub fn pad_friction(&self) -> f64 {
+        self.pad_friction as f64
+    }
+
+    /// Poses of every body, robot links first (name, pose) — what a renderer draws.
+    pub fn body_poses(&self) -> Vec<(String, Iso)> {
+        let gm = &self.robot.gripper;
+        let mut out = Vec::new();
+        for &(l, h) in &self.arm_bodies {
+            out.push((self.robot.arm.links[l].name.clone(), from_rapier(self.pw.bodies[h].position())));
+        }
+        for &(l, h) in &self.gripper_bodies {
+            out.push((gm.links[l].name.clone(), from_rapier(self.pw.bodies[h].position())));
+        }
+        for f in &self.fingers {
+            out.push((gm.links[f.link].name.clone(), from_rapier(self.pw.bodies[f.body].position())));
+        }
+        for o in &self.objects {
+            out.push((o.name.clone(), from_rapier(self.pw.bodies[o.body].position())));
+        }
+        out
+    }
+
+    /// Sets new joint targets for the servo, clamped to the joint limits.
+    pub fn set_joint_targets(&mut self, q: &[f64]) -> Result<()> {
+        if q.len() != self.q.len() || q.iter().any(|x| !x.is_finite()) {
+            return Err(Error::Runtime(format!("joint targets must be {} finite values, got {q:?}", self.q.len())));
+        }
+        self.q_target.copy_from_slice(q);
+        self.robot.chain.clamp(&mut self.q_target);
+        Ok(())
+    }
+
+    /// Gripper command: 0 open, 1 closed. Values outside [0, 1] are clamped.
+    pub fn set_gripper(&mut self, g: f64) -> Result<()> {
+        if !g.is_finite() {
+            return Err(Error::Runtime(format!("gripper command must be finite, got {g}")));
+        }
+        self.grip_cmd = g.clamp(0.0, 1.0);
+        Ok(())
+    }
+
+    /// Teleports the arm (for resets): joints, targets and finger bodies jump, velocities zero.
+    pub fn reset_arm(&mut self, q: &[f64], gripper: f64) -> Result<()> {
+        self.set_joint_targets(q)?;
+        self.set_gripper(gripper)?;
+        self.q.copy_from_slice(&self.q_target);
+        self.qd.iter_mut().for_each(|v| *v = 0.0);
+        self.finger_setpoint = self.robot.finger_travel(self.grip_cmd);
+        let (arm, grip) = self.robot.link_poses(&self.q, self.finger_setpoint);
+        let bodies = self.arm_bodies.iter().map(|&(l, h)| (h, arm[l]));
+        let bodies = bodies.chain(self.gripper_bodies.iter().map(|&(l, h)| (h, grip[l])));
+        let bodies: Vec<_> = bodies.chain(self.fingers.iter().map(|f| (f.body, grip[f.link]))).collect();
+        for (h, pose) in bodies {
+            let b = &mut self.pw.bodies[h];
+            b.set_position(to_rapier(&pose), true);
+            b.set_linvel(Vector::ZERO, true);
+            b.set_angvel(Vector::ZERO, true);
+        }
+        self.drive_fingers();
+        Ok(())
+    }
+
+    /// Time-optimal-ish servo per joint: velocity toward the target limited by the gain, the
+    /// velocity limit and the braking distance, with acceleration limited each step.
+    fn servo(&mut self) {
+        let gain = self.robot.config.control.servo_gain;
+        let dt = self.dt;
+        for k in 0..self.q.len() {
+            let e = self.q_target[k] - self.q[k];
+            let brake = (2.0 * self.amax[k] * e.abs()).sqrt();
+            let v_des = (gain * e).clamp(-self.vmax[k], self.vmax[k]).clamp(-brake, brake);
+            let dv = (v_des - self.qd[k]).clamp(-self.amax[k] * dt, self.amax[k] * dt);
+            self.qd[k] += dv;
+            self.q[k] += self.qd[k] * dt;
+        }
+        self.robot.chain.clamp(&mut self.q);
+    }
+
+    fn drive_fingers(&mut self) {
+        for f in &self.fingers {
+            let target = (f.multiplier * self.finger_setpoint + f.offset) as f32;
+            if let Some(j) = self.pw.impulse_joints.get_mut(f.joint, false) {
+                j.data.set_motor_position(JointAxis::LinX, target, FINGER_STIFFNESS, FINGER_DAMPING);
+            }
+        }
+    }
+
+    /// One physics step.
+    pub fn step(&mut self) {
+        self.servo();
+        let target = self.robot.finger_travel(self.grip_cmd);
+        let max = self.robot.config.gripper.max_speed * self.dt;
+        let prev = self.finger_setpoint;
+        self.finger_setpoint += (target - self.finger_setpoint).clamp(-max, max);
+        if self.finger_setpoint != prev {
+            self.drive_fingers();
+        }
+        let (arm, grip) = self.robot.link_poses(&self.q, 0.0);
+        for &(l, h) in &self.arm_bodies {
+            self.pw.bodies[h].set_next_kinematic_position(to_rapier(&arm[l]));
+        }
+        for &(l, h) in &self.gripper_bodies {
+            self.pw.bodies[h].set_next_kinematic_position(to_rapier(&grip[l]));
+        }
+        self.pw.step();
+        self.steps += 1;
+    }
+
+    pub fn step_for(&mut self, seconds: f64) {
+        let n = (seconds / self.dt).round() as usize;
+        for _ in 0..n {
+            self.step();
+        }
+    }
+
+    /// Turns a policy action into servo and gripper targets: the TCP delta is limited to the
+    /// configured TCP speeds over one control period, the target is clipped into the workspace
+    /// box, and IK (seeded at the current joints) gives joint targets. Non-finite actions are
+    /// refused before anything moves.
+    pub fn command_action(&mut self, action: &Action) -> Result<IkSolution> {
+        action.validate()?;
+        let lim = &self.robot.config.limits;
+        let period = 1.0 / self.robot.config.control.rate_hz;
+        let d = action.ee_delta.map(|x| x as f64);
+        let dp = clamp_norm(Vector3::new(d[0], d[1], d[2]), lim.max_tcp_speed * period);
+        let dr = clamp_norm(Vector3::new(d[3], d[4], d[5]), lim.max_tcp_rot_speed * period);
+        let mut target = apply_delta(&self.tcp_pose(), dp, dr);
+        for i in 0..3 {
+            target.translation.vector[i] = target.translation.vector[i].clamp(lim.workspace_min[i], lim.workspace_max[i]);
+        }
+        let sol = self.robot.chain.ik(&target, &self.q, &IkParams::default())?;
+        self.set_joint_targets(&sol.q)?;
+        self.set_gripper(action.gripper as f64)?;
+        Ok(sol)
+    }
+
+    /// Applies an action and advances one control period.
+    pub fn control_step(&mut self, action: &Action) -> Result<IkSolution> {
+        let sol = self.command_action(action)?;
+        for _ in 0..self.substeps() {
+            self.step();
+        }
+        Ok(sol)
+    }
+}
+
+fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
+    let n = v.norm();
+    if n > max { v * (max / n) } else { v }
+}
