@@ -28,6 +28,15 @@ pub struct SceneConfig {
 pub struct PhysicsConfig {
     pub gravity: [f64; 3],
     pub solver_iterations: usize,
+    /// Typical object size (m). rapier scales its contact tolerances by it (allowed
+    /// penetration 0.005 and prediction distance 0.02 times this); its default of 1 m lets
+    /// centimetre-sized grasps float and sink by millimetres.
+    #[serde(default = "default_length_unit")]
+    pub length_unit: f64,
+}
+
+fn default_length_unit() -> f64 {
+    0.1
 }
 
 impl Default for PhysicsConfig {
@@ -35,6 +44,7 @@ impl Default for PhysicsConfig {
         Self {
             gravity: [0.0, 0.0, -9.81],
             solver_iterations: 8,
+            length_unit: default_length_unit(),
         }
     }
 }
@@ -117,6 +127,7 @@ impl SceneConfig {
         if !(1..=64).contains(&self.physics.solver_iterations) {
             return Err(Error::invalid(p, "physics.solver_iterations", "must be in 1..=64"));
         }
+        c.range("physics.length_unit", self.physics.length_unit, 1e-3, 10.0)?;
         let t = &self.table;
         c.finite("table.center", &t.center)?;
         for (i, s) in t.size.iter().enumerate() {

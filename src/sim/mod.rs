@@ -1,6 +1,7 @@
 //! The simulator: URDF loading, kinematics, the UR3e with its gripper, and the rapier world.
 
 pub mod kinematics;
+pub mod motion;
 pub mod robot;
 pub mod urdf;
 pub mod world;

@@ -122,6 +122,7 @@ impl World {
         let dt = 1.0 / cfg.control.physics_hz;
         pw.integration_parameters.dt = dt as f32;
         pw.integration_parameters.num_solver_iterations = scene.physics.solver_iterations;
+        pw.integration_parameters.length_unit = scene.physics.length_unit as f32;
 
         let t = &scene.table;
         let table_body = pw.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(
@@ -246,7 +247,7 @@ impl World {
             return Err(Error::Runtime(format!("an object named '{}' already exists", o.name)));
         }
         let pose = iso_from_xyz_rpy([o.xy[0], o.xy[1], surface_z + o.shape.rest_height()], [0.0, 0.0, o.yaw]);
-        let body = self.pw.bodies.insert(RigidBodyBuilder::dynamic().pose(to_rapier(&pose)));
+        let body = self.pw.bodies.insert(RigidBodyBuilder::dynamic().pose(to_rapier(&pose)).can_sleep(false));
         let (builder, vol) = object_collider(&o.shape);
         let c = builder
             .density((o.mass / vol) as f32)
@@ -518,3 +519,4 @@ fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
     let n = v.norm();
     if n > max { v * (max / n) } else { v }
 }
+
