@@ -1,1 +1,179 @@
-//! Benchmarks (filled in below).
+//! Speed benchmarks of the simulator, written to `results/bench/` with the machine they ran on.
+//! (Criterion-style statistics are overkill here: each figure is a throughput over thousands of
+//! iterations, repeated and reported as the median of the repeats.)
+
+use std::path::Path;
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::config::SceneConfig;
+use crate::config::scene::{ObjectConfig, ShapeConfig};
+use crate::error::{Error, Result};
+use crate::math::apply_delta;
+use crate::sim::{IkParams, Robot, World};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Figure {
+    pub name: String,
+    pub value: f64,
+    pub unit: String,
+    /// The target the issue sets (same unit), if any.
+    pub target: Option<f64>,
+    pub meets_target: Option<bool>,
+    pub detail: String,
+}
+
+impl Figure {
+    fn new(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
+        Figure {
+            name: name.into(),
+            value,
+            unit: unit.into(),
+            target,
+            meets_target: target.map(|t| value >= t),
+            detail,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Machine {
+    pub cpu: String,
+    pub cores: usize,
+    pub os: String,
+    pub profile: String,
+}
+
+pub fn machine() -> Machine {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .unwrap_or_else(|| "unknown".into());
+    Machine {
+        cpu,
+        cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
+        os: std::env::consts::OS.into(),
+        profile: if cfg!(debug_assertions) { "debug".into() } else { "release".into() },
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Adds `n` objects of mixed shapes on a grid in front of the robot.
+pub fn add_clutter(world: &mut World, n: usize, surface_z: f64) -> Result<()> {
+    for i in 0..n {
+        let (row, col) = ((i / 5) as f64, (i % 5) as f64);
+        let shape = match i % 3 {
+            0 => ShapeConfig::Box { size: [0.04, 0.04, 0.04] },
+            1 => ShapeConfig::Cylinder { radius: 0.02, height: 0.06 },
+            _ => ShapeConfig::Sphere { radius: 0.02 },
+        };
+        world.add_object(
+            &ObjectConfig {
+                name: format!("clutter_{i}"),
+                shape,
+                xy: [-0.15 - 0.07 * row, -0.16 + 0.08 * col],
+                yaw: 0.3 * i as f64,
+                mass: 0.1,
+                friction: 0.7,
+                color: [0.5, 0.5, 0.5],
+            },
+            surface_z,
+        )?;
+    }
+    Ok(())
+}
+
+/// Physics steps per second with the arm moving through the clutter and the gripper cycling.
+pub fn physics_rate(scene: &SceneConfig, objects: usize, steps: usize, repeats: usize) -> Result<Figure> {
+    let mut rates = Vec::new();
+    for _ in 0..repeats {
+        let mut w = World::from_scene(scene)?;
+        add_clutter(&mut w, objects, scene.table.top_z)?;
+        let home = w.robot().home().to_vec();
+        let start = Instant::now();
+        for s in 0..steps {
+            if s % 24 == 0 {
+                let t = w.time();
+                let q: Vec<f64> = home.iter().enumerate().map(|(k, h)| h + 0.4 * (t * (0.5 + 0.1 * k as f64)).sin()).collect();
+                w.set_joint_targets(&q)?;
+                w.set_gripper(if (s / 240) % 2 == 0 { 1.0 } else { 0.0 })?;
+            }
+            w.step();
+        }
+        rates.push(steps as f64 / start.elapsed().as_secs_f64());
+    }
+    Ok(Figure::new(
+        "physics_steps_per_s",
+        median(rates),
+        "steps/s",
+        Some(2000.0),
+        format!("arm + gripper + {objects} dynamic objects + {} scene object(s), {steps} steps at 240 Hz, one core, median of {repeats}", scene.objects.len()),
+    ))
+}
+
+/// IK solves per second for the closed-loop case: a target a control step away from the
+/// current joints (≤ 2.5 cm, ≤ 0.1 rad), seeded at the current joints.
+pub fn ik_rate(robot: &Robot, solves: usize, repeats: usize) -> Result<Figure> {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let cases: Vec<_> = (0..solves)
+        .map(|_| {
+            let q: Vec<f64> = robot.home().iter().map(|h| h + rng.random_range(-0.6..0.6)).collect();
+            let dp = nalgebra::Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * 0.014;
+            let dr = nalgebra::Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)) * 0.05;
+            let target = apply_delta(&robot.tcp(&q), dp, dr);
+            (q, target)
+        })
+        .collect();
+    let params = IkParams::default();
+    let mut rates = Vec::new();
+    let mut converged = 0;
+    for _ in 0..repeats {
+        converged = 0;
+        let start = Instant::now();
+        for (q, target) in &cases {
+            let sol = robot.chain.ik(target, q, &params)?;
+            converged += sol.converged as usize;
+        }
+        rates.push(solves as f64 / start.elapsed().as_secs_f64());
+    }
+    Ok(Figure::new(
+        "ik_solves_per_s",
+        median(rates),
+        "solves/s",
+        Some(50_000.0),
+        format!("{solves} solves to 1e-5 m / 1e-4 rad, {converged} converged, one core, median of {repeats}"),
+    ))
+}
+
+#[derive(Serialize)]
+struct Report<'a> {
+    suite: &'a str,
+    machine: Machine,
+    figures: &'a [Figure],
+}
+
+/// Writes `<dir>/<suite>.json` and `<dir>/<suite>.md`.
+pub fn write(dir: &Path, suite: &str, figures: &[Figure]) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let m = machine();
+    let json = serde_json::to_string_pretty(&Report { suite, machine: m.clone(), figures }).map_err(|e| Error::Runtime(e.to_string()))?;
+    let jp = dir.join(format!("{suite}.json"));
+    std::fs::write(&jp, json + "\n").map_err(|e| Error::io(&jp, e))?;
+    let mut md = format!("# Benchmark `{suite}`\n\nMachine: {} ({} cores), {}, {} build.\n\n", m.cpu, m.cores, m.os, m.profile);
+    md += "| figure | value | unit | target | meets | detail |\n|---|---:|---|---:|---|---|\n";
+    for f in figures {
+        let target = f.target.map_or("-".into(), |t| format!("{t}"));
+        let meets = f.meets_target.map_or("-", |b| if b { "yes" } else { "no" });
+        md += &format!("| {} | {:.1} | {} | {} | {} | {} |\n", f.name, f.value, f.unit, target, meets, f.detail);
+    }
+    let mp = dir.join(format!("{suite}.md"));
+    std::fs::write(&mp, md).map_err(|e| Error::io(&mp, e))?;
+    Ok(())
+}

@@ -5,6 +5,7 @@
 
 pub mod bench;
 pub mod config;
+pub mod demo;
 pub mod env;
 pub mod error;
 pub mod math;

@@ -1,1 +1,127 @@
-fn main(){}
+//! The `afford2act` command line: each subcommand is a thin call into the library.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use afford2act::config::SceneConfig;
+use afford2act::sim::{Robot, RobotModel};
+use afford2act::{bench, demo};
+
+#[derive(Parser)]
+#[command(name = "afford2act", version, about = "Affordance-guided keypoint policies: simulation benchmark and evaluation suite")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Load a robot file (and its URDFs), or a bare URDF, validate it and print the model.
+    Robot {
+        #[arg(long, default_value = "robots/ur3e.toml")]
+        robot: PathBuf,
+    },
+    /// Simulate a scripted pick-and-hold of every object in a scene and report the outcome.
+    Demo {
+        #[arg(long, default_value = "scenes/default.toml")]
+        scene: PathBuf,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Also write the report as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Speed benchmarks; figures go to <out>/<suite>.{json,md}.
+    Bench {
+        #[arg(long, default_value = "sim")]
+        suite: String,
+        #[arg(long, default_value = "scenes/default.toml")]
+        scene: PathBuf,
+        #[arg(long, default_value = "results/bench")]
+        out: PathBuf,
+        /// Fewer iterations (for CI smoke runs; the figures are noisier).
+        #[arg(long)]
+        short: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Robot { robot } if robot.extension().is_some_and(|e| e == "urdf") => {
+            let m = RobotModel::load(&robot)?;
+            println!("URDF {} ({}): {} links, {} joints, root '{}'", m.name, robot.display(), m.links.len(), m.joints.len(), m.links[m.root].name);
+            for j in &m.joints {
+                println!("  {:<22} {:?} {} -> {}", j.name, j.kind, m.links[j.parent].name, m.links[j.child].name);
+            }
+        }
+        Command::Robot { robot } => {
+            let r = Robot::load(&robot)?;
+            println!("robot {} ({} dof) from {}", r.config.name, r.dof(), r.arm.path.display());
+            for k in 0..r.dof() {
+                println!(
+                    "  {:<20} [{:>8.4}, {:>8.4}] rad  v<={:.3} rad/s  effort {:.0} N m",
+                    r.chain.joint_names[k], r.chain.lower[k], r.chain.upper[k], r.chain.velocity[k], r.chain.effort[k]
+                );
+            }
+            let tcp = r.tcp(r.home());
+            let t = tcp.translation.vector;
+            println!("home TCP: ({:.4}, {:.4}, {:.4}) m, axis-angle {:?}", t.x, t.y, t.z, tcp.rotation.scaled_axis().as_slice());
+            println!("gripper {} on {}: stroke {:.3} m, max force {} N", r.gripper.name, r.config.gripper.mount_link, 2.0 * r.finger_travel(1.0), r.config.gripper.max_force);
+        }
+        Command::Demo { scene, seed, json } => {
+            let scene = SceneConfig::load(&scene)?;
+            let report = demo::pick_demo(&scene, seed)?;
+            for p in &report.picks {
+                println!(
+                    "{:<12} at ({:+.3}, {:+.3}): reached {}, grasped {}, lifted {:.3} m, held after 2 s: {}",
+                    p.object, p.start_xy[0], p.start_xy[1], p.reached, p.grasped, p.lift_m, p.held_after_2s
+                );
+            }
+            println!(
+                "simulated {:.1} s ({} physics steps at {:.0} Hz) in {:.2} s wall",
+                report.sim_seconds,
+                report.physics_steps,
+                report.physics_steps as f64 / report.sim_seconds.max(1e-9),
+                report.wall_seconds
+            );
+            if let Some(path) = json {
+                std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
+                println!("report: {}", path.display());
+            }
+        }
+        Command::Bench { suite, scene, out, short } => {
+            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: sim)");
+            let scene = SceneConfig::load(&scene)?;
+            let robot = Robot::load(&scene.robot_path())?;
+            let (steps, solves, repeats) = if short { (500, 5_000, 1) } else { (4_000, 50_000, 5) };
+            let bar = ProgressBar::new(2).with_style(ProgressStyle::with_template("{msg:>24} [{bar:30}] {pos}/{len}")?);
+            bar.set_message("physics");
+            let physics = bench::physics_rate(&scene, 20, steps, repeats)?;
+            bar.inc(1);
+            bar.set_message("ik");
+            let ik = bench::ik_rate(&robot, solves, repeats)?;
+            bar.inc(1);
+            bar.finish_and_clear();
+            let figures = [physics, ik];
+            for f in &figures {
+                println!("{:<22} {:>12.0} {:<9} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
+            }
+            bench::write(&out, &suite, &figures)?;
+            println!("written to {}", out.display());
+        }
+    }
+    Ok(())
+}

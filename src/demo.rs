@@ -1,0 +1,75 @@
+//! The newcomer's demo until the benchmark exists: a scripted pick-and-hold of every object in
+//! a scene, on the real physics, reporting what happened.
+
+use std::time::Instant;
+
+use nalgebra::Translation3;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::config::SceneConfig;
+use crate::error::Result;
+use crate::math::Iso;
+use crate::sim::{World, motion};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PickReport {
+    pub object: String,
+    pub start_xy: [f64; 2],
+    pub reached: bool,
+    pub grasped: bool,
+    pub lift_m: f64,
+    pub held_after_2s: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DemoReport {
+    pub scene: String,
+    pub seed: u64,
+    pub picks: Vec<PickReport>,
+    pub sim_seconds: f64,
+    pub physics_steps: u64,
+    pub wall_seconds: f64,
+}
+
+/// Jitters each object by up to ±3 cm (seeded), then picks each in turn: above, down, close,
+/// lift 10 cm, hold 2 s, put it back down and open.
+pub fn pick_demo(scene: &SceneConfig, seed: u64) -> Result<DemoReport> {
+    let start = Instant::now();
+    let mut scene = scene.clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    for o in &mut scene.objects {
+        o.xy[0] += rng.random_range(-0.03..0.03);
+        o.xy[1] += rng.random_range(-0.03..0.03);
+    }
+    let mut w = World::from_scene(&scene)?;
+    let down = w.tcp_pose().rotation;
+    let at = |x: f64, y: f64, z: f64| Iso::from_parts(Translation3::new(x, y, z), down);
+    let mut picks = Vec::new();
+    for o in &scene.objects {
+        let id = w.object_id(&o.name).expect("scene objects are in the world");
+        let c = w.object_pose(id).translation.vector;
+        let grasp_z = c.z.max(0.02);
+        let reached = motion::move_tcp(&mut w, &at(c.x, c.y, grasp_z + 0.1), 0.0, 0.003, 80)?
+            && motion::move_tcp(&mut w, &at(c.x, c.y, grasp_z), 0.0, 0.003, 80)?;
+        motion::hold(&mut w, 1.0, 1.0)?;
+        let grasped = w.pad_contacts(id).iter().all(|&c| c);
+        motion::move_tcp(&mut w, &at(c.x, c.y, grasp_z + 0.12), 1.0, 0.003, 80)?;
+        let lift_m = w.object_pose(id).translation.z - c.z;
+        motion::hold(&mut w, 1.0, 2.0)?;
+        let held_after_2s = w.object_pose(id).translation.z - c.z >= 0.1;
+        motion::move_tcp(&mut w, &at(c.x, c.y, grasp_z + 0.005), 1.0, 0.003, 80)?;
+        motion::hold(&mut w, 0.0, 0.8)?;
+        motion::move_tcp(&mut w, &at(c.x, c.y, grasp_z + 0.1), 0.0, 0.003, 80)?;
+        picks.push(PickReport { object: o.name.clone(), start_xy: [c.x, c.y], reached, grasped, lift_m, held_after_2s });
+    }
+    Ok(DemoReport {
+        scene: scene.name.clone(),
+        seed,
+        picks,
+        sim_seconds: w.time(),
+        physics_steps: w.steps(),
+        wall_seconds: start.elapsed().as_secs_f64(),
+    })
+}
