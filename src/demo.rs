@@ -4,8 +4,6 @@
 use std::time::Instant;
 
 use nalgebra::Translation3;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::config::SceneConfig;
@@ -37,12 +35,7 @@ pub struct DemoReport {
 /// lift 10 cm, hold 2 s, put it back down and open.
 pub fn pick_demo(scene: &SceneConfig, seed: u64) -> Result<DemoReport> {
     let start = Instant::now();
-    let mut scene = scene.clone();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    for o in &mut scene.objects {
-        o.xy[0] += rng.random_range(-0.03..0.03);
-        o.xy[1] += rng.random_range(-0.03..0.03);
-    }
+    let scene = scene.with_object_jitter(seed, 0.03);
     let mut w = World::from_scene(&scene)?;
     let down = w.tcp_pose().rotation;
     let at = |x: f64, y: f64, z: f64| Iso::from_parts(Translation3::new(x, y, z), down);

@@ -9,6 +9,7 @@ pub mod demo;
 pub mod env;
 pub mod error;
 pub mod math;
+pub mod render;
 pub mod sim;
 
 pub use error::{Error, Result};

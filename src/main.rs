@@ -7,7 +7,9 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use afford2act::config::SceneConfig;
-use afford2act::sim::{Robot, RobotModel};
+use afford2act::render::{Backend, Renderer};
+use afford2act::sim::view::SceneView;
+use afford2act::sim::{Robot, RobotModel, World};
 use afford2act::{bench, demo};
 
 #[derive(Parser)]
@@ -33,6 +35,22 @@ enum Command {
         /// Also write the report as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+    },
+    /// Render the scene's camera view to a PNG (and, with --buffers, depth/instance/part/surface).
+    Render {
+        #[arg(long, default_value = "scenes/default.toml")]
+        scene: PathBuf,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value = "frame.png")]
+        out: PathBuf,
+        #[arg(long)]
+        buffers: bool,
+        #[arg(long, value_enum, default_value_t = Backend::Auto)]
+        backend: Backend,
+        /// Simulate this many seconds (objects settle, arm at home) before rendering.
+        #[arg(long, default_value_t = 0.5)]
+        settle: f64,
     },
     /// Speed benchmarks; figures go to <out>/<suite>.{json,md}.
     Bench {
@@ -100,6 +118,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
                 println!("report: {}", path.display());
+            }
+        }
+        Command::Render { scene, seed, out, buffers, backend, settle } => {
+            let scene = SceneConfig::load(&scene)?.with_object_jitter(seed, 0.03);
+            let mut world = World::from_scene(&scene)?;
+            world.step_for(settle);
+            let mut renderer = Renderer::new(backend)?;
+            let view = SceneView::new(&mut renderer, &scene, &world);
+            let frame = renderer.render(&view.render_scene(&world), &scene.camera.camera(), buffers)?;
+            frame.save_rgb(&out)?;
+            println!("rendered {}x{} from {} with {}: {}", frame.width, frame.height, scene.source.display(), renderer.adapter(), out.display());
+            if buffers {
+                for p in frame.save_buffers(&out)? {
+                    println!("  {}", p.display());
+                }
             }
         }
         Command::Bench { suite, scene, out, short } => {

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Check, load_toml, resolve};
 use crate::error::{Error, Result};
+use crate::render::{Camera, Intrinsics, Light, Material, look_at};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -19,6 +20,9 @@ pub struct SceneConfig {
     pub table: TableConfig,
     #[serde(default)]
     pub objects: Vec<ObjectConfig>,
+    pub camera: CameraConfig,
+    pub lighting: LightingConfig,
+    pub background: BackgroundConfig,
     #[serde(skip)]
     pub source: PathBuf,
 }
@@ -60,12 +64,70 @@ pub struct TableConfig {
     #[serde(default)]
     pub top_z: f64,
     pub friction: f64,
-    #[serde(default = "default_table_color")]
-    pub color: [f32; 3],
+    pub material: Material,
 }
 
-fn default_table_color() -> [f32; 3] {
-    [0.62, 0.5, 0.38]
+/// The external camera (OpenCV axes), placed by `look_at`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub width: u32,
+    pub height: u32,
+    /// Vertical field of view (degrees); square pixels, centred principal point.
+    pub vfov_deg: f64,
+    pub eye: [f64; 3],
+    pub target: [f64; 3],
+    #[serde(default = "z_up")]
+    pub up: [f64; 3],
+    #[serde(default = "default_near")]
+    pub near: f64,
+    #[serde(default = "default_far")]
+    pub far: f64,
+}
+
+fn z_up() -> [f64; 3] {
+    [0.0, 0.0, 1.0]
+}
+fn default_near() -> f64 {
+    0.05
+}
+fn default_far() -> f64 {
+    5.0
+}
+
+impl CameraConfig {
+    pub fn camera(&self) -> Camera {
+        Camera {
+            intrinsics: Intrinsics::from_vfov(self.width, self.height, self.vfov_deg),
+            pose: look_at(self.eye.into(), self.target.into(), self.up.into()),
+            near: self.near,
+            far: self.far,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LightingConfig {
+    pub ambient: [f32; 3],
+    pub lights: Vec<Light>,
+}
+
+/// A backdrop wall behind the table and a floor below it, so the camera never sees the void.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BackgroundConfig {
+    /// Clear colour where nothing is drawn.
+    pub sky: [f32; 3],
+    pub wall: Material,
+    /// Wall plane: distance behind the table's far edge (m), along the camera's view.
+    #[serde(default = "default_wall_distance")]
+    pub wall_distance: f64,
+    pub floor: Material,
+}
+
+fn default_wall_distance() -> f64 {
+    0.6
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -116,6 +178,18 @@ impl SceneConfig {
         Ok(cfg)
     }
 
+    /// A copy with every object moved by up to ±`max` metres in x and y (seeded).
+    pub fn with_object_jitter(&self, seed: u64, max: f64) -> SceneConfig {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut s = self.clone();
+        for o in &mut s.objects {
+            o.xy[0] += rng.random_range(-max..=max);
+            o.xy[1] += rng.random_range(-max..=max);
+        }
+        s
+    }
+
     pub fn robot_path(&self) -> PathBuf {
         resolve(&self.source, &self.robot)
     }
@@ -135,6 +209,32 @@ impl SceneConfig {
         }
         c.finite("table.top_z", &[t.top_z])?;
         c.range("table.friction", t.friction, 0.0, 10.0)?;
+        let cam = &self.camera;
+        if !(16..=4096).contains(&cam.width) || !(16..=4096).contains(&cam.height) {
+            return Err(Error::invalid(p, "camera.width", "width and height must be in 16..=4096"));
+        }
+        c.range("camera.vfov_deg", cam.vfov_deg, 1.0, 170.0)?;
+        c.finite("camera.eye", &cam.eye)?;
+        c.finite("camera.target", &cam.target)?;
+        c.positive("camera.near", cam.near)?;
+        if !(cam.far > cam.near) {
+            return Err(Error::invalid(p, "camera.far", "must be greater than camera.near"));
+        }
+        let view = nalgebra::Vector3::from(cam.target) - nalgebra::Vector3::from(cam.eye);
+        if view.norm() < 1e-6 || view.normalize().cross(&nalgebra::Vector3::from(cam.up)).norm() < 1e-3 {
+            return Err(Error::invalid(p, "camera.target", "must differ from camera.eye and not lie along camera.up"));
+        }
+        if self.lighting.lights.len() > crate::render::scene::MAX_LIGHTS {
+            return Err(Error::invalid(p, "lighting.lights", format!("at most {} lights", crate::render::scene::MAX_LIGHTS)));
+        }
+        for (i, l) in self.lighting.lights.iter().enumerate() {
+            let d = l.direction.map(|x| x as f64);
+            c.finite(&format!("lighting.lights[{i}].direction"), &d)?;
+            if d.iter().map(|x| x * x).sum::<f64>() < 1e-12 {
+                return Err(Error::invalid(p, format!("lighting.lights[{i}].direction"), "must be non-zero"));
+            }
+            c.range(&format!("lighting.lights[{i}].intensity"), l.intensity as f64, 0.0, 100.0)?;
+        }
         for (i, o) in self.objects.iter().enumerate() {
             let f = |name: &str| format!("objects[{i}].{name}");
             if o.name.is_empty() {

@@ -4,6 +4,7 @@ pub mod kinematics;
 pub mod motion;
 pub mod robot;
 pub mod urdf;
+pub mod view;
 pub mod world;
 
 pub use kinematics::{Chain, IkParams, IkSolution};

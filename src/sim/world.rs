@@ -44,6 +44,7 @@ struct Finger {
 
 struct Object {
     name: String,
+    config: ObjectConfig,
     body: RigidBodyHandle,
     collider: ColliderHandle,
 }
@@ -254,7 +255,7 @@ impl World {
             .friction(o.friction as f32)
             .collision_groups(InteractionGroups::new(OBJECTS, Group::ALL, InteractionTestMode::And));
         let collider = self.pw.colliders.insert_with_parent(c, body, &mut self.pw.bodies);
-        self.objects.push(Object { name: o.name.clone(), body, collider });
+        self.objects.push(Object { name: o.name.clone(), config: o.clone(), body, collider });
         Ok(ObjectId(self.objects.len() - 1))
     }
 
@@ -389,6 +390,21 @@ impl World {
             out.push((o.name.clone(), from_rapier(self.pw.bodies[o.body].position())));
         }
         out
+    }
+
+    /// Poses of every arm link and every gripper link as simulated (the fingers where their
+    /// dynamic bodies are, not where their joints were commanded).
+    pub fn robot_link_poses(&self) -> (Vec<Iso>, Vec<Iso>) {
+        let (arm, mut grip) = self.robot.link_poses(&self.q, 0.0);
+        for f in &self.fingers {
+            grip[f.link] = from_rapier(self.pw.bodies[f.body].position());
+        }
+        (arm, grip)
+    }
+
+    /// Objects with the configs they were built from, in insertion order.
+    pub fn objects(&self) -> impl Iterator<Item = (ObjectId, &ObjectConfig)> {
+        self.objects.iter().enumerate().map(|(i, o)| (ObjectId(i), &o.config))
     }
 
     /// Sets new joint targets for the servo, clamped to the joint limits.

@@ -1,0 +1,139 @@
+//! What the camera sees of a `World`: meshes for the robot (from the URDF visuals), the table,
+//! the backdrop and the objects, uploaded once, and a `RenderScene` at the world's current
+//! poses. This is the only place where simulator state meets the renderer.
+
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+use crate::config::SceneConfig;
+use crate::config::scene::ShapeConfig;
+use crate::math::Iso;
+use crate::render::{DrawItem, Material, Mesh, MeshId, RenderScene, Renderer};
+use crate::sim::urdf::{Geom, LinkModel, Shape};
+use crate::sim::world::World;
+
+/// Instance ids in rendered frames. Objects get `FIRST_OBJECT + index` in scene order.
+pub const ROBOT_INSTANCE: u16 = 1;
+pub const TABLE_INSTANCE: u16 = 2;
+pub const BACKGROUND_INSTANCE: u16 = 3;
+pub const FIRST_OBJECT: u16 = 16;
+
+const SEGMENTS: u32 = 24;
+
+pub fn geom_mesh(g: &Geom) -> Mesh {
+    let m = match g.shape {
+        Shape::Box { half } => Mesh::cuboid(half.map(|x| x as f32)),
+        Shape::Cylinder { radius, length } => Mesh::cylinder(radius as f32, length as f32, SEGMENTS),
+        Shape::Capsule { radius, length } => Mesh::capsule(radius as f32, length as f32, SEGMENTS, 12),
+        Shape::Sphere { radius } => Mesh::sphere(radius as f32, SEGMENTS, 12),
+    };
+    m.transformed(&g.origin)
+}
+
+/// Object meshes stand upright on their origin like the physics shapes.
+pub fn shape_mesh(s: &ShapeConfig) -> Mesh {
+    match *s {
+        ShapeConfig::Box { size } => Mesh::cuboid(size.map(|x| x as f32 / 2.0)),
+        ShapeConfig::Cylinder { radius, height } => Mesh::cylinder(radius as f32, height as f32, SEGMENTS),
+        ShapeConfig::Sphere { radius } => Mesh::sphere(radius as f32, SEGMENTS, 12),
+    }
+}
+
+struct LinkVisual {
+    gripper: bool,
+    link: usize,
+    mesh: MeshId,
+    material: Material,
+    part: u16,
+}
+
+pub struct SceneView {
+    robot: Vec<LinkVisual>,
+    statics: Vec<DrawItem>,
+    objects: Vec<(MeshId, Material)>,
+    pub lights: Vec<crate::render::Light>,
+    pub ambient: [f32; 3],
+    pub sky: [f32; 3],
+    pub show_robot: bool,
+}
+
+impl SceneView {
+    pub fn new(renderer: &mut Renderer, scene: &SceneConfig, world: &World) -> Self {
+        let robot_model = world.robot();
+        let mut robot = Vec::new();
+        let mut part = 1u16;
+        let mut add_links = |links: &[LinkModel], gripper: bool, robot: &mut Vec<LinkVisual>| {
+            for (l, link) in links.iter().enumerate() {
+                for v in &link.visuals {
+                    let c = v.rgba.unwrap_or([0.6, 0.6, 0.6, 1.0]);
+                    robot.push(LinkVisual { gripper, link: l, mesh: renderer.add_mesh(&geom_mesh(v)), material: Material::solid([c[0], c[1], c[2]]), part });
+                }
+                part += 1;
+            }
+        };
+        add_links(&robot_model.arm.links, false, &mut robot);
+        add_links(&robot_model.gripper.links, true, &mut robot);
+
+        let t = &scene.table;
+        let top = t.top_z;
+        let table_pose = Iso::translation(t.center[0], t.center[1], top - t.size[2] / 2.0);
+        let table = Mesh::cuboid([t.size[0] as f32 / 2.0, t.size[1] as f32 / 2.0, t.size[2] as f32 / 2.0]);
+        let mut statics = vec![DrawItem { mesh: renderer.add_mesh(&table), pose: table_pose, material: t.material, instance_id: TABLE_INSTANCE, part_id: 1 }];
+
+        // Backdrop: a wall facing the camera beyond the table, and a floor 0.75 m below the top.
+        let bg = &scene.background;
+        let cam = &scene.camera;
+        let mut d = Vector3::from(cam.target) - Vector3::from(cam.eye);
+        d.z = 0.0;
+        let d = if d.norm() > 1e-6 { d.normalize() } else { Vector3::x() };
+        let reach = (t.size[0] * d.x.abs() + t.size[1] * d.y.abs()) / 2.0;
+        let c = Vector3::new(t.center[0], t.center[1], top) + d * (reach + bg.wall_distance);
+        let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), d.y.atan2(d.x));
+        let wall_pose = Iso::from_parts(Translation3::new(c.x, c.y, top + 0.25), yaw);
+        let wall = Mesh::cuboid([0.01, 4.0, 2.0]);
+        statics.push(DrawItem { mesh: renderer.add_mesh(&wall), pose: wall_pose, material: bg.wall, instance_id: BACKGROUND_INSTANCE, part_id: 1 });
+        let floor = Mesh::cuboid([4.0, 4.0, 0.01]);
+        let floor_pose = Iso::translation(t.center[0], t.center[1], top - 0.76);
+        statics.push(DrawItem { mesh: renderer.add_mesh(&floor), pose: floor_pose, material: bg.floor, instance_id: BACKGROUND_INSTANCE, part_id: 2 });
+
+        let mut view = SceneView {
+            robot,
+            statics,
+            objects: Vec::new(),
+            lights: scene.lighting.lights.clone(),
+            ambient: scene.lighting.ambient,
+            sky: bg.sky,
+            show_robot: true,
+        };
+        view.sync_objects(renderer, world);
+        view
+    }
+
+    /// Uploads meshes for objects added to the world since the last call.
+    pub fn sync_objects(&mut self, renderer: &mut Renderer, world: &World) {
+        for (_, o) in world.objects().skip(self.objects.len()) {
+            self.objects.push((renderer.add_mesh(&shape_mesh(&o.shape)), Material::solid(o.color)));
+        }
+    }
+
+    /// The scene at the world's current poses.
+    pub fn render_scene(&self, world: &World) -> RenderScene {
+        let mut items = self.statics.clone();
+        if self.show_robot {
+            let (arm, grip) = world.robot_link_poses();
+            for v in &self.robot {
+                let pose = if v.gripper { grip[v.link] } else { arm[v.link] };
+                items.push(DrawItem { mesh: v.mesh, pose, material: v.material, instance_id: ROBOT_INSTANCE, part_id: v.part });
+            }
+        }
+        for ((id, _), (mesh, material)) in world.objects().zip(&self.objects) {
+            items.push(DrawItem {
+                mesh: *mesh,
+                pose: world.object_pose(id),
+                material: *material,
+                instance_id: FIRST_OBJECT + id.0 as u16,
+                part_id: 1,
+            });
+        }
+        RenderScene { items, lights: self.lights.clone(), ambient: self.ambient, background: self.sky }
+    }
+}
