@@ -13,6 +13,8 @@ use crate::config::SceneConfig;
 use crate::config::scene::{ObjectConfig, ShapeConfig};
 use crate::error::{Error, Result};
 use crate::math::apply_delta;
+use crate::render::{Backend, Renderer};
+use crate::sim::view::SceneView;
 use crate::sim::{IkParams, Robot, World};
 
 #[derive(Debug, Clone, Serialize)]
@@ -150,6 +152,53 @@ pub fn ik_rate(robot: &Robot, solves: usize, repeats: usize) -> Result<Figure> {
         Some(50_000.0),
         format!("{solves} solves to 1e-5 m / 1e-4 rad, {converged} converged, one core, median of {repeats}"),
     ))
+}
+
+/// Render + readback at the scene camera's resolution for the default scene with 20 extra
+/// objects: RGB alone and all buffers, with the time split into encode / GPU / readback.
+pub fn render_rate(scene: &SceneConfig, backend: Backend, frames: usize) -> Result<Vec<Figure>> {
+    let mut world = World::from_scene(scene)?;
+    add_clutter(&mut world, 20, scene.table.top_z)?;
+    world.step_for(0.2);
+    let mut renderer = Renderer::new(backend)?;
+    let view = SceneView::new(&mut renderer, scene, &world);
+    let rs = view.render_scene(&world);
+    let tris = renderer.triangles(&rs);
+    let cam = scene.camera.camera();
+    let adapter = renderer.adapter();
+    let mut out = Vec::new();
+    for (buffers, name, target) in [(false, "render_rgb_fps", 300.0), (true, "render_all_buffers_fps", 150.0)] {
+        for _ in 0..5 {
+            renderer.render(&rs, &cam, buffers)?;
+        }
+        // Median of 5 runs: this 2-core machine's timings swing by tens of percent.
+        let mut runs = Vec::new();
+        for _ in 0..5 {
+            let mut split = [0.0; 3];
+            let start = Instant::now();
+            for _ in 0..frames {
+                renderer.render(&rs, &cam, buffers)?;
+                let t = renderer.last_timings;
+                split[0] += t.encode;
+                split[1] += t.gpu;
+                split[2] += t.readback;
+            }
+            runs.push((start.elapsed().as_secs_f64() / frames as f64, split.map(|x| 1e3 * x / frames as f64)));
+        }
+        runs.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let (per, ms) = runs[runs.len() / 2];
+        out.push(Figure::new(
+            &format!("{name}_{backend:?}").to_lowercase(),
+            1.0 / per,
+            "frames/s",
+            Some(target),
+            format!(
+                "{:.2} ms/frame at {}x{}, {} draws, {} triangles; encode {:.2} ms, GPU {:.2} ms, readback {:.2} ms; median of 5 x {frames} frames; {adapter}",
+                per * 1e3, cam.intrinsics.width, cam.intrinsics.height, rs.items.len(), tris, ms[0], ms[1], ms[2]
+            ),
+        ));
+    }
+    Ok(out)
 }
 
 #[derive(Serialize)]

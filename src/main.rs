@@ -136,8 +136,25 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
         }
         Command::Bench { suite, scene, out, short } => {
-            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: sim)");
             let scene = SceneConfig::load(&scene)?;
+            if suite == "render" {
+                let frames = if short { 20 } else { 200 };
+                let mut figures = Vec::new();
+                for b in [Backend::Gl, Backend::Vulkan] {
+                    match bench::render_rate(&scene, b, frames) {
+                        Ok(f) => figures.extend(f),
+                        Err(e) => eprintln!("render bench on {b:?} skipped: {e}"),
+                    }
+                }
+                anyhow::ensure!(!figures.is_empty(), "no backend could render");
+                for f in &figures {
+                    println!("{:<24} {:>8.1} {:<9} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
+                }
+                bench::write(&out, &suite, &figures)?;
+                println!("written to {}", out.display());
+                return Ok(());
+            }
+            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: sim, render)");
             let robot = Robot::load(&scene.robot_path())?;
             let (steps, solves, repeats) = if short { (500, 5_000, 1) } else { (4_000, 50_000, 5) };
             let bar = ProgressBar::new(2).with_style(ProgressStyle::with_template("{msg:>24} [{bar:30}] {pos}/{len}")?);

@@ -53,7 +53,9 @@ fn robot_variant(tag: &str, edit: impl Fn(String) -> String) -> PathBuf {
     }
     let text = std::fs::read_to_string(common::path("robots/ur3e.toml")).unwrap();
     let p = dir.join("ur3e.toml");
-    std::fs::write(&p, edit(text)).unwrap();
+    let edited = edit(text.clone());
+    assert_ne!(edited, text, "variant '{tag}' did not edit the robot file");
+    std::fs::write(&p, edited).unwrap();
     p
 }
 
@@ -83,12 +85,13 @@ fn broken_scene_names_the_field() {
     std::fs::create_dir_all(&dir).unwrap();
     let text = std::fs::read_to_string(common::path("scenes/default.toml")).unwrap();
     let cases = [
-        (text.replace("friction = 0.8\ncolor = [0.62", "friction = 0.8\nshine = 1\ncolor = [0.62"), "unknown field `shine`"),
+        (text.replace("top_z = 0.0", "top_z = 0.0\nshine = 1"), "unknown field `shine`"),
         (text.replace("mass = 0.12", "mass = -1.0"), "objects[0].mass: must be a finite number > 0"),
         (text.replace("size = [0.05, 0.05, 0.05]", "size = [0.05, 0.0, 0.05]"), "objects[0].shape.size[1]"),
         (text.replace("solver_iterations = 8", "solver_iterations = 0"), "physics.solver_iterations"),
     ];
     for (k, (body, expect)) in cases.iter().enumerate() {
+        assert_ne!(body, &text, "case {k} did not edit the scene");
         let p = dir.join(format!("scene{k}.toml"));
         std::fs::write(&p, body).unwrap();
         let err = SceneConfig::load(&p).expect_err(expect).to_string();

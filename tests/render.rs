@@ -228,6 +228,7 @@ fn bad_camera_values_name_file_and_field() {
         (text.replace("intensity = 0.75", "intensity = -1.0"), "lighting.lights[0].intensity"),
         (text.replace("pattern = \"noise\"", "pattern = \"plaid\""), "unknown variant `plaid`"),
     ] {
+        assert_ne!(edit, text, "case '{expect}' did not edit the scene");
         let p = dir.join("scene.toml");
         std::fs::write(&p, edit).unwrap();
         let err = SceneConfig::load(&p).unwrap_err().to_string();

@@ -22,7 +22,9 @@ const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 /// Which wgpu backend to ask for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Backend {
-    /// `WGPU_BACKEND` if set, else OpenGL (fastest on Mesa's llvmpipe), then Vulkan.
+    /// `WGPU_BACKEND` if set, else Vulkan, then OpenGL. On Mesa's lavapipe Vulkan meets both
+    /// frame-rate targets; GL is faster for RGB alone but slower with all buffers
+    /// (see results/bench/render.md).
     #[default]
     Auto,
     Vulkan,
@@ -70,7 +72,19 @@ struct Targets {
     read_geo: wgpu::Buffer,
 }
 
+/// Where the time of the last `render` went (seconds).
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct RenderTimings {
+    /// Uniform/instance upload, command encoding and submission.
+    pub encode: f64,
+    /// Waiting for the GPU (rasterisation and the texture-to-buffer copies).
+    pub gpu: f64,
+    /// Mapping the staging buffers and unpacking rows into the `Frame`.
+    pub readback: f64,
+}
+
 pub struct Renderer {
+    pub last_timings: RenderTimings,
     device: wgpu::Device,
     queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
@@ -102,7 +116,7 @@ impl Renderer {
         let env = std::env::var("WGPU_BACKEND").ok().filter(|s| !s.is_empty());
         let order: Vec<wgpu::Backends> = match (backend, env) {
             (Backend::Auto, Some(_)) => vec![wgpu::Backends::all().with_env()],
-            (Backend::Auto, None) => vec![wgpu::Backends::GL, wgpu::Backends::VULKAN],
+            (Backend::Auto, None) => vec![wgpu::Backends::VULKAN, wgpu::Backends::GL],
             (Backend::Vulkan, _) => vec![wgpu::Backends::VULKAN],
             (Backend::Gl, _) => vec![wgpu::Backends::GL],
         };
@@ -229,7 +243,7 @@ impl Renderer {
             usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        Ok(Renderer { device, queue, info, full, rgb_only, globals, bind_group, instances, instance_capacity: 64, meshes: Vec::new(), targets: None })
+        Ok(Renderer { last_timings: RenderTimings::default(), device, queue, info, full, rgb_only, globals, bind_group, instances, instance_capacity: 64, meshes: Vec::new(), targets: None })
     }
 
     /// Adapter name and backend, for benchmark reports.
@@ -250,6 +264,11 @@ impl Renderer {
         });
         self.meshes.push(GpuMesh { vertices, indices, count: mesh.indices.len() as u32 });
         MeshId(self.meshes.len() as u32 - 1)
+    }
+
+    /// Triangles drawn for a scene.
+    pub fn triangles(&self, scene: &RenderScene) -> usize {
+        scene.items.iter().filter_map(|i| self.meshes.get(i.mesh.0 as usize)).map(|m| m.count as usize / 3).sum()
     }
 
     /// Number of meshes uploaded; pass it to `truncate_meshes` to drop later ones.
@@ -309,6 +328,7 @@ impl Renderer {
             return Err(Error::Runtime(format!("draw item uses mesh {} but only {} are uploaded", bad.mesh.0, self.meshes.len())));
         }
         let (width, height) = (camera.intrinsics.width, camera.intrinsics.height);
+        let t0 = std::time::Instant::now();
         self.ensure_targets(width, height);
         self.upload(scene, camera);
 
@@ -365,6 +385,7 @@ impl Renderer {
             copy(&mut enc, &t.geo, &t.read_geo, 16);
         }
         self.queue.submit([enc.finish()]);
+        let t1 = std::time::Instant::now();
 
         let mut reads = vec![(&t.read_color, 4u32)];
         if buffers {
@@ -381,6 +402,7 @@ impl Renderer {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| Error::Runtime(format!("render: GPU wait failed: {e}")))?;
+        let t2 = std::time::Instant::now();
         let rows = |buf: &wgpu::Buffer, bpp: u32| -> Result<Vec<u8>> {
             let data = buf.slice(..).get_mapped_range().map_err(|e| Error::Runtime(format!("render: readback failed: {e}")))?;
             let (row, padded) = ((width * bpp) as usize, padded_row(width * bpp) as usize);
@@ -404,6 +426,11 @@ impl Renderer {
         for (buf, _) in reads {
             buf.unmap();
         }
+        self.last_timings = RenderTimings {
+            encode: (t1 - t0).as_secs_f64(),
+            gpu: (t2 - t1).as_secs_f64(),
+            readback: t2.elapsed().as_secs_f64(),
+        };
         Ok(frame)
     }
 

@@ -9,6 +9,6 @@ pub mod scene;
 
 pub use camera::{Camera, Intrinsics, Projection, look_at};
 pub use frame::Frame;
-pub use gpu::{Backend, Renderer};
+pub use gpu::{Backend, RenderTimings, Renderer};
 pub use mesh::Mesh;
 pub use scene::{DrawItem, Light, Material, MeshId, Pattern, RenderScene};
