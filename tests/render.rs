@@ -235,3 +235,20 @@ fn bad_camera_values_name_file_and_field() {
         assert!(err.contains(expect) && err.contains("scene.toml"), "expected {expect}: {err}");
     }
 }
+
+#[test]
+fn camera_can_be_given_by_calibrated_intrinsics_and_pose() {
+    let scene = SceneConfig::load(&common::path("scenes/default.toml")).unwrap();
+    let looked = scene.camera.camera();
+    let mut cfg = scene.camera.clone();
+    let k = looked.intrinsics;
+    (cfg.fx, cfg.fy, cfg.cx, cfg.cy) = (Some(k.fx), Some(k.fy), Some(k.cx), Some(k.cy));
+    let (r, p, y) = looked.pose.rotation.euler_angles();
+    cfg.pose_xyz = Some(looked.pose.translation.vector.into());
+    cfg.pose_rpy = Some([r, p, y]);
+    let given = cfg.camera();
+    assert_eq!(given.intrinsics, k);
+    let q = Point3::new(-0.3, 0.1, 0.05);
+    let (a, b) = (looked.project(&q).unwrap(), given.project(&q).unwrap());
+    assert!((a.u - b.u).abs() < 1e-6 && (a.v - b.v).abs() < 1e-6 && (a.depth - b.depth).abs() < 1e-9);
+}

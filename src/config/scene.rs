@@ -67,7 +67,9 @@ pub struct TableConfig {
     pub material: Material,
 }
 
-/// The external camera (OpenCV axes), placed by `look_at`.
+/// The external camera (OpenCV axes). Intrinsics from `vfov_deg` unless `fx, fy, cx, cy` are
+/// all given (a calibrated camera); pose from `eye`/`target`/`up` unless `pose_xyz` +
+/// `pose_rpy` (camera frame in the robot base, URDF rpy convention) are given.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
@@ -75,8 +77,20 @@ pub struct CameraConfig {
     pub height: u32,
     /// Vertical field of view (degrees); square pixels, centred principal point.
     pub vfov_deg: f64,
+    #[serde(default)]
+    pub fx: Option<f64>,
+    #[serde(default)]
+    pub fy: Option<f64>,
+    #[serde(default)]
+    pub cx: Option<f64>,
+    #[serde(default)]
+    pub cy: Option<f64>,
     pub eye: [f64; 3],
     pub target: [f64; 3],
+    #[serde(default)]
+    pub pose_xyz: Option<[f64; 3]>,
+    #[serde(default)]
+    pub pose_rpy: Option<[f64; 3]>,
     #[serde(default = "z_up")]
     pub up: [f64; 3],
     #[serde(default = "default_near")]
@@ -97,12 +111,15 @@ fn default_far() -> f64 {
 
 impl CameraConfig {
     pub fn camera(&self) -> Camera {
-        Camera {
-            intrinsics: Intrinsics::from_vfov(self.width, self.height, self.vfov_deg),
-            pose: look_at(self.eye.into(), self.target.into(), self.up.into()),
-            near: self.near,
-            far: self.far,
-        }
+        let intrinsics = match (self.fx, self.fy, self.cx, self.cy) {
+            (Some(fx), Some(fy), Some(cx), Some(cy)) => Intrinsics { width: self.width, height: self.height, fx, fy, cx, cy },
+            _ => Intrinsics::from_vfov(self.width, self.height, self.vfov_deg),
+        };
+        let pose = match (self.pose_xyz, self.pose_rpy) {
+            (Some(xyz), Some(rpy)) => crate::math::iso_from_xyz_rpy(xyz, rpy),
+            _ => look_at(self.eye.into(), self.target.into(), self.up.into()),
+        };
+        Camera { intrinsics, pose, near: self.near, far: self.far }
     }
 }
 
@@ -214,6 +231,18 @@ impl SceneConfig {
             return Err(Error::invalid(p, "camera.width", "width and height must be in 16..=4096"));
         }
         c.range("camera.vfov_deg", cam.vfov_deg, 1.0, 170.0)?;
+        let given = [cam.fx, cam.fy, cam.cx, cam.cy].iter().filter(|v| v.is_some()).count();
+        if given != 0 && given != 4 {
+            return Err(Error::invalid(p, "camera.fx", "give all of fx, fy, cx, cy or none"));
+        }
+        for (name, v) in [("camera.fx", cam.fx), ("camera.fy", cam.fy)] {
+            if let Some(v) = v {
+                c.positive(name, v)?;
+            }
+        }
+        if cam.pose_xyz.is_some() != cam.pose_rpy.is_some() {
+            return Err(Error::invalid(p, "camera.pose_xyz", "give both pose_xyz and pose_rpy or neither"));
+        }
         c.finite("camera.eye", &cam.eye)?;
         c.finite("camera.target", &cam.target)?;
         c.positive("camera.near", cam.near)?;
