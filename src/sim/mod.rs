@@ -2,6 +2,7 @@
 
 pub mod kinematics;
 pub mod motion;
+pub mod objects;
 pub mod robot;
 pub mod urdf;
 pub mod view;

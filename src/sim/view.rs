@@ -5,7 +5,6 @@
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
 use crate::config::SceneConfig;
-use crate::config::scene::ShapeConfig;
 use crate::math::Iso;
 use crate::render::{DrawItem, Material, Mesh, MeshId, RenderScene, Renderer};
 use crate::sim::urdf::{Geom, LinkModel, Shape};
@@ -29,14 +28,6 @@ pub fn geom_mesh(g: &Geom) -> Mesh {
     m.transformed(&g.origin)
 }
 
-/// Object meshes stand upright on their origin like the physics shapes.
-pub fn shape_mesh(s: &ShapeConfig) -> Mesh {
-    match *s {
-        ShapeConfig::Box { size } => Mesh::cuboid(size.map(|x| x as f32 / 2.0)),
-        ShapeConfig::Cylinder { radius, height } => Mesh::cylinder(radius as f32, height as f32, SEGMENTS),
-        ShapeConfig::Sphere { radius } => Mesh::sphere(radius as f32, SEGMENTS, 12),
-    }
-}
 
 struct LinkVisual {
     gripper: bool,
@@ -49,7 +40,8 @@ struct LinkVisual {
 pub struct SceneView {
     robot: Vec<LinkVisual>,
     statics: Vec<DrawItem>,
-    objects: Vec<(MeshId, Material)>,
+    /// Per world object: (mesh, material) of each part.
+    objects: Vec<Vec<(MeshId, Material)>>,
     pub lights: Vec<crate::render::Light>,
     pub ambient: [f32; 3],
     pub sky: [f32; 3],
@@ -111,7 +103,8 @@ impl SceneView {
     /// Uploads meshes for objects added to the world since the last call.
     pub fn sync_objects(&mut self, renderer: &mut Renderer, world: &World) {
         for (_, o) in world.objects().skip(self.objects.len()) {
-            self.objects.push((renderer.add_mesh(&shape_mesh(&o.shape)), Material::solid(o.color)));
+            let parts = (0..o.parts.len()).map(|k| (renderer.add_mesh(&o.part_mesh(k)), Material::solid(o.parts[k].color))).collect();
+            self.objects.push(parts);
         }
     }
 
@@ -125,14 +118,11 @@ impl SceneView {
                 items.push(DrawItem { mesh: v.mesh, pose, material: v.material, instance_id: ROBOT_INSTANCE, part_id: v.part });
             }
         }
-        for ((id, _), (mesh, material)) in world.objects().zip(&self.objects) {
-            items.push(DrawItem {
-                mesh: *mesh,
-                pose: world.object_pose(id),
-                material: *material,
-                instance_id: FIRST_OBJECT + id.0 as u16,
-                part_id: 1,
-            });
+        for ((id, _), parts) in world.objects().zip(&self.objects) {
+            let pose = world.object_pose(id);
+            for (k, (mesh, material)) in parts.iter().enumerate() {
+                items.push(DrawItem { mesh: *mesh, pose, material: *material, instance_id: FIRST_OBJECT + id.0 as u16, part_id: k as u16 + 1 });
+            }
         }
         RenderScene { items, lights: self.lights.clone(), ambient: self.ambient, background: self.sky }
     }

@@ -13,11 +13,12 @@ use std::sync::Arc;
 use nalgebra::Vector3;
 use rapier3d::prelude::*;
 
-use crate::config::scene::{ObjectConfig, SceneConfig, ShapeConfig};
+use crate::config::scene::{ObjectConfig, SceneConfig};
 use crate::env::Action;
 use crate::error::{Error, Result};
 use crate::math::{Iso, apply_delta, from_rapier, iso_from_xyz_rpy, to_rapier};
 use crate::sim::kinematics::{IkParams, IkSolution};
+use crate::sim::objects::{BodyKind, ObjectSpec, Prim};
 use crate::sim::robot::Robot;
 use crate::sim::urdf::{Geom, JointKind, Shape};
 
@@ -44,9 +45,10 @@ struct Finger {
 
 struct Object {
     name: String,
-    config: ObjectConfig,
+    spec: Arc<ObjectSpec>,
     body: RigidBodyHandle,
-    collider: ColliderHandle,
+    /// Colliders with the index of the part each belongs to.
+    colliders: Vec<(ColliderHandle, usize)>,
 }
 
 pub struct World {
@@ -92,20 +94,18 @@ fn geom_collider(g: &Geom) -> ColliderBuilder {
     builder.position(to_rapier(&(g.origin * local)))
 }
 
-fn object_collider(shape: &ShapeConfig) -> (ColliderBuilder, f64) {
-    use std::f64::consts::PI;
-    match *shape {
-        ShapeConfig::Box { size } => (
-            ColliderBuilder::cuboid(size[0] as f32 / 2.0, size[1] as f32 / 2.0, size[2] as f32 / 2.0),
-            size[0] * size[1] * size[2],
-        ),
-        ShapeConfig::Cylinder { radius, height } => (
-            ColliderBuilder::cylinder(height as f32 / 2.0, radius as f32)
-                .position(to_rapier(&iso_from_xyz_rpy([0.0; 3], [std::f64::consts::FRAC_PI_2, 0.0, 0.0]))),
-            PI * radius * radius * height,
-        ),
-        ShapeConfig::Sphere { radius } => (ColliderBuilder::ball(radius as f32), 4.0 / 3.0 * PI * radius.powi(3)),
-    }
+fn prim_collider(p: &Prim, pose: &Iso) -> Option<ColliderBuilder> {
+    let b = match *p {
+        Prim::Box { half } => ColliderBuilder::cuboid(half[0] as f32, half[1] as f32, half[2] as f32),
+        Prim::Cylinder { radius, length } => {
+            let up = iso_from_xyz_rpy([0.0; 3], [std::f64::consts::FRAC_PI_2, 0.0, 0.0]);
+            return Some(ColliderBuilder::cylinder(length as f32 / 2.0, radius as f32).position(to_rapier(&(pose * up))));
+        }
+        Prim::Capsule { radius, length } => ColliderBuilder::capsule_z(length as f32 / 2.0, radius as f32),
+        Prim::Sphere { radius } => ColliderBuilder::ball(radius as f32),
+        Prim::Torus { .. } => return None,
+    };
+    Some(b.position(to_rapier(pose)))
 }
 
 impl World {
@@ -242,21 +242,55 @@ impl World {
         Ok(world)
     }
 
-    /// Places an object resting on the plane z = `surface_z`.
+    /// Places a scene-file primitive resting on the plane z = `surface_z`.
     pub fn add_object(&mut self, o: &ObjectConfig, surface_z: f64) -> Result<ObjectId> {
-        if self.object_id(&o.name).is_some() {
-            return Err(Error::Runtime(format!("an object named '{}' already exists", o.name)));
-        }
         let pose = iso_from_xyz_rpy([o.xy[0], o.xy[1], surface_z + o.shape.rest_height()], [0.0, 0.0, o.yaw]);
-        let body = self.pw.bodies.insert(RigidBodyBuilder::dynamic().pose(to_rapier(&pose)).can_sleep(false));
-        let (builder, vol) = object_collider(&o.shape);
-        let c = builder
-            .density((o.mass / vol) as f32)
-            .friction(o.friction as f32)
-            .collision_groups(InteractionGroups::new(OBJECTS, Group::ALL, InteractionTestMode::And));
-        let collider = self.pw.colliders.insert_with_parent(c, body, &mut self.pw.bodies);
-        self.objects.push(Object { name: o.name.clone(), config: o.clone(), body, collider });
+        self.add_spec(Arc::new(ObjectSpec::from_config(o)), &pose)
+    }
+
+    /// Places an object resting on the plane z = `surface_z` at (x, y) with heading `yaw`.
+    pub fn add_resting(&mut self, spec: Arc<ObjectSpec>, x: f64, y: f64, yaw: f64, surface_z: f64) -> Result<ObjectId> {
+        let z = surface_z - spec.bottom_z() + 1e-4;
+        self.add_spec(spec, &iso_from_xyz_rpy([x, y, z], [0.0, 0.0, yaw]))
+    }
+
+    /// Adds an object of named parts at `pose`: one rigid body, one collider per collision
+    /// primitive, each with its part's density.
+    pub fn add_spec(&mut self, spec: Arc<ObjectSpec>, pose: &Iso) -> Result<ObjectId> {
+        if self.object_id(&spec.name).is_some() {
+            return Err(Error::Runtime(format!("an object named '{}' already exists", spec.name)));
+        }
+        let builder = match spec.kind {
+            BodyKind::Dynamic => RigidBodyBuilder::dynamic().can_sleep(false),
+            BodyKind::Fixed => RigidBodyBuilder::fixed(),
+        };
+        let body = self.pw.bodies.insert(builder.pose(to_rapier(pose)));
+        let groups = InteractionGroups::new(OBJECTS, Group::ALL, InteractionTestMode::And);
+        let mut colliders = Vec::new();
+        for (k, part) in spec.parts.iter().enumerate() {
+            for g in part.geoms.iter().filter(|g| g.collide) {
+                let Some(c) = prim_collider(&g.prim, &g.pose) else { continue };
+                let c = c.density(part.density as f32).friction(spec.friction as f32).collision_groups(groups);
+                colliders.push((self.pw.colliders.insert_with_parent(c, body, &mut self.pw.bodies), k));
+            }
+        }
+        self.objects.push(Object { name: spec.name.clone(), spec, body, colliders });
         Ok(ObjectId(self.objects.len() - 1))
+    }
+
+    /// Removes every object (for a new episode in the same world).
+    pub fn clear_objects(&mut self) {
+        for o in self.objects.drain(..) {
+            self.pw.bodies.remove(
+                o.body,
+                &mut self.pw.islands,
+                &mut self.pw.colliders,
+                &mut self.pw.impulse_joints,
+                &mut self.pw.multibody_joints,
+                &mut self.pw.soft_bodies,
+                true,
+            );
+        }
     }
 
     pub fn robot(&self) -> &Arc<Robot> {
@@ -348,15 +382,34 @@ impl World {
 
     /// For each finger, whether one of its pads touches the object.
     pub fn pad_contacts(&self, id: ObjectId) -> Vec<bool> {
-        let obj = self.objects[id.0].collider;
+        self.pad_contacts_part(id, None)
+    }
+
+    /// For each finger, whether one of its pads touches the object (only part `part`, if given).
+    pub fn pad_contacts_part(&self, id: ObjectId, part: Option<usize>) -> Vec<bool> {
+        let obj = &self.objects[id.0];
         self.fingers
             .iter()
             .map(|f| {
                 f.pads.iter().any(|&p| {
-                    self.pw.narrow_phase.contact_pair(p, obj).is_some_and(|c| c.has_any_active_contact())
+                    obj.colliders.iter().filter(|(_, k)| part.is_none_or(|q| q == *k)).any(|&(c, _)| {
+                        self.pw.narrow_phase.contact_pair(p, c).is_some_and(|cp| cp.has_any_active_contact())
+                    })
                 })
             })
             .collect()
+    }
+
+    /// Whether any robot link or finger touches any collider of the object.
+    pub fn robot_touches(&self, id: ObjectId) -> bool {
+        let obj = &self.objects[id.0];
+        obj.colliders.iter().any(|&(c, _)| {
+            self.pw.narrow_phase.contact_pairs_with(c).any(|cp| {
+                let other = if cp.collider1 == c { cp.collider2 } else { cp.collider1 };
+                cp.has_any_active_contact()
+                    && self.pw.colliders.get(other).is_some_and(|o| o.collision_groups().memberships.contains(ROBOT))
+            })
+        })
     }
 
     /// Changes the pad friction of both fingers (e.g. to study slip).
@@ -402,9 +455,19 @@ impl World {
         (arm, grip)
     }
 
-    /// Objects with the configs they were built from, in insertion order.
-    pub fn objects(&self) -> impl Iterator<Item = (ObjectId, &ObjectConfig)> {
-        self.objects.iter().enumerate().map(|(i, o)| (ObjectId(i), &o.config))
+    /// Objects with their specs, in insertion order.
+    pub fn objects(&self) -> impl Iterator<Item = (ObjectId, &Arc<ObjectSpec>)> {
+        self.objects.iter().enumerate().map(|(i, o)| (ObjectId(i), &o.spec))
+    }
+
+    pub fn object_spec(&self, id: ObjectId) -> &Arc<ObjectSpec> {
+        &self.objects[id.0].spec
+    }
+
+    /// Linear velocity of an object's body (m/s).
+    pub fn object_velocity(&self, id: ObjectId) -> Vector3<f64> {
+        let v = self.pw.bodies[self.objects[id.0].body].linvel();
+        Vector3::new(v.x as f64, v.y as f64, v.z as f64)
     }
 
     /// Sets new joint targets for the servo, clamped to the joint limits.

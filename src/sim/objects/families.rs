@@ -1,0 +1,195 @@
+//! Procedural object families. `build(family, seed)` samples one instance: sizes, handle
+//! shape and thickness, colours. Frames: origin at the centre of the footprint on the table,
+//! z up; a tool's handle or a vessel's handle points along +x.
+
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
+
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::{BodyKind, Geom, ObjectSpec, Part, Prim};
+use crate::math::Iso;
+
+pub const FAMILIES: &[&str] = &["mug", "teapot", "pitcher", "bowl", "ball", "can", "goal_zone"];
+
+fn at(x: f64, y: f64, z: f64) -> Iso {
+    Iso::translation(x, y, z)
+}
+
+fn rot(x: f64, y: f64, z: f64, axis: Vector3<f64>, angle: f64) -> Iso {
+    Iso::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_scaled_axis(axis * angle))
+}
+
+fn part(name: &str, affordances: &[&str], geoms: Vec<Geom>, color: [f32; 3], density: f64) -> Part {
+    Part { name: name.into(), affordances: affordances.iter().map(|s| s.to_string()).collect(), geoms, color, density }
+}
+
+fn colour(rng: &mut ChaCha8Rng, palette: &[[f32; 3]]) -> [f32; 3] {
+    let c = palette[rng.random_range(0..palette.len())];
+    let j = rng.random_range(0.9..1.1f32);
+    c.map(|x| (x * j).clamp(0.0, 1.0))
+}
+
+const CERAMIC: &[[f32; 3]] = &[[0.85, 0.2, 0.2], [0.2, 0.45, 0.8], [0.95, 0.85, 0.3], [0.3, 0.65, 0.35], [0.9, 0.9, 0.88], [0.55, 0.3, 0.6]];
+const BRIGHT: &[[f32; 3]] = &[[0.95, 0.5, 0.1], [0.1, 0.7, 0.8], [0.9, 0.15, 0.5], [0.4, 0.8, 0.2], [0.95, 0.9, 0.2]];
+
+/// A hollow upright cylinder as `n` wall boxes from z0 to z1 (so particles can sit inside).
+fn ring(radius: f64, thickness: f64, z0: f64, z1: f64, n: usize) -> Vec<Geom> {
+    let half_w = radius * (PI / n as f64).tan() + thickness / 2.0;
+    (0..n)
+        .map(|k| {
+            let a = TAU * k as f64 / n as f64;
+            let c = radius + thickness / 2.0;
+            let pose = rot(c * a.cos(), c * a.sin(), (z0 + z1) / 2.0, Vector3::z(), a);
+            Geom::both(Prim::Box { half: [thickness / 2.0, half_w, (z1 - z0) / 2.0] }, pose)
+        })
+        .collect()
+}
+
+/// A C-shaped handle on the +x side: a torus arc for the camera, capsules along it for physics.
+/// `(cx, cz)` is the arc centre in the object frame.
+pub fn handle_arc(cx: f64, cz: f64, major: f64, minor: f64, arc: f64) -> Vec<Geom> {
+    let mut g = vec![Geom::render_only(Prim::Torus { major, minor, arc }, at(cx, 0.0, cz))];
+    let n = 5;
+    for k in 0..n {
+        let (t0, t1) = (-arc / 2.0 + arc * k as f64 / n as f64, -arc / 2.0 + arc * (k + 1) as f64 / n as f64);
+        let p0 = Vector3::new(cx + major * t0.cos(), 0.0, cz + major * t0.sin());
+        let p1 = Vector3::new(cx + major * t1.cos(), 0.0, cz + major * t1.sin());
+        let mid = (p0 + p1) / 2.0;
+        let d = p1 - p0;
+        // Capsules run along z; tilt z onto the chord (a rotation about y).
+        let angle = d.x.atan2(d.z);
+        g.push(Geom::collide_only(Prim::Capsule { radius: minor, length: d.norm() }, rot(mid.x, 0.0, mid.z, Vector3::y(), angle)));
+    }
+    g
+}
+
+/// Samples instance `seed` of `family`; `None` for an unknown family.
+pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
+    let salt = family.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
+    let mut rng = ChaCha8Rng::seed_from_u64(salt ^ seed);
+    let name = format!("{family}#{seed}");
+    let r = &mut rng;
+    let spec = match family {
+        "mug" => {
+            let (radius, height, t) = (r.random_range(0.034..0.044), r.random_range(0.08..0.105), 0.006);
+            let (major, minor) = (r.random_range(0.024..0.032), r.random_range(0.006..0.009));
+            let c = colour(r, CERAMIC);
+            let rim_h = 0.012;
+            let mut body = vec![Geom::both(Prim::Cylinder { radius: radius + t, length: 0.008 }, at(0.0, 0.0, 0.004))];
+            body.extend(ring(radius, t, 0.008, height - rim_h, 12));
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![
+                    part("body", &["contain"], body, c, 1100.0),
+                    part("rim", &["pour"], ring(radius, t, height - rim_h, height, 12), c, 1100.0),
+                    part("handle", &["hold"], handle_arc(radius + t, height * 0.55, major, minor, 1.15 * PI), c, 1100.0),
+                ],
+                friction: 0.8,
+                kind: BodyKind::Dynamic,
+            }
+        }
+        "teapot" => {
+            let (radius, height) = (r.random_range(0.05..0.06), r.random_range(0.075..0.09));
+            let (major, minor) = (r.random_range(0.028..0.036), r.random_range(0.007..0.009));
+            let c = colour(r, CERAMIC);
+            let lid_c = colour(r, CERAMIC);
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![
+                    part("body", &["contain"], vec![Geom::both(Prim::Cylinder { radius, length: height }, at(0.0, 0.0, height / 2.0))], c, 350.0),
+                    part(
+                        "lid",
+                        &[],
+                        vec![
+                            Geom::both(Prim::Cylinder { radius: radius * 0.7, length: 0.012 }, at(0.0, 0.0, height + 0.006)),
+                            Geom::both(Prim::Sphere { radius: 0.01 }, at(0.0, 0.0, height + 0.018)),
+                        ],
+                        lid_c,
+                        350.0,
+                    ),
+                    part(
+                        "spout",
+                        &["pour"],
+                        vec![Geom::both(Prim::Capsule { radius: 0.01, length: 0.06 }, rot(-radius - 0.015, 0.0, height * 0.6, Vector3::y(), -0.9))],
+                        c,
+                        350.0,
+                    ),
+                    part("handle", &["hold"], handle_arc(radius, height * 0.55, major, minor, 1.15 * PI), c, 350.0),
+                ],
+                friction: 0.8,
+                kind: BodyKind::Dynamic,
+            }
+        }
+        "pitcher" => {
+            let (radius, height, t) = (r.random_range(0.04..0.048), r.random_range(0.12..0.15), 0.006);
+            let (major, minor) = (r.random_range(0.03..0.038), r.random_range(0.007..0.009));
+            let c = colour(r, BRIGHT);
+            let mut body = vec![Geom::both(Prim::Cylinder { radius: radius + t, length: 0.008 }, at(0.0, 0.0, 0.004))];
+            body.extend(ring(radius, t, 0.008, height - 0.015, 12));
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![
+                    part("body", &["contain"], body, c, 900.0),
+                    part("rim", &["pour"], ring(radius, t, height - 0.015, height, 12), c, 900.0),
+                    part("handle", &["hold"], handle_arc(radius + t, height * 0.6, major, minor, 1.2 * PI), c, 900.0),
+                ],
+                friction: 0.8,
+                kind: BodyKind::Dynamic,
+            }
+        }
+        "bowl" => {
+            let (radius, height, t) = (r.random_range(0.06..0.075), r.random_range(0.04..0.055), 0.006);
+            let c = colour(r, CERAMIC);
+            let mut body = vec![Geom::both(Prim::Cylinder { radius: radius + t, length: 0.008 }, at(0.0, 0.0, 0.004))];
+            body.extend(ring(radius, t, 0.008, height - 0.008, 16));
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![part("body", &["contain"], body, c, 1500.0), part("rim", &["stir"], ring(radius, t, height - 0.008, height, 16), c, 1500.0)],
+                friction: 0.9,
+                kind: BodyKind::Dynamic,
+            }
+        }
+        "ball" => {
+            let radius = r.random_range(0.028..0.04);
+            let c = colour(r, BRIGHT);
+            let density = r.random_range(120.0..250.0);
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![part("ball", &["kick"], vec![Geom::both(Prim::Sphere { radius }, at(0.0, 0.0, radius))], c, density)],
+                friction: 0.6,
+                kind: BodyKind::Dynamic,
+            }
+        }
+        "can" => {
+            // Lying on its side with its axis along y, so it rolls along x.
+            let (radius, length) = (r.random_range(0.028..0.034), r.random_range(0.09..0.12));
+            let c = colour(r, BRIGHT);
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![part("body", &["kick"], vec![Geom::both(Prim::Cylinder { radius, length }, rot(0.0, 0.0, radius, Vector3::x(), FRAC_PI_2))], c, 300.0)],
+                friction: 0.6,
+                kind: BodyKind::Dynamic,
+            }
+        }
+        "goal_zone" => {
+            let half = r.random_range(0.06..0.07);
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![part("zone", &["goal"], vec![Geom::render_only(Prim::Box { half: [half, half, 0.001] }, at(0.0, 0.0, 0.001))], [0.25, 0.75, 0.3], 1.0)],
+                friction: 0.5,
+                kind: BodyKind::Fixed,
+            }
+        }
+        _ => return None,
+    };
+    Some(spec)
+}
