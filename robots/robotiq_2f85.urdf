@@ -44,9 +44,14 @@
       <geometry><box size="0.022 0.01 0.04"/></geometry>
       <material name="pad_grey"/>
     </visual>
-    <collision name="pad">
-      <origin xyz="0 0.005 0.145" rpy="0 0 0"/>
-      <geometry><box size="0.022 0.01 0.04"/></geometry>
+    <!-- two stacked halves: separate contact manifolds give the pad torsional grip -->
+    <collision name="pad_upper">
+      <origin xyz="0 0.005 0.135" rpy="0 0 0"/>
+      <geometry><box size="0.022 0.01 0.02"/></geometry>
+    </collision>
+    <collision name="pad_lower">
+      <origin xyz="0 0.005 0.155" rpy="0 0 0"/>
+      <geometry><box size="0.022 0.01 0.02"/></geometry>
     </collision>
     <visual>
       <origin xyz="0 0.015 0.11" rpy="0 0 0"/>
@@ -65,9 +70,14 @@
       <geometry><box size="0.022 0.01 0.04"/></geometry>
       <material name="pad_grey"/>
     </visual>
-    <collision name="pad">
-      <origin xyz="0 -0.005 0.145" rpy="0 0 0"/>
-      <geometry><box size="0.022 0.01 0.04"/></geometry>
+    <!-- two stacked halves: separate contact manifolds give the pad torsional grip -->
+    <collision name="pad_upper">
+      <origin xyz="0 -0.005 0.135" rpy="0 0 0"/>
+      <geometry><box size="0.022 0.01 0.02"/></geometry>
+    </collision>
+    <collision name="pad_lower">
+      <origin xyz="0 -0.005 0.155" rpy="0 0 0"/>
+      <geometry><box size="0.022 0.01 0.02"/></geometry>
     </collision>
     <visual>
       <origin xyz="0 -0.015 0.11" rpy="0 0 0"/>

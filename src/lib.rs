@@ -11,5 +11,6 @@ pub mod error;
 pub mod math;
 pub mod render;
 pub mod sim;
+pub mod task;
 
 pub use error::{Error, Result};

@@ -10,7 +10,10 @@ use afford2act::config::SceneConfig;
 use afford2act::render::{Backend, Renderer};
 use afford2act::sim::view::SceneView;
 use afford2act::sim::{Robot, RobotModel, World};
+use afford2act::config::task::Split;
+use afford2act::task::{self, episode};
 use afford2act::{bench, demo};
+use std::sync::Arc;
 
 #[derive(Parser)]
 #[command(name = "afford2act", version, about = "Affordance-guided keypoint policies: simulation benchmark and evaluation suite")]
@@ -51,6 +54,17 @@ enum Command {
         /// Simulate this many seconds (objects settle, arm at home) before rendering.
         #[arg(long, default_value_t = 0.5)]
         settle: f64,
+        /// Render a task's reset instead of the scene's own objects (uses the task's scene).
+        #[arg(long)]
+        task: Option<PathBuf>,
+        #[arg(long, value_enum, default_value_t = Split::Seen)]
+        split: Split,
+        /// Instance index within the split (default: seed modulo the split's size).
+        #[arg(long)]
+        instance: Option<usize>,
+        /// With --task: let the scripted expert act this many control steps first.
+        #[arg(long, default_value_t = 0)]
+        expert_steps: usize,
     },
     /// Speed benchmarks; figures go to <out>/<suite>.{json,md}.
     Bench {
@@ -120,10 +134,29 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("report: {}", path.display());
             }
         }
-        Command::Render { scene, seed, out, buffers, backend, settle } => {
-            let scene = SceneConfig::load(&scene)?.with_object_jitter(seed, 0.03);
-            let mut world = World::from_scene(&scene)?;
-            world.step_for(settle);
+        Command::Render { scene, seed, out, buffers, backend, settle, task, split, instance, expert_steps } => {
+            let (scene, world) = match task {
+                Some(path) => {
+                    let t = task::load(&path)?;
+                    let scene = SceneConfig::load(&t.config().scene_path())?;
+                    let robot = Arc::new(Robot::load(&scene.robot_path())?);
+                    let n = t.config().objects.get(split).len();
+                    let (mut world, mut st, mut rng) = episode::reset(t.as_ref(), &scene, &robot, split, instance.unwrap_or(seed as usize % n), seed)?;
+                    for _ in 0..expert_steps {
+                        let a = t.expert(&world, &mut st, &mut rng);
+                        world.control_step(&a)?;
+                    }
+                    let conds = t.evaluate(&world, &mut st);
+                    println!("{} {} seed {seed}: {} — sub-goal conditions now {:?}", t.config().name, split.name(), world.object_spec(st.main).name, t.subgoals().iter().zip(conds).collect::<Vec<_>>());
+                    (scene, world)
+                }
+                None => {
+                    let scene = SceneConfig::load(&scene)?.with_object_jitter(seed, 0.03);
+                    let mut world = World::from_scene(&scene)?;
+                    world.step_for(settle);
+                    (scene, world)
+                }
+            };
             let mut renderer = Renderer::new(backend)?;
             let view = SceneView::new(&mut renderer, &scene, &world);
             let frame = renderer.render(&view.render_scene(&world), &scene.camera.camera(), buffers)?;

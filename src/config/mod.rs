@@ -3,6 +3,7 @@
 
 pub mod robot;
 pub mod scene;
+pub mod task;
 
 use std::path::{Path, PathBuf};
 

@@ -37,6 +37,13 @@ pub struct PhysicsConfig {
     /// centimetre-sized grasps float and sink by millimetres.
     #[serde(default = "default_length_unit")]
     pub length_unit: f64,
+    /// Natural frequency of contact springs (Hz); rapier's default is 30.
+    #[serde(default = "default_contact_hz")]
+    pub contact_hz: f64,
+}
+
+fn default_contact_hz() -> f64 {
+    120.0
 }
 
 fn default_length_unit() -> f64 {
@@ -49,6 +56,7 @@ impl Default for PhysicsConfig {
             gravity: [0.0, 0.0, -9.81],
             solver_iterations: 8,
             length_unit: default_length_unit(),
+            contact_hz: default_contact_hz(),
         }
     }
 }
@@ -219,6 +227,7 @@ impl SceneConfig {
             return Err(Error::invalid(p, "physics.solver_iterations", "must be in 1..=64"));
         }
         c.range("physics.length_unit", self.physics.length_unit, 1e-3, 10.0)?;
+        c.range("physics.contact_hz", self.physics.contact_hz, 1.0, 1000.0)?;
         let t = &self.table;
         c.finite("table.center", &t.center)?;
         for (i, s) in t.size.iter().enumerate() {

@@ -26,10 +26,15 @@ const ROBOT: Group = Group::GROUP_1;
 const TABLE: Group = Group::GROUP_2;
 const OBJECTS: Group = Group::GROUP_3;
 
-/// Finger motor stiffness (N/m) and damping (N s/m): stiff enough that the force limit, not the
-/// spring, sets the grip force once the pads touch an object.
-const FINGER_STIFFNESS: f32 = 4000.0;
-const FINGER_DAMPING: f32 = 40.0;
+/// Finger drive, as on the 2F-85 (move to a position at a set speed, grip with a set force):
+/// the joint's upper limit is the commanded travel, ramped at the speed limit, and the motor
+/// always aims `FINGER_OVERSHOOT` beyond it, capped at the force limit. A free finger rests on
+/// the limit; a finger blocked by an object pushes with the force limit whatever the object's
+/// width. (A plain position servo squeezes with a force proportional to its error, because
+/// rapier's motor stiffness saturates near m/dt^2, so thin handles would get almost no grip.)
+const FINGER_STIFFNESS: f32 = 20000.0;
+const FINGER_DAMPING: f32 = 100.0;
+const FINGER_OVERSHOOT: f64 = 1.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub struct ObjectId(pub usize);
@@ -49,6 +54,8 @@ struct Object {
     body: RigidBodyHandle,
     /// Colliders with the index of the part each belongs to.
     colliders: Vec<(ColliderHandle, usize)>,
+    /// Whether the robot touched it during the last control step (any physics substep).
+    touched: bool,
 }
 
 pub struct World {
@@ -124,6 +131,13 @@ impl World {
         pw.integration_parameters.dt = dt as f32;
         pw.integration_parameters.num_solver_iterations = scene.physics.solver_iterations;
         pw.integration_parameters.length_unit = scene.physics.length_unit as f32;
+        // One Coulomb cone per contact point: rapier's default "simplified" model (one cone per
+        // four points plus a twist term) lets an object held off its centre of mass (a mug by
+        // its handle) twist out of a firm grasp.
+        pw.integration_parameters.friction_model = FrictionModel::Coulomb;
+        // Contacts stiffer than rapier's default (30 Hz): the grip force passes through the pad
+        // contact, and a soft contact lets a pinched thin handle sink into the pad and slip.
+        pw.integration_parameters.contact_softness = SpringCoefficients::new(scene.physics.contact_hz as f32, 10.0);
 
         let t = &scene.table;
         let table_body = pw.bodies.insert(RigidBodyBuilder::fixed().translation(Vector::new(
@@ -261,7 +275,9 @@ impl World {
             return Err(Error::Runtime(format!("an object named '{}' already exists", spec.name)));
         }
         let builder = match spec.kind {
-            BodyKind::Dynamic => RigidBodyBuilder::dynamic().can_sleep(false),
+            // Damping stands in for rolling resistance, which rapier does not model: without it
+            // a ball pushed once rolls forever.
+            BodyKind::Dynamic => RigidBodyBuilder::dynamic().can_sleep(false).angular_damping(0.6).linear_damping(0.05),
             BodyKind::Fixed => RigidBodyBuilder::fixed(),
         };
         let body = self.pw.bodies.insert(builder.pose(to_rapier(pose)));
@@ -274,7 +290,7 @@ impl World {
                 colliders.push((self.pw.colliders.insert_with_parent(c, body, &mut self.pw.bodies), k));
             }
         }
-        self.objects.push(Object { name: spec.name.clone(), spec, body, colliders });
+        self.objects.push(Object { name: spec.name.clone(), spec, body, colliders, touched: false });
         Ok(ObjectId(self.objects.len() - 1))
     }
 
@@ -464,6 +480,12 @@ impl World {
         &self.objects[id.0].spec
     }
 
+    /// World position of an object's centre of mass (m).
+    pub fn object_com(&self, id: ObjectId) -> Vector3<f64> {
+        let c = self.pw.bodies[self.objects[id.0].body].center_of_mass();
+        Vector3::new(c.x as f64, c.y as f64, c.z as f64)
+    }
+
     /// Linear velocity of an object's body (m/s).
     pub fn object_velocity(&self, id: ObjectId) -> Vector3<f64> {
         let v = self.pw.bodies[self.objects[id.0].body].linvel();
@@ -527,10 +549,13 @@ impl World {
     }
 
     fn drive_fingers(&mut self) {
+        let gm = &self.robot.gripper;
         for f in &self.fingers {
-            let target = (f.multiplier * self.finger_setpoint + f.offset) as f32;
+            let jm = &gm.joints[gm.parent_joint[f.link].expect("finger has a joint")];
+            let limit = (f.multiplier * self.finger_setpoint + f.offset).clamp(jm.lower, jm.upper);
             if let Some(j) = self.pw.impulse_joints.get_mut(f.joint, false) {
-                j.data.set_motor_position(JointAxis::LinX, target, FINGER_STIFFNESS, FINGER_DAMPING);
+                j.data.set_limits(JointAxis::LinX, [jm.lower as f32, limit as f32]);
+                j.data.set_motor_position(JointAxis::LinX, (limit + FINGER_OVERSHOOT) as f32, FINGER_STIFFNESS, FINGER_DAMPING);
             }
         }
     }
@@ -587,10 +612,21 @@ impl World {
     /// Applies an action and advances one control period.
     pub fn control_step(&mut self, action: &Action) -> Result<IkSolution> {
         let sol = self.command_action(action)?;
+        self.objects.iter_mut().for_each(|o| o.touched = false);
         for _ in 0..self.substeps() {
             self.step();
+            for i in 0..self.objects.len() {
+                if !self.objects[i].touched && self.robot_touches(ObjectId(i)) {
+                    self.objects[i].touched = true;
+                }
+            }
         }
         Ok(sol)
+    }
+
+    /// Whether the robot touched the object at any physics step of the last control step.
+    pub fn robot_touched(&self, id: ObjectId) -> bool {
+        self.objects[id.0].touched
     }
 }
 
@@ -599,3 +635,27 @@ fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
     if n > max { v * (max / n) } else { v }
 }
 
+
+impl World {
+    #[doc(hidden)]
+    pub fn debug_contacts(&self, id: ObjectId) -> String {
+        let obj = &self.objects[id.0];
+        let mut s = String::new();
+        for (fi, f) in self.fingers.iter().enumerate() {
+            for &p in &f.pads {
+                for &(c, k) in &obj.colliders {
+                    if let Some(cp) = self.pw.narrow_phase.contact_pair(p, c) {
+                        for m in cp.manifolds() {
+                            for pt in m.contacts() {
+                                if pt.data.impulse > 0.0 {
+                                    s += &format!(" f{fi}/part{k}: n={:.3} t={:?}", pt.data.impulse / self.dt as f32, pt.data.tangent_impulse);
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        s
+    }
+}

@@ -47,20 +47,24 @@ fn ring(radius: f64, thickness: f64, z0: f64, z1: f64, n: usize) -> Vec<Geom> {
         .collect()
 }
 
-/// A C-shaped handle on the +x side: a torus arc for the camera, capsules along it for physics.
-/// `(cx, cz)` is the arc centre in the object frame.
-pub fn handle_arc(cx: f64, cz: f64, major: f64, minor: f64, arc: f64) -> Vec<Geom> {
-    let mut g = vec![Geom::render_only(Prim::Torus { major, minor, arc }, at(cx, 0.0, cz))];
-    let n = 5;
-    for k in 0..n {
-        let (t0, t1) = (-arc / 2.0 + arc * k as f64 / n as f64, -arc / 2.0 + arc * (k + 1) as f64 / n as f64);
-        let p0 = Vector3::new(cx + major * t0.cos(), 0.0, cz + major * t0.sin());
-        let p1 = Vector3::new(cx + major * t1.cos(), 0.0, cz + major * t1.sin());
-        let mid = (p0 + p1) / 2.0;
-        let d = p1 - p0;
-        // Capsules run along z; tilt z onto the chord (a rotation about y).
-        let angle = d.x.atan2(d.z);
-        g.push(Geom::collide_only(Prim::Capsule { radius: minor, length: d.norm() }, rot(mid.x, 0.0, mid.z, Vector3::y(), angle)));
+/// A D-shaped handle on the +x side of a vessel wall at x = `wall`: two arms of length
+/// `reach` and a vertical outer bar of height `bar` centred at height `cz`, square section of
+/// half-width `half`. Flat faces and a tall bar give the pads a large contact patch (so a
+/// hanging mug does not pivot out of the grasp); `rounded` draws capsules instead of boxes.
+pub fn handle_d(wall: f64, cz: f64, reach: f64, bar: f64, half: f64, rounded: bool) -> Vec<Geom> {
+    let x_bar = wall + reach - half;
+    let arm_len = reach;
+    let pieces = [
+        (Prim::Box { half: [half, half, bar / 2.0 + half] }, at(x_bar, 0.0, cz)),
+        (Prim::Box { half: [arm_len / 2.0, half, half] }, at(wall + arm_len / 2.0 - half, 0.0, cz + bar / 2.0)),
+        (Prim::Box { half: [arm_len / 2.0, half, half] }, at(wall + arm_len / 2.0 - half, 0.0, cz - bar / 2.0)),
+    ];
+    let mut g: Vec<Geom> = pieces.iter().map(|(p, pose)| Geom { prim: *p, pose: *pose, collide: true, render: !rounded }).collect();
+    if rounded {
+        g.push(Geom::render_only(Prim::Capsule { radius: half, length: bar }, at(x_bar, 0.0, cz)));
+        for z in [cz + bar / 2.0, cz - bar / 2.0] {
+            g.push(Geom::render_only(Prim::Capsule { radius: half, length: arm_len }, rot(wall + arm_len / 2.0 - half, 0.0, z, Vector3::y(), FRAC_PI_2)));
+        }
     }
     g
 }
@@ -74,7 +78,9 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
     let spec = match family {
         "mug" => {
             let (radius, height, t) = (r.random_range(0.034..0.044), r.random_range(0.08..0.105), 0.006);
-            let (major, minor) = (r.random_range(0.024..0.032), r.random_range(0.006..0.009));
+            let (reach, half) = (r.random_range(0.034..0.042), r.random_range(0.0055..0.007));
+            let bar = r.random_range(0.5..0.65) * height;
+            let rounded = r.random_bool(0.5);
             let c = colour(r, CERAMIC);
             let rim_h = 0.012;
             let mut body = vec![Geom::both(Prim::Cylinder { radius: radius + t, length: 0.008 }, at(0.0, 0.0, 0.004))];
@@ -83,9 +89,9 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 family: family.into(),
                 name,
                 parts: vec![
-                    part("body", &["contain"], body, c, 1100.0),
-                    part("rim", &["pour"], ring(radius, t, height - rim_h, height, 12), c, 1100.0),
-                    part("handle", &["hold"], handle_arc(radius + t, height * 0.55, major, minor, 1.15 * PI), c, 1100.0),
+                    part("body", &["contain"], body, c, 800.0),
+                    part("rim", &["pour"], ring(radius, t, height - rim_h, height, 12), c, 800.0),
+                    part("handle", &["hold"], handle_d(radius + t, height * 0.52, reach, bar, half, rounded), c, 800.0),
                 ],
                 friction: 0.8,
                 kind: BodyKind::Dynamic,
@@ -93,7 +99,8 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
         }
         "teapot" => {
             let (radius, height) = (r.random_range(0.05..0.06), r.random_range(0.075..0.09));
-            let (major, minor) = (r.random_range(0.028..0.036), r.random_range(0.007..0.009));
+            let (reach, half) = (r.random_range(0.036..0.042), r.random_range(0.006..0.007));
+            let bar = r.random_range(0.5..0.6) * height;
             let c = colour(r, CERAMIC);
             let lid_c = colour(r, CERAMIC);
             ObjectSpec {
@@ -118,7 +125,7 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                         c,
                         350.0,
                     ),
-                    part("handle", &["hold"], handle_arc(radius, height * 0.55, major, minor, 1.15 * PI), c, 350.0),
+                    part("handle", &["hold"], handle_d(radius, height * 0.52, reach, bar, half, true), c, 350.0),
                 ],
                 friction: 0.8,
                 kind: BodyKind::Dynamic,
@@ -126,7 +133,8 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
         }
         "pitcher" => {
             let (radius, height, t) = (r.random_range(0.04..0.048), r.random_range(0.12..0.15), 0.006);
-            let (major, minor) = (r.random_range(0.03..0.038), r.random_range(0.007..0.009));
+            let (reach, half) = (r.random_range(0.036..0.042), r.random_range(0.006..0.007));
+            let bar = r.random_range(0.45..0.55) * height;
             let c = colour(r, BRIGHT);
             let mut body = vec![Geom::both(Prim::Cylinder { radius: radius + t, length: 0.008 }, at(0.0, 0.0, 0.004))];
             body.extend(ring(radius, t, 0.008, height - 0.015, 12));
@@ -136,7 +144,7 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 parts: vec![
                     part("body", &["contain"], body, c, 900.0),
                     part("rim", &["pour"], ring(radius, t, height - 0.015, height, 12), c, 900.0),
-                    part("handle", &["hold"], handle_arc(radius + t, height * 0.6, major, minor, 1.2 * PI), c, 900.0),
+                    part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, false), c, 700.0),
                 ],
                 friction: 0.8,
                 kind: BodyKind::Dynamic,

@@ -1,0 +1,212 @@
+//! `tasks/<name>.toml`: prompts, object instances per split, initial-pose ranges, horizon,
+//! rubric thresholds and expert settings.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{Check, load_toml, resolve};
+use crate::error::{Error, Result};
+use crate::sim::objects::families;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Split {
+    Seen,
+    Unseen,
+    Novel,
+}
+
+impl Split {
+    pub const ALL: [Split; 3] = [Split::Seen, Split::Unseen, Split::Novel];
+    pub fn name(&self) -> &'static str {
+        match self {
+            Split::Seen => "seen",
+            Split::Unseen => "unseen",
+            Split::Novel => "novel",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Prompts {
+    /// The task's affordance prompts (one per functional region; sweep and stir have two).
+    pub canonical: Vec<String>,
+    /// Paraphrases used in training.
+    pub train: Vec<String>,
+    /// Held-out paraphrases for the prompt-robustness sweep (disjoint from `train`).
+    pub eval: Vec<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Instance {
+    pub family: String,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Splits {
+    pub seen: Vec<Instance>,
+    pub unseen: Vec<Instance>,
+    pub novel: Vec<Instance>,
+}
+
+impl Splits {
+    pub fn get(&self, split: Split) -> &[Instance] {
+        match split {
+            Split::Seen => &self.seen,
+            Split::Unseen => &self.unseen,
+            Split::Novel => &self.novel,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InitRanges {
+    /// The main object's position is drawn uniformly from this box on the table (m).
+    pub xy_min: [f64; 2],
+    pub xy_max: [f64; 2],
+    /// Heading offset range (rad) around the task's nominal heading.
+    pub yaw: [f64; 2],
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpertConfig {
+    /// Fraction of the robot's TCP speed limit, drawn per episode from this range.
+    pub speed: [f64; 2],
+    /// Std-dev of Gaussian noise added to each translation command (m).
+    pub noise: f64,
+    /// Approach height above grasp/contact points, drawn per episode (m).
+    pub approach_height: [f64; 2],
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskConfig {
+    pub name: String,
+    pub description: String,
+    /// Scene file, relative to this file.
+    pub scene: PathBuf,
+    /// Episode length in control steps.
+    pub horizon: usize,
+    pub prompts: Prompts,
+    pub objects: Splits,
+    /// Auxiliary objects every episode has (e.g. the goal zone), by family and seed.
+    #[serde(default)]
+    pub props: BTreeMap<String, Instance>,
+    pub init: InitRanges,
+    /// Sub-goal thresholds; the task module names the keys it needs.
+    pub rubric: BTreeMap<String, f64>,
+    /// Task geometry (e.g. where the goal zone goes); keys named by the task module.
+    #[serde(default)]
+    pub params: BTreeMap<String, f64>,
+    pub expert: ExpertConfig,
+    #[serde(skip)]
+    pub source: PathBuf,
+}
+
+impl TaskConfig {
+    pub fn load(path: &Path) -> Result<Self> {
+        let mut cfg: TaskConfig = load_toml(path)?;
+        cfg.source = path.to_path_buf();
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn scene_path(&self) -> PathBuf {
+        resolve(&self.source, &self.scene)
+    }
+
+    /// Checks that exactly these rubric and param keys are present (called by the task module).
+    pub fn require_keys(&self, rubric: &[&str], params: &[&str]) -> Result<()> {
+        for (table, have, want) in [("rubric", &self.rubric, rubric), ("params", &self.params, params)] {
+            for k in want {
+                if !have.contains_key(*k) {
+                    return Err(Error::invalid(&self.source, format!("{table}.{k}"), format!("missing (task '{}' needs {want:?})", self.name)));
+                }
+            }
+            if let Some(k) = have.keys().find(|k| !want.contains(&k.as_str())) {
+                return Err(Error::invalid(&self.source, format!("{table}.{k}"), format!("unknown key for task '{}' (expected {want:?})", self.name)));
+            }
+        }
+        Ok(())
+    }
+
+    pub fn rubric(&self, key: &str) -> f64 {
+        self.rubric[key]
+    }
+
+    pub fn param(&self, key: &str) -> f64 {
+        self.params[key]
+    }
+
+    fn validate(&self) -> Result<()> {
+        let p = &self.source;
+        let c = Check { path: p };
+        if self.horizon == 0 || self.horizon > 10_000 {
+            return Err(Error::invalid(p, "horizon", "must be in 1..=10000 control steps"));
+        }
+        if self.prompts.canonical.is_empty() {
+            return Err(Error::invalid(p, "prompts.canonical", "needs at least one prompt"));
+        }
+        if let Some(x) = self.prompts.eval.iter().find(|x| self.prompts.train.contains(x)) {
+            return Err(Error::invalid(p, "prompts.eval", format!("'{x}' is also in prompts.train; keep them apart")));
+        }
+        for split in Split::ALL {
+            let list = self.objects.get(split);
+            let min = if split == Split::Novel { 2 } else { 3 };
+            if list.len() < min {
+                return Err(Error::invalid(p, format!("objects.{}", split.name()), format!("needs at least {min} instances, got {}", list.len())));
+            }
+            for (i, inst) in list.iter().enumerate() {
+                if !families::FAMILIES.contains(&inst.family.as_str()) {
+                    return Err(Error::invalid(
+                        p,
+                        format!("objects.{}[{i}].family", split.name()),
+                        format!("unknown object family '{}' (known: {})", inst.family, families::FAMILIES.join(", ")),
+                    ));
+                }
+            }
+        }
+        let all: Vec<&Instance> = Split::ALL.iter().flat_map(|s| self.objects.get(*s)).collect();
+        for (i, a) in all.iter().enumerate() {
+            if all[..i].contains(a) {
+                return Err(Error::invalid(p, "objects", format!("instance {}#{} appears in more than one split", a.family, a.seed)));
+            }
+        }
+        for (k, inst) in &self.props {
+            if !families::FAMILIES.contains(&inst.family.as_str()) {
+                return Err(Error::invalid(p, format!("props.{k}.family"), format!("unknown object family '{}'", inst.family)));
+            }
+        }
+        c.finite("init.xy_min", &self.init.xy_min)?;
+        c.finite("init.xy_max", &self.init.xy_max)?;
+        if (0..2).any(|i| self.init.xy_min[i] > self.init.xy_max[i]) {
+            return Err(Error::invalid(p, "init.xy_min", "must not exceed init.xy_max"));
+        }
+        if !(self.init.yaw[0] <= self.init.yaw[1]) {
+            return Err(Error::invalid(p, "init.yaw", "needs [low, high] with low <= high"));
+        }
+        for (k, v) in &self.rubric {
+            if !(v.is_finite() && *v >= 0.0) {
+                return Err(Error::invalid(p, format!("rubric.{k}"), format!("thresholds must be finite and >= 0, got {v}")));
+            }
+        }
+        c.finite("params", &self.params.values().copied().collect::<Vec<_>>())?;
+        let e = &self.expert;
+        if !(0.05..=1.0).contains(&e.speed[0]) || !(e.speed[0]..=1.0).contains(&e.speed[1]) {
+            return Err(Error::invalid(p, "expert.speed", "needs [low, high] within (0.05, 1]"));
+        }
+        c.range("expert.noise", e.noise, 0.0, 0.02)?;
+        if !(e.approach_height[0] > 0.0 && e.approach_height[0] <= e.approach_height[1]) {
+            return Err(Error::invalid(p, "expert.approach_height", "needs [low, high] with 0 < low <= high"));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,143 @@
+//! One episode: reset, then act at the control rate until success or the horizon, latching the
+//! rubric's sub-goals (each checked on its own, Y once reached, as in the paper's semantic
+//! trajectory metric).
+
+use std::sync::Arc;
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::config::SceneConfig;
+use crate::config::task::Split;
+use crate::env::Action;
+use crate::error::Result;
+use crate::math::Iso;
+use crate::sim::{Robot, World};
+use crate::task::{Task, TaskState, instance};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct StepRecord {
+    pub action: Action,
+    pub q: Vec<f64>,
+    /// TCP position (m) and orientation quaternion (x, y, z, w), base frame.
+    pub tcp: [f64; 7],
+    pub gripper: f64,
+    pub opening: f64,
+    /// Every object's pose (position, quaternion x y z w), in world order.
+    pub objects: Vec<[f64; 7]>,
+    /// Latched sub-goals after this step.
+    pub subgoals: Vec<bool>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeResult {
+    pub task: String,
+    pub split: Split,
+    pub instance: String,
+    pub seed: u64,
+    pub success: bool,
+    pub subgoal_names: Vec<String>,
+    pub subgoals: Vec<bool>,
+    /// Control step at which each sub-goal was first reached.
+    pub first_step: Vec<Option<usize>>,
+    pub steps: usize,
+    pub sim_seconds: f64,
+    #[serde(skip)]
+    pub records: Vec<StepRecord>,
+}
+
+pub fn pose7(p: &Iso) -> [f64; 7] {
+    let t = p.translation.vector;
+    let q = p.rotation.coords;
+    [t.x, t.y, t.z, q.x, q.y, q.z, q.w]
+}
+
+/// Builds the episode's world: the scene's table, camera and robot, without the scene's own
+/// demo objects (a task places its own), then the task's reset.
+pub fn reset(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, split: Split, index: usize, seed: u64) -> Result<(World, TaskState, ChaCha8Rng)> {
+    let mut scene = scene.clone();
+    scene.objects.clear();
+    let mut world = World::new(&scene, robot.clone())?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let spec = instance(task.config(), split, index)?;
+    let st = task.reset(&mut world, spec, &mut rng)?;
+    Ok((world, st, rng))
+}
+
+/// Runs one episode with `agent` choosing actions (the expert, a policy, or nothing).
+#[allow(clippy::too_many_arguments)]
+pub fn run_episode(
+    task: &dyn Task,
+    scene: &SceneConfig,
+    robot: &Arc<Robot>,
+    split: Split,
+    index: usize,
+    seed: u64,
+    record: bool,
+    agent: &mut dyn FnMut(&dyn Task, &World, &mut TaskState, &mut ChaCha8Rng) -> Result<Action>,
+) -> Result<EpisodeResult> {
+    let (mut world, mut st, mut rng) = reset(task, scene, robot, split, index, seed)?;
+    let names: Vec<String> = task.subgoals().iter().map(|s| s.to_string()).collect();
+    let n = names.len();
+    debug_assert!(n > 0);
+    let mut first_step = vec![None; n];
+    let latch = |conds: &[bool], step: usize, first: &mut Vec<Option<usize>>| {
+        for (k, &c) in conds.iter().enumerate() {
+            if c && first[k].is_none() {
+                first[k] = Some(step);
+            }
+        }
+    };
+    let initial = task.evaluate(&world, &mut st);
+    latch(&initial, 0, &mut first_step);
+    let mut records = Vec::new();
+    let mut steps = 0;
+    for t in 0..task.config().horizon {
+        if first_step.iter().all(|f| f.is_some()) {
+            break;
+        }
+        let action = agent(task, &world, &mut st, &mut rng)?;
+        world.control_step(&action)?;
+        steps = t + 1;
+        let conds = task.evaluate(&world, &mut st);
+        latch(&conds, steps, &mut first_step);
+        if record {
+            records.push(StepRecord {
+                action,
+                q: world.q().to_vec(),
+                tcp: pose7(&world.tcp_pose()),
+                gripper: world.gripper_command(),
+                opening: world.gripper_opening(),
+                objects: world.objects().map(|(id, _)| pose7(&world.object_pose(id))).collect(),
+                subgoals: first_step.iter().map(|f| f.is_some()).collect(),
+            });
+        }
+    }
+    let subgoals: Vec<bool> = first_step.iter().map(|f| f.is_some()).collect();
+    Ok(EpisodeResult {
+        task: task.config().name.clone(),
+        split,
+        instance: world.object_spec(st.main).name.clone(),
+        seed,
+        // Success is the last sub-goal reached with every earlier one reached too (a ball that
+        // rolls into the goal on its own is not a kick).
+        success: subgoals.iter().all(|&s| s),
+        subgoal_names: names,
+        subgoals,
+        first_step,
+        steps,
+        sim_seconds: world.time(),
+        records,
+    })
+}
+
+/// The scripted expert as an agent.
+pub fn expert_agent(task: &dyn Task, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Result<Action> {
+    Ok(task.expert(world, st, rng))
+}
+
+/// An agent that never moves (for rubric sanity checks).
+pub fn idle_agent(_: &dyn Task, _: &World, _: &mut TaskState, _: &mut ChaCha8Rng) -> Result<Action> {
+    Ok(Action::default())
+}

@@ -1,0 +1,68 @@
+//! Shared pieces of the scripted experts: per-episode style (speed, noise, approach height)
+//! and a waypoint follower that emits the same `Action`s a policy would.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use crate::config::task::ExpertConfig;
+use crate::env::Action;
+use crate::math::{Iso, pose_error};
+use crate::sim::World;
+
+/// Drawn once per episode so that demonstrations differ in how, not only where.
+#[derive(Debug, Clone, Copy)]
+pub struct Style {
+    pub speed: f64,
+    pub noise: f64,
+    pub approach: f64,
+}
+
+impl Style {
+    pub fn sample(cfg: &ExpertConfig, rng: &mut ChaCha8Rng) -> Self {
+        Style {
+            speed: rng.random_range(cfg.speed[0]..=cfg.speed[1]),
+            noise: cfg.noise,
+            approach: rng.random_range(cfg.approach_height[0]..=cfg.approach_height[1]),
+        }
+    }
+}
+
+/// Action toward `target` at the style's speed, with translation noise; and whether the TCP
+/// is already within `tol` of it.
+pub fn toward(world: &World, target: &Iso, gripper: f64, style: &Style, tol: f64, rng: &mut ChaCha8Rng) -> (Action, bool) {
+    let lim = &world.robot().config.limits;
+    let period = 1.0 / world.robot().config.control.rate_hz;
+    let (mut dp, mut dr) = pose_error(&world.tcp_pose(), target);
+    let reached = dp.norm() <= tol && dr.norm() <= 0.05;
+    let max_p = lim.max_tcp_speed * period * style.speed;
+    if dp.norm() > max_p {
+        dp *= max_p / dp.norm();
+    }
+    let max_r = lim.max_tcp_rot_speed * period * style.speed;
+    if dr.norm() > max_r {
+        dr *= max_r / dr.norm();
+    }
+    if style.noise > 0.0 {
+        let n = Normal::new(0.0, style.noise).expect("noise std is finite");
+        dp += Vector3::new(n.sample(rng), n.sample(rng), n.sample(rng));
+    }
+    let a = Action { ee_delta: [dp.x, dp.y, dp.z, dr.x, dr.y, dr.z].map(|v| v as f32), gripper: gripper as f32 };
+    (a, reached)
+}
+
+/// The tool-down orientation of the home pose turned about world z so that the fingers close
+/// along `close_dir` (a parallel jaw is symmetric, so the smaller of the two turns is used).
+pub fn grasp_rotation(world: &World, close_dir: Vector3<f64>) -> UnitQuaternion<f64> {
+    let home = world.robot().tcp(world.robot().home()).rotation;
+    let y = home * Vector3::y();
+    let (a, b) = (Vector3::new(y.x, y.y, 0.0).normalize(), Vector3::new(close_dir.x, close_dir.y, 0.0).normalize());
+    let mut theta = a.cross(&b).z.atan2(a.dot(&b));
+    if theta > std::f64::consts::FRAC_PI_2 {
+        theta -= std::f64::consts::PI;
+    } else if theta < -std::f64::consts::FRAC_PI_2 {
+        theta += std::f64::consts::PI;
+    }
+    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta) * home
+}

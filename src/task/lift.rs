@@ -1,0 +1,162 @@
+//! # Lift (prompt `hold`)
+//!
+//! **Task description.** Grasp the object by its `hold` part (a mug's or a teapot's handle)
+//! and lift it off the table.
+//!
+//! **Randomizations.** Instance (per split); position uniform in `init.xy_min..xy_max`;
+//! heading `params.nominal_yaw` + uniform `init.yaw`; the expert's speed, approach height and
+//! command noise.
+//!
+//! **Success conditions.** Sub-goals, each latched on its own: `reach` (TCP within
+//! `rubric.reach_dist` of the handle's grasp point) → `grasp` (gripper closing, both pads on the `hold`
+//! part) → `lift` (centre of mass raised ≥ `rubric.lift_height`) → `held` (lifted and grasped for
+//! `rubric.hold_seconds` without interruption) = success.
+
+use std::sync::Arc;
+
+use nalgebra::{Point3, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::task::TaskConfig;
+use crate::env::Action;
+use crate::error::{Error, Result};
+use crate::math::Iso;
+use crate::sim::objects::{ObjectSpec, prim_mesh};
+use crate::sim::World;
+use crate::task::expert::{Style, grasp_rotation, toward};
+use crate::task::{Task, TaskState};
+
+pub struct Lift {
+    cfg: TaskConfig,
+}
+
+struct Expert {
+    style: Style,
+    phase: u8,
+    wait: usize,
+    grasp_local: Point3<f64>,
+    /// Gripper command while approaching: open.
+    pregrasp: f64,
+    hold_part: usize,
+    lift_target: Option<Iso>,
+}
+
+/// Where the pads close on a handle, in the object frame, and the bar's thickness: the outer
+/// bar of the `hold` part at its mid-height, pinched from both sides of the handle's plane.
+/// From the part's collision geometry, so it works for any instance of any family with a side
+/// handle on +x.
+pub fn grasp_point(spec: &ObjectSpec, part: usize) -> (Point3<f64>, f64) {
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    for g in spec.parts[part].geoms.iter().filter(|g| g.collide) {
+        for v in prim_mesh(&g.prim).transformed(&g.pose).vertices {
+            for k in 0..3 {
+                lo[k] = lo[k].min(v.pos[k] as f64);
+                hi[k] = hi[k].max(v.pos[k] as f64);
+            }
+        }
+    }
+    let tube = (hi[1] - lo[1]) / 2.0;
+    (Point3::new(hi[0] - tube, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0), 2.0 * tube)
+}
+
+impl Lift {
+    pub fn new(cfg: TaskConfig) -> Result<Self> {
+        cfg.require_keys(&["reach_dist", "lift_height", "hold_seconds"], &["nominal_yaw"])?;
+        Ok(Lift { cfg })
+    }
+
+    fn hold_part(spec: &ObjectSpec, cfg: &TaskConfig) -> Result<usize> {
+        spec.parts_with("hold")
+            .first()
+            .copied()
+            .ok_or_else(|| Error::invalid(&cfg.source, "objects", format!("instance {} has no part with the 'hold' affordance", spec.name)))
+    }
+}
+
+impl Task for Lift {
+    fn config(&self) -> &TaskConfig {
+        &self.cfg
+    }
+
+    fn subgoals(&self) -> &'static [&'static str] {
+        &["reach", "grasp", "lift", "held"]
+    }
+
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+        let i = &self.cfg.init;
+        let x = rng.random_range(i.xy_min[0]..=i.xy_max[0]);
+        let y = rng.random_range(i.xy_min[1]..=i.xy_max[1]);
+        let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
+        let hold_part = Self::hold_part(&main, &self.cfg)?;
+        let (grasp_local, _) = grasp_point(&main, hold_part);
+        let pregrasp = 0.0;
+        let id = world.add_resting(main, x, y, yaw, 0.0)?;
+        world.step_for(0.25);
+        let com_z = world.object_com(id).z;
+        let style = Style::sample(&self.cfg.expert, rng);
+        Ok(TaskState {
+            main: id,
+            props: vec![],
+            initial: vec![world.object_pose(id)],
+            expert: Box::new(Expert { style, phase: 0, wait: 0, grasp_local, pregrasp, hold_part, lift_target: None }),
+            timers: vec![0.0, com_z],
+        })
+    }
+
+    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
+        let ex: &mut Expert = st.expert.downcast_mut().expect("lift expert state");
+        let obj = world.object_pose(st.main);
+        let grasp = obj * ex.grasp_local;
+        let rot = grasp_rotation(world, obj.rotation * Vector3::y());
+        let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), rot);
+        let up = Vector3::z();
+        match ex.phase {
+            0 => {
+                let (a, done) = toward(world, &at(grasp + up * ex.style.approach), ex.pregrasp, &ex.style, 0.008, rng);
+                if done {
+                    ex.phase = 1;
+                }
+                a
+            }
+            1 => {
+                let (a, done) = toward(world, &at(grasp), ex.pregrasp, &ex.style, 0.003, rng);
+                if done {
+                    ex.phase = 2;
+                }
+                a
+            }
+            2 => {
+                ex.wait += 1;
+                if ex.wait >= 8 {
+                    ex.phase = 3;
+                }
+                toward(world, &at(grasp), 1.0, &ex.style, 0.0, rng).0
+            }
+            _ => {
+                // High enough that the centre of mass clears the threshold even when the object
+                // swings under the handle.
+                let lift = self.cfg.rubric("lift_height") + 0.1;
+                let target = *ex.lift_target.get_or_insert_with(|| Iso::from_parts((world.tcp_pose().translation.vector + up * lift).into(), rot));
+                // Lift gently: a hanging mug swings, and a fast start can twist it out.
+                let gentle = Style { speed: ex.style.speed * 0.4, ..ex.style };
+                toward(world, &target, 1.0, &gentle, 0.0, rng).0
+            }
+        }
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
+        let ex: &Expert = st.expert.downcast_ref().expect("lift expert state");
+        let obj = world.object_pose(st.main);
+        let reach = (world.tcp_pose().translation.vector - (obj * ex.grasp_local).coords).norm() <= self.cfg.rubric("reach_dist");
+        // A grasp is a closing gripper with both pads on the handle (pads brushing the handle on
+        // the way down do not count).
+        let grasp = world.gripper_command() >= 0.9 && world.pad_contacts_part(st.main, Some(ex.hold_part)).iter().all(|&c| c);
+        // Centre of mass, not the body origin: a mug held by its handle hangs tilted.
+        let lift = world.object_com(st.main).z - st.timers[1] >= self.cfg.rubric("lift_height");
+        let period = 1.0 / world.robot().config.control.rate_hz;
+        st.timers[0] = if lift && grasp { st.timers[0] + period } else { 0.0 };
+        let held = st.timers[0] >= self.cfg.rubric("hold_seconds") - 1e-9;
+        vec![reach, grasp, lift, held]
+    }
+}

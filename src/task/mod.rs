@@ -1,0 +1,86 @@
+//! The six tasks of the paper, one file each, with the same life cycle: `reset` (seeded),
+//! a scripted `expert` on privileged state, per-step sub-goal conditions for the rubric, and
+//! success. Tasks read the world only through `World`'s public state and act only through
+//! `Action`s.
+
+pub mod episode;
+pub mod expert;
+pub mod kick;
+pub mod lift;
+
+use std::any::Any;
+use std::path::Path;
+use std::sync::Arc;
+
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::task::{Split, TaskConfig};
+use crate::env::Action;
+use crate::error::{Error, Result};
+use crate::math::Iso;
+use crate::sim::objects::{ObjectSpec, families};
+use crate::sim::{ObjectId, World};
+
+pub use episode::{EpisodeResult, StepRecord, run_episode};
+
+/// What a task keeps between steps of one episode.
+pub struct TaskState {
+    /// The object the task is about (mug, ball, knife, …).
+    pub main: ObjectId,
+    /// Props by role name (goal zone, bowl, food, …).
+    pub props: Vec<(String, ObjectId)>,
+    pub initial: Vec<Iso>,
+    /// The expert's own per-episode state.
+    pub expert: Box<dyn Any + Send>,
+    /// Task-side memory for time-extended sub-goals (e.g. seconds held so far).
+    pub timers: Vec<f64>,
+}
+
+impl TaskState {
+    pub fn prop(&self, role: &str) -> ObjectId {
+        self.props.iter().find(|(r, _)| r == role).map(|(_, id)| *id).expect("task created this prop")
+    }
+}
+
+pub trait Task: Send + Sync {
+    fn config(&self) -> &TaskConfig;
+    /// Rubric sub-goals in order; the last is success.
+    fn subgoals(&self) -> &'static [&'static str];
+    /// Places the task's objects (the world already holds the robot at home).
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState>;
+    /// The scripted expert's next action (privileged state allowed).
+    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action;
+    /// This step's sub-goal conditions (the rubric latches them).
+    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool>;
+}
+
+pub const TASKS: &[&str] = &["lift", "kick"];
+
+/// Loads a task file and builds its task by `name`.
+pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
+    let cfg = TaskConfig::load(path)?;
+    let task: Arc<dyn Task> = match cfg.name.as_str() {
+        "lift" => Arc::new(lift::Lift::new(cfg)?),
+        "kick" => Arc::new(kick::Kick::new(cfg)?),
+        other => {
+            return Err(Error::invalid(path, "name", format!("unknown task '{other}' (implemented: {})", TASKS.join(", "))));
+        }
+    };
+    Ok(task)
+}
+
+/// The object spec of instance `index` of `split`.
+pub fn instance(cfg: &TaskConfig, split: Split, index: usize) -> Result<Arc<ObjectSpec>> {
+    let list = cfg.objects.get(split);
+    let inst = list.get(index).ok_or_else(|| {
+        Error::invalid(&cfg.source, format!("objects.{}", split.name()), format!("has {} instances, asked for #{index}", list.len()))
+    })?;
+    let spec = families::build(&inst.family, inst.seed).expect("families validated at load");
+    Ok(Arc::new(spec))
+}
+
+/// A prop by role from the task file.
+pub fn prop(cfg: &TaskConfig, role: &str) -> Result<Arc<ObjectSpec>> {
+    let inst = cfg.props.get(role).ok_or_else(|| Error::invalid(&cfg.source, format!("props.{role}"), format!("task '{}' needs this prop", cfg.name)))?;
+    Ok(Arc::new(families::build(&inst.family, inst.seed).expect("families validated at load")))
+}
