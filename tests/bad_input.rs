@@ -68,7 +68,7 @@ fn broken_robot_tomls_name_the_field() {
         ("joints", Box::new(|t| t.replace("\"elbow_joint\"", "\"elbow\"")), "joints: URDF"),
         ("keypoints", Box::new(|t| t.replace("link = \"tool0\"\nxyz", "link = \"wrist_9\"\nxyz")), "ee_keypoints[3].link: no link 'wrist_9'"),
         ("workspace", Box::new(|t| t.replace("workspace_max = [0.55, 0.55, 0.6]", "workspace_max = [0.55, 0.55, -1.0]")), "limits.workspace_min"),
-        ("type", Box::new(|t| t.replace("max_force = 40.0", "max_force = \"strong\"")), "max_force"),
+        ("type", Box::new(|t| t.replace("max_force = 20.0", "max_force = \"strong\"")), "max_force"),
         ("urdf", Box::new(|t| t.replace("urdf = \"ur3e.urdf\"", "urdf = \"missing.urdf\"")), "missing.urdf: cannot read"),
     ];
     for (tag, edit, expect) in cases {

@@ -636,26 +636,3 @@ fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
 }
 
 
-impl World {
-    #[doc(hidden)]
-    pub fn debug_contacts(&self, id: ObjectId) -> String {
-        let obj = &self.objects[id.0];
-        let mut s = String::new();
-        for (fi, f) in self.fingers.iter().enumerate() {
-            for &p in &f.pads {
-                for &(c, k) in &obj.colliders {
-                    if let Some(cp) = self.pw.narrow_phase.contact_pair(p, c) {
-                        for m in cp.manifolds() {
-                            for pt in m.contacts() {
-                                if pt.data.impulse > 0.0 {
-                                    s += &format!(" f{fi}/part{k}: n={:.3} t={:?}", pt.data.impulse / self.dt as f32, pt.data.tangent_impulse);
-                                }
-                            }
-                        }
-                    }
-                }
-            }
-        }
-        s
-    }
-}
