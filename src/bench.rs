@@ -201,6 +201,58 @@ pub fn render_rate(scene: &SceneConfig, backend: Backend, frames: usize) -> Resu
     Ok(out)
 }
 
+/// Expert episodes per second for a task, one core: physics only, and with the camera
+/// rendered (RGB) after every control step, as a policy would see it.
+pub fn task_rate(task_path: &Path, episodes: usize, backend: Backend) -> Result<Vec<Figure>> {
+    use crate::config::task::Split;
+    use crate::task::{self as tasks, episode};
+    let t = tasks::load(task_path)?;
+    let scene = SceneConfig::load(&t.config().scene_path())?;
+    let robot = std::sync::Arc::new(Robot::load(&scene.robot_path())?);
+    let name = t.config().name.clone();
+    let k = t.config().objects.get(Split::Seen).len();
+    let start = Instant::now();
+    let mut steps = 0;
+    for i in 0..episodes {
+        steps += episode::run_episode(t.as_ref(), &scene, &robot, Split::Seen, i % k, i as u64, false, &mut episode::expert_agent)?.steps;
+    }
+    let plain = start.elapsed().as_secs_f64();
+    let mut renderer = Renderer::new(backend)?;
+    let cam = scene.camera.camera();
+    let start = Instant::now();
+    let mut rsteps = 0;
+    for i in 0..episodes {
+        let (mut world, mut st, mut rng) = episode::reset(t.as_ref(), &scene, &robot, Split::Seen, i % k, i as u64)?;
+        let mark = renderer.mesh_count();
+        let view = SceneView::new(&mut renderer, &scene, &world);
+        let mut latched = vec![false; t.subgoals().len()];
+        for _ in 0..t.config().horizon {
+            renderer.render(&view.render_scene(&world), &cam, false)?;
+            let a = t.expert(&world, &mut st, &mut rng);
+            world.control_step(&a)?;
+            rsteps += 1;
+            for (l, c) in latched.iter_mut().zip(t.evaluate(&world, &mut st)) {
+                *l |= c;
+            }
+            if latched.iter().all(|&c| c) {
+                break;
+            }
+        }
+        renderer.truncate_meshes(mark);
+    }
+    let rendered = start.elapsed().as_secs_f64();
+    Ok(vec![
+        Figure::new(&format!("{name}_expert_episodes_per_s"), episodes as f64 / plain, "episodes/s", None, format!("{episodes} seen episodes, {steps} control steps, physics only, one core")),
+        Figure::new(
+            &format!("{name}_expert_episodes_per_s_rendered"),
+            episodes as f64 / rendered,
+            "episodes/s",
+            None,
+            format!("{episodes} seen episodes, {rsteps} control steps, RGB render every step ({}), one core", renderer.adapter()),
+        ),
+    ])
+}
+
 #[derive(Serialize)]
 struct Report<'a> {
     suite: &'a str,

@@ -5,9 +5,11 @@
 
 pub mod bench;
 pub mod config;
+pub mod data;
 pub mod demo;
 pub mod env;
 pub mod error;
+pub mod eval;
 pub mod math;
 pub mod render;
 pub mod sim;

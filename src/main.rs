@@ -12,7 +12,9 @@ use afford2act::sim::view::SceneView;
 use afford2act::sim::{Robot, RobotModel, World};
 use afford2act::config::task::Split;
 use afford2act::task::{self, episode};
-use afford2act::{bench, demo};
+use afford2act::eval::experts;
+use afford2act::{bench, data, demo};
+use rayon::prelude::*;
 use std::sync::Arc;
 
 #[derive(Parser)]
@@ -66,6 +68,32 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         expert_steps: usize,
     },
+    /// Record scripted-expert demonstrations: one safetensors + JSON file per episode.
+    Demos {
+        #[arg(long)]
+        task: PathBuf,
+        #[arg(long, value_enum, default_value_t = Split::Seen)]
+        split: Split,
+        #[arg(long, default_value_t = 40)]
+        n: usize,
+        #[arg(long)]
+        out: PathBuf,
+        /// Episode i uses seed `seed + i` and instance i modulo the split's size.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Keep failed expert episodes too (marked `success: false`).
+        #[arg(long)]
+        keep_failures: bool,
+    },
+    /// Scripted-expert success per split over N seeds; writes results/experts/<task>.{json,md}.
+    Experts {
+        #[arg(long)]
+        task: PathBuf,
+        #[arg(long, default_value_t = 40)]
+        n: usize,
+        #[arg(long, default_value = "results/experts")]
+        out: PathBuf,
+    },
     /// Speed benchmarks; figures go to <out>/<suite>.{json,md}.
     Bench {
         #[arg(long, default_value = "sim")]
@@ -74,7 +102,7 @@ enum Command {
         scene: PathBuf,
         #[arg(long, default_value = "results/bench")]
         out: PathBuf,
-        /// Fewer iterations (for CI smoke runs; the figures are noisier).
+        /// Fewer iterations (for CI smoke runs; the figures are noisier). Suites: sim, render, tasks.
         #[arg(long)]
         short: bool,
     },
@@ -88,6 +116,11 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn progress(n: u64, what: &str) -> ProgressBar {
+    let style = ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} {elapsed_precise}").expect("valid template");
+    ProgressBar::new(n).with_style(style).with_message(what.to_string())
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -168,6 +201,55 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             }
         }
+        Command::Demos { task, split, n, out, seed, keep_failures } => {
+            let t = task::load(&task)?;
+            let scene = SceneConfig::load(&t.config().scene_path())?;
+            let robot = Arc::new(Robot::load(&scene.robot_path())?);
+            let k = t.config().objects.get(split).len();
+            let bar = progress(n as u64, "demos");
+            let results: Vec<_> = (0..n)
+                .into_par_iter()
+                .map(|i| -> anyhow::Result<(u64, bool)> {
+                    let s = seed + i as u64;
+                    let r = episode::run_episode(t.as_ref(), &scene, &robot, split, i % k, s, true, &mut episode::expert_agent)?;
+                    if r.success || keep_failures {
+                        let meta = data::EpisodeMeta {
+                            format: data::FORMAT,
+                            task: r.task.clone(),
+                            task_file: task.display().to_string(),
+                            split,
+                            instance: r.instance.clone(),
+                            seed: s,
+                            steps: r.steps,
+                            control_hz: robot.config.control.rate_hz,
+                            success: r.success,
+                            subgoal_names: r.subgoal_names.clone(),
+                            first_step: r.first_step.clone(),
+                            object_names: vec![],
+                        };
+                        data::write_episode(&out, &r, &meta)?;
+                    }
+                    bar.inc(1);
+                    Ok((s, r.success))
+                })
+                .collect::<anyhow::Result<_>>()?;
+            bar.finish_and_clear();
+            let ok = results.iter().filter(|r| r.1).count();
+            println!("{ok}/{n} expert episodes succeeded; {} written to {}", if keep_failures { n } else { ok }, out.display());
+        }
+        Command::Experts { task, n, out } => {
+            let t = task::load(&task)?;
+            let scene = SceneConfig::load(&t.config().scene_path())?;
+            let robot = Arc::new(Robot::load(&scene.robot_path())?);
+            let bar = progress(3 * n as u64, "expert episodes");
+            let report = experts::evaluate(&t, &scene, &robot, n, &bar)?;
+            bar.finish_and_clear();
+            for s in &report.splits {
+                println!("{:<7} {:>3}/{:<3} {:>5.1}%  95% CI [{:.0}%, {:.0}%]", s.split.name(), s.successes, s.episodes, 100.0 * s.rate, 100.0 * s.ci95.0, 100.0 * s.ci95.1);
+            }
+            experts::write(&out, &report)?;
+            println!("written to {}", out.display());
+        }
         Command::Bench { suite, scene, out, short } => {
             let scene = SceneConfig::load(&scene)?;
             if suite == "render" {
@@ -187,7 +269,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("written to {}", out.display());
                 return Ok(());
             }
-            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: sim, render)");
+            if suite == "tasks" {
+                let n = if short { 2 } else { 10 };
+                let mut figures = Vec::new();
+                for name in task::TASKS {
+                    figures.extend(bench::task_rate(&PathBuf::from(format!("tasks/{name}.toml")), n, Backend::Auto)?);
+                }
+                for f in &figures {
+                    println!("{:<40} {:>8.2} {:<11} {}", f.name, f.value, f.unit, f.detail);
+                }
+                bench::write(&out, &suite, &figures)?;
+                println!("written to {}", out.display());
+                return Ok(());
+            }
+            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: sim, render, tasks)");
             let robot = Robot::load(&scene.robot_path())?;
             let (steps, solves, repeats) = if short { (500, 5_000, 1) } else { (4_000, 50_000, 5) };
             let bar = ProgressBar::new(2).with_style(ProgressStyle::with_template("{msg:>24} [{bar:30}] {pos}/{len}")?);

@@ -71,3 +71,59 @@ fn same_seed_gives_the_same_episode() {
         assert_eq!(serde_json::to_string(&a.records).unwrap(), serde_json::to_string(&b.records).unwrap());
     }
 }
+
+#[test]
+fn demos_are_byte_identical_across_runs_and_read_back() {
+    let out = |tag: &str| std::env::temp_dir().join(format!("afford2act-demos-{}-{tag}", std::process::id()));
+    for tag in ["a", "b"] {
+        let status = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
+            .args(["demos", "--task", "tasks/kick.toml", "--split", "seen", "--n", "3", "--out"])
+            .arg(out(tag))
+            .current_dir(common::root())
+            .status()
+            .unwrap();
+        assert!(status.success());
+    }
+    let mut files: Vec<_> = std::fs::read_dir(out("a")).unwrap().map(|e| e.unwrap().file_name()).collect();
+    files.sort();
+    assert_eq!(files.len(), 6, "{files:?}");
+    for f in &files {
+        assert_eq!(std::fs::read(out("a").join(f)).unwrap(), std::fs::read(out("b").join(f)).unwrap(), "{f:?} differs");
+    }
+    let ep = afford2act::data::read_episode(&out("a").join("episode_000001.safetensors")).unwrap();
+    assert!(ep.meta.success);
+    let (shape, action) = &ep.arrays["action"];
+    assert_eq!(shape, &vec![ep.meta.steps, 7]);
+    assert!(action.iter().all(|x| x.is_finite()));
+    let (_, subgoals) = &ep.arrays["subgoals"];
+    assert!(subgoals[subgoals.len() - 3..].iter().all(|&s| s == 1.0), "the last step has every sub-goal");
+    // A truncated file is an error naming it, not a panic.
+    let p = out("a").join("episode_000002.safetensors");
+    let bytes = std::fs::read(&p).unwrap();
+    std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+    let err = afford2act::data::read_episode(&p).unwrap_err().to_string();
+    assert!(err.contains("episode_000002.safetensors"), "{err}");
+}
+
+#[test]
+fn malformed_task_files_name_file_and_field() {
+    let dir = std::env::temp_dir().join(format!("afford2act-tasks-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(common::path("tasks/lift.toml")).unwrap();
+    let scene = common::path("scenes/default.toml");
+    let text = text.replace("../scenes/default.toml", scene.to_str().unwrap());
+    for (edit, expect) in [
+        (text.replace("horizon = 150", "horizon = 150\nspeedup = 2"), "unknown field `speedup`"),
+        (text.replace("novel = [", "# novel = ["), "missing field `novel`"),
+        (text.replace("lift_height = 0.10", "lift_height = -0.10"), "rubric.lift_height"),
+        (text.replace("family = \"teapot\", seed = 1", "family = \"kettle\", seed = 1"), "objects.novel[0].family: unknown object family 'kettle'"),
+        (text.replace("hold_seconds = 2.0", "hold_secs = 2.0"), "rubric.hold_seconds: missing"),
+        (text.replace("eval = [\"grab_handle\"", "eval = [\"grasp\""), "prompts.eval"),
+    ] {
+        assert_ne!(edit, text, "edit for '{expect}' changed nothing");
+        let p = dir.join("task.toml");
+        std::fs::write(&p, edit).unwrap();
+        let err = task::load(&p).err().expect(expect).to_string();
+        assert!(err.contains(expect) && err.contains("task.toml"), "expected '{expect}': {err}");
+    }
+}
