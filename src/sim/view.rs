@@ -7,7 +7,8 @@ use nalgebra::{Translation3, UnitQuaternion, Vector3};
 use crate::config::SceneConfig;
 use crate::math::Iso;
 use crate::render::{DrawItem, Material, Mesh, MeshId, RenderScene, Renderer};
-use crate::sim::urdf::{Geom, LinkModel, Shape};
+use crate::sim::objects::prim_mesh;
+use crate::sim::urdf::{Geom, LinkModel};
 use crate::sim::world::World;
 
 /// Instance ids in rendered frames. Objects get `FIRST_OBJECT + index` in scene order.
@@ -16,18 +17,9 @@ pub const TABLE_INSTANCE: u16 = 2;
 pub const BACKGROUND_INSTANCE: u16 = 3;
 pub const FIRST_OBJECT: u16 = 16;
 
-const SEGMENTS: u32 = 24;
-
 pub fn geom_mesh(g: &Geom) -> Mesh {
-    let m = match g.shape {
-        Shape::Box { half } => Mesh::cuboid(half.map(|x| x as f32)),
-        Shape::Cylinder { radius, length } => Mesh::cylinder(radius as f32, length as f32, SEGMENTS),
-        Shape::Capsule { radius, length } => Mesh::capsule(radius as f32, length as f32, SEGMENTS, 12),
-        Shape::Sphere { radius } => Mesh::sphere(radius as f32, SEGMENTS, 12),
-    };
-    m.transformed(&g.origin)
+    prim_mesh(&g.shape.into()).transformed(&g.origin)
 }
-
 
 struct LinkVisual {
     gripper: bool,

@@ -18,9 +18,9 @@ use crate::env::Action;
 use crate::error::{Error, Result};
 use crate::math::{Iso, apply_delta, from_rapier, iso_from_xyz_rpy, to_rapier};
 use crate::sim::kinematics::{IkParams, IkSolution};
-use crate::sim::objects::{BodyKind, ObjectSpec, Prim};
+use crate::sim::objects::{BodyKind, ObjectSpec, Prim, prim_volume};
 use crate::sim::robot::Robot;
-use crate::sim::urdf::{Geom, JointKind, Shape};
+use crate::sim::urdf::{Geom, JointKind};
 
 const ROBOT: Group = Group::GROUP_1;
 const TABLE: Group = Group::GROUP_2;
@@ -77,28 +77,8 @@ pub struct World {
     steps: u64,
 }
 
-fn volume(shape: &Shape) -> f64 {
-    use std::f64::consts::PI;
-    match *shape {
-        Shape::Box { half } => 8.0 * half[0] * half[1] * half[2],
-        Shape::Cylinder { radius, length } => PI * radius * radius * length,
-        Shape::Capsule { radius, length } => PI * radius * radius * (length + 4.0 / 3.0 * radius),
-        Shape::Sphere { radius } => 4.0 / 3.0 * PI * radius.powi(3),
-    }
-}
-
-/// Collider for a URDF primitive; rapier cylinders run along y, URDF ones along z.
-fn geom_collider(g: &Geom) -> ColliderBuilder {
-    let (builder, local) = match g.shape {
-        Shape::Box { half } => (ColliderBuilder::cuboid(half[0] as f32, half[1] as f32, half[2] as f32), Iso::identity()),
-        Shape::Cylinder { radius, length } => (
-            ColliderBuilder::cylinder(length as f32 / 2.0, radius as f32),
-            iso_from_xyz_rpy([0.0; 3], [std::f64::consts::FRAC_PI_2, 0.0, 0.0]),
-        ),
-        Shape::Capsule { radius, length } => (ColliderBuilder::capsule_z(length as f32 / 2.0, radius as f32), Iso::identity()),
-        Shape::Sphere { radius } => (ColliderBuilder::ball(radius as f32), Iso::identity()),
-    };
-    builder.position(to_rapier(&(g.origin * local)))
+fn urdf_collider(g: &Geom) -> ColliderBuilder {
+    prim_collider(&g.shape.into(), &g.origin).expect("URDF shapes all have colliders")
 }
 
 fn prim_collider(p: &Prim, pose: &Iso) -> Option<ColliderBuilder> {
@@ -164,7 +144,7 @@ impl World {
             }
             let body = pw.bodies.insert(RigidBodyBuilder::kinematic_position_based().pose(to_rapier(&arm_poses[l])));
             for geom in &link.collisions {
-                pw.colliders.insert_with_parent(geom_collider(geom).collision_groups(arm_groups), body, &mut pw.bodies);
+                pw.colliders.insert_with_parent(urdf_collider(geom).collision_groups(arm_groups), body, &mut pw.bodies);
             }
             arm_bodies.push((l, body));
         }
@@ -181,7 +161,7 @@ impl World {
             }
             let body = pw.bodies.insert(RigidBodyBuilder::kinematic_position_based().pose(to_rapier(&grip_poses[l])));
             for geom in &link.collisions {
-                pw.colliders.insert_with_parent(geom_collider(geom).collision_groups(arm_groups), body, &mut pw.bodies);
+                pw.colliders.insert_with_parent(urdf_collider(geom).collision_groups(arm_groups), body, &mut pw.bodies);
             }
             link_body[l] = Some(body);
             gripper_bodies.push((l, body));
@@ -198,7 +178,7 @@ impl World {
             if jm.origin.rotation.angle() > 1e-9 {
                 return Err(Error::invalid(&gm.path, format!("joint '{}'.origin.rpy", jm.name), "finger joints must have rpy = 0 0 0"));
             }
-            let vol: f64 = link.collisions.iter().map(|g| volume(&g.shape)).sum();
+            let vol: f64 = link.collisions.iter().map(|g| prim_volume(&g.shape.into())).sum();
             if vol <= 0.0 || link.mass <= 0.0 {
                 return Err(Error::invalid(&gm.path, format!("link '{}'", link.name), "a finger needs collision geometry and mass"));
             }
@@ -208,7 +188,7 @@ impl World {
                 .collisions
                 .iter()
                 .map(|geom| {
-                    let c = geom_collider(geom)
+                    let c = urdf_collider(geom)
                         .density(density)
                         .friction(pad_friction)
                         .friction_combine_rule(CoefficientCombineRule::Multiply)

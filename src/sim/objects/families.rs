@@ -47,6 +47,14 @@ fn ring(radius: f64, thickness: f64, z0: f64, z1: f64, n: usize) -> Vec<Geom> {
         .collect()
 }
 
+/// An open vessel's walls: a floor disk and a ring of wall boxes up to `height - rim`, and the
+/// top `rim` of the ring as a separate part's geometry. Returns (body, rim).
+fn vessel(radius: f64, t: f64, height: f64, rim: f64, n: usize) -> (Vec<Geom>, Vec<Geom>) {
+    let mut body = vec![Geom::both(Prim::Cylinder { radius: radius + t, length: 0.008 }, at(0.0, 0.0, 0.004))];
+    body.extend(ring(radius, t, 0.008, height - rim, n));
+    (body, ring(radius, t, height - rim, height, n))
+}
+
 /// A D-shaped handle on the +x side of a vessel wall at x = `wall`: two arms of length
 /// `reach` and a vertical outer bar of height `bar` centred at height `cz`, square section of
 /// half-width `half`. Flat faces and a tall bar give the pads a large contact patch (so a
@@ -82,15 +90,13 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
             let bar = r.random_range(0.5..0.65) * height;
             let rounded = r.random_bool(0.5);
             let c = colour(r, CERAMIC);
-            let rim_h = 0.012;
-            let mut body = vec![Geom::both(Prim::Cylinder { radius: radius + t, length: 0.008 }, at(0.0, 0.0, 0.004))];
-            body.extend(ring(radius, t, 0.008, height - rim_h, 12));
+            let (body, rim) = vessel(radius, t, height, 0.012, 12);
             ObjectSpec {
                 family: family.into(),
                 name,
                 parts: vec![
                     part("body", &["contain"], body, c, 800.0),
-                    part("rim", &["pour"], ring(radius, t, height - rim_h, height, 12), c, 800.0),
+                    part("rim", &["pour"], rim, c, 800.0),
                     part("handle", &["hold"], handle_d(radius + t, height * 0.52, reach, bar, half, rounded), c, 800.0),
                 ],
                 friction: 0.8,
@@ -136,14 +142,13 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
             let (reach, half) = (r.random_range(0.036..0.042), r.random_range(0.006..0.007));
             let bar = r.random_range(0.45..0.55) * height;
             let c = colour(r, BRIGHT);
-            let mut body = vec![Geom::both(Prim::Cylinder { radius: radius + t, length: 0.008 }, at(0.0, 0.0, 0.004))];
-            body.extend(ring(radius, t, 0.008, height - 0.015, 12));
+            let (body, rim) = vessel(radius, t, height, 0.015, 12);
             ObjectSpec {
                 family: family.into(),
                 name,
                 parts: vec![
                     part("body", &["contain"], body, c, 900.0),
-                    part("rim", &["pour"], ring(radius, t, height - 0.015, height, 12), c, 900.0),
+                    part("rim", &["pour"], rim, c, 900.0),
                     part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, false), c, 700.0),
                 ],
                 friction: 0.8,
@@ -153,12 +158,11 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
         "bowl" => {
             let (radius, height, t) = (r.random_range(0.06..0.075), r.random_range(0.04..0.055), 0.006);
             let c = colour(r, CERAMIC);
-            let mut body = vec![Geom::both(Prim::Cylinder { radius: radius + t, length: 0.008 }, at(0.0, 0.0, 0.004))];
-            body.extend(ring(radius, t, 0.008, height - 0.008, 16));
+            let (body, rim) = vessel(radius, t, height, 0.008, 16);
             ObjectSpec {
                 family: family.into(),
                 name,
-                parts: vec![part("body", &["contain"], body, c, 1500.0), part("rim", &["stir"], ring(radius, t, height - 0.008, height, 16), c, 1500.0)],
+                parts: vec![part("body", &["contain"], body, c, 1500.0), part("rim", &["stir"], rim, c, 1500.0)],
                 friction: 0.9,
                 kind: BodyKind::Dynamic,
             }

@@ -23,6 +23,18 @@ pub enum Prim {
     Torus { major: f64, minor: f64, arc: f64 },
 }
 
+impl From<crate::sim::urdf::Shape> for Prim {
+    fn from(s: crate::sim::urdf::Shape) -> Self {
+        use crate::sim::urdf::Shape;
+        match s {
+            Shape::Box { half } => Prim::Box { half },
+            Shape::Cylinder { radius, length } => Prim::Cylinder { radius, length },
+            Shape::Capsule { radius, length } => Prim::Capsule { radius, length },
+            Shape::Sphere { radius } => Prim::Sphere { radius },
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Geom {
     pub prim: Prim,
