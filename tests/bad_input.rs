@@ -44,6 +44,11 @@ fn missing_urdf_file_is_an_io_error_naming_it() {
     assert!(err.contains("/nonexistent/robot.urdf") && err.contains("cannot read"), "{err}");
 }
 
+/// Replaces the whole line that starts with `prefix`.
+fn replace_line(text: &str, prefix: &str, with: &str) -> String {
+    text.lines().map(|l| if l.starts_with(prefix) { with } else { l }).collect::<Vec<_>>().join("\n")
+}
+
 /// Writes a copy of the shipped robot files with one edit into a fresh directory.
 fn robot_variant(tag: &str, edit: impl Fn(String) -> String) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("afford2act-test-{}-{tag}", std::process::id()));
@@ -63,7 +68,7 @@ fn robot_variant(tag: &str, edit: impl Fn(String) -> String) -> PathBuf {
 fn broken_robot_tomls_name_the_field() {
     let cases: Vec<(&str, Box<dyn Fn(String) -> String>, &str)> = vec![
         ("unknown", Box::new(|t| t.replace("name = \"ur3e\"", "name = \"ur3e\"\nspeed = 3")), "unknown field `speed`"),
-        ("home", Box::new(|t| t.replace("home = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]", "home = [0.0, 1.0]")), "home: needs 6 values"),
+        ("home", Box::new(|t| replace_line(&t, "home = ", "home = [0.0, 1.0]")), "home: needs 6 values"),
         ("rate", Box::new(|t| t.replace("physics_hz = 240.0", "physics_hz = 100.0")), "control.physics_hz: must be >= 240"),
         ("joints", Box::new(|t| t.replace("\"elbow_joint\"", "\"elbow\"")), "joints: URDF"),
         ("keypoints", Box::new(|t| t.replace("link = \"tool0\"\nxyz", "link = \"wrist_9\"\nxyz")), "ee_keypoints[3].link: no link 'wrist_9'"),
@@ -101,7 +106,7 @@ fn broken_scene_names_the_field() {
 
 #[test]
 fn cli_exits_nonzero_with_the_error_and_no_panic() {
-    let p = robot_variant("cli", |t| t.replace("home = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]", "home = [0.0]"));
+    let p = robot_variant("cli", |t| replace_line(&t, "home = ", "home = [0.0]"));
     let out = Command::new(env!("CARGO_BIN_EXE_afford2act")).args(["robot", "--robot"]).arg(&p).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "stderr: {stderr}");

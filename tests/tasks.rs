@@ -16,12 +16,11 @@ fn setup(name: &str) -> (Arc<dyn Task>, SceneConfig, Arc<Robot>) {
     (t, scene, robot)
 }
 
-/// Runs the expert on 10 seeds per split and asserts at least `floor[split]` successes.
-/// The bar is 9/10 on every split; the floors below 9 are the measured state of the
-/// experts that do not reach it yet (recorded in results/experts/), kept as regression guards.
-fn expert_rate(name: &str, floor: [usize; 3]) {
+/// Runs the expert on 10 seeds per split and asserts at least 9 successes on each.
+fn expert_rate(name: &str) {
     let (t, scene, robot) = setup(name);
-    for (split, floor) in Split::ALL.into_iter().zip(floor) {
+    for split in Split::ALL {
+        let floor = 9;
         let n_inst = t.config().objects.get(split).len();
         let mut ok = 0;
         let mut report = Vec::new();
@@ -42,12 +41,12 @@ fn expert_rate(name: &str, floor: [usize; 3]) {
 
 #[test]
 fn lift_expert_succeeds_on_every_split() {
-    expert_rate("lift", [7, 9, 3]);
+    expert_rate("lift");
 }
 
 #[test]
 fn kick_expert_succeeds_on_every_split() {
-    expert_rate("kick", [9, 9, 2]);
+    expert_rate("kick");
 }
 
 #[test]

@@ -77,6 +77,13 @@ pub struct World {
     steps: u64,
 }
 
+/// Whether a contact pair is touching: a point within 1 mm, or one the solver pushed on (a fast
+/// strike can be resolved entirely by speculative contacts, which rapier does not count as
+/// "active").
+fn touching(cp: &ContactPair) -> bool {
+    cp.manifolds().iter().any(|m| m.contacts().iter().any(|p| p.dist <= 1e-3 || p.data.impulse > 0.0))
+}
+
 fn urdf_collider(g: &Geom) -> ColliderBuilder {
     prim_collider(&g.shape.into(), &g.origin).expect("URDF shapes all have colliders")
 }
@@ -389,7 +396,7 @@ impl World {
             .map(|f| {
                 f.pads.iter().any(|&p| {
                     obj.colliders.iter().filter(|(_, k)| part.is_none_or(|q| q == *k)).any(|&(c, _)| {
-                        self.pw.narrow_phase.contact_pair(p, c).is_some_and(|cp| cp.has_any_active_contact())
+                        self.pw.narrow_phase.contact_pair(p, c).is_some_and(touching)
                     })
                 })
             })
@@ -402,7 +409,7 @@ impl World {
         obj.colliders.iter().any(|&(c, _)| {
             self.pw.narrow_phase.contact_pairs_with(c).any(|cp| {
                 let other = if cp.collider1 == c { cp.collider2 } else { cp.collider1 };
-                cp.has_any_active_contact()
+                touching(cp)
                     && self.pw.colliders.get(other).is_some_and(|o| o.collision_groups().memberships.contains(ROBOT))
             })
         })
@@ -614,5 +621,3 @@ fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
     let n = v.norm();
     if n > max { v * (max / n) } else { v }
 }
-
-

@@ -26,6 +26,9 @@ use crate::sim::World;
 use crate::task::expert::{Style, grasp_rotation, toward};
 use crate::task::{Task, TaskState, prop};
 
+/// How far behind the strike point the gripper comes down (m).
+const STAGING: f64 = 0.0;
+
 pub struct Kick {
     cfg: TaskConfig,
 }
@@ -117,14 +120,20 @@ impl Task for Kick {
         let at = |x: f64, y: f64, z: f64| Iso::from_parts(nalgebra::Translation3::new(x, y, z), rot);
         match ex.phase {
             0 => {
-                let (a, done) = toward(world, &at(behind.x, behind.y, low + ex.style.approach), 1.0, &ex.style, 0.008, rng);
+                // Travel with the pads (20 mm below the TCP) clear of the top of the ball.
+                let high = 2.0 * ex.radius + 0.02 + ex.style.approach;
+                let stage = behind - u * STAGING;
+                let (a, done) = toward(world, &at(stage.x, stage.y, high), 1.0, &ex.style, 0.003, rng);
                 if done {
                     ex.phase = 1;
                 }
                 a
             }
             1 => {
-                let (a, done) = toward(world, &at(behind.x, behind.y, low), 1.0, &ex.style, 0.004, rng);
+                // Come down a little further back than the strike point: the arm's path is not
+                // perfectly straight, and landing on the ball pushes it into the table.
+                let stage = behind - u * STAGING;
+                let (a, done) = toward(world, &at(stage.x, stage.y, low), 1.0, &ex.style, 0.004, rng);
                 if done {
                     ex.phase = 2;
                 }

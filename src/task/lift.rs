@@ -47,6 +47,16 @@ struct Expert {
 /// From the part's collision geometry, so it works for any instance of any family with a side
 /// handle on +x.
 pub fn grasp_point(spec: &ObjectSpec, part: usize) -> (Point3<f64>, f64) {
+    let (p, tube, _) = handle_bar(spec, part);
+    (p, tube)
+}
+
+/// Height of the gripper's palm above the TCP (the 2F-85 body's lowest point is 40 mm above
+/// the pad centres): the grasp must keep the palm above the vessel's rim.
+const PALM_CLEARANCE: f64 = 0.04;
+
+/// The handle's outer-bar midpoint, its thickness and its top height (object frame).
+fn handle_bar(spec: &ObjectSpec, part: usize) -> (Point3<f64>, f64, f64) {
     let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
     for g in spec.parts[part].geoms.iter().filter(|g| g.collide) {
         for v in prim_mesh(&g.prim).transformed(&g.pose).vertices {
@@ -57,7 +67,16 @@ pub fn grasp_point(spec: &ObjectSpec, part: usize) -> (Point3<f64>, f64) {
         }
     }
     let tube = (hi[1] - lo[1]) / 2.0;
-    (Point3::new(hi[0] - tube, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0), 2.0 * tube)
+    (Point3::new(hi[0] - tube, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0), 2.0 * tube, hi[2])
+}
+
+/// The grasp point: the bar's middle, raised if needed so the palm clears the rim, but never
+/// so high that the pads (40 mm tall) leave the bar's upper half.
+fn grasp_for(spec: &ObjectSpec, part: usize) -> Point3<f64> {
+    let (mut p, _, bar_top) = handle_bar(spec, part);
+    let top = spec.z_range().1;
+    p.z = p.z.max(top + 0.006 - PALM_CLEARANCE).min(bar_top - 0.004);
+    p
 }
 
 impl Lift {
@@ -89,7 +108,7 @@ impl Task for Lift {
         let y = rng.random_range(i.xy_min[1]..=i.xy_max[1]);
         let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
         let hold_part = Self::hold_part(&main, &self.cfg)?;
-        let (grasp_local, _) = grasp_point(&main, hold_part);
+        let grasp_local = grasp_for(&main, hold_part);
         let pregrasp = 0.0;
         let id = world.add_resting(main, x, y, yaw, 0.0)?;
         world.step_for(0.25);

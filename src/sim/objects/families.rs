@@ -186,7 +186,17 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
             ObjectSpec {
                 family: family.into(),
                 name,
-                parts: vec![part("body", &["kick"], vec![Geom::both(Prim::Cylinder { radius, length }, rot(0.0, 0.0, radius, Vector3::x(), FRAC_PI_2))], c, 300.0)],
+                // Collides as a capsule: rapier's lying cylinder creeps and rolls off on its own.
+                parts: vec![part(
+                    "body",
+                    &["kick"],
+                    vec![
+                        Geom::render_only(Prim::Cylinder { radius, length }, rot(0.0, 0.0, radius, Vector3::x(), FRAC_PI_2)),
+                        Geom::collide_only(Prim::Capsule { radius, length: length - 2.0 * radius }, rot(0.0, 0.0, radius, Vector3::x(), FRAC_PI_2)),
+                    ],
+                    c,
+                    300.0,
+                )],
                 friction: 0.6,
                 kind: BodyKind::Dynamic,
             }

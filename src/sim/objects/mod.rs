@@ -105,14 +105,20 @@ impl ObjectSpec {
         mesh
     }
 
-    /// Lowest point of the collision geometry in the object frame (for resting on a surface).
-    pub fn bottom_z(&self) -> f64 {
+    /// Lowest and highest point of the collision geometry in the object frame (render geometry
+    /// for fixed markers without collision).
+    pub fn z_range(&self) -> (f64, f64) {
         self.parts
             .iter()
             .flat_map(|p| p.geoms.iter())
             .filter(|g| g.collide || self.kind == BodyKind::Fixed)
             .flat_map(|g| prim_mesh(&g.prim).transformed(&g.pose).vertices.into_iter().map(|v| v.pos[2] as f64))
-            .fold(f64::INFINITY, f64::min)
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), z| (lo.min(z), hi.max(z)))
+    }
+
+    /// Lowest point of the collision geometry in the object frame (for resting on a surface).
+    pub fn bottom_z(&self) -> f64 {
+        self.z_range().0
     }
 
     /// A one-part object from a scene file's primitive object.
