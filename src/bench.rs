@@ -161,7 +161,7 @@ pub fn render_rate(scene: &SceneConfig, backend: Backend, frames: usize) -> Resu
     add_clutter(&mut world, 20, scene.table.top_z)?;
     world.step_for(0.2);
     let mut renderer = Renderer::new(backend)?;
-    let view = SceneView::new(&mut renderer, scene, &world);
+    let view = SceneView::new(&mut renderer, &world);
     let rs = view.render_scene(&world);
     let tris = renderer.triangles(&rs);
     let cam = scene.camera.camera();
@@ -218,13 +218,13 @@ pub fn task_rate(task_path: &Path, episodes: usize, backend: Backend) -> Result<
     }
     let plain = start.elapsed().as_secs_f64();
     let mut renderer = Renderer::new(backend)?;
-    let cam = scene.camera.camera();
     let start = Instant::now();
     let mut rsteps = 0;
     for i in 0..episodes {
         let (mut world, mut st, mut rng) = episode::reset(t.as_ref(), &scene, &robot, Split::Seen, i % k, i as u64)?;
         let mark = renderer.mesh_count();
-        let view = SceneView::new(&mut renderer, &scene, &world);
+        let view = SceneView::new(&mut renderer, &world);
+        let cam = world.scene().camera.camera();
         let mut latched = vec![false; t.subgoals().len()];
         for _ in 0..t.config().horizon {
             renderer.render(&view.render_scene(&world), &cam, false)?;

@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use afford2act::config::SceneConfig;
 use afford2act::render::{Backend, Renderer};
 use afford2act::sim::view::SceneView;
-use afford2act::sim::{Robot, RobotModel, World};
+use afford2act::sim::{Robot, RobotModel, World, variation};
 use afford2act::config::task::Split;
 use afford2act::task::{self, episode};
 use afford2act::eval::experts;
@@ -43,8 +43,9 @@ enum Command {
     },
     /// Render the scene's camera view to a PNG (and, with --buffers, depth/instance/part/surface).
     Render {
-        #[arg(long, default_value = "scenes/default.toml")]
-        scene: PathBuf,
+        /// Scene file (default: the task's scene with --task, else scenes/default.toml).
+        #[arg(long)]
+        scene: Option<PathBuf>,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long, default_value = "frame.png")]
@@ -72,6 +73,9 @@ enum Command {
     Demos {
         #[arg(long)]
         task: PathBuf,
+        /// Scene file overriding the task's (e.g. scenes/all_factors.toml).
+        #[arg(long)]
+        scene: Option<PathBuf>,
         #[arg(long, value_enum, default_value_t = Split::Seen)]
         split: Split,
         #[arg(long, default_value_t = 40)]
@@ -89,6 +93,9 @@ enum Command {
     Experts {
         #[arg(long)]
         task: PathBuf,
+        /// Scene file overriding the task's (e.g. scenes/all_factors.toml).
+        #[arg(long)]
+        scene: Option<PathBuf>,
         #[arg(long, default_value_t = 40)]
         n: usize,
         #[arg(long, default_value = "results/experts")]
@@ -171,7 +178,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let (scene, world) = match task {
                 Some(path) => {
                     let t = task::load(&path)?;
-                    let scene = SceneConfig::load(&t.config().scene_path())?;
+                    let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
                     let robot = Arc::new(Robot::load(&scene.robot_path())?);
                     let n = t.config().objects.get(split).len();
                     let (mut world, mut st, mut rng) = episode::reset(t.as_ref(), &scene, &robot, split, instance.unwrap_or(seed as usize % n), seed)?;
@@ -184,15 +191,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     (scene, world)
                 }
                 None => {
-                    let scene = SceneConfig::load(&scene)?.with_object_jitter(seed, 0.03);
-                    let mut world = World::from_scene(&scene)?;
+                    let scene = SceneConfig::load(&scene.unwrap_or_else(|| PathBuf::from("scenes/default.toml")))?;
+                    let varied = variation::apply(&scene.with_object_jitter(seed, 0.03), seed);
+                    let mut world = World::new(&varied, Arc::new(Robot::load(&varied.robot_path())?))?;
+                    world.set_seed(seed);
+                    variation::place_clutter(&mut world, &varied, seed)?;
                     world.step_for(settle);
-                    (scene, world)
+                    (varied, world)
                 }
             };
             let mut renderer = Renderer::new(backend)?;
-            let view = SceneView::new(&mut renderer, &scene, &world);
-            let frame = renderer.render(&view.render_scene(&world), &scene.camera.camera(), buffers)?;
+            let view = SceneView::new(&mut renderer, &world);
+            let frame = renderer.render(&view.render_scene(&world), &world.scene().camera.camera(), buffers)?;
             frame.save_rgb(&out)?;
             println!("rendered {}x{} from {} with {}: {}", frame.width, frame.height, scene.source.display(), renderer.adapter(), out.display());
             if buffers {
@@ -201,9 +211,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             }
         }
-        Command::Demos { task, split, n, out, seed, keep_failures } => {
+        Command::Demos { task, scene, split, n, out, seed, keep_failures } => {
             let t = task::load(&task)?;
-            let scene = SceneConfig::load(&t.config().scene_path())?;
+            let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
             let k = t.config().objects.get(split).len();
             let bar = progress(n as u64, "demos");
@@ -237,9 +247,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let ok = results.iter().filter(|r| r.1).count();
             println!("{ok}/{n} expert episodes succeeded; {} written to {}", if keep_failures { n } else { ok }, out.display());
         }
-        Command::Experts { task, n, out } => {
+        Command::Experts { task, scene, n, out } => {
             let t = task::load(&task)?;
-            let scene = SceneConfig::load(&t.config().scene_path())?;
+            let scene_file = scene.unwrap_or_else(|| t.config().scene_path());
+            let scene = SceneConfig::load(&scene_file)?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
             let bar = progress(3 * n as u64, "expert episodes");
             let report = experts::evaluate(&t, &scene, &robot, n, &bar)?;
@@ -247,7 +258,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             for s in &report.splits {
                 println!("{:<7} {:>3}/{:<3} {:>5.1}%  95% CI [{:.0}%, {:.0}%]", s.split.name(), s.successes, s.episodes, 100.0 * s.rate, 100.0 * s.ci95.0, 100.0 * s.ci95.1);
             }
-            experts::write(&out, &report)?;
+            let name = if scene.name == "default" { report.task.clone() } else { format!("{}_{}", report.task, scene.name) };
+            experts::write(&out, &name, &report)?;
             println!("written to {}", out.display());
         }
         Command::Bench { suite, scene, out, short } => {

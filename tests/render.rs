@@ -138,7 +138,7 @@ fn default_world() -> (SceneConfig, World) {
 fn table_only_scene_has_no_robot_pixels_and_the_full_scene_does() {
     let (scene, world) = default_world();
     let mut r = renderer();
-    let mut view = SceneView::new(&mut r, &scene, &world);
+    let mut view = SceneView::new(&mut r, &world);
     let cam = scene.camera.camera();
     let full = r.render(&view.render_scene(&world), &cam, true).unwrap();
     let robot_px = full.instance_id.iter().filter(|&&i| i == ROBOT_INSTANCE).count();
@@ -156,7 +156,7 @@ fn table_only_scene_has_no_robot_pixels_and_the_full_scene_does() {
 fn moving_a_light_changes_rgb_but_not_depth() {
     let (scene, world) = default_world();
     let mut r = renderer();
-    let view = SceneView::new(&mut r, &scene, &world);
+    let view = SceneView::new(&mut r, &world);
     let cam = scene.camera.camera();
     let mut rs = view.render_scene(&world);
     let a = r.render(&rs, &cam, true).unwrap();
@@ -173,7 +173,7 @@ fn moving_a_light_changes_rgb_but_not_depth() {
 fn rgb_only_path_matches_the_full_path() {
     let (scene, world) = default_world();
     let mut r = renderer();
-    let view = SceneView::new(&mut r, &scene, &world);
+    let view = SceneView::new(&mut r, &world);
     let rs = view.render_scene(&world);
     let cam = scene.camera.camera();
     let fast = r.render(&rs, &cam, false).unwrap();
@@ -196,7 +196,7 @@ fn default_camera_sees_the_workspace_and_the_cube() {
     }
     assert!(lim.workspace_max[2] > 0.3);
     let mut r = renderer();
-    let view = SceneView::new(&mut r, &scene, &world);
+    let view = SceneView::new(&mut r, &world);
     let f = r.render(&view.render_scene(&world), &cam, true).unwrap();
     let cube = world.object_id("cube").unwrap();
     let c = world.object_pose(cube).translation.vector;

@@ -4,6 +4,7 @@
 pub mod robot;
 pub mod scene;
 pub mod task;
+pub mod variation;
 
 use std::path::{Path, PathBuf};
 

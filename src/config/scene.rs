@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{Check, load_toml, resolve};
 use crate::error::{Error, Result};
+use crate::config::variation::VariationConfig;
 use crate::render::{Camera, Intrinsics, Light, Material, look_at};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -23,6 +24,9 @@ pub struct SceneConfig {
     pub camera: CameraConfig,
     pub lighting: LightingConfig,
     pub background: BackgroundConfig,
+    /// Per-episode variation factors; absent = the scene as written.
+    #[serde(default)]
+    pub variation: VariationConfig,
     #[serde(skip)]
     pub source: PathBuf,
 }
@@ -219,6 +223,58 @@ impl SceneConfig {
         resolve(&self.source, &self.robot)
     }
 
+    fn validate_variation(&self) -> Result<()> {
+        let p = &self.source;
+        let c = Check { path: p };
+        let v = &self.variation;
+        for (name, knob, min) in [("variation.background", &v.background, 4), ("variation.table", &v.table, 3)] {
+            if let Some(k) = knob {
+                if k.choices.len() < min {
+                    return Err(Error::invalid(p, format!("{name}.choices"), format!("needs at least {min} choices, got {}", k.choices.len())));
+                }
+            }
+        }
+        if let Some(l) = &v.lighting {
+            if l.presets.len() < 3 {
+                return Err(Error::invalid(p, "variation.lighting.presets", format!("needs at least 3 presets, got {}", l.presets.len())));
+            }
+            for (i, pr) in l.presets.iter().enumerate() {
+                if pr.lights.is_empty() || pr.lights.len() > crate::render::scene::MAX_LIGHTS {
+                    return Err(Error::invalid(p, format!("variation.lighting.presets[{i}].lights"), "needs 1 to 4 lights"));
+                }
+            }
+            c.range("variation.lighting.direction_jitter", l.direction_jitter as f64, 0.0, 1.0)?;
+            if !(l.intensity_scale[0] > 0.0 && l.intensity_scale[0] <= l.intensity_scale[1]) {
+                return Err(Error::invalid(p, "variation.lighting.intensity_scale", "needs [low, high] with 0 < low <= high"));
+            }
+        }
+        if let Some(k) = &v.camera {
+            c.range("variation.camera.eye_jitter", k.eye_jitter, 0.0, 0.5)?;
+            c.range("variation.camera.target_jitter", k.target_jitter, 0.0, 0.5)?;
+        }
+        if let Some(k) = &v.clutter {
+            if k.count[0] > k.count[1] || k.count[1] > 30 {
+                return Err(Error::invalid(p, "variation.clutter.count", "needs [low, high] with low <= high <= 30"));
+            }
+            if let Some(f) = k.families.iter().find(|f| !crate::sim::objects::families::FAMILIES.contains(&f.as_str())) {
+                return Err(Error::invalid(p, "variation.clutter.families", format!("unknown object family '{f}'")));
+            }
+            if k.families.is_empty() {
+                return Err(Error::invalid(p, "variation.clutter.families", "must not be empty"));
+            }
+            if (0..2).any(|i| k.region_min[i] >= k.region_max[i]) {
+                return Err(Error::invalid(p, "variation.clutter.region_min", "must be below region_max"));
+            }
+            c.range("variation.clutter.clearance", k.clearance, 0.0, 0.5)?;
+        }
+        if let Some(k) = &v.distractor {
+            if !(k.speed[0] > 0.0 && k.speed[0] <= k.speed[1]) || !(k.height[0] > 0.5 && k.height[0] <= k.height[1]) {
+                return Err(Error::invalid(p, "variation.distractor", "speed needs 0 < low <= high, height 0.5 < low <= high"));
+            }
+        }
+        Ok(())
+    }
+
     fn validate(&self) -> Result<()> {
         let p = &self.source;
         let c = Check { path: p };
@@ -273,6 +329,7 @@ impl SceneConfig {
             }
             c.range(&format!("lighting.lights[{i}].intensity"), l.intensity as f64, 0.0, 100.0)?;
         }
+        self.validate_variation()?;
         for (i, o) in self.objects.iter().enumerate() {
             let f = |name: &str| format!("objects[{i}].{name}");
             if o.name.is_empty() {

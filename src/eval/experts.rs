@@ -67,11 +67,11 @@ pub fn evaluate(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, n
     Ok(ExpertReport { task: task.config().name.clone(), subgoals: task.subgoals().iter().map(|s| s.to_string()).collect(), splits })
 }
 
-/// Writes `<dir>/<task>.json` and `<dir>/<task>.md`.
-pub fn write(dir: &Path, report: &ExpertReport) -> Result<()> {
+/// Writes `<dir>/<name>.json` and `<dir>/<name>.md`.
+pub fn write(dir: &Path, name: &str, report: &ExpertReport) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let m = crate::bench::machine();
-    let jp = dir.join(format!("{}.json", report.task));
+    let jp = dir.join(format!("{name}.json"));
     std::fs::write(&jp, serde_json::to_string_pretty(report).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))?;
     let mut md = format!("# Scripted expert: `{}`\n\nSeeds from {EVAL_SEED_BASE}; machine {} ({} cores).\n\n", report.task, m.cpu, m.cores);
     md += &format!("| split | success | rate | 95% CI | {} |\n|---|---:|---:|---|{}\n", report.subgoals.join(" | "), "---:|".repeat(report.subgoals.len()));
@@ -82,7 +82,7 @@ pub fn write(dir: &Path, report: &ExpertReport) -> Result<()> {
             s.split.name(), s.successes, s.episodes, 100.0 * s.rate, 100.0 * s.ci95.0, 100.0 * s.ci95.1, sub.join(" | ")
         );
     }
-    let mp = dir.join(format!("{}.md", report.task));
+    let mp = dir.join(format!("{name}.md"));
     std::fs::write(&mp, md).map_err(|e| Error::io(&mp, e))?;
     Ok(())
 }

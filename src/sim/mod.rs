@@ -5,6 +5,7 @@ pub mod motion;
 pub mod objects;
 pub mod robot;
 pub mod urdf;
+pub mod variation;
 pub mod view;
 pub mod world;
 

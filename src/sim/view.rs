@@ -4,10 +4,10 @@
 
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
-use crate::config::SceneConfig;
 use crate::math::Iso;
 use crate::render::{DrawItem, Material, Mesh, MeshId, RenderScene, Renderer};
 use crate::sim::objects::prim_mesh;
+use crate::sim::variation::Distractor;
 use crate::sim::urdf::{Geom, LinkModel};
 use crate::sim::world::World;
 
@@ -15,6 +15,7 @@ use crate::sim::world::World;
 pub const ROBOT_INSTANCE: u16 = 1;
 pub const TABLE_INSTANCE: u16 = 2;
 pub const BACKGROUND_INSTANCE: u16 = 3;
+pub const DISTRACTOR_INSTANCE: u16 = 4;
 pub const FIRST_OBJECT: u16 = 16;
 
 pub fn geom_mesh(g: &Geom) -> Mesh {
@@ -34,6 +35,7 @@ pub struct SceneView {
     statics: Vec<DrawItem>,
     /// Per world object: (mesh, material) of each part.
     objects: Vec<Vec<(MeshId, Material)>>,
+    distractor: Option<(Distractor, Vec<MeshId>)>,
     pub lights: Vec<crate::render::Light>,
     pub ambient: [f32; 3],
     pub sky: [f32; 3],
@@ -41,7 +43,9 @@ pub struct SceneView {
 }
 
 impl SceneView {
-    pub fn new(renderer: &mut Renderer, scene: &SceneConfig, world: &World) -> Self {
+    /// Uploads the meshes of `world` as built from its scene (after variation).
+    pub fn new(renderer: &mut Renderer, world: &World) -> Self {
+        let scene = world.scene();
         let robot_model = world.robot();
         let mut robot = Vec::new();
         let mut part = 1u16;
@@ -83,6 +87,11 @@ impl SceneView {
             robot,
             statics,
             objects: Vec::new(),
+            distractor: scene.variation.distractor.as_ref().map(|k| {
+                let d = Distractor::sample(k, t.top_z, world.seed());
+                let meshes = d.limbs(0.0).iter().map(|(p, _)| renderer.add_mesh(&prim_mesh(p))).collect();
+                (d, meshes)
+            }),
             lights: scene.lighting.lights.clone(),
             ambient: scene.lighting.ambient,
             sky: bg.sky,
@@ -114,6 +123,12 @@ impl SceneView {
             let pose = world.object_pose(id);
             for (k, (mesh, material)) in parts.iter().enumerate() {
                 items.push(DrawItem { mesh: *mesh, pose, material: *material, instance_id: FIRST_OBJECT + id.0 as u16, part_id: k as u16 + 1 });
+            }
+        }
+        if let Some((d, meshes)) = &self.distractor {
+            let skin = Material::solid([0.55, 0.42, 0.35]);
+            for ((_, pose), mesh) in d.limbs(world.time()).into_iter().zip(meshes) {
+                items.push(DrawItem { mesh: *mesh, pose, material: skin, instance_id: DISTRACTOR_INSTANCE, part_id: 1 });
             }
         }
         RenderScene { items, lights: self.lights.clone(), ambient: self.ambient, background: self.sky }

@@ -59,6 +59,10 @@ struct Object {
 }
 
 pub struct World {
+    /// The scene this world was built from (after per-episode variation).
+    scene: SceneConfig,
+    /// Episode seed (drives the distractor's motion); 0 outside episodes.
+    seed: u64,
     pw: PhysicsWorld,
     robot: Arc<Robot>,
     arm_bodies: Vec<(usize, RigidBodyHandle)>,
@@ -220,6 +224,8 @@ impl World {
 
         let n = robot.dof();
         let mut world = World {
+            scene: scene.clone(),
+            seed: 0,
             pw,
             robot,
             arm_bodies,
@@ -294,6 +300,18 @@ impl World {
                 true,
             );
         }
+    }
+
+    pub fn scene(&self) -> &SceneConfig {
+        &self.scene
+    }
+
+    pub fn seed(&self) -> u64 {
+        self.seed
+    }
+
+    pub fn set_seed(&mut self, seed: u64) {
+        self.seed = seed;
     }
 
     pub fn robot(&self) -> &Arc<Robot> {

@@ -13,7 +13,7 @@ use crate::config::task::Split;
 use crate::env::Action;
 use crate::error::Result;
 use crate::math::Iso;
-use crate::sim::{Robot, World};
+use crate::sim::{Robot, World, variation};
 use crate::task::{Task, TaskState, instance};
 
 #[derive(Debug, Clone, Serialize)]
@@ -53,15 +53,20 @@ pub fn pose7(p: &Iso) -> [f64; 7] {
     [t.x, t.y, t.z, q.x, q.y, q.z, q.w]
 }
 
-/// Builds the episode's world: the scene's table, camera and robot, without the scene's own
-/// demo objects (a task places its own), then the task's reset.
+/// Builds the episode's world: the scene (with this episode's variation: materials, lighting,
+/// camera) without its own demo objects, the task's reset, then the scene's clutter around
+/// the task objects.
 pub fn reset(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, split: Split, index: usize, seed: u64) -> Result<(World, TaskState, ChaCha8Rng)> {
-    let mut scene = scene.clone();
+    let mut scene = variation::apply(scene, seed);
     scene.objects.clear();
     let mut world = World::new(&scene, robot.clone())?;
+    world.set_seed(seed);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let spec = instance(task.config(), split, index)?;
     let st = task.reset(&mut world, spec, &mut rng)?;
+    if !variation::place_clutter(&mut world, &scene, seed)?.is_empty() {
+        world.step_for(0.2);
+    }
     Ok((world, st, rng))
 }
 

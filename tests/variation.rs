@@ -1,0 +1,121 @@
+//! Scene variation knobs: reproducible, independent per factor, clutter placed legally, the
+//! distractor moving in view, and the experts unaffected.
+
+mod common;
+
+use std::sync::Arc;
+
+use afford2act::config::SceneConfig;
+use afford2act::config::task::Split;
+use afford2act::render::Renderer;
+use afford2act::sim::view::{DISTRACTOR_INSTANCE, SceneView};
+use afford2act::sim::{Robot, variation};
+use afford2act::task::{self, episode};
+
+fn scene(name: &str) -> SceneConfig {
+    SceneConfig::load(&common::path(&format!("scenes/{name}.toml"))).unwrap()
+}
+
+#[test]
+fn variation_is_seeded_and_each_knob_varies_alone() {
+    let s = scene("varied");
+    let a = variation::apply(&s, 7);
+    let b = variation::apply(&s, 7);
+    assert_eq!(format!("{a:?}"), format!("{b:?}"), "same seed, same scene");
+    let mut walls = std::collections::HashSet::new();
+    let mut tables = std::collections::HashSet::new();
+    for seed in 0..40 {
+        let v = variation::apply(&s, seed);
+        walls.insert(format!("{:?}", v.background.wall));
+        tables.insert(format!("{:?}", v.table.material));
+    }
+    assert!(walls.len() >= 4 && tables.len() >= 3, "{} walls, {} tables over 40 seeds", walls.len(), tables.len());
+    // Changing the lighting knob's seed leaves every other factor as it was.
+    let mut s2 = s.clone();
+    s2.variation.lighting.as_mut().unwrap().seed += 1;
+    let (x, y) = (variation::apply(&s, 3), variation::apply(&s2, 3));
+    assert_eq!(format!("{:?}", x.background.wall), format!("{:?}", y.background.wall));
+    assert_eq!(format!("{:?}", x.table.material), format!("{:?}", y.table.material));
+    assert_eq!(x.camera.eye, y.camera.eye);
+    assert_ne!(format!("{:?}", x.lighting), format!("{:?}", y.lighting));
+    // Camera jitter stays within its range.
+    let k = s.variation.camera.as_ref().unwrap();
+    for i in 0..3 {
+        assert!((x.camera.eye[i] - s.camera.eye[i]).abs() <= k.eye_jitter + 1e-12);
+    }
+}
+
+#[test]
+fn clutter_never_overlaps_or_touches_task_objects_at_reset() {
+    let t = task::load(&common::path("tasks/lift.toml")).unwrap();
+    let s = scene("clutter");
+    let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());
+    let k = s.variation.clutter.clone().unwrap();
+    for seed in 0..10 {
+        let (world, st, _) = episode::reset(t.as_ref(), &s, &robot, Split::Seen, 0, seed).unwrap();
+        let n = world.objects().count() - 1;
+        assert!(n >= 1 && n <= k.count[1], "seed {seed}: {n} clutter objects");
+        let main = world.object_pose(st.main).translation.vector;
+        for (id, spec) in world.objects() {
+            if id == st.main {
+                continue;
+            }
+            assert!(spec.name.starts_with("clutter_"));
+            let p = world.object_pose(id).translation.vector;
+            assert!((p.xy() - main.xy()).norm() > k.clearance, "seed {seed}: {} too close to the mug", spec.name);
+            assert!(p.z > -0.01, "seed {seed}: {} fell through the table", spec.name);
+        }
+    }
+}
+
+#[test]
+fn distractor_is_in_view_and_moves() {
+    let s = variation::apply(&scene("distractor"), 3);
+    let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());
+    let mut world = afford2act::sim::World::new(&s, robot).unwrap();
+    world.set_seed(3);
+    let mut r = Renderer::new(Default::default()).unwrap();
+    let view = SceneView::new(&mut r, &world);
+    let cam = s.camera.camera();
+    let mut masks = Vec::new();
+    for _ in 0..2 {
+        world.step_for(1.5);
+        let f = r.render(&view.render_scene(&world), &cam, true).unwrap();
+        masks.push(f.instance_id.iter().map(|&i| i == DISTRACTOR_INSTANCE).collect::<Vec<_>>());
+    }
+    let count = |m: &Vec<bool>| m.iter().filter(|&&b| b).count();
+    assert!(count(&masks[0]) > 200 && count(&masks[1]) > 200, "{} / {} distractor pixels", count(&masks[0]), count(&masks[1]));
+    assert_ne!(masks[0], masks[1], "the figure moved between the two frames");
+}
+
+#[test]
+fn experts_succeed_under_every_factor() {
+    let s = scene("all_factors");
+    let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());
+    for name in task::TASKS {
+        let t = task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
+        let ok = (0..10u64)
+            .filter(|&seed| episode::run_episode(t.as_ref(), &s, &robot, Split::Seen, seed as usize % 3, 2000 + seed, false, &mut episode::expert_agent).unwrap().success)
+            .count();
+        assert!(ok >= 9, "{name} under all factors: {ok}/10");
+    }
+}
+
+#[test]
+fn bad_variation_values_name_the_field() {
+    let dir = std::env::temp_dir().join(format!("afford2act-variation-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = std::fs::read_to_string(common::path("scenes/all_factors.toml")).unwrap().replace("../robots", common::path("robots").to_str().unwrap());
+    for (edit, expect) in [
+        (text.replace("count = [3, 6]", "count = [6, 3]"), "variation.clutter.count"),
+        (text.replace("families = [\"bowl\"", "families = [\"sofa\""), "unknown object family 'sofa'"),
+        (text.replace("eye_jitter = 0.03", "eye_jitter = 3.0"), "variation.camera.eye_jitter"),
+        (text.replace("seed = 16\n", "seed = 16\nspin = 1\n"), "unknown field `spin`"),
+    ] {
+        assert_ne!(edit, text, "edit for {expect} changed nothing");
+        let p = dir.join("scene.toml");
+        std::fs::write(&p, edit).unwrap();
+        let err = SceneConfig::load(&p).unwrap_err().to_string();
+        assert!(err.contains(expect) && err.contains("scene.toml"), "expected {expect}: {err}");
+    }
+}
