@@ -11,7 +11,9 @@ use rand_chacha::ChaCha8Rng;
 use super::{BodyKind, Geom, ObjectSpec, Part, Prim};
 use crate::math::Iso;
 
-pub const FAMILIES: &[&str] = &["mug", "teapot", "pitcher", "bowl", "ball", "can", "goal_zone"];
+pub const FAMILIES: &[&str] = &[
+    "mug", "teapot", "pitcher", "bowl", "ball", "can", "goal_zone", "knife", "cleaver", "brush", "broom", "spoon", "spatula", "ladle",
+];
 
 fn at(x: f64, y: f64, z: f64) -> Iso {
     Iso::translation(x, y, z)
@@ -29,6 +31,22 @@ fn colour(rng: &mut ChaCha8Rng, palette: &[[f32; 3]]) -> [f32; 3] {
     let c = palette[rng.random_range(0..palette.len())];
     let j = rng.random_range(0.9..1.1f32);
     c.map(|x| (x * j).clamp(0.0, 1.0))
+}
+
+const HANDLES: &[[f32; 3]] = &[[0.15, 0.15, 0.15], [0.45, 0.28, 0.15], [0.7, 0.15, 0.1], [0.15, 0.3, 0.6], [0.2, 0.5, 0.25]];
+const STEEL: [f32; 3] = [0.72, 0.74, 0.77];
+
+/// A tool lying on the table along x: a `handle_len` handle ([hold]) on +x, of square-ish
+/// section `handle_w` x `handle_h`, and the head geometry (already in the object frame) on -x.
+fn tool(family: &str, name: String, handle_len: f64, handle_w: f64, handle_h: f64, handle_c: [f32; 3], head: Part) -> ObjectSpec {
+    let handle = part(
+        "handle",
+        &["hold"],
+        vec![Geom::both(Prim::Box { half: [handle_len / 2.0, handle_w / 2.0, handle_h / 2.0] }, at(handle_len / 2.0, 0.0, handle_h / 2.0))],
+        handle_c,
+        700.0,
+    );
+    ObjectSpec { family: family.into(), name, parts: vec![handle, head], friction: 0.7, kind: BodyKind::Dynamic }
 }
 
 const CERAMIC: &[[f32; 3]] = &[[0.85, 0.2, 0.2], [0.2, 0.45, 0.8], [0.95, 0.85, 0.3], [0.3, 0.65, 0.35], [0.9, 0.9, 0.88], [0.55, 0.3, 0.6]];
@@ -200,6 +218,53 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 friction: 0.6,
                 kind: BodyKind::Dynamic,
             }
+        }
+        "knife" | "cleaver" => {
+            let (hl, hw, hh): (f64, f64, f64) = (r.random_range(0.09..0.12), r.random_range(0.018..0.024), r.random_range(0.018..0.024));
+            let (bl, bw) = if family == "knife" { (r.random_range(0.1..0.14), r.random_range(0.018..0.026)) } else { (r.random_range(0.1..0.13), r.random_range(0.05..0.07)) };
+            let t = 0.003;
+            let blade = part(
+                "blade",
+                &["cut_with"],
+                // The blade stands on its edge, as a knife lies in a block or is held to cut.
+                vec![Geom::both(Prim::Box { half: [bl / 2.0, t / 2.0, bw / 2.0] }, at(-bl / 2.0, 0.0, bw / 2.0))],
+                STEEL,
+                7800.0,
+            );
+            tool(family, name, hl, hw, hh.max(bw * 0.6), colour(r, HANDLES), blade)
+        }
+        "brush" | "broom" => {
+            let broom = family == "broom";
+            let (hl, hw) = if broom { (r.random_range(0.16..0.2), 0.022) } else { (r.random_range(0.09..0.12), r.random_range(0.02..0.026)) };
+            let (bx, by, bz) = if broom { (r.random_range(0.04..0.05), r.random_range(0.12..0.16), 0.03) } else { (r.random_range(0.05..0.07), r.random_range(0.04..0.055), 0.025) };
+            let bristles = part(
+                "bristles",
+                &["sweep", "brush_with"],
+                vec![Geom::both(Prim::Box { half: [bx / 2.0, by / 2.0, bz / 2.0] }, at(-bx / 2.0, 0.0, bz / 2.0))],
+                colour(r, BRIGHT),
+                300.0,
+            );
+            tool(family, name, hl, hw, 0.022, colour(r, HANDLES), bristles)
+        }
+        "spoon" | "spatula" | "ladle" => {
+            let hl = r.random_range(0.1..0.14);
+            let head = match family {
+                "spoon" => {
+                    let rad = r.random_range(0.018..0.024);
+                    vec![Geom::both(Prim::Cylinder { radius: rad, length: 0.012 }, at(-rad, 0.0, 0.006))]
+                }
+                "spatula" => {
+                    let (l, w) = (r.random_range(0.05..0.07), r.random_range(0.04..0.055));
+                    vec![Geom::both(Prim::Box { half: [l / 2.0, w / 2.0, 0.003] }, at(-l / 2.0, 0.0, 0.003))]
+                }
+                _ => {
+                    let rad = r.random_range(0.028..0.035);
+                    let (body, rim) = vessel(rad, 0.004, 0.03, 0.006, 10);
+                    body.into_iter().chain(rim).map(|g| Geom { pose: at(-rad - 0.004, 0.0, 0.0) * g.pose, ..g }).collect()
+                }
+            };
+            let scoop = part("scoop", &["stir", "scoop"], head, STEEL, 2000.0);
+            tool(family, name, hl, 0.016, 0.016, colour(r, HANDLES), scoop)
         }
         "goal_zone" => {
             let half = r.random_range(0.06..0.07);
