@@ -72,7 +72,7 @@ fn handle_bar(spec: &ObjectSpec, part: usize) -> (Point3<f64>, f64, f64) {
 
 /// The grasp point: the bar's middle, raised if needed so the palm clears the rim, but never
 /// so high that the pads (40 mm tall) leave the bar's upper half.
-fn grasp_for(spec: &ObjectSpec, part: usize) -> Point3<f64> {
+pub(crate) fn grasp_for(spec: &ObjectSpec, part: usize) -> Point3<f64> {
     let (mut p, _, bar_top) = handle_bar(spec, part);
     let top = spec.z_range().1;
     p.z = p.z.max(top + 0.006 - PALM_CLEARANCE).min(bar_top - 0.004);

@@ -7,6 +7,7 @@ pub mod episode;
 pub mod expert;
 pub mod kick;
 pub mod lift;
+pub mod pour;
 
 use std::any::Any;
 use std::path::Path;
@@ -54,7 +55,7 @@ pub trait Task: Send + Sync {
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool>;
 }
 
-pub const TASKS: &[&str] = &["lift", "kick"];
+pub const TASKS: &[&str] = &["lift", "kick", "pour"];
 
 /// Loads a task file and builds its task by `name`.
 pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
@@ -62,6 +63,7 @@ pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
     let task: Arc<dyn Task> = match cfg.name.as_str() {
         "lift" => Arc::new(lift::Lift::new(cfg)?),
         "kick" => Arc::new(kick::Kick::new(cfg)?),
+        "pour" => Arc::new(pour::Pour::new(cfg)?),
         other => {
             return Err(Error::invalid(path, "name", format!("unknown task '{other}' (implemented: {})", TASKS.join(", "))));
         }

@@ -13,6 +13,7 @@ use crate::math::Iso;
 
 pub const FAMILIES: &[&str] = &[
     "mug", "teapot", "pitcher", "bowl", "ball", "can", "goal_zone", "knife", "cleaver", "brush", "broom", "spoon", "spatula", "ladle",
+    "particle",
 ];
 
 fn at(x: f64, y: f64, z: f64) -> Iso {
@@ -113,9 +114,9 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 family: family.into(),
                 name,
                 parts: vec![
-                    part("body", &["contain"], body, c, 800.0),
-                    part("rim", &["pour"], rim, c, 800.0),
-                    part("handle", &["hold"], handle_d(radius + t, height * 0.52, reach, bar, half, rounded), c, 800.0),
+                    part("body", &["contain"], body, c, 550.0),
+                    part("rim", &["pour"], rim, c, 550.0),
+                    part("handle", &["hold"], handle_d(radius + t, height * 0.52, reach, bar, half, rounded), c, 550.0),
                 ],
                 friction: 0.8,
                 kind: BodyKind::Dynamic,
@@ -165,9 +166,9 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 family: family.into(),
                 name,
                 parts: vec![
-                    part("body", &["contain"], body, c, 900.0),
-                    part("rim", &["pour"], rim, c, 900.0),
-                    part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, false), c, 700.0),
+                    part("body", &["contain"], body, c, 350.0),
+                    part("rim", &["pour"], rim, c, 350.0),
+                    part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, false), c, 350.0),
                 ],
                 friction: 0.8,
                 kind: BodyKind::Dynamic,
@@ -265,6 +266,17 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
             };
             let scoop = part("scoop", &["stir", "scoop"], head, STEEL, 2000.0);
             tool(family, name, hl, 0.016, 0.016, colour(r, HANDLES), scoop)
+        }
+        "particle" => {
+            // A bead to pour or stir (6 mm radius).
+            let radius = 0.006;
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![part("bead", &[], vec![Geom::both(Prim::Sphere { radius }, at(0.0, 0.0, radius))], colour(r, BRIGHT), 1200.0)],
+                friction: 0.3,
+                kind: BodyKind::Dynamic,
+            }
         }
         "goal_zone" => {
             let half = r.random_range(0.06..0.07);

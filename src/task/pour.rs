@@ -1,0 +1,221 @@
+//! # Pour (prompt `pour`)
+//!
+//! **Task description.** Grasp a vessel full of beads by its handle, lift it, bring its lip over
+//! the bowl and tilt it so that the beads fall into the bowl.
+//!
+//! **Randomizations.** Instance (per split); vessel position uniform in `init.xy_min..xy_max`,
+//! heading `params.nominal_yaw` + uniform `init.yaw`; the bowl `params.bowl_distance` away
+//! across the vessel's pouring side; the expert's speed, approach height and noise.
+//!
+//! **Success conditions.** `grasp` (gripper closing, both pads on the `hold` part) → `lift`
+//! (centre of mass up ≥ `rubric.lift_height`) → `over_bowl` (the lip within the bowl's radius,
+//! above its rim) → `tilted` (vessel axis ≥ `rubric.tilt_deg` from upright) → `poured` (at least
+//! `rubric.poured_fraction` of the beads inside the bowl) = success.
+
+use std::sync::Arc;
+
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::task::TaskConfig;
+use crate::env::Action;
+use crate::error::{Error, Result};
+use crate::math::Iso;
+use crate::sim::objects::{ObjectSpec, Prim, families};
+use crate::sim::{ObjectId, World};
+use crate::task::expert::{Style, grasp_rotation, toward};
+use crate::task::lift::grasp_for;
+use crate::task::{Task, TaskState, prop};
+
+pub struct Pour {
+    cfg: TaskConfig,
+}
+
+struct Expert {
+    style: Style,
+    phase: u8,
+    wait: usize,
+    grasp_local: Point3<f64>,
+    hold_part: usize,
+    /// Lip of the vessel (object frame): the rim point opposite the handle.
+    lip: Point3<f64>,
+    height: f64,
+    tilt: f64,
+    beads: Vec<ObjectId>,
+    bowl_radius: f64,
+    bowl_height: f64,
+}
+
+/// Inner radius and height of an open vessel, from its `contain` part's floor disk and walls.
+fn vessel_size(spec: &ObjectSpec) -> Option<(f64, f64)> {
+    let floor = spec.parts.iter().flat_map(|p| &p.geoms).find_map(|g| match g.prim {
+        Prim::Cylinder { radius, .. } if g.pose.translation.z < 0.01 => Some(radius),
+        _ => None,
+    })?;
+    Some((floor, spec.z_range().1))
+}
+
+impl Pour {
+    pub fn new(cfg: TaskConfig) -> Result<Self> {
+        cfg.require_keys(&["lift_height", "tilt_deg", "poured_fraction"], &["nominal_yaw", "bowl_distance", "beads", "tilt_max_deg"])?;
+        prop(&cfg, "bowl")?;
+        Ok(Pour { cfg })
+    }
+
+    fn beads_in_bowl(&self, world: &World, ex: &Expert, bowl: ObjectId) -> usize {
+        let b = world.object_pose(bowl).translation.vector;
+        ex.beads
+            .iter()
+            .filter(|&&id| {
+                let p = world.object_pose(id).translation.vector;
+                (p.xy() - b.xy()).norm() < ex.bowl_radius && p.z < b.z + ex.bowl_height + 0.01 && p.z > b.z - 0.01
+            })
+            .count()
+    }
+}
+
+impl Task for Pour {
+    fn config(&self) -> &TaskConfig {
+        &self.cfg
+    }
+
+    fn subgoals(&self) -> &'static [&'static str] {
+        &["grasp", "lift", "over_bowl", "tilted", "poured"]
+    }
+
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+        let i = &self.cfg.init;
+        let x = rng.random_range(i.xy_min[0]..=i.xy_max[0]);
+        let y = rng.random_range(i.xy_min[1]..=i.xy_max[1]);
+        let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
+        let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
+        let (inner, height) = vessel_size(&main).ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} is not an open vessel", main.name)))?;
+        let grasp_local = grasp_for(&main, hold_part);
+        let vessel = world.add_resting(main, x, y, yaw, 0.0)?;
+        // The bowl sits on the pouring side: the vessel's -x (away from the handle).
+        let away = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * -Vector3::x();
+        let d = self.cfg.param("bowl_distance");
+        let bowl_spec = prop(&self.cfg, "bowl")?;
+        let (bowl_radius, bowl_height) = vessel_size(&bowl_spec).expect("bowls are vessels");
+        let bowl = world.add_resting(bowl_spec, x + d * away.x, y + d * away.y, 0.0, 0.0)?;
+        // Beads fill the vessel in layers on a square grid inside its floor.
+        let n = self.cfg.param("beads") as usize;
+        let pitch = 0.0135;
+        let reach = inner - 0.009;
+        let cells: Vec<(f64, f64)> = (-4..=4)
+            .flat_map(|a| (-4..=4).map(move |b| (a as f64 * pitch, b as f64 * pitch)))
+            .filter(|(a, b)| a.hypot(*b) <= reach)
+            .collect();
+        let pose = world.object_pose(vessel);
+        let mut beads = Vec::new();
+        for k in 0..n {
+            let (a, b) = cells[k % cells.len()];
+            let z = 0.012 + 0.0125 * (k / cells.len()) as f64;
+            let mut spec = families::build("particle", k as u64).expect("particle family");
+            spec.name = format!("bead_{k}");
+            let p = pose * Point3::new(a, b, z);
+            beads.push(world.add_spec(Arc::new(spec), &Iso::translation(p.x, p.y, p.z))?);
+        }
+        world.step_for(0.5);
+        let style = Style::sample(&self.cfg.expert, rng);
+        let com_z = world.object_com(vessel).z;
+        Ok(TaskState {
+            main: vessel,
+            props: vec![("bowl".into(), bowl)],
+            initial: vec![world.object_pose(vessel)],
+            expert: Box::new(Expert {
+                style,
+                phase: 0,
+                wait: 0,
+                grasp_local,
+                hold_part,
+                lip: Point3::new(-inner, 0.0, height),
+                height,
+                tilt: 0.0,
+                beads,
+                bowl_radius,
+                bowl_height,
+            }),
+            timers: vec![com_z],
+        })
+    }
+
+    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
+        let bowl = world.object_pose(st.prop("bowl")).translation.vector;
+        let ex: &mut Expert = st.expert.downcast_mut().expect("pour expert state");
+        let obj = world.object_pose(st.main);
+        let tcp = world.tcp_pose();
+        let up = Vector3::z();
+        let grasp_rot = grasp_rotation(world, obj.rotation * Vector3::y());
+        let grasp = obj * ex.grasp_local;
+        let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), grasp_rot);
+        match ex.phase {
+            0 => {
+                let (a, done) = toward(world, &at(grasp + up * ex.style.approach), 0.0, &ex.style, 0.008, rng);
+                ex.phase += done as u8;
+                a
+            }
+            1 => {
+                let (a, done) = toward(world, &at(grasp), 0.0, &ex.style, 0.003, rng);
+                ex.phase += done as u8;
+                a
+            }
+            2 => {
+                ex.wait += 1;
+                if ex.wait >= 8 {
+                    ex.phase = 3;
+                }
+                toward(world, &at(grasp), 1.0, &ex.style, 0.0, rng).0
+            }
+            _ => {
+                // Where the vessel should be: upright yaw kept, tilted about its own y by
+                // `tilt`, lip 6 cm above the bowl's centre. The TCP goes where it sits relative
+                // to the vessel now (closed loop: a hanging vessel may have swung in the hand).
+                let yaw = {
+                    let x = obj.rotation * Vector3::x();
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x))
+                };
+                let tilted = yaw * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -ex.tilt);
+                // Upright, the vessel's bottom clears the bowl's rim by 3 cm; tilted, the lip sinks
+                // with the vessel's height so the beads drop only a few centimetres.
+                let lip_target = Point3::new(bowl.x, bowl.y, bowl.z + ex.bowl_height + 0.03 + ex.height * ex.tilt.cos().max(0.0));
+                let obj_target = Iso::from_parts((lip_target.coords - tilted * ex.lip.coords).into(), tilted);
+                let rel = obj.inverse() * tcp;
+                let target = if ex.phase == 3 {
+                    // First lift straight up, clear of the table.
+                    let lift = Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation);
+                    lift * rel
+                } else {
+                    obj_target * rel
+                };
+                let slow = Style { speed: ex.style.speed * 0.5, ..ex.style };
+                let (a, done) = toward(world, &target, 1.0, &slow, 0.01, rng);
+                if ex.phase == 3 && (done || world.object_com(st.main).z - st.timers[0] > 0.12) {
+                    ex.phase = 4;
+                } else if ex.phase == 4 && done {
+                    ex.phase = 5;
+                } else if ex.phase == 5 {
+                    let max = self.cfg.param("tilt_max_deg").to_radians();
+                    ex.tilt = (ex.tilt + 0.03).min(max);
+                }
+                a
+            }
+        }
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
+        let bowl = st.prop("bowl");
+        let ex: &Expert = st.expert.downcast_ref().expect("pour expert state");
+        let obj = world.object_pose(st.main);
+        let grasp = world.gripper_command() >= 0.9 && world.pad_contacts_part(st.main, Some(ex.hold_part)).iter().all(|&c| c);
+        let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
+        let b = world.object_pose(bowl).translation.vector;
+        let lip = obj * ex.lip;
+        let over = (lip.coords.xy() - b.xy()).norm() < ex.bowl_radius && lip.z > b.z + ex.bowl_height;
+        let tilt = (obj.rotation * Vector3::z()).angle(&Vector3::z());
+        let tilted = tilt >= self.cfg.rubric("tilt_deg").to_radians();
+        let poured = self.beads_in_bowl(world, ex, bowl) as f64 >= self.cfg.rubric("poured_fraction") * ex.beads.len() as f64;
+        vec![grasp, lift, over, tilted, poured]
+    }
+}
