@@ -56,6 +56,11 @@ fn pour_expert_succeeds_on_every_split() {
 }
 
 #[test]
+fn stir_expert_succeeds_on_every_split() {
+    expert_rate("stir", 9);
+}
+
+#[test]
 fn idle_agent_scores_no_subgoal() {
     for name in task::TASKS {
         let (t, scene, robot) = setup(name);

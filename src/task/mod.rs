@@ -8,6 +8,7 @@ pub mod expert;
 pub mod kick;
 pub mod lift;
 pub mod pour;
+pub mod stir;
 
 use std::any::Any;
 use std::path::Path;
@@ -55,7 +56,7 @@ pub trait Task: Send + Sync {
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool>;
 }
 
-pub const TASKS: &[&str] = &["lift", "kick", "pour"];
+pub const TASKS: &[&str] = &["lift", "kick", "pour", "stir"];
 
 /// Loads a task file and builds its task by `name`.
 pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
@@ -64,6 +65,7 @@ pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
         "lift" => Arc::new(lift::Lift::new(cfg)?),
         "kick" => Arc::new(kick::Kick::new(cfg)?),
         "pour" => Arc::new(pour::Pour::new(cfg)?),
+        "stir" => Arc::new(stir::Stir::new(cfg)?),
         other => {
             return Err(Error::invalid(path, "name", format!("unknown task '{other}' (implemented: {})", TASKS.join(", "))));
         }

@@ -1,0 +1,217 @@
+//! # Stir (prompts `hold` + `stir`)
+//!
+//! **Task description.** Pick up a stirring tool by its handle, dip its `stir` part into the
+//! bowl below the rim and move it round the bowl at least once.
+//!
+//! **Randomizations.** Instance (per split); tool position uniform in `init.xy_min..xy_max`,
+//! heading `params.nominal_yaw` + uniform `init.yaw`; the bowl `params.bowl_distance` away
+//! along +y; the expert's speed, approach height and noise.
+//!
+//! **Success conditions.** `grasp` (gripper closing, both pads on the `hold` part) → `lift`
+//! (centre of mass up ≥ `rubric.lift_height`) → `in_bowl` (the head inside the bowl, below its
+//! rim) → `revolution` (the head has gone round the bowl's centre by ≥ `rubric.turns` turns
+//! while inside) = success.
+
+use std::f64::consts::TAU;
+use std::sync::Arc;
+
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::task::TaskConfig;
+use crate::env::Action;
+use crate::error::{Error, Result};
+use crate::math::Iso;
+use crate::sim::objects::{ObjectSpec, Prim, prim_mesh};
+use crate::sim::World;
+use crate::task::expert::{Style, grasp_rotation, toward};
+use crate::task::{Task, TaskState, prop};
+
+pub struct Stir {
+    cfg: TaskConfig,
+}
+
+struct Expert {
+    style: Style,
+    phase: u8,
+    wait: usize,
+    grasp_local: Point3<f64>,
+    hold_part: usize,
+    head_local: Point3<f64>,
+    bowl_radius: f64,
+    bowl_height: f64,
+    /// Half the head's larger horizontal extent: the circle keeps it off the bowl's wall.
+    head_radius: f64,
+    /// Height of the head's centre while stirring: low enough to be under the rim, high
+    /// enough that the dipped head clears the bowl's floor.
+    stir_z: f64,
+    /// Angle of the head around the bowl centre on the expert's circle.
+    circle: f64,
+}
+
+/// Centre of a part's collision geometry (object frame).
+fn part_centre(spec: &ObjectSpec, part: usize) -> Point3<f64> {
+    part_box(spec, part).0
+}
+
+/// Centre and half extents of a part's collision geometry (object frame).
+fn part_box(spec: &ObjectSpec, part: usize) -> (Point3<f64>, [f64; 3]) {
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    for g in spec.parts[part].geoms.iter().filter(|g| g.collide) {
+        for v in prim_mesh(&g.prim).transformed(&g.pose).vertices {
+            for k in 0..3 {
+                lo[k] = lo[k].min(v.pos[k] as f64);
+                hi[k] = hi[k].max(v.pos[k] as f64);
+            }
+        }
+    }
+    (Point3::new((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0), [0, 1, 2].map(|k| (hi[k] - lo[k]) / 2.0))
+}
+
+fn bowl_size(spec: &ObjectSpec) -> (f64, f64) {
+    let r = spec.parts.iter().flat_map(|p| &p.geoms).find_map(|g| match g.prim {
+        Prim::Cylinder { radius, .. } => Some(radius),
+        _ => None,
+    });
+    (r.unwrap_or(0.06), spec.z_range().1)
+}
+
+impl Stir {
+    pub fn new(cfg: TaskConfig) -> Result<Self> {
+        cfg.require_keys(&["lift_height", "turns"], &["nominal_yaw", "bowl_distance", "dip_deg"])?;
+        prop(&cfg, "bowl")?;
+        Ok(Stir { cfg })
+    }
+}
+
+impl Task for Stir {
+    fn config(&self) -> &TaskConfig {
+        &self.cfg
+    }
+
+    fn subgoals(&self) -> &'static [&'static str] {
+        &["grasp", "lift", "in_bowl", "revolution"]
+    }
+
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+        let i = &self.cfg.init;
+        let x = rng.random_range(i.xy_min[0]..=i.xy_max[0]);
+        let y = rng.random_range(i.xy_min[1]..=i.xy_max[1]);
+        let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
+        let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
+        let head = main.parts_with("stir").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'stir' part", main.name)))?;
+        let mut grasp_local = part_centre(&main, hold_part);
+        // Pads reach 20 mm below the TCP: grasp high enough that they stop at the table.
+        grasp_local.z = grasp_local.z.max(0.021);
+        let (head_local, head_half) = part_box(&main, head);
+        let head_radius = head_half[0].max(head_half[1]);
+        let dip = self.cfg.param("dip_deg").to_radians();
+        let reach_down = head_radius * dip.sin() + head_half[2] * dip.cos();
+        let tool = world.add_resting(main, x, y, yaw, 0.0)?;
+        let bowl_spec = prop(&self.cfg, "bowl")?;
+        let (bowl_radius, bowl_height) = bowl_size(&bowl_spec);
+        let stir_z = (0.008 + 0.008 + reach_down).max(0.7 * bowl_height).min(bowl_height - 0.004);
+        let bowl = world.add_resting(bowl_spec, x, y + self.cfg.param("bowl_distance"), 0.0, 0.0)?;
+        world.step_for(0.25);
+        let style = Style::sample(&self.cfg.expert, rng);
+        let com_z = world.object_com(tool).z;
+        Ok(TaskState {
+            main: tool,
+            props: vec![("bowl".into(), bowl)],
+            initial: vec![world.object_pose(tool)],
+            expert: Box::new(Expert { style, phase: 0, wait: 0, grasp_local, hold_part, head_local, bowl_radius, bowl_height, head_radius, stir_z, circle: 0.0 }),
+            // Lifted-from height; the head's last angle round the bowl; turns accumulated.
+            timers: vec![com_z, f64::NAN, 0.0],
+        })
+    }
+
+    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
+        let bowl = world.object_pose(st.prop("bowl")).translation.vector;
+        let ex: &mut Expert = st.expert.downcast_mut().expect("stir expert state");
+        let obj = world.object_pose(st.main);
+        let rot = grasp_rotation(world, obj.rotation * Vector3::y());
+        let grasp = obj * ex.grasp_local;
+        let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), rot);
+        let up = Vector3::z();
+        match ex.phase {
+            0 => {
+                let (a, done) = toward(world, &at(grasp + up * ex.style.approach), 0.0, &ex.style, 0.008, rng);
+                ex.phase += done as u8;
+                a
+            }
+            1 => {
+                let (a, done) = toward(world, &at(grasp), 0.0, &ex.style, 0.003, rng);
+                ex.phase += done as u8;
+                a
+            }
+            2 => {
+                ex.wait += 1;
+                if ex.wait >= 8 {
+                    ex.phase = 3;
+                }
+                toward(world, &at(grasp), 1.0, &ex.style, 0.0, rng).0
+            }
+            _ => {
+                // Desired tool pose: its heading kept, head dipped by `dip_deg` about the tool's
+                // y, head at a point of a circle inside the bowl. TCP follows through the
+                // current grasp (closed loop on how the tool sits in the hand).
+                let x = obj.rotation * Vector3::x();
+                let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x));
+                // Ry(-a) lifts the +x end (the handle) and lowers the head.
+                let dip = yaw * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -self.cfg.param("dip_deg").to_radians());
+                let r = (ex.bowl_radius - ex.head_radius - 0.012).clamp(0.005, 0.45 * ex.bowl_radius);
+                let rel = obj.inverse() * world.tcp_pose();
+                let slow = Style { speed: ex.style.speed * 0.6, ..ex.style };
+                if ex.phase == 3 {
+                    // Lift straight up first, clear of the table and the bowl.
+                    let lift = Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation);
+                    let (a, done) = toward(world, &(lift * rel), 1.0, &slow, 0.01, rng);
+                    if done || world.object_com(st.main).z - st.timers[0] > 0.1 {
+                        ex.phase = 4;
+                    }
+                    return a;
+                }
+                let (head_target, tol) = match ex.phase {
+                    4 => (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.bowl_height + 0.06), 0.01),
+                    5 => (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.stir_z), 0.008),
+                    _ => {
+                        ex.circle += 0.15;
+                        (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.stir_z), 0.0)
+                    }
+                };
+                let tool_target = Iso::from_parts((head_target.coords - dip * ex.head_local.coords).into(), dip);
+                let (a, done) = toward(world, &(tool_target * rel), 1.0, &slow, tol, rng);
+                if done && ex.phase < 6 {
+                    ex.phase += 1;
+                }
+                a
+            }
+        }
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
+        let bowl = world.object_pose(st.prop("bowl")).translation.vector;
+        let ex: &Expert = st.expert.downcast_ref().expect("stir expert state");
+        let obj = world.object_pose(st.main);
+        let grasp = world.gripper_command() >= 0.9 && world.pad_contacts_part(st.main, Some(ex.hold_part)).iter().all(|&c| c);
+        let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
+        let head = obj * ex.head_local;
+        let d = head.coords.xy() - bowl.xy();
+        let inside = d.norm() < ex.bowl_radius && head.z < bowl.z + ex.bowl_height && head.z > bowl.z;
+        // Accumulate the head's angle round the bowl centre while it is inside.
+        let angle = d.y.atan2(d.x);
+        if inside {
+            if st.timers[1].is_finite() {
+                let mut step = angle - st.timers[1];
+                step -= TAU * (step / TAU).round();
+                st.timers[2] += step;
+            }
+            st.timers[1] = angle;
+        } else {
+            st.timers[1] = f64::NAN;
+        }
+        let revolution = st.timers[2].abs() >= self.cfg.rubric("turns") * TAU;
+        vec![grasp, lift, inside, revolution]
+    }
+}
