@@ -60,6 +60,13 @@ fn stir_expert_succeeds_on_every_split() {
     expert_rate("stir", 9);
 }
 
+/// Below the bar (85 / 77.5 / 62.5 % over 40 seeds, results/experts/sweep.md): the floor guards against
+/// regressions until the expert is improved.
+#[test]
+fn sweep_expert_succeeds_on_every_split() {
+    expert_rate("sweep", 5);
+}
+
 #[test]
 fn idle_agent_scores_no_subgoal() {
     for name in task::TASKS {

@@ -609,7 +609,13 @@ impl World {
             target.translation.vector[i] = target.translation.vector[i].clamp(lim.workspace_min[i], lim.workspace_max[i]);
         }
         let sol = self.robot.chain.ik(&target, &self.q, &IkParams::default())?;
-        self.set_joint_targets(&sol.q)?;
+        // An unreachable target gives IK's best effort, which may put the tool outside the
+        // workspace box (through the table): then the arm holds its targets instead.
+        let reached = self.robot.tcp(&sol.q).translation.vector;
+        let inside = (0..3).all(|i| reached[i] >= lim.workspace_min[i] - 0.01 && reached[i] <= lim.workspace_max[i] + 0.01);
+        if sol.converged || inside {
+            self.set_joint_targets(&sol.q)?;
+        }
         self.set_gripper(action.gripper as f64)?;
         Ok(sol)
     }

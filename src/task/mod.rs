@@ -9,6 +9,7 @@ pub mod kick;
 pub mod lift;
 pub mod pour;
 pub mod stir;
+pub mod sweep;
 
 use std::any::Any;
 use std::path::Path;
@@ -56,7 +57,7 @@ pub trait Task: Send + Sync {
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool>;
 }
 
-pub const TASKS: &[&str] = &["lift", "kick", "pour", "stir"];
+pub const TASKS: &[&str] = &["lift", "kick", "pour", "stir", "sweep"];
 
 /// Loads a task file and builds its task by `name`.
 pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
@@ -66,6 +67,7 @@ pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
         "kick" => Arc::new(kick::Kick::new(cfg)?),
         "pour" => Arc::new(pour::Pour::new(cfg)?),
         "stir" => Arc::new(stir::Stir::new(cfg)?),
+        "sweep" => Arc::new(sweep::Sweep::new(cfg)?),
         other => {
             return Err(Error::invalid(path, "name", format!("unknown task '{other}' (implemented: {})", TASKS.join(", "))));
         }

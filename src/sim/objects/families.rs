@@ -13,7 +13,7 @@ use crate::math::Iso;
 
 pub const FAMILIES: &[&str] = &[
     "mug", "teapot", "pitcher", "bowl", "ball", "can", "goal_zone", "knife", "cleaver", "brush", "broom", "spoon", "spatula", "ladle",
-    "particle",
+    "particle", "debris",
 ];
 
 fn at(x: f64, y: f64, z: f64) -> Iso {
@@ -237,7 +237,7 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
         "brush" | "broom" => {
             let broom = family == "broom";
             let (hl, hw) = if broom { (r.random_range(0.16..0.2), 0.022) } else { (r.random_range(0.09..0.12), r.random_range(0.02..0.026)) };
-            let (bx, by, bz) = if broom { (r.random_range(0.04..0.05), r.random_range(0.12..0.16), 0.03) } else { (r.random_range(0.05..0.07), r.random_range(0.04..0.055), 0.025) };
+            let (bx, by, bz) = if broom { (r.random_range(0.04..0.05), r.random_range(0.12..0.16), 0.03) } else { (r.random_range(0.04..0.05), r.random_range(0.06..0.075), 0.025) };
             let bristles = part(
                 "bristles",
                 &["sweep", "brush_with"],
@@ -275,6 +275,17 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 name,
                 parts: vec![part("bead", &[], vec![Geom::both(Prim::Sphere { radius }, at(0.0, 0.0, radius))], colour(r, BRIGHT), 1200.0)],
                 friction: 0.3,
+                kind: BodyKind::Dynamic,
+            }
+        }
+        "debris" => {
+            // A crumb to sweep: a small irregular-ish box.
+            let h = [r.random_range(0.006..0.009), r.random_range(0.006..0.009), r.random_range(0.005..0.007)];
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![part("crumb", &[], vec![Geom::both(Prim::Box { half: h }, at(0.0, 0.0, h[2]))], colour(r, BRIGHT), 500.0)],
+                friction: 0.5,
                 kind: BodyKind::Dynamic,
             }
         }
