@@ -230,6 +230,7 @@ pub fn task_rate(task_path: &Path, episodes: usize, backend: Backend) -> Result<
             renderer.render(&view.render_scene(&world), &cam, false)?;
             let a = t.expert(&world, &mut st, &mut rng);
             world.control_step(&a)?;
+            t.after_step(&mut world, &mut st);
             rsteps += 1;
             for (l, c) in latched.iter_mut().zip(t.evaluate(&world, &mut st)) {
                 *l |= c;

@@ -185,6 +185,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     for _ in 0..expert_steps {
                         let a = t.expert(&world, &mut st, &mut rng);
                         world.control_step(&a)?;
+                        t.after_step(&mut world, &mut st);
                     }
                     let conds = t.evaluate(&world, &mut st);
                     println!("{} {} seed {seed}: {} — sub-goal conditions now {:?}", t.config().name, split.name(), world.object_spec(st.main).name, t.subgoals().iter().zip(conds).collect::<Vec<_>>());

@@ -68,6 +68,26 @@ fn sweep_expert_succeeds_on_every_split() {
 }
 
 #[test]
+fn cut_expert_succeeds_on_every_split() {
+    expert_rate("cut", 9);
+}
+
+#[test]
+fn glued_food_holds_until_the_blade_presses_the_seam() {
+    let (t, scene, robot) = setup("cut");
+    let (mut world, mut st, _) = episode::reset(t.as_ref(), &scene, &robot, Split::Seen, 0, 3).unwrap();
+    let (a, b) = (st.prop("food_a"), st.prop("food_b"));
+    // Knocking one half sideways drags the other along while they are glued.
+    let pa = world.object_pose(a);
+    world.set_object_pose(a, &afford2act::math::Iso::from_parts((pa.translation.vector + nalgebra::Vector3::new(0.0, 0.0, 0.05)).into(), pa.rotation));
+    world.step_for(0.05);
+    let gap = (world.object_pose(a).translation.vector - world.object_pose(b).translation.vector).norm();
+    assert!(gap < 0.01, "glued halves came apart by {gap} m");
+    t.after_step(&mut world, &mut st);
+    assert!(!t.evaluate(&world, &mut st)[4], "no blade, no cut");
+}
+
+#[test]
 fn idle_agent_scores_no_subgoal() {
     for name in task::TASKS {
         let (t, scene, robot) = setup(name);

@@ -287,6 +287,37 @@ impl World {
         Ok(ObjectId(self.objects.len() - 1))
     }
 
+    /// Glues two objects together where they are now (a fixed joint): a breakable bond, e.g. the
+    /// two halves of a loaf until a blade cuts through.
+    pub fn glue(&mut self, a: ObjectId, b: ObjectId) -> ImpulseJointHandle {
+        let (ba, bb) = (self.objects[a.0].body, self.objects[b.0].body);
+        let rel = to_rapier(&(self.object_pose(a).inverse() * self.object_pose(b)));
+        let joint = FixedJointBuilder::new().local_frame1(rel).local_frame2(Pose::IDENTITY);
+        self.pw.impulse_joints.insert(ba, bb, joint, true)
+    }
+
+    /// Breaks a bond made by `glue`.
+    pub fn unglue(&mut self, joint: ImpulseJointHandle) {
+        self.pw.impulse_joints.remove(joint, true);
+    }
+
+    /// Total normal contact force (N) between part `part` of object `a` and any collider of
+    /// object `b`, over the last physics step.
+    pub fn contact_force(&self, a: ObjectId, part: usize, b: ObjectId) -> f64 {
+        let dt = self.dt as f32;
+        let (oa, ob) = (&self.objects[a.0], &self.objects[b.0]);
+        let mut f = 0.0;
+        for &(ca, k) in oa.colliders.iter().filter(|(_, k)| *k == part) {
+            let _ = k;
+            for &(cb, _) in &ob.colliders {
+                if let Some(cp) = self.pw.narrow_phase.contact_pair(ca, cb) {
+                    f += cp.manifolds().iter().flat_map(|m| m.contacts()).map(|p| (p.data.impulse / dt) as f64).sum::<f64>();
+                }
+            }
+        }
+        f
+    }
+
     /// Removes every object (for a new episode in the same world).
     pub fn clear_objects(&mut self) {
         for o in self.objects.drain(..) {

@@ -104,6 +104,7 @@ pub fn run_episode(
         }
         let action = agent(task, &world, &mut st, &mut rng)?;
         world.control_step(&action)?;
+        task.after_step(&mut world, &mut st);
         steps = t + 1;
         let conds = task.evaluate(&world, &mut st);
         latch(&conds, steps, &mut first_step);

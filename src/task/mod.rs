@@ -3,6 +3,7 @@
 //! success. Tasks read the world only through `World`'s public state and act only through
 //! `Action`s.
 
+pub mod cut;
 pub mod episode;
 pub mod expert;
 pub mod kick;
@@ -53,11 +54,13 @@ pub trait Task: Send + Sync {
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState>;
     /// The scripted expert's next action (privileged state allowed).
     fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action;
+    /// Task-specific physics after each control step (e.g. a bond that breaks under a blade).
+    fn after_step(&self, _world: &mut World, _st: &mut TaskState) {}
     /// This step's sub-goal conditions (the rubric latches them).
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool>;
 }
 
-pub const TASKS: &[&str] = &["lift", "kick", "pour", "stir", "sweep"];
+pub const TASKS: &[&str] = &["lift", "kick", "pour", "stir", "sweep", "cut"];
 
 /// Loads a task file and builds its task by `name`.
 pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
@@ -68,6 +71,7 @@ pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
         "pour" => Arc::new(pour::Pour::new(cfg)?),
         "stir" => Arc::new(stir::Stir::new(cfg)?),
         "sweep" => Arc::new(sweep::Sweep::new(cfg)?),
+        "cut" => Arc::new(cut::Cut::new(cfg)?),
         other => {
             return Err(Error::invalid(path, "name", format!("unknown task '{other}' (implemented: {})", TASKS.join(", "))));
         }

@@ -13,7 +13,7 @@ use crate::math::Iso;
 
 pub const FAMILIES: &[&str] = &[
     "mug", "teapot", "pitcher", "bowl", "ball", "can", "goal_zone", "knife", "cleaver", "brush", "broom", "spoon", "spatula", "ladle",
-    "particle", "debris",
+    "particle", "debris", "food",
 ];
 
 fn at(x: f64, y: f64, z: f64) -> Iso {
@@ -275,6 +275,19 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 name,
                 parts: vec![part("bead", &[], vec![Geom::both(Prim::Sphere { radius }, at(0.0, 0.0, radius))], colour(r, BRIGHT), 1200.0)],
                 friction: 0.3,
+                kind: BodyKind::Dynamic,
+            }
+        }
+        "food" => {
+            // Half of a loaf or a block of cheese: the cut task glues two halves face to face
+            // at x = 0 of the first (its +x face) and a blade separates them.
+            let h = [r.random_range(0.018..0.024), r.random_range(0.025..0.032), r.random_range(0.018..0.024)];
+            let c = colour(r, &[[0.85, 0.65, 0.35], [0.95, 0.85, 0.4], [0.75, 0.45, 0.3]]);
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![part("body", &["cut"], vec![Geom::both(Prim::Box { half: h }, at(-h[0], 0.0, h[2]))], c, 600.0)],
+                friction: 0.8,
                 kind: BodyKind::Dynamic,
             }
         }

@@ -1,0 +1,232 @@
+//! # Cut (prompt `cut_with`)
+//!
+//! **Task description.** Pick up a knife by its handle, bring the blade over the food, set it
+//! in the seam and press through. The food is two halves glued face to face; the glue breaks
+//! when the blade presses into the seam with at least `rubric.cut_force`.
+//!
+//! **Randomizations.** Instance (per split); food position uniform in `init.xy_min..xy_max`,
+//! heading uniform in `init.yaw`; the knife lying `params.knife_offset` to the food's right;
+//! the expert's speed, approach height and noise.
+//!
+//! **Success conditions.** `grasp` (gripper closing, both pads on the `hold` part) → `lift`
+//! (centre of mass up ≥ `rubric.lift_height`) → `above_food` (the blade's edge over the food,
+//! its plane within `rubric.seam_tolerance` of the seam) → `contact` (the blade touches the
+//! food) → `cut` (the halves separated) = success.
+
+use std::sync::Arc;
+
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::ImpulseJointHandle;
+
+use crate::config::task::TaskConfig;
+use crate::env::Action;
+use crate::error::{Error, Result};
+use crate::math::Iso;
+use crate::sim::objects::{ObjectSpec, prim_mesh};
+use crate::sim::{ObjectId, World};
+use crate::task::expert::{Style, grasp_rotation, toward};
+use crate::task::{Task, TaskState, prop};
+
+pub struct Cut {
+    cfg: TaskConfig,
+}
+
+struct Expert {
+    style: Style,
+    phase: u8,
+    wait: usize,
+    grasp_local: Point3<f64>,
+    hold_part: usize,
+    blade_part: usize,
+    /// Blade centre and half extents (object frame); the edge is its bottom.
+    blade_local: Point3<f64>,
+    blade_half: [f64; 3],
+    halves: [ObjectId; 2],
+    food_top: f64,
+    food_half_y: f64,
+    glue: Option<ImpulseJointHandle>,
+    stroke: f64,
+    /// Where the blade is lifted to first (fixed when the lift starts).
+    hover: Option<Point3<f64>>,
+}
+
+fn part_box(spec: &ObjectSpec, part: usize) -> (Point3<f64>, [f64; 3]) {
+    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+    for g in spec.parts[part].geoms.iter().filter(|g| g.collide) {
+        for v in prim_mesh(&g.prim).transformed(&g.pose).vertices {
+            for k in 0..3 {
+                lo[k] = lo[k].min(v.pos[k] as f64);
+                hi[k] = hi[k].max(v.pos[k] as f64);
+            }
+        }
+    }
+    (Point3::new((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0), [0, 1, 2].map(|k| (hi[k] - lo[k]) / 2.0))
+}
+
+impl Cut {
+    pub fn new(cfg: TaskConfig) -> Result<Self> {
+        cfg.require_keys(&["lift_height", "seam_tolerance", "cut_force"], &["knife_offset"])?;
+        prop(&cfg, "food")?;
+        Ok(Cut { cfg })
+    }
+
+    /// The blade's plane offset from the seam, and whether its edge is over the food.
+    fn blade_vs_seam(&self, world: &World, st: &TaskState, ex: &Expert) -> (f64, bool, Point3<f64>) {
+        let knife = world.object_pose(st.main);
+        let seam = world.object_pose(ex.halves[0]);
+        let edge = knife * Point3::new(ex.blade_local.x, ex.blade_local.y, ex.blade_local.z - ex.blade_half[2]);
+        let local = seam.inverse_transform_point(&edge);
+        (local.x, local.y.abs() < ex.food_half_y, edge)
+    }
+}
+
+impl Task for Cut {
+    fn config(&self) -> &TaskConfig {
+        &self.cfg
+    }
+
+    fn subgoals(&self) -> &'static [&'static str] {
+        &["grasp", "lift", "above_food", "contact", "cut"]
+    }
+
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+        let i = &self.cfg.init;
+        let (x, y) = (rng.random_range(i.xy_min[0]..=i.xy_max[0]), rng.random_range(i.xy_min[1]..=i.xy_max[1]));
+        let yaw = rng.random_range(i.yaw[0]..=i.yaw[1]);
+        let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
+        let blade_part = main.parts_with("cut_with").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'cut_with' part", main.name)))?;
+        let (mut grasp_local, _) = part_box(&main, hold_part);
+        grasp_local.z = grasp_local.z.max(0.021);
+        let (blade_local, blade_half) = part_box(&main, blade_part);
+        // Food: two mirrored halves meeting at the seam (the first half's +x face).
+        let food_spec = prop(&self.cfg, "food")?;
+        let (_, fh) = part_box(&food_spec, 0);
+        let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
+        let mut a = (*food_spec).clone();
+        a.name = "food_a".into();
+        let mut b = (*food_spec).clone();
+        b.name = "food_b".into();
+        let ha = world.add_resting(Arc::new(a), x, y, yaw, 0.0)?;
+        let hb = world.add_resting(Arc::new(b), x, y, yaw + std::f64::consts::PI, 0.0)?;
+        let glue = world.glue(ha, hb);
+        // The knife lies beside the food, blade towards it, parallel to the seam... turned later.
+        let off = rot * Vector3::new(0.0, -self.cfg.param("knife_offset"), 0.0);
+        let knife = world.add_resting(main, x + off.x, y + off.y, yaw + std::f64::consts::FRAC_PI_2, 0.0)?;
+        world.step_for(0.25);
+        let style = Style::sample(&self.cfg.expert, rng);
+        let com_z = world.object_com(knife).z;
+        Ok(TaskState {
+            main: knife,
+            props: vec![("food_a".into(), ha), ("food_b".into(), hb)],
+            initial: vec![world.object_pose(knife)],
+            expert: Box::new(Expert {
+                style,
+                phase: 0,
+                wait: 0,
+                grasp_local,
+                hold_part,
+                blade_part,
+                blade_local,
+                blade_half,
+                halves: [ha, hb],
+                food_top: 2.0 * fh[2],
+                food_half_y: fh[1],
+                glue: Some(glue),
+                stroke: 0.0,
+                hover: None,
+            }),
+            timers: vec![com_z],
+        })
+    }
+
+    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
+        let ex: &mut Expert = st.expert.downcast_mut().expect("cut expert state");
+        let obj = world.object_pose(st.main);
+        let rot = grasp_rotation(world, obj.rotation * Vector3::y());
+        let grasp = obj * ex.grasp_local;
+        let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), rot);
+        let up = Vector3::z();
+        match ex.phase {
+            0 => {
+                let (a, done) = toward(world, &at(grasp + up * ex.style.approach), 0.0, &ex.style, 0.008, rng);
+                ex.phase += done as u8;
+                a
+            }
+            1 => {
+                let (a, done) = toward(world, &at(grasp), 0.0, &ex.style, 0.003, rng);
+                ex.phase += done as u8;
+                a
+            }
+            2 => {
+                ex.wait += 1;
+                if ex.wait >= 8 {
+                    ex.phase = 3;
+                }
+                toward(world, &at(grasp), 1.0, &ex.style, 0.0, rng).0
+            }
+            _ => {
+                // The knife's x axis along the seam (blade plane = seam plane), edge down.
+                let seam = world.object_pose(ex.halves[0]);
+                let along = seam.rotation * Vector3::y();
+                let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), along.y.atan2(along.x));
+                let rel = obj.inverse() * world.tcp_pose();
+                let slow = Style { speed: ex.style.speed * 0.6, ..ex.style };
+                let centre = seam.translation.vector;
+                let edge_z = |z: f64| z + ex.blade_half[2];
+                let (edge_target, tol) = match ex.phase {
+                    3 => (*ex.hover.get_or_insert(Point3::new(obj.translation.x, obj.translation.y, ex.food_top + 0.1)), 0.015),
+                    // Travel high (a hanging blade must not sweep the food away), then come down.
+                    4 => (Point3::new(centre.x, centre.y, ex.food_top + 0.1), 0.008),
+                    5 => (Point3::new(centre.x, centre.y, ex.food_top + 0.02), 0.005),
+                    6 => (Point3::new(centre.x, centre.y, ex.food_top + 0.002), 0.004),
+                    _ => {
+                        // Press down while stroking back and forth along the blade.
+                        ex.stroke += 0.6;
+                        let s = along * (0.012 * ex.stroke.sin());
+                        (Point3::new(centre.x + s.x, centre.y + s.y, 0.004), 0.0)
+                    }
+                };
+                let blade_target = Point3::new(edge_target.x, edge_target.y, edge_z(edge_target.z));
+                let tool_target = Iso::from_parts((blade_target.coords - heading * ex.blade_local.coords).into(), heading);
+                let (a, done) = toward(world, &(tool_target * rel), 1.0, &slow, tol, rng);
+                if done && ex.phase < 7 {
+                    ex.phase += 1;
+                }
+                a
+            }
+        }
+    }
+
+    fn after_step(&self, world: &mut World, st: &mut TaskState) {
+        let (in_seam, force) = self.seam_force(world, st);
+        let ex: &mut Expert = st.expert.downcast_mut().expect("cut expert state");
+        // The bond gives way to a blade pressed into the seam hard enough.
+        if in_seam && force >= self.cfg.rubric("cut_force") {
+            if let Some(j) = ex.glue.take() {
+                world.unglue(j);
+            }
+        }
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
+        let ex: &Expert = st.expert.downcast_ref().expect("cut expert state");
+        let grasp = world.gripper_command() >= 0.9 && world.pad_contacts_part(st.main, Some(ex.hold_part)).iter().all(|&c| c);
+        let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
+        let (_, over, edge) = self.blade_vs_seam(world, st, ex);
+        let (in_seam, force) = self.seam_force(world, st);
+        let above = in_seam && over && edge.z > ex.food_top;
+        vec![grasp, lift, above, force > 0.0, ex.glue.is_none()]
+    }
+}
+
+impl Cut {
+    /// Whether the blade's plane is in the seam over the food, and its contact force on it.
+    fn seam_force(&self, world: &World, st: &TaskState) -> (bool, f64) {
+        let ex: &Expert = st.expert.downcast_ref().expect("cut expert state");
+        let (offset, over, _) = self.blade_vs_seam(world, st, ex);
+        let force = ex.halves.iter().map(|&h| world.contact_force(st.main, ex.blade_part, h)).sum();
+        (offset.abs() <= self.cfg.rubric("seam_tolerance") && over, force)
+    }
+}
