@@ -24,9 +24,9 @@ use crate::config::task::TaskConfig;
 use crate::env::Action;
 use crate::error::{Error, Result};
 use crate::math::Iso;
-use crate::sim::objects::{ObjectSpec, prim_mesh};
+use crate::sim::objects::ObjectSpec;
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_rotation, toward};
+use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
 use crate::task::{Task, TaskState, prop};
 
 pub struct Cut {
@@ -52,18 +52,6 @@ struct Expert {
     hover: Option<Point3<f64>>,
 }
 
-fn part_box(spec: &ObjectSpec, part: usize) -> (Point3<f64>, [f64; 3]) {
-    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
-    for g in spec.parts[part].geoms.iter().filter(|g| g.collide) {
-        for v in prim_mesh(&g.prim).transformed(&g.pose).vertices {
-            for k in 0..3 {
-                lo[k] = lo[k].min(v.pos[k] as f64);
-                hi[k] = hi[k].max(v.pos[k] as f64);
-            }
-        }
-    }
-    (Point3::new((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0), [0, 1, 2].map(|k| (hi[k] - lo[k]) / 2.0))
-}
 
 impl Cut {
     pub fn new(cfg: TaskConfig) -> Result<Self> {
@@ -97,12 +85,12 @@ impl Task for Cut {
         let yaw = rng.random_range(i.yaw[0]..=i.yaw[1]);
         let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
         let blade_part = main.parts_with("cut_with").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'cut_with' part", main.name)))?;
-        let (mut grasp_local, _) = part_box(&main, hold_part);
+        let (mut grasp_local, _) = main.part_box(hold_part);
         grasp_local.z = grasp_local.z.max(0.021);
-        let (blade_local, blade_half) = part_box(&main, blade_part);
+        let (blade_local, blade_half) = main.part_box(blade_part);
         // Food: two mirrored halves meeting at the seam (the first half's +x face).
         let food_spec = prop(&self.cfg, "food")?;
-        let (_, fh) = part_box(&food_spec, 0);
+        let (_, fh) = food_spec.part_box(0);
         let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
         let mut a = (*food_spec).clone();
         a.name = "food_a".into();
@@ -146,26 +134,10 @@ impl Task for Cut {
         let obj = world.object_pose(st.main);
         let rot = grasp_rotation(world, obj.rotation * Vector3::y());
         let grasp = obj * ex.grasp_local;
-        let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), rot);
-        let up = Vector3::z();
+        if ex.phase < 3 {
+            return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, 0.0, &ex.style, rng);
+        }
         match ex.phase {
-            0 => {
-                let (a, done) = toward(world, &at(grasp + up * ex.style.approach), 0.0, &ex.style, 0.008, rng);
-                ex.phase += done as u8;
-                a
-            }
-            1 => {
-                let (a, done) = toward(world, &at(grasp), 0.0, &ex.style, 0.003, rng);
-                ex.phase += done as u8;
-                a
-            }
-            2 => {
-                ex.wait += 1;
-                if ex.wait >= 8 {
-                    ex.phase = 3;
-                }
-                toward(world, &at(grasp), 1.0, &ex.style, 0.0, rng).0
-            }
             _ => {
                 // The knife's x axis along the seam (blade plane = seam plane), edge down.
                 let seam = world.object_pose(ex.halves[0]);
@@ -212,7 +184,7 @@ impl Task for Cut {
 
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
         let ex: &Expert = st.expert.downcast_ref().expect("cut expert state");
-        let grasp = world.gripper_command() >= 0.9 && world.pad_contacts_part(st.main, Some(ex.hold_part)).iter().all(|&c| c);
+        let grasp = grasped(world, st.main, ex.hold_part);
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
         let (_, over, edge) = self.blade_vs_seam(world, st, ex);
         let (in_seam, force) = self.seam_force(world, st);

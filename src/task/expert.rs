@@ -1,7 +1,7 @@
 //! Shared pieces of the scripted experts: per-episode style (speed, noise, approach height)
 //! and a waypoint follower that emits the same `Action`s a policy would.
 
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{Point3, UnitQuaternion, Vector3};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
@@ -65,4 +65,46 @@ pub fn grasp_rotation(world: &World, close_dir: Vector3<f64>) -> UnitQuaternion<
         theta += std::f64::consts::PI;
     }
     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta) * home
+}
+
+/// The grasp every tool task starts with, as phases 0–2 of its expert: above the grasp point
+/// (gripper at `pregrasp`), down onto it, then close and wait 0.8 s. Advances `phase` to 3 when
+/// the gripper has closed.
+#[allow(clippy::too_many_arguments)]
+pub fn grasp_phases(
+    world: &World,
+    phase: &mut u8,
+    wait: &mut usize,
+    grasp: Point3<f64>,
+    rot: UnitQuaternion<f64>,
+    pregrasp: f64,
+    style: &Style,
+    rng: &mut ChaCha8Rng,
+) -> Action {
+    let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), rot);
+    match *phase {
+        0 => {
+            let (a, done) = toward(world, &at(grasp + Vector3::z() * style.approach), pregrasp, style, 0.008, rng);
+            *phase += done as u8;
+            a
+        }
+        1 => {
+            let (a, done) = toward(world, &at(grasp), pregrasp, style, 0.003, rng);
+            *phase += done as u8;
+            a
+        }
+        _ => {
+            *wait += 1;
+            if *wait >= 8 {
+                *phase = 3;
+            }
+            toward(world, &at(grasp), 1.0, style, 0.0, rng).0
+        }
+    }
+}
+
+/// A grasp for the rubric: the gripper closing with both pads on part `part` of `id` (pads
+/// brushing the part on the way down do not count).
+pub fn grasped(world: &World, id: crate::sim::ObjectId, part: usize) -> bool {
+    world.gripper_command() >= 0.9 && world.pad_contacts_part(id, Some(part)).iter().all(|&c| c)
 }

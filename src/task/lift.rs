@@ -22,9 +22,9 @@ use crate::config::task::TaskConfig;
 use crate::env::Action;
 use crate::error::{Error, Result};
 use crate::math::Iso;
-use crate::sim::objects::{ObjectSpec, prim_mesh};
+use crate::sim::objects::ObjectSpec;
 use crate::sim::World;
-use crate::task::expert::{Style, grasp_rotation, toward};
+use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
 use crate::task::{Task, TaskState};
 
 pub struct Lift {
@@ -57,17 +57,9 @@ const PALM_CLEARANCE: f64 = 0.04;
 
 /// The handle's outer-bar midpoint, its thickness and its top height (object frame).
 fn handle_bar(spec: &ObjectSpec, part: usize) -> (Point3<f64>, f64, f64) {
-    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
-    for g in spec.parts[part].geoms.iter().filter(|g| g.collide) {
-        for v in prim_mesh(&g.prim).transformed(&g.pose).vertices {
-            for k in 0..3 {
-                lo[k] = lo[k].min(v.pos[k] as f64);
-                hi[k] = hi[k].max(v.pos[k] as f64);
-            }
-        }
-    }
-    let tube = (hi[1] - lo[1]) / 2.0;
-    (Point3::new(hi[0] - tube, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0), 2.0 * tube, hi[2])
+    let (c, h) = spec.part_box(part);
+    // The outer bar: at the far x end, inset by the bar's own half thickness.
+    (Point3::new(c.x + h[0] - h[1], c.y, c.z), 2.0 * h[1], c.z + h[2])
 }
 
 /// The grasp point: the bar's middle, raised if needed so the palm clears the rim, but never
@@ -128,30 +120,11 @@ impl Task for Lift {
         let obj = world.object_pose(st.main);
         let grasp = obj * ex.grasp_local;
         let rot = grasp_rotation(world, obj.rotation * Vector3::y());
-        let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), rot);
-        let up = Vector3::z();
+        let up: Vector3<f64> = Vector3::z();
+        if ex.phase < 3 {
+            return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, ex.pregrasp, &ex.style, rng);
+        }
         match ex.phase {
-            0 => {
-                let (a, done) = toward(world, &at(grasp + up * ex.style.approach), ex.pregrasp, &ex.style, 0.008, rng);
-                if done {
-                    ex.phase = 1;
-                }
-                a
-            }
-            1 => {
-                let (a, done) = toward(world, &at(grasp), ex.pregrasp, &ex.style, 0.003, rng);
-                if done {
-                    ex.phase = 2;
-                }
-                a
-            }
-            2 => {
-                ex.wait += 1;
-                if ex.wait >= 8 {
-                    ex.phase = 3;
-                }
-                toward(world, &at(grasp), 1.0, &ex.style, 0.0, rng).0
-            }
             _ => {
                 // High enough that the centre of mass clears the threshold even when the object
                 // swings under the handle.
@@ -170,7 +143,7 @@ impl Task for Lift {
         let reach = (world.tcp_pose().translation.vector - (obj * ex.grasp_local).coords).norm() <= self.cfg.rubric("reach_dist");
         // A grasp is a closing gripper with both pads on the handle (pads brushing the handle on
         // the way down do not count).
-        let grasp = world.gripper_command() >= 0.9 && world.pad_contacts_part(st.main, Some(ex.hold_part)).iter().all(|&c| c);
+        let grasp = grasped(world, st.main, ex.hold_part);
         // Centre of mass, not the body origin: a mug held by its handle hangs tilted.
         let lift = world.object_com(st.main).z - st.timers[1] >= self.cfg.rubric("lift_height");
         let period = 1.0 / world.robot().config.control.rate_hz;

@@ -24,7 +24,7 @@ use crate::error::{Error, Result};
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim, families};
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_rotation, toward};
+use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
 use crate::task::lift::grasp_for;
 use crate::task::{Task, TaskState, prop};
 
@@ -146,28 +146,13 @@ impl Task for Pour {
         let ex: &mut Expert = st.expert.downcast_mut().expect("pour expert state");
         let obj = world.object_pose(st.main);
         let tcp = world.tcp_pose();
-        let up = Vector3::z();
-        let grasp_rot = grasp_rotation(world, obj.rotation * Vector3::y());
+        let up: Vector3<f64> = Vector3::z();
+        let rot = grasp_rotation(world, obj.rotation * Vector3::y());
         let grasp = obj * ex.grasp_local;
-        let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), grasp_rot);
+        if ex.phase < 3 {
+            return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, 0.0, &ex.style, rng);
+        }
         match ex.phase {
-            0 => {
-                let (a, done) = toward(world, &at(grasp + up * ex.style.approach), 0.0, &ex.style, 0.008, rng);
-                ex.phase += done as u8;
-                a
-            }
-            1 => {
-                let (a, done) = toward(world, &at(grasp), 0.0, &ex.style, 0.003, rng);
-                ex.phase += done as u8;
-                a
-            }
-            2 => {
-                ex.wait += 1;
-                if ex.wait >= 8 {
-                    ex.phase = 3;
-                }
-                toward(world, &at(grasp), 1.0, &ex.style, 0.0, rng).0
-            }
             _ => {
                 // Where the vessel should be: upright yaw kept, tilted about its own y by
                 // `tilt`, lip 6 cm above the bowl's centre. The TCP goes where it sits relative
@@ -208,7 +193,7 @@ impl Task for Pour {
         let bowl = st.prop("bowl");
         let ex: &Expert = st.expert.downcast_ref().expect("pour expert state");
         let obj = world.object_pose(st.main);
-        let grasp = world.gripper_command() >= 0.9 && world.pad_contacts_part(st.main, Some(ex.hold_part)).iter().all(|&c| c);
+        let grasp = grasped(world, st.main, ex.hold_part);
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
         let b = world.object_pose(bowl).translation.vector;
         let lip = obj * ex.lip;

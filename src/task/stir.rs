@@ -23,9 +23,9 @@ use crate::config::task::TaskConfig;
 use crate::env::Action;
 use crate::error::{Error, Result};
 use crate::math::Iso;
-use crate::sim::objects::{ObjectSpec, Prim, prim_mesh};
+use crate::sim::objects::{ObjectSpec, Prim};
 use crate::sim::World;
-use crate::task::expert::{Style, grasp_rotation, toward};
+use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
 use crate::task::{Task, TaskState, prop};
 
 pub struct Stir {
@@ -50,24 +50,7 @@ struct Expert {
     circle: f64,
 }
 
-/// Centre of a part's collision geometry (object frame).
-fn part_centre(spec: &ObjectSpec, part: usize) -> Point3<f64> {
-    part_box(spec, part).0
-}
 
-/// Centre and half extents of a part's collision geometry (object frame).
-fn part_box(spec: &ObjectSpec, part: usize) -> (Point3<f64>, [f64; 3]) {
-    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
-    for g in spec.parts[part].geoms.iter().filter(|g| g.collide) {
-        for v in prim_mesh(&g.prim).transformed(&g.pose).vertices {
-            for k in 0..3 {
-                lo[k] = lo[k].min(v.pos[k] as f64);
-                hi[k] = hi[k].max(v.pos[k] as f64);
-            }
-        }
-    }
-    (Point3::new((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0), [0, 1, 2].map(|k| (hi[k] - lo[k]) / 2.0))
-}
 
 fn bowl_size(spec: &ObjectSpec) -> (f64, f64) {
     let r = spec.parts.iter().flat_map(|p| &p.geoms).find_map(|g| match g.prim {
@@ -101,10 +84,10 @@ impl Task for Stir {
         let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
         let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
         let head = main.parts_with("stir").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'stir' part", main.name)))?;
-        let mut grasp_local = part_centre(&main, hold_part);
+        let mut grasp_local = main.part_box(hold_part).0;
         // Pads reach 20 mm below the TCP: grasp high enough that they stop at the table.
         grasp_local.z = grasp_local.z.max(0.021);
-        let (head_local, head_half) = part_box(&main, head);
+        let (head_local, head_half) = main.part_box(head);
         let head_radius = head_half[0].max(head_half[1]);
         let dip = self.cfg.param("dip_deg").to_radians();
         let reach_down = head_radius * dip.sin() + head_half[2] * dip.cos();
@@ -132,26 +115,11 @@ impl Task for Stir {
         let obj = world.object_pose(st.main);
         let rot = grasp_rotation(world, obj.rotation * Vector3::y());
         let grasp = obj * ex.grasp_local;
-        let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), rot);
-        let up = Vector3::z();
+        let up: Vector3<f64> = Vector3::z();
+        if ex.phase < 3 {
+            return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, 0.0, &ex.style, rng);
+        }
         match ex.phase {
-            0 => {
-                let (a, done) = toward(world, &at(grasp + up * ex.style.approach), 0.0, &ex.style, 0.008, rng);
-                ex.phase += done as u8;
-                a
-            }
-            1 => {
-                let (a, done) = toward(world, &at(grasp), 0.0, &ex.style, 0.003, rng);
-                ex.phase += done as u8;
-                a
-            }
-            2 => {
-                ex.wait += 1;
-                if ex.wait >= 8 {
-                    ex.phase = 3;
-                }
-                toward(world, &at(grasp), 1.0, &ex.style, 0.0, rng).0
-            }
             _ => {
                 // Desired tool pose: its heading kept, head dipped by `dip_deg` about the tool's
                 // y, head at a point of a circle inside the bowl. TCP follows through the
@@ -194,7 +162,7 @@ impl Task for Stir {
         let bowl = world.object_pose(st.prop("bowl")).translation.vector;
         let ex: &Expert = st.expert.downcast_ref().expect("stir expert state");
         let obj = world.object_pose(st.main);
-        let grasp = world.gripper_command() >= 0.9 && world.pad_contacts_part(st.main, Some(ex.hold_part)).iter().all(|&c| c);
+        let grasp = grasped(world, st.main, ex.hold_part);
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
         let head = obj * ex.head_local;
         let d = head.coords.xy() - bowl.xy();

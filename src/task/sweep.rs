@@ -23,9 +23,9 @@ use crate::config::task::TaskConfig;
 use crate::env::Action;
 use crate::error::{Error, Result};
 use crate::math::Iso;
-use crate::sim::objects::{ObjectSpec, Prim, families, prim_mesh};
+use crate::sim::objects::{ObjectSpec, Prim, families};
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_rotation, toward};
+use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
 use crate::task::{Task, TaskState, prop};
 
 pub struct Sweep {
@@ -48,19 +48,6 @@ struct Expert {
     zone_half: f64,
 }
 
-/// Centre and half extents of a part's collision geometry (object frame).
-fn part_box(spec: &ObjectSpec, part: usize) -> (Point3<f64>, [f64; 3]) {
-    let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
-    for g in spec.parts[part].geoms.iter().filter(|g| g.collide) {
-        for v in prim_mesh(&g.prim).transformed(&g.pose).vertices {
-            for k in 0..3 {
-                lo[k] = lo[k].min(v.pos[k] as f64);
-                hi[k] = hi[k].max(v.pos[k] as f64);
-            }
-        }
-    }
-    (Point3::new((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0), [0, 1, 2].map(|k| (hi[k] - lo[k]) / 2.0))
-}
 
 impl Sweep {
     pub fn new(cfg: TaskConfig) -> Result<Self> {
@@ -89,9 +76,9 @@ impl Task for Sweep {
         let dir = Vector3::new(phi.cos(), phi.sin(), 0.0);
         let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
         let head = main.parts_with("sweep").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'sweep' part", main.name)))?;
-        let (mut grasp_local, _) = part_box(&main, hold_part);
+        let (mut grasp_local, _) = main.part_box(hold_part);
         grasp_local.z = grasp_local.z.max(0.021);
-        let (head_local, head_half) = part_box(&main, head);
+        let (head_local, head_half) = main.part_box(head);
         // The brush lies 13 cm to the right of the sweep direction (towards the robot when
         // sweeping away from the camera), so that its handle stays within reach.
         let side = Vector3::new(-dir.y, dir.x, 0.0);
@@ -131,26 +118,10 @@ impl Task for Sweep {
         let obj = world.object_pose(st.main);
         let rot = grasp_rotation(world, obj.rotation * Vector3::y());
         let grasp = obj * ex.grasp_local;
-        let at = |p: Point3<f64>| Iso::from_parts(p.coords.into(), rot);
-        let up = Vector3::z();
+        if ex.phase < 3 {
+            return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, 0.0, &ex.style, rng);
+        }
         match ex.phase {
-            0 => {
-                let (a, done) = toward(world, &at(grasp + up * ex.style.approach), 0.0, &ex.style, 0.008, rng);
-                ex.phase += done as u8;
-                a
-            }
-            1 => {
-                let (a, done) = toward(world, &at(grasp), 0.0, &ex.style, 0.003, rng);
-                ex.phase += done as u8;
-                a
-            }
-            2 => {
-                ex.wait += 1;
-                if ex.wait >= 8 {
-                    ex.phase = 3;
-                }
-                toward(world, &at(grasp), 1.0, &ex.style, 0.0, rng).0
-            }
             _ => {
                 // The brush's head leads along the sweep direction (its -x points along `dir`),
                 // bristles flat on the table; the TCP follows through the current grasp.
@@ -180,7 +151,7 @@ impl Task for Sweep {
         let zone = world.object_pose(st.prop("zone"));
         let ex: &Expert = st.expert.downcast_ref().expect("sweep expert state");
         let obj = world.object_pose(st.main);
-        let grasp = world.gripper_command() >= 0.9 && world.pad_contacts_part(st.main, Some(ex.hold_part)).iter().all(|&c| c);
+        let grasp = grasped(world, st.main, ex.hold_part);
         let head = obj * ex.head_local;
         let behind_pile = (head.coords - ex.pile).dot(&ex.dir) < 0.0;
         // Bristles put down by the robot: only while held (the brush starts lying on the table).

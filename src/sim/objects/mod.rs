@@ -95,6 +95,21 @@ impl ObjectSpec {
         (0..self.parts.len()).filter(|&i| self.parts[i].affordances.iter().any(|a| a == affordance)).collect()
     }
 
+    /// Centre and half extents of one part's collision geometry (object frame).
+    pub fn part_box(&self, part: usize) -> (nalgebra::Point3<f64>, [f64; 3]) {
+        let (mut lo, mut hi) = ([f64::MAX; 3], [f64::MIN; 3]);
+        for g in self.parts[part].geoms.iter().filter(|g| g.collide) {
+            for v in prim_mesh(&g.prim).transformed(&g.pose).vertices {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(v.pos[k] as f64);
+                    hi[k] = hi[k].max(v.pos[k] as f64);
+                }
+            }
+        }
+        let centre = nalgebra::Point3::new((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, (lo[2] + hi[2]) / 2.0);
+        (centre, [0, 1, 2].map(|k| (hi[k] - lo[k]) / 2.0))
+    }
+
     /// Render mesh of one part, in the object frame, surface coordinates normalised over it.
     pub fn part_mesh(&self, part: usize) -> Mesh {
         let mut mesh = Mesh::default();
