@@ -23,10 +23,9 @@ use rapier3d::prelude::ImpulseJointHandle;
 use crate::config::task::TaskConfig;
 use crate::env::Action;
 use crate::error::{Error, Result};
-use crate::math::Iso;
 use crate::sim::objects::ObjectSpec;
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
+use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, move_held, pose_placing};
 use crate::task::{Task, TaskState, prop};
 
 pub struct Cut {
@@ -143,8 +142,6 @@ impl Task for Cut {
                 let seam = world.object_pose(ex.halves[0]);
                 let along = seam.rotation * Vector3::y();
                 let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), along.y.atan2(along.x));
-                let rel = obj.inverse() * world.tcp_pose();
-                let slow = Style { speed: ex.style.speed * 0.6, ..ex.style };
                 let centre = seam.translation.vector;
                 let edge_z = |z: f64| z + ex.blade_half[2];
                 let (edge_target, tol) = match ex.phase {
@@ -161,8 +158,7 @@ impl Task for Cut {
                     }
                 };
                 let blade_target = Point3::new(edge_target.x, edge_target.y, edge_z(edge_target.z));
-                let tool_target = Iso::from_parts((blade_target.coords - heading * ex.blade_local.coords).into(), heading);
-                let (a, done) = toward(world, &(tool_target * rel), 1.0, &slow, tol, rng);
+                let (a, done) = move_held(world, st.main, &pose_placing(heading, &ex.blade_local, &blade_target), &ex.style, 0.6, tol, rng);
                 if done && ex.phase < 7 {
                     ex.phase += 1;
                 }

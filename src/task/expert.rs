@@ -108,3 +108,25 @@ pub fn grasp_phases(
 pub fn grasped(world: &World, id: crate::sim::ObjectId, part: usize) -> bool {
     world.gripper_command() >= 0.9 && world.pad_contacts_part(id, Some(part)).iter().all(|&c| c)
 }
+
+/// The pose with rotation `rot` that puts the object-frame point `local` at `at`.
+pub fn pose_placing(rot: UnitQuaternion<f64>, local: &Point3<f64>, at: &Point3<f64>) -> Iso {
+    Iso::from_parts((at.coords - rot * local.coords).into(), rot)
+}
+
+/// Moves a held object toward `target` (its world pose), gripper closed, at `speed_scale` of
+/// the style's speed: the TCP goes where it sits relative to the object now, which closes the
+/// loop on however the object has shifted in the hand.
+pub fn move_held(
+    world: &World,
+    held: crate::sim::ObjectId,
+    target: &Iso,
+    style: &Style,
+    speed_scale: f64,
+    tol: f64,
+    rng: &mut ChaCha8Rng,
+) -> (Action, bool) {
+    let rel = world.object_pose(held).inverse() * world.tcp_pose();
+    let slow = Style { speed: style.speed * speed_scale, ..*style };
+    toward(world, &(target * rel), 1.0, &slow, tol, rng)
+}

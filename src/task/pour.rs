@@ -24,7 +24,7 @@ use crate::error::{Error, Result};
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim, families};
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
+use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, move_held, pose_placing};
 use crate::task::lift::grasp_for;
 use crate::task::{Task, TaskState, prop};
 
@@ -145,7 +145,6 @@ impl Task for Pour {
         let bowl = world.object_pose(st.prop("bowl")).translation.vector;
         let ex: &mut Expert = st.expert.downcast_mut().expect("pour expert state");
         let obj = world.object_pose(st.main);
-        let tcp = world.tcp_pose();
         let up: Vector3<f64> = Vector3::z();
         let rot = grasp_rotation(world, obj.rotation * Vector3::y());
         let grasp = obj * ex.grasp_local;
@@ -165,17 +164,13 @@ impl Task for Pour {
                 // Upright, the vessel's bottom clears the bowl's rim by 3 cm; tilted, the lip sinks
                 // with the vessel's height so the beads drop only a few centimetres.
                 let lip_target = Point3::new(bowl.x, bowl.y, bowl.z + ex.bowl_height + 0.03 + ex.height * ex.tilt.cos().max(0.0));
-                let obj_target = Iso::from_parts((lip_target.coords - tilted * ex.lip.coords).into(), tilted);
-                let rel = obj.inverse() * tcp;
                 let target = if ex.phase == 3 {
                     // First lift straight up, clear of the table.
-                    let lift = Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation);
-                    lift * rel
+                    Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation)
                 } else {
-                    obj_target * rel
+                    pose_placing(tilted, &ex.lip, &lip_target)
                 };
-                let slow = Style { speed: ex.style.speed * 0.5, ..ex.style };
-                let (a, done) = toward(world, &target, 1.0, &slow, 0.01, rng);
+                let (a, done) = move_held(world, st.main, &target, &ex.style, 0.5, 0.01, rng);
                 if ex.phase == 3 && (done || world.object_com(st.main).z - st.timers[0] > 0.12) {
                     ex.phase = 4;
                 } else if ex.phase == 4 && done {

@@ -25,7 +25,7 @@ use crate::error::{Error, Result};
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim};
 use crate::sim::World;
-use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
+use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, move_held, pose_placing};
 use crate::task::{Task, TaskState, prop};
 
 pub struct Stir {
@@ -129,12 +129,10 @@ impl Task for Stir {
                 // Ry(-a) lifts the +x end (the handle) and lowers the head.
                 let dip = yaw * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -self.cfg.param("dip_deg").to_radians());
                 let r = (ex.bowl_radius - ex.head_radius - 0.012).clamp(0.005, 0.45 * ex.bowl_radius);
-                let rel = obj.inverse() * world.tcp_pose();
-                let slow = Style { speed: ex.style.speed * 0.6, ..ex.style };
                 if ex.phase == 3 {
                     // Lift straight up first, clear of the table and the bowl.
                     let lift = Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation);
-                    let (a, done) = toward(world, &(lift * rel), 1.0, &slow, 0.01, rng);
+                    let (a, done) = move_held(world, st.main, &lift, &ex.style, 0.6, 0.01, rng);
                     if done || world.object_com(st.main).z - st.timers[0] > 0.1 {
                         ex.phase = 4;
                     }
@@ -148,8 +146,7 @@ impl Task for Stir {
                         (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.stir_z), 0.0)
                     }
                 };
-                let tool_target = Iso::from_parts((head_target.coords - dip * ex.head_local.coords).into(), dip);
-                let (a, done) = toward(world, &(tool_target * rel), 1.0, &slow, tol, rng);
+                let (a, done) = move_held(world, st.main, &pose_placing(dip, &ex.head_local, &head_target), &ex.style, 0.6, tol, rng);
                 if done && ex.phase < 6 {
                     ex.phase += 1;
                 }

@@ -22,10 +22,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::task::TaskConfig;
 use crate::env::Action;
 use crate::error::{Error, Result};
-use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim, families};
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
+use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, move_held, pose_placing};
 use crate::task::{Task, TaskState, prop};
 
 pub struct Sweep {
@@ -126,8 +125,6 @@ impl Task for Sweep {
                 // The brush's head leads along the sweep direction (its -x points along `dir`),
                 // bristles flat on the table; the TCP follows through the current grasp.
                 let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), (-ex.dir.y).atan2(-ex.dir.x));
-                let rel = obj.inverse() * world.tcp_pose();
-                let slow = Style { speed: ex.style.speed * 0.6, ..ex.style };
                 let low = ex.head_half[2] + 0.002;
                 let behind = ex.pile - ex.dir * (ex.head_half[0] + self.cfg.param("pile_radius") + 0.025);
                 let end = zone + ex.dir * (0.3 * ex.zone_half) - ex.dir * ex.head_half[0];
@@ -137,8 +134,7 @@ impl Task for Sweep {
                     5 => (Point3::new(end.x, end.y, low), 0.01),
                     _ => (Point3::new(end.x, end.y, low + 0.06), 0.01),
                 };
-                let tool_target = Iso::from_parts((head_target.coords - heading * ex.head_local.coords).into(), heading);
-                let (a, done) = toward(world, &(tool_target * rel), 1.0, &slow, tol, rng);
+                let (a, done) = move_held(world, st.main, &pose_placing(heading, &ex.head_local, &head_target), &ex.style, 0.6, tol, rng);
                 if done && ex.phase < 6 {
                     ex.phase += 1;
                 }
