@@ -22,11 +22,11 @@ use rapier3d::prelude::ImpulseJointHandle;
 
 use crate::config::task::TaskConfig;
 use crate::env::Action;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::sim::objects::ObjectSpec;
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, move_held, pose_placing};
-use crate::task::{Task, TaskState, prop};
+use crate::task::expert::{Style, grasp_phases, tool_grasp_point, grasp_rotation, grasped, move_held, pose_placing};
+use crate::task::{Task, TaskState, prop, required_part, sample_xy};
 
 pub struct Cut {
     cfg: TaskConfig,
@@ -80,12 +80,11 @@ impl Task for Cut {
 
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
         let i = &self.cfg.init;
-        let (x, y) = (rng.random_range(i.xy_min[0]..=i.xy_max[0]), rng.random_range(i.xy_min[1]..=i.xy_max[1]));
+        let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = rng.random_range(i.yaw[0]..=i.yaw[1]);
-        let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
-        let blade_part = main.parts_with("cut_with").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'cut_with' part", main.name)))?;
-        let (mut grasp_local, _) = main.part_box(hold_part);
-        grasp_local.z = grasp_local.z.max(0.021);
+        let hold_part = required_part(&self.cfg, &main, "hold")?;
+        let blade_part = required_part(&self.cfg, &main, "cut_with")?;
+        let grasp_local = tool_grasp_point(&main, hold_part);
         let (blade_local, blade_half) = main.part_box(blade_part);
         // Food: two mirrored halves meeting at the seam (the first half's +x face).
         let food_spec = prop(&self.cfg, "food")?;

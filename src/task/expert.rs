@@ -130,3 +130,11 @@ pub fn move_held(
     let slow = Style { speed: style.speed * speed_scale, ..*style };
     toward(world, &(target * rel), 1.0, &slow, tol, rng)
 }
+
+/// Where to pinch a tool lying on the table: the middle of its `hold` part, but with the TCP at
+/// least 21 mm up, since the pads reach 20 mm below it and must stop at the table.
+pub fn tool_grasp_point(spec: &crate::sim::objects::ObjectSpec, hold_part: usize) -> Point3<f64> {
+    let (mut p, _) = spec.part_box(hold_part);
+    p.z = p.z.max(0.021);
+    p
+}

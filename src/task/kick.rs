@@ -24,7 +24,7 @@ use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim};
 use crate::sim::World;
 use crate::task::expert::{Style, grasp_rotation, toward};
-use crate::task::{Task, TaskState, prop};
+use crate::task::{Task, TaskState, prop, sample_xy};
 
 /// How far behind the strike point the gripper comes down (m).
 const STAGING: f64 = 0.0;
@@ -88,8 +88,7 @@ impl Task for Kick {
 
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
         let i = &self.cfg.init;
-        let x = rng.random_range(i.xy_min[0]..=i.xy_max[0]);
-        let y = rng.random_range(i.xy_min[1]..=i.xy_max[1]);
+        let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = rng.random_range(i.yaw[0]..=i.yaw[1]);
         let phi = self.cfg.param("nominal_direction") + rng.random_range(-self.cfg.param("goal_angle")..=self.cfg.param("goal_angle"));
         let direction = Vector3::new(phi.cos(), phi.sin(), 0.0);

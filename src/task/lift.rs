@@ -20,12 +20,12 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::TaskConfig;
 use crate::env::Action;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::math::Iso;
 use crate::sim::objects::ObjectSpec;
 use crate::sim::World;
 use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
-use crate::task::{Task, TaskState};
+use crate::task::{Task, TaskState, required_part, sample_xy};
 
 pub struct Lift {
     cfg: TaskConfig,
@@ -76,13 +76,6 @@ impl Lift {
         cfg.require_keys(&["reach_dist", "lift_height", "hold_seconds"], &["nominal_yaw"])?;
         Ok(Lift { cfg })
     }
-
-    fn hold_part(spec: &ObjectSpec, cfg: &TaskConfig) -> Result<usize> {
-        spec.parts_with("hold")
-            .first()
-            .copied()
-            .ok_or_else(|| Error::invalid(&cfg.source, "objects", format!("instance {} has no part with the 'hold' affordance", spec.name)))
-    }
 }
 
 impl Task for Lift {
@@ -96,10 +89,9 @@ impl Task for Lift {
 
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
         let i = &self.cfg.init;
-        let x = rng.random_range(i.xy_min[0]..=i.xy_max[0]);
-        let y = rng.random_range(i.xy_min[1]..=i.xy_max[1]);
+        let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
-        let hold_part = Self::hold_part(&main, &self.cfg)?;
+        let hold_part = required_part(&self.cfg, &main, "hold")?;
         let grasp_local = grasp_for(&main, hold_part);
         let pregrasp = 0.0;
         let id = world.add_resting(main, x, y, yaw, 0.0)?;

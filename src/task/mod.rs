@@ -94,3 +94,18 @@ pub fn prop(cfg: &TaskConfig, role: &str) -> Result<Arc<ObjectSpec>> {
     let inst = cfg.props.get(role).ok_or_else(|| Error::invalid(&cfg.source, format!("props.{role}"), format!("task '{}' needs this prop", cfg.name)))?;
     Ok(Arc::new(families::build(&inst.family, inst.seed).expect("families validated at load")))
 }
+
+/// The index of `spec`'s first part with `affordance`, or an error naming the task file.
+pub fn required_part(cfg: &TaskConfig, spec: &ObjectSpec, affordance: &str) -> Result<usize> {
+    spec.parts_with(affordance)
+        .first()
+        .copied()
+        .ok_or_else(|| Error::invalid(&cfg.source, "objects", format!("{} has no part with the '{affordance}' affordance", spec.name)))
+}
+
+/// A position drawn uniformly from the task's initial box.
+pub fn sample_xy(cfg: &TaskConfig, rng: &mut ChaCha8Rng) -> (f64, f64) {
+    use rand::Rng;
+    let i = &cfg.init;
+    (rng.random_range(i.xy_min[0]..=i.xy_max[0]), rng.random_range(i.xy_min[1]..=i.xy_max[1]))
+}

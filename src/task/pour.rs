@@ -26,7 +26,7 @@ use crate::sim::objects::{ObjectSpec, Prim, families};
 use crate::sim::{ObjectId, World};
 use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, move_held, pose_placing};
 use crate::task::lift::grasp_for;
-use crate::task::{Task, TaskState, prop};
+use crate::task::{Task, TaskState, prop, required_part, sample_xy};
 
 pub struct Pour {
     cfg: TaskConfig,
@@ -86,10 +86,9 @@ impl Task for Pour {
 
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
         let i = &self.cfg.init;
-        let x = rng.random_range(i.xy_min[0]..=i.xy_max[0]);
-        let y = rng.random_range(i.xy_min[1]..=i.xy_max[1]);
+        let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
-        let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
+        let hold_part = required_part(&self.cfg, &main, "hold")?;
         let (inner, height) = vessel_size(&main).ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} is not an open vessel", main.name)))?;
         let grasp_local = grasp_for(&main, hold_part);
         let vessel = world.add_resting(main, x, y, yaw, 0.0)?;

@@ -21,12 +21,12 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::TaskConfig;
 use crate::env::Action;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim};
 use crate::sim::World;
-use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, move_held, pose_placing};
-use crate::task::{Task, TaskState, prop};
+use crate::task::expert::{Style, grasp_phases, tool_grasp_point, grasp_rotation, grasped, move_held, pose_placing};
+use crate::task::{Task, TaskState, prop, required_part, sample_xy};
 
 pub struct Stir {
     cfg: TaskConfig,
@@ -79,14 +79,11 @@ impl Task for Stir {
 
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
         let i = &self.cfg.init;
-        let x = rng.random_range(i.xy_min[0]..=i.xy_max[0]);
-        let y = rng.random_range(i.xy_min[1]..=i.xy_max[1]);
+        let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
-        let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
-        let head = main.parts_with("stir").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'stir' part", main.name)))?;
-        let mut grasp_local = main.part_box(hold_part).0;
-        // Pads reach 20 mm below the TCP: grasp high enough that they stop at the table.
-        grasp_local.z = grasp_local.z.max(0.021);
+        let hold_part = required_part(&self.cfg, &main, "hold")?;
+        let head = required_part(&self.cfg, &main, "stir")?;
+        let grasp_local = tool_grasp_point(&main, hold_part);
         let (head_local, head_half) = main.part_box(head);
         let head_radius = head_half[0].max(head_half[1]);
         let dip = self.cfg.param("dip_deg").to_radians();

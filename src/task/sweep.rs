@@ -21,11 +21,11 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::TaskConfig;
 use crate::env::Action;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::sim::objects::{ObjectSpec, Prim, families};
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, move_held, pose_placing};
-use crate::task::{Task, TaskState, prop};
+use crate::task::expert::{Style, grasp_phases, tool_grasp_point, grasp_rotation, grasped, move_held, pose_placing};
+use crate::task::{Task, TaskState, prop, required_part, sample_xy};
 
 pub struct Sweep {
     cfg: TaskConfig,
@@ -70,13 +70,13 @@ impl Task for Sweep {
 
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
         let i = &self.cfg.init;
-        let pile = Vector3::new(rng.random_range(i.xy_min[0]..=i.xy_max[0]), rng.random_range(i.xy_min[1]..=i.xy_max[1]), 0.0);
+        let (px, py) = sample_xy(&self.cfg, rng);
+        let pile = Vector3::new(px, py, 0.0);
         let phi = self.cfg.param("nominal_direction") + rng.random_range(-self.cfg.param("direction_range")..=self.cfg.param("direction_range"));
         let dir = Vector3::new(phi.cos(), phi.sin(), 0.0);
-        let hold_part = main.parts_with("hold").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'hold' part", main.name)))?;
-        let head = main.parts_with("sweep").first().copied().ok_or_else(|| Error::invalid(&self.cfg.source, "objects", format!("{} has no 'sweep' part", main.name)))?;
-        let (mut grasp_local, _) = main.part_box(hold_part);
-        grasp_local.z = grasp_local.z.max(0.021);
+        let hold_part = required_part(&self.cfg, &main, "hold")?;
+        let head = required_part(&self.cfg, &main, "sweep")?;
+        let grasp_local = tool_grasp_point(&main, hold_part);
         let (head_local, head_half) = main.part_box(head);
         // The brush lies 13 cm to the right of the sweep direction (towards the robot when
         // sweeping away from the camera), so that its handle stays within reach.
