@@ -1,6 +1,7 @@
 //! The newcomer's demo until the benchmark exists: a scripted pick-and-hold of every object in
 //! a scene, on the real physics, reporting what happened.
 
+use std::path::Path;
 use std::time::Instant;
 
 use nalgebra::Translation3;
@@ -9,6 +10,8 @@ use serde::Serialize;
 use crate::config::SceneConfig;
 use crate::error::Result;
 use crate::math::Iso;
+use crate::render::{Backend, Renderer};
+use crate::sim::view::SceneView;
 use crate::sim::{World, motion};
 
 #[derive(Debug, Clone, Serialize)]
@@ -29,14 +32,37 @@ pub struct DemoReport {
     pub sim_seconds: f64,
     pub physics_steps: u64,
     pub wall_seconds: f64,
+    /// Camera frames written (empty without `frames`).
+    pub frames: Vec<String>,
 }
 
 /// Jitters each object by up to ±3 cm (seeded), then picks each in turn: above, down, close,
 /// lift 10 cm, hold 2 s, put it back down and open.
-pub fn pick_demo(scene: &SceneConfig, seed: u64) -> Result<DemoReport> {
+///
+/// With `frames`, the camera view before and after is written there as PNGs.
+pub fn pick_demo(scene: &SceneConfig, seed: u64, frames: Option<&Path>) -> Result<DemoReport> {
     let start = Instant::now();
     let scene = scene.with_object_jitter(seed, 0.03);
     let mut w = World::from_scene(&scene)?;
+    let mut camera = match frames {
+        Some(dir) => {
+            let mut r = Renderer::new(Backend::Auto)?;
+            let view = SceneView::new(&mut r, &w);
+            Some((r, view, dir.to_path_buf()))
+        }
+        None => None,
+    };
+    let mut written = Vec::new();
+    let mut snap = |w: &World, name: &str, written: &mut Vec<String>| -> Result<()> {
+        if let Some((r, view, dir)) = camera.as_mut() {
+            let f = r.render(&view.render_scene(w), &w.scene().camera.camera(), false)?;
+            let p = dir.join(name);
+            f.save_rgb(&p)?;
+            written.push(p.display().to_string());
+        }
+        Ok(())
+    };
+    snap(&w, "start.png", &mut written)?;
     let down = w.tcp_pose().rotation;
     let at = |x: f64, y: f64, z: f64| Iso::from_parts(Translation3::new(x, y, z), down);
     let mut picks = Vec::new();
@@ -52,6 +78,7 @@ pub fn pick_demo(scene: &SceneConfig, seed: u64) -> Result<DemoReport> {
         let lift_m = w.object_pose(id).translation.z - c.z;
         motion::hold(&mut w, 1.0, 2.0)?;
         let held_after_2s = w.object_pose(id).translation.z - c.z >= 0.1;
+        snap(&w, &format!("{}_held.png", o.name), &mut written)?;
         motion::move_tcp(&mut w, &at(c.x, c.y, grasp_z + 0.005), 1.0, 0.003, 80)?;
         motion::hold(&mut w, 0.0, 0.8)?;
         motion::move_tcp(&mut w, &at(c.x, c.y, grasp_z + 0.1), 0.0, 0.003, 80)?;
@@ -64,5 +91,6 @@ pub fn pick_demo(scene: &SceneConfig, seed: u64) -> Result<DemoReport> {
         sim_seconds: w.time(),
         physics_steps: w.steps(),
         wall_seconds: start.elapsed().as_secs_f64(),
+        frames: written,
     })
 }

@@ -40,6 +40,12 @@ enum Command {
         /// Also write the report as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Write the camera view before and while holding each object here.
+        #[arg(long, default_value = "out/demo")]
+        frames: PathBuf,
+        /// Simulate only, render nothing.
+        #[arg(long)]
+        no_render: bool,
     },
     /// Render the scene's camera view to a PNG (and, with --buffers, depth/instance/part/surface).
     Render {
@@ -153,9 +159,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("home TCP: ({:.4}, {:.4}, {:.4}) m, axis-angle {:?}", t.x, t.y, t.z, tcp.rotation.scaled_axis().as_slice());
             println!("gripper {} on {}: stroke {:.3} m, max force {} N", r.gripper.name, r.config.gripper.mount_link, 2.0 * r.finger_travel(1.0), r.config.gripper.max_force);
         }
-        Command::Demo { scene, seed, json } => {
+        Command::Demo { scene, seed, json, frames, no_render } => {
             let scene = SceneConfig::load(&scene)?;
-            let report = demo::pick_demo(&scene, seed)?;
+            let report = demo::pick_demo(&scene, seed, (!no_render).then_some(frames.as_path()))?;
             for p in &report.picks {
                 println!(
                     "{:<12} at ({:+.3}, {:+.3}): reached {}, grasped {}, lifted {:.3} m, held after 2 s: {}",
@@ -169,6 +175,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 report.physics_steps as f64 / report.sim_seconds.max(1e-9),
                 report.wall_seconds
             );
+            for f in &report.frames {
+                println!("camera frame: {f}");
+            }
             if let Some(path) = json {
                 std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")?;
                 println!("report: {}", path.display());

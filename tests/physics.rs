@@ -124,3 +124,20 @@ fn nan_action_is_refused_and_nothing_moves() {
     assert_eq!(w.q_target(), &before[..]);
     assert_eq!(w.steps(), 0);
 }
+
+#[test]
+fn demo_command_picks_the_cube_and_writes_frames() {
+    let dir = std::env::temp_dir().join(format!("afford2act-demo-{}", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
+        .args(["demo", "--frames"])
+        .arg(&dir)
+        .current_dir(common::root())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("grasped true") && stdout.contains("held after 2 s: true"), "{stdout}");
+    for f in ["start.png", "cube_held.png"] {
+        assert!(std::fs::metadata(dir.join(f)).map(|m| m.len() > 1000).unwrap_or(false), "{f} missing");
+    }
+}
