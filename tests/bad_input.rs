@@ -93,7 +93,7 @@ fn broken_scene_names_the_field() {
         (text.replace("top_z = 0.0", "top_z = 0.0\nshine = 1"), "unknown field `shine`"),
         (text.replace("mass = 0.12", "mass = -1.0"), "objects[0].mass: must be a finite number > 0"),
         (text.replace("size = [0.05, 0.05, 0.05]", "size = [0.05, 0.0, 0.05]"), "objects[0].shape.size[1]"),
-        (text.replace("solver_iterations = 8", "solver_iterations = 0"), "physics.solver_iterations"),
+        (text.replace("solver_iterations = 16", "solver_iterations = 0"), "physics.solver_iterations"),
     ];
     for (k, (body, expect)) in cases.iter().enumerate() {
         assert_ne!(body, &text, "case {k} did not edit the scene");

@@ -16,9 +16,7 @@ fn setup(name: &str) -> (Arc<dyn Task>, SceneConfig, Arc<Robot>) {
     (t, scene, robot)
 }
 
-/// Runs the expert on 10 seeds per split and asserts at least `floor` successes on each. The
-/// issue's bar is 9; pour's expert is at ~90 % over 40 seeds (results/experts/pour.md), so its
-/// floor is 7 (its worst split on these seeds) until it is improved.
+/// Runs the expert on 10 seeds per split and asserts at least `floor` successes on each.
 fn expert_rate(name: &str, floor: usize) {
     let (t, scene, robot) = setup(name);
     for split in Split::ALL {
@@ -52,7 +50,7 @@ fn kick_expert_succeeds_on_every_split() {
 
 #[test]
 fn pour_expert_succeeds_on_every_split() {
-    expert_rate("pour", 7);
+    expert_rate("pour", 9);
 }
 
 #[test]
@@ -60,11 +58,9 @@ fn stir_expert_succeeds_on_every_split() {
     expert_rate("stir", 9);
 }
 
-/// Below the bar (85 / 77.5 / 62.5 % over 40 seeds, results/experts/sweep.md): the floor guards against
-/// regressions until the expert is improved.
 #[test]
 fn sweep_expert_succeeds_on_every_split() {
-    expert_rate("sweep", 5);
+    expert_rate("sweep", 9);
 }
 
 #[test]

@@ -44,6 +44,14 @@ pub struct PhysicsConfig {
     /// Natural frequency of contact springs (Hz); rapier's default is 30.
     #[serde(default = "default_contact_hz")]
     pub contact_hz: f64,
+    /// Projected Gauss–Seidel sweeps inside each solver iteration (rapier's default is 1).
+    /// More sweeps converge the pads' friction better, so a held vessel creeps less.
+    #[serde(default = "default_pgs_iterations")]
+    pub pgs_iterations: usize,
+}
+
+fn default_pgs_iterations() -> usize {
+    1
 }
 
 fn default_contact_hz() -> f64 {
@@ -60,6 +68,7 @@ impl Default for PhysicsConfig {
             gravity: [0.0, 0.0, -9.81],
             solver_iterations: 8,
             length_unit: default_length_unit(),
+            pgs_iterations: default_pgs_iterations(),
             contact_hz: default_contact_hz(),
         }
     }

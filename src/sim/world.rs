@@ -121,6 +121,7 @@ impl World {
         let dt = 1.0 / cfg.control.physics_hz;
         pw.integration_parameters.dt = dt as f32;
         pw.integration_parameters.num_solver_iterations = scene.physics.solver_iterations;
+        pw.integration_parameters.num_internal_pgs_iterations = scene.physics.pgs_iterations;
         pw.integration_parameters.length_unit = scene.physics.length_unit as f32;
         // One Coulomb cone per contact point: rapier's default "simplified" model (one cone per
         // four points plus a twist term) lets an object held off its centre of mass (a mug by

@@ -25,7 +25,7 @@ use crate::env::Action;
 use crate::error::Result;
 use crate::sim::objects::ObjectSpec;
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_phases, tool_grasp_point, grasp_rotation, grasped, move_held, pose_placing};
+use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing, tool_grasp_point};
 use crate::task::{Task, TaskState, prop, required_part, sample_xy};
 
 pub struct Cut {
@@ -33,11 +33,7 @@ pub struct Cut {
 }
 
 struct Expert {
-    style: Style,
-    phase: u8,
-    wait: usize,
-    grasp_local: Point3<f64>,
-    hold_part: usize,
+    tool: ToolGrasp,
     blade_part: usize,
     /// Blade centre and half extents (object frame); the edge is its bottom.
     blade_local: Point3<f64>,
@@ -108,11 +104,7 @@ impl Task for Cut {
             props: vec![("food_a".into(), ha), ("food_b".into(), hb)],
             initial: vec![world.object_pose(knife)],
             expert: Box::new(Expert {
-                style,
-                phase: 0,
-                wait: 0,
-                grasp_local,
-                hold_part,
+                tool: ToolGrasp::new(style, grasp_local, hold_part),
                 blade_part,
                 blade_local,
                 blade_half,
@@ -130,12 +122,10 @@ impl Task for Cut {
     fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
         let ex: &mut Expert = st.expert.downcast_mut().expect("cut expert state");
         let obj = world.object_pose(st.main);
-        let rot = grasp_rotation(world, obj.rotation * Vector3::y());
-        let grasp = obj * ex.grasp_local;
-        if ex.phase < 3 {
-            return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, 0.0, &ex.style, rng);
+        if let Some(a) = ex.tool.pick(world, &obj, rng) {
+            return a;
         }
-        match ex.phase {
+        match ex.tool.phase {
             _ => {
                 // The knife's x axis along the seam (blade plane = seam plane), edge down.
                 let seam = world.object_pose(ex.halves[0]);
@@ -143,7 +133,7 @@ impl Task for Cut {
                 let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), along.y.atan2(along.x));
                 let centre = seam.translation.vector;
                 let edge_z = |z: f64| z + ex.blade_half[2];
-                let (edge_target, tol) = match ex.phase {
+                let (edge_target, tol) = match ex.tool.phase {
                     3 => (*ex.hover.get_or_insert(Point3::new(obj.translation.x, obj.translation.y, ex.food_top + 0.1)), 0.015),
                     // Travel high (a hanging blade must not sweep the food away), then come down.
                     4 => (Point3::new(centre.x, centre.y, ex.food_top + 0.1), 0.008),
@@ -157,9 +147,9 @@ impl Task for Cut {
                     }
                 };
                 let blade_target = Point3::new(edge_target.x, edge_target.y, edge_z(edge_target.z));
-                let (a, done) = move_held(world, st.main, &pose_placing(heading, &ex.blade_local, &blade_target), &ex.style, 0.6, tol, rng);
-                if done && ex.phase < 7 {
-                    ex.phase += 1;
+                let (a, done) = move_held(world, st.main, &pose_placing(heading, &ex.blade_local, &blade_target), &ex.tool.style, 0.6, tol, rng);
+                if done && ex.tool.phase < 7 {
+                    ex.tool.phase += 1;
                 }
                 a
             }
@@ -179,7 +169,7 @@ impl Task for Cut {
 
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
         let ex: &Expert = st.expert.downcast_ref().expect("cut expert state");
-        let grasp = grasped(world, st.main, ex.hold_part);
+        let grasp = grasped(world, st.main, ex.tool.hold_part);
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
         let (_, over, edge) = self.blade_vs_seam(world, st, ex);
         let (in_seam, force) = self.seam_force(world, st);

@@ -103,6 +103,33 @@ pub fn grasp_phases(
     }
 }
 
+/// What every tool expert starts with: its style, the phase counter its later phases carry
+/// on, and where on which part it pinches the tool.
+pub struct ToolGrasp {
+    pub style: Style,
+    pub phase: u8,
+    pub wait: usize,
+    /// Grasp point in the tool's frame.
+    pub grasp_local: Point3<f64>,
+    pub hold_part: usize,
+}
+
+impl ToolGrasp {
+    pub fn new(style: Style, grasp_local: Point3<f64>, hold_part: usize) -> Self {
+        ToolGrasp { style, phase: 0, wait: 0, grasp_local, hold_part }
+    }
+
+    /// Phases 0–2 (`grasp_phases`, closing along the tool's y) for the tool at `obj`; `None`
+    /// once the gripper has closed on it (phase ≥ 3).
+    pub fn pick(&mut self, world: &World, obj: &Iso, rng: &mut ChaCha8Rng) -> Option<Action> {
+        if self.phase >= 3 {
+            return None;
+        }
+        let rot = grasp_rotation(world, obj.rotation * Vector3::y());
+        Some(grasp_phases(world, &mut self.phase, &mut self.wait, obj * self.grasp_local, rot, 0.0, &self.style, rng))
+    }
+}
+
 /// A grasp for the rubric: the gripper closing with both pads on part `part` of `id` (pads
 /// brushing the part on the way down do not count).
 pub fn grasped(world: &World, id: crate::sim::ObjectId, part: usize) -> bool {

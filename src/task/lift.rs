@@ -22,7 +22,7 @@ use crate::config::task::TaskConfig;
 use crate::env::Action;
 use crate::error::Result;
 use crate::math::Iso;
-use crate::sim::objects::ObjectSpec;
+use crate::sim::objects::{ObjectSpec, Prim};
 use crate::sim::World;
 use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
 use crate::task::{Task, TaskState, required_part, sample_xy};
@@ -58,8 +58,18 @@ const PALM_CLEARANCE: f64 = 0.04;
 /// The handle's outer-bar midpoint, its thickness and its top height (object frame).
 fn handle_bar(spec: &ObjectSpec, part: usize) -> (Point3<f64>, f64, f64) {
     let (c, h) = spec.part_box(part);
-    // The outer bar: at the far x end, inset by the bar's own half thickness.
-    (Point3::new(c.x + h[0] - h[1], c.y, c.z), 2.0 * h[1], c.z + h[2])
+    // The outer bar: the part's box farthest out along x (a square bar or a deeper strap).
+    let bar_x = spec.parts[part]
+        .geoms
+        .iter()
+        .filter(|g| g.collide)
+        .filter_map(|g| match g.prim {
+            Prim::Box { .. } => Some(g.pose.translation.x),
+            _ => None,
+        })
+        .fold(f64::NEG_INFINITY, f64::max);
+    let x = if bar_x.is_finite() { bar_x } else { c.x + h[0] - h[1] };
+    (Point3::new(x, c.y, c.z), 2.0 * h[1], c.z + h[2])
 }
 
 /// The grasp point: the bar's middle, raised if needed so the palm clears the rim, but never

@@ -24,7 +24,7 @@ use crate::error::{Error, Result};
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim, families};
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, move_held, pose_placing};
+use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing};
 use crate::task::lift::grasp_for;
 use crate::task::{Task, TaskState, prop, required_part, sample_xy};
 
@@ -33,15 +33,12 @@ pub struct Pour {
 }
 
 struct Expert {
-    style: Style,
-    phase: u8,
-    wait: usize,
-    grasp_local: Point3<f64>,
-    hold_part: usize,
+    tool: ToolGrasp,
     /// Lip of the vessel (object frame): the rim point opposite the handle.
     lip: Point3<f64>,
     height: f64,
     tilt: f64,
+    yaw: Option<UnitQuaternion<f64>>,
     beads: Vec<ObjectId>,
     bowl_radius: f64,
     bowl_height: f64,
@@ -124,14 +121,11 @@ impl Task for Pour {
             props: vec![("bowl".into(), bowl)],
             initial: vec![world.object_pose(vessel)],
             expert: Box::new(Expert {
-                style,
-                phase: 0,
-                wait: 0,
-                grasp_local,
-                hold_part,
+                tool: ToolGrasp::new(style, grasp_local, hold_part),
                 lip: Point3::new(-inner, 0.0, height),
                 height,
                 tilt: 0.0,
+                yaw: None,
                 beads,
                 bowl_radius,
                 bowl_height,
@@ -145,38 +139,45 @@ impl Task for Pour {
         let ex: &mut Expert = st.expert.downcast_mut().expect("pour expert state");
         let obj = world.object_pose(st.main);
         let up: Vector3<f64> = Vector3::z();
-        let rot = grasp_rotation(world, obj.rotation * Vector3::y());
-        let grasp = obj * ex.grasp_local;
-        if ex.phase < 3 {
-            return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, 0.0, &ex.style, rng);
+        if let Some(a) = ex.tool.pick(world, &obj, rng) {
+            return a;
         }
-        match ex.phase {
+        match ex.tool.phase {
             _ => {
                 // Where the vessel should be: upright yaw kept, tilted about its own y by
                 // `tilt`, lip 6 cm above the bowl's centre. The TCP goes where it sits relative
                 // to the vessel now (closed loop: a hanging vessel may have swung in the hand).
-                let yaw = {
+                // The heading is fixed when the lift starts: once tilted, the vessel's x axis turns
+                // vertical and its heading from the current pose would be noise.
+                if ex.tool.phase == 3 && ex.yaw.is_none() {
                     let x = obj.rotation * Vector3::x();
-                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x))
-                };
+                    ex.yaw = Some(UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x)));
+                }
+                let yaw = ex.yaw.expect("heading fixed at the lift");
                 let tilted = yaw * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -ex.tilt);
                 // Upright, the vessel's bottom clears the bowl's rim by 3 cm; tilted, the lip sinks
                 // with the vessel's height so the beads drop only a few centimetres.
-                let lip_target = Point3::new(bowl.x, bowl.y, bowl.z + ex.bowl_height + 0.03 + ex.height * ex.tilt.cos().max(0.0));
-                let target = if ex.phase == 3 {
+                // The beads leave the lip rolling along the pour direction: the lip goes over the
+                // near half of the bowl so that they land inside and roll against its far wall.
+                let pour_dir = yaw * -Vector3::x();
+                let near = bowl - pour_dir * (0.4 * ex.bowl_radius);
+                let lip_target = Point3::new(near.x, near.y, bowl.z + ex.bowl_height + 0.02 + ex.height * ex.tilt.cos().max(0.0));
+                let target = if ex.tool.phase == 3 {
                     // First lift straight up, clear of the table.
                     Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation)
                 } else {
                     pose_placing(tilted, &ex.lip, &lip_target)
                 };
-                let (a, done) = move_held(world, st.main, &target, &ex.style, 0.5, 0.01, rng);
-                if ex.phase == 3 && (done || world.object_com(st.main).z - st.timers[0] > 0.12) {
-                    ex.phase = 4;
-                } else if ex.phase == 4 && done {
-                    ex.phase = 5;
-                } else if ex.phase == 5 {
+                let (a, done) = move_held(world, st.main, &target, &ex.tool.style, 0.5, 0.01, rng);
+                if ex.tool.phase == 3 && (done || world.object_com(st.main).z - st.timers[0] > 0.12) {
+                    ex.tool.phase = 4;
+                } else if ex.tool.phase == 4 && done {
+                    ex.tool.phase = 5;
+                } else if ex.tool.phase == 5 {
                     let max = self.cfg.param("tilt_max_deg").to_radians();
-                    ex.tilt = (ex.tilt + 0.03).min(max);
+                    // Slower past 80°, where the beads start to run out, so that they trickle.
+                    let rate = if ex.tilt > 80f64.to_radians() { 0.015 } else { 0.03 };
+                    ex.tilt = (ex.tilt + rate).min(max);
                 }
                 a
             }
@@ -187,7 +188,7 @@ impl Task for Pour {
         let bowl = st.prop("bowl");
         let ex: &Expert = st.expert.downcast_ref().expect("pour expert state");
         let obj = world.object_pose(st.main);
-        let grasp = grasped(world, st.main, ex.hold_part);
+        let grasp = grasped(world, st.main, ex.tool.hold_part);
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
         let b = world.object_pose(bowl).translation.vector;
         let lip = obj * ex.lip;

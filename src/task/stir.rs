@@ -25,7 +25,7 @@ use crate::error::Result;
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim};
 use crate::sim::World;
-use crate::task::expert::{Style, grasp_phases, tool_grasp_point, grasp_rotation, grasped, move_held, pose_placing};
+use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing, tool_grasp_point};
 use crate::task::{Task, TaskState, prop, required_part, sample_xy};
 
 pub struct Stir {
@@ -33,11 +33,7 @@ pub struct Stir {
 }
 
 struct Expert {
-    style: Style,
-    phase: u8,
-    wait: usize,
-    grasp_local: Point3<f64>,
-    hold_part: usize,
+    tool: ToolGrasp,
     head_local: Point3<f64>,
     bowl_radius: f64,
     bowl_height: f64,
@@ -100,7 +96,7 @@ impl Task for Stir {
             main: tool,
             props: vec![("bowl".into(), bowl)],
             initial: vec![world.object_pose(tool)],
-            expert: Box::new(Expert { style, phase: 0, wait: 0, grasp_local, hold_part, head_local, bowl_radius, bowl_height, head_radius, stir_z, circle: 0.0 }),
+            expert: Box::new(Expert { tool: ToolGrasp::new(style, grasp_local, hold_part), head_local, bowl_radius, bowl_height, head_radius, stir_z, circle: 0.0 }),
             // Lifted-from height; the head's last angle round the bowl; turns accumulated.
             timers: vec![com_z, f64::NAN, 0.0],
         })
@@ -110,13 +106,11 @@ impl Task for Stir {
         let bowl = world.object_pose(st.prop("bowl")).translation.vector;
         let ex: &mut Expert = st.expert.downcast_mut().expect("stir expert state");
         let obj = world.object_pose(st.main);
-        let rot = grasp_rotation(world, obj.rotation * Vector3::y());
-        let grasp = obj * ex.grasp_local;
         let up: Vector3<f64> = Vector3::z();
-        if ex.phase < 3 {
-            return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, 0.0, &ex.style, rng);
+        if let Some(a) = ex.tool.pick(world, &obj, rng) {
+            return a;
         }
-        match ex.phase {
+        match ex.tool.phase {
             _ => {
                 // Desired tool pose: its heading kept, head dipped by `dip_deg` about the tool's
                 // y, head at a point of a circle inside the bowl. TCP follows through the
@@ -126,16 +120,16 @@ impl Task for Stir {
                 // Ry(-a) lifts the +x end (the handle) and lowers the head.
                 let dip = yaw * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -self.cfg.param("dip_deg").to_radians());
                 let r = (ex.bowl_radius - ex.head_radius - 0.012).clamp(0.005, 0.45 * ex.bowl_radius);
-                if ex.phase == 3 {
+                if ex.tool.phase == 3 {
                     // Lift straight up first, clear of the table and the bowl.
                     let lift = Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation);
-                    let (a, done) = move_held(world, st.main, &lift, &ex.style, 0.6, 0.01, rng);
+                    let (a, done) = move_held(world, st.main, &lift, &ex.tool.style, 0.6, 0.01, rng);
                     if done || world.object_com(st.main).z - st.timers[0] > 0.1 {
-                        ex.phase = 4;
+                        ex.tool.phase = 4;
                     }
                     return a;
                 }
-                let (head_target, tol) = match ex.phase {
+                let (head_target, tol) = match ex.tool.phase {
                     4 => (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.bowl_height + 0.06), 0.01),
                     5 => (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.stir_z), 0.008),
                     _ => {
@@ -143,9 +137,9 @@ impl Task for Stir {
                         (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.stir_z), 0.0)
                     }
                 };
-                let (a, done) = move_held(world, st.main, &pose_placing(dip, &ex.head_local, &head_target), &ex.style, 0.6, tol, rng);
-                if done && ex.phase < 6 {
-                    ex.phase += 1;
+                let (a, done) = move_held(world, st.main, &pose_placing(dip, &ex.head_local, &head_target), &ex.tool.style, 0.6, tol, rng);
+                if done && ex.tool.phase < 6 {
+                    ex.tool.phase += 1;
                 }
                 a
             }
@@ -156,7 +150,7 @@ impl Task for Stir {
         let bowl = world.object_pose(st.prop("bowl")).translation.vector;
         let ex: &Expert = st.expert.downcast_ref().expect("stir expert state");
         let obj = world.object_pose(st.main);
-        let grasp = grasped(world, st.main, ex.hold_part);
+        let grasp = grasped(world, st.main, ex.tool.hold_part);
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
         let head = obj * ex.head_local;
         let d = head.coords.xy() - bowl.xy();

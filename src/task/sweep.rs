@@ -24,7 +24,7 @@ use crate::env::Action;
 use crate::error::Result;
 use crate::sim::objects::{ObjectSpec, Prim, families};
 use crate::sim::{ObjectId, World};
-use crate::task::expert::{Style, grasp_phases, tool_grasp_point, grasp_rotation, grasped, move_held, pose_placing};
+use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing, tool_grasp_point};
 use crate::task::{Task, TaskState, prop, required_part, sample_xy};
 
 pub struct Sweep {
@@ -32,11 +32,7 @@ pub struct Sweep {
 }
 
 struct Expert {
-    style: Style,
-    phase: u8,
-    wait: usize,
-    grasp_local: Point3<f64>,
-    hold_part: usize,
+    tool: ToolGrasp,
     head_local: Point3<f64>,
     head_half: [f64; 3],
     /// Sweep direction (unit, horizontal) and where the pile started.
@@ -45,6 +41,60 @@ struct Expert {
     crumbs: Vec<ObjectId>,
     crumb_start: Vec<Vector3<f64>>,
     zone_half: f64,
+    /// The current stroke (head-centre start and end, direction) and how many were planned.
+    stroke: Option<Stroke>,
+    strokes: usize,
+    /// Control steps without either pad on the handle.
+    lost: usize,
+}
+
+#[derive(Clone, Copy)]
+struct Stroke {
+    start: Vector3<f64>,
+    end: Vector3<f64>,
+    dir: Vector3<f64>,
+}
+
+/// Most strokes the expert makes before it gives up on stray crumbs.
+const MAX_STROKES: usize = 4;
+
+impl Expert {
+    /// Whether a crumb at world position `p` lies inside the zone whose pose is `zone`.
+    fn in_zone(&self, zone: &crate::math::Iso, p: &Vector3<f64>, margin: f64) -> bool {
+        let l = zone.inverse_transform_point(&(*p).into());
+        l.x.abs() <= self.zone_half - margin && l.y.abs() <= self.zone_half - margin && l.z.abs() < 0.03
+    }
+
+    /// A stroke that pushes the crumbs still outside the zone into it: aimed from the stray
+    /// crumb farthest from the zone straight through the zone's centre, starting behind it and
+    /// every other stray within the bristles' width of that line. `None` when all are in.
+    fn plan(&self, world: &World, zone: &crate::math::Iso, pile_radius: f64) -> Option<Stroke> {
+        let zc = zone.translation.vector;
+        let flat = |p: Vector3<f64>| Vector3::new(p.x, p.y, 0.0);
+        let out: Vec<Vector3<f64>> = self
+            .crumbs
+            .iter()
+            .map(|&c| world.object_pose(c).translation.vector)
+            .filter(|p| !self.in_zone(zone, p, 0.004))
+            .map(flat)
+            .collect();
+        let far = *out.iter().max_by(|a, b| (*a - flat(zc)).norm().total_cmp(&(*b - flat(zc)).norm()))?;
+        let mut dir = flat(zc) - far;
+        if dir.norm() < 1e-3 {
+            dir = self.dir;
+        }
+        let dir = dir.normalize();
+        let side = Vector3::new(-dir.y, dir.x, 0.0);
+        let back = out
+            .iter()
+            .filter(|p| (*p - far).dot(&side).abs() < 0.7 * self.head_half[1])
+            .map(|p| (p - far).dot(&dir))
+            .fold(0.0f64, f64::min)
+            - pile_radius.min(0.01);
+        let start = far + dir * (back - self.head_half[0] - 0.02);
+        let end = zc + dir * (0.3 * self.zone_half - self.head_half[0]);
+        Some(Stroke { start: Vector3::new(start.x, start.y, 0.0), end: Vector3::new(end.x, end.y, 0.0), dir })
+    }
 }
 
 
@@ -76,7 +126,12 @@ impl Task for Sweep {
         let dir = Vector3::new(phi.cos(), phi.sin(), 0.0);
         let hold_part = required_part(&self.cfg, &main, "hold")?;
         let head = required_part(&self.cfg, &main, "sweep")?;
-        let grasp_local = tool_grasp_point(&main, hold_part);
+        // Pinched a quarter of the handle from the head rather than in its middle: a shorter
+        // lever for the bristles' drag, and a long broom's TCP stays within the arm's reach.
+        let mut grasp_local = tool_grasp_point(&main, hold_part);
+        // (the pads, 2 cm wide, keep 3.5 cm off the taller bristle block).
+        let half_len = main.part_box(hold_part).1[0];
+        grasp_local.x -= (0.5 * half_len).min(half_len - 0.045).max(0.0);
         let (head_local, head_half) = main.part_box(head);
         // The brush lies 13 cm to the right of the sweep direction (towards the robot when
         // sweeping away from the camera), so that its handle stays within reach.
@@ -93,11 +148,23 @@ impl Task for Sweep {
         let zone = world.add_resting(zone_spec, zc.x, zc.y, phi, 0.0)?;
         let r = self.cfg.param("pile_radius");
         let mut crumbs = Vec::new();
+        // Crumbs apart from each other at reset: a crumb dropped onto another wedges under the
+        // bristles and the solver flings the pile.
+        let mut placed: Vec<(f64, f64)> = Vec::new();
         for k in 0..self.cfg.param("crumbs") as usize {
             let mut spec = families::build("debris", k as u64 + 100 * (rng.random_range(0..1000u64))).expect("debris family");
             spec.name = format!("crumb_{k}");
-            let (a, d) = (rng.random_range(0.0..std::f64::consts::TAU), r * rng.random_range(0.0f64..1.0).sqrt());
-            crumbs.push(world.add_resting(Arc::new(spec), pile.x + d * a.cos(), pile.y + d * a.sin(), a, 0.0)?);
+            let mut xy = (pile.x, pile.y);
+            for _ in 0..100 {
+                let (a, d) = (rng.random_range(0.0..std::f64::consts::TAU), r * rng.random_range(0.0f64..1.0).sqrt());
+                xy = (pile.x + d * a.cos(), pile.y + d * a.sin());
+                if placed.iter().all(|p| (p.0 - xy.0).hypot(p.1 - xy.1) > 0.021) {
+                    break;
+                }
+            }
+            placed.push(xy);
+            let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+            crumbs.push(world.add_resting(Arc::new(spec), xy.0, xy.1, yaw, 0.0)?);
         }
         world.step_for(0.25);
         let crumb_start = crumbs.iter().map(|&c| world.object_pose(c).translation.vector).collect();
@@ -106,62 +173,82 @@ impl Task for Sweep {
             main: brush,
             props: vec![("zone".into(), zone)],
             initial: vec![world.object_pose(brush)],
-            expert: Box::new(Expert { style, phase: 0, wait: 0, grasp_local, hold_part, head_local, head_half, dir, pile, crumbs, crumb_start, zone_half }),
+            expert: Box::new(Expert {
+                tool: ToolGrasp::new(style, grasp_local, hold_part),
+                head_local,
+                head_half,
+                dir,
+                pile,
+                crumbs,
+                crumb_start,
+                zone_half,
+                stroke: None,
+                strokes: 0,
+                lost: 0,
+            }),
             timers: vec![],
         })
     }
 
     fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
-        let zone = world.object_pose(st.prop("zone")).translation.vector;
+        let zone = world.object_pose(st.prop("zone"));
         let ex: &mut Expert = st.expert.downcast_mut().expect("sweep expert state");
         let obj = world.object_pose(st.main);
-        let rot = grasp_rotation(world, obj.rotation * Vector3::y());
-        let grasp = obj * ex.grasp_local;
-        if ex.phase < 3 {
-            return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, 0.0, &ex.style, rng);
+        if let Some(a) = ex.tool.pick(world, &obj, rng) {
+            return a;
         }
-        match ex.phase {
-            _ => {
-                // The brush's head leads along the sweep direction (its -x points along `dir`),
-                // bristles flat on the table; the TCP follows through the current grasp.
-                let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), (-ex.dir.y).atan2(-ex.dir.x));
-                let low = ex.head_half[2] + 0.002;
-                let behind = ex.pile - ex.dir * (ex.head_half[0] + self.cfg.param("pile_radius") + 0.025);
-                let end = zone + ex.dir * (0.3 * ex.zone_half) - ex.dir * ex.head_half[0];
-                let (head_target, tol) = match ex.phase {
-                    3 => (Point3::new(behind.x, behind.y, low + 0.05), 0.01),
-                    4 => (Point3::new(behind.x, behind.y, low), 0.005),
-                    5 => (Point3::new(end.x, end.y, low), 0.01),
-                    _ => (Point3::new(end.x, end.y, low + 0.06), 0.01),
-                };
-                let (a, done) = move_held(world, st.main, &pose_placing(heading, &ex.head_local, &head_target), &ex.style, 0.6, tol, rng);
-                if done && ex.phase < 6 {
-                    ex.phase += 1;
-                }
-                a
+        // A brush knocked out of the hand is picked up again (the strokes resume after).
+        if world.pad_contacts_part(st.main, Some(ex.tool.hold_part)).iter().any(|&c| c) {
+            ex.lost = 0;
+        } else {
+            ex.lost += 1;
+            if ex.lost > 5 {
+                (ex.tool.phase, ex.tool.wait, ex.lost, ex.stroke) = (0, 0, 0, None);
+                return Action::default();
             }
         }
+        // Strokes until every crumb is in the zone: each lowers the bristles behind the crumbs
+        // still outside, pushes them through the zone's centre and lifts again (3 → 6), then
+        // plans the next from where the crumbs are now (privileged state, closed loop).
+        if ex.tool.phase == 7 || (ex.tool.phase == 3 && ex.stroke.is_none()) {
+            ex.stroke = if ex.strokes < MAX_STROKES { ex.plan(world, &zone, self.cfg.param("pile_radius")) } else { None };
+            ex.strokes += ex.stroke.is_some() as usize;
+            ex.tool.phase = if ex.stroke.is_some() { 3 } else { 8 };
+        }
+        let Some(s) = ex.stroke else {
+            // Done (or out of strokes): hold the brush where it is.
+            return Action { gripper: 1.0, ..Action::default() };
+        };
+        // The brush's head leads along the stroke (its -x along `dir`), bristles flat on the
+        // table; the TCP follows through the current grasp.
+        let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), (-s.dir.y).atan2(-s.dir.x));
+        // 4 mm above the table: crumbs are taller, and the pads stay clear of the table top.
+        let low = ex.head_half[2] + 0.004;
+        let (head_target, tol) = match ex.tool.phase {
+            3 => (Point3::new(s.start.x, s.start.y, low + 0.05), 0.01),
+            4 => (Point3::new(s.start.x, s.start.y, low), 0.005),
+            5 => (Point3::new(s.end.x, s.end.y, low), 0.01),
+            _ => (Point3::new(s.end.x, s.end.y, low + 0.05), 0.01),
+        };
+        let (a, done) = move_held(world, st.main, &pose_placing(heading, &ex.head_local, &head_target), &ex.tool.style, 0.6, tol, rng);
+        if done && ex.tool.phase < 7 {
+            ex.tool.phase += 1;
+        }
+        a
     }
 
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
         let zone = world.object_pose(st.prop("zone"));
         let ex: &Expert = st.expert.downcast_ref().expect("sweep expert state");
         let obj = world.object_pose(st.main);
-        let grasp = grasped(world, st.main, ex.hold_part);
+        let grasp = grasped(world, st.main, ex.tool.hold_part);
         let head = obj * ex.head_local;
         let behind_pile = (head.coords - ex.pile).dot(&ex.dir) < 0.0;
         // Bristles put down by the robot: only while held (the brush starts lying on the table).
         let down = grasp && head.z - ex.head_half[2] < 0.01 && behind_pile;
         let n = ex.crumbs.len() as f64;
         let moved = ex.crumbs.iter().zip(&ex.crumb_start).map(|(&c, p0)| (world.object_pose(c).translation.vector - p0).norm()).sum::<f64>() / n;
-        let inside = ex
-            .crumbs
-            .iter()
-            .filter(|&&c| {
-                let l = zone.inverse_transform_point(&world.object_pose(c).translation.vector.into());
-                l.x.abs() <= ex.zone_half && l.y.abs() <= ex.zone_half && l.z.abs() < 0.03
-            })
-            .count() as f64;
+        let inside = ex.crumbs.iter().filter(|&&c| ex.in_zone(&zone, &world.object_pose(c).translation.vector, 0.0)).count() as f64;
         vec![grasp, down, moved >= self.cfg.rubric("moved"), inside >= self.cfg.rubric("swept_fraction") * n]
     }
 }

@@ -75,14 +75,14 @@ fn vessel(radius: f64, t: f64, height: f64, rim: f64, n: usize) -> (Vec<Geom>, V
 }
 
 /// A D-shaped handle on the +x side of a vessel wall at x = `wall`: two arms of length
-/// `reach` and a vertical outer bar of height `bar` centred at height `cz`, square section of
-/// half-width `half`. Flat faces and a tall bar give the pads a large contact patch (so a
+/// `reach` and a vertical outer bar of height `bar` centred at height `cz`, section of
+/// half-width `half` across (y) and half-depth `depth` along x (a strap when deeper than wide). Flat faces and a tall bar give the pads a large contact patch (so a
 /// hanging mug does not pivot out of the grasp); `rounded` draws capsules instead of boxes.
-pub fn handle_d(wall: f64, cz: f64, reach: f64, bar: f64, half: f64, rounded: bool) -> Vec<Geom> {
-    let x_bar = wall + reach - half;
+pub fn handle_d(wall: f64, cz: f64, reach: f64, bar: f64, half: f64, depth: f64, rounded: bool) -> Vec<Geom> {
+    let x_bar = wall + reach - depth;
     let arm_len = reach;
     let pieces = [
-        (Prim::Box { half: [half, half, bar / 2.0 + half] }, at(x_bar, 0.0, cz)),
+        (Prim::Box { half: [depth, half, bar / 2.0 + half] }, at(x_bar, 0.0, cz)),
         (Prim::Box { half: [arm_len / 2.0, half, half] }, at(wall + arm_len / 2.0 - half, 0.0, cz + bar / 2.0)),
         (Prim::Box { half: [arm_len / 2.0, half, half] }, at(wall + arm_len / 2.0 - half, 0.0, cz - bar / 2.0)),
     ];
@@ -116,7 +116,7 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 parts: vec![
                     part("body", &["contain"], body, c, 550.0),
                     part("rim", &["pour"], rim, c, 550.0),
-                    part("handle", &["hold"], handle_d(radius + t, height * 0.52, reach, bar, half, rounded), c, 550.0),
+                    part("handle", &["hold"], handle_d(radius + t, height * 0.52, reach, bar, half, half, rounded), c, 550.0),
                 ],
                 friction: 0.8,
                 kind: BodyKind::Dynamic,
@@ -150,7 +150,7 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                         c,
                         350.0,
                     ),
-                    part("handle", &["hold"], handle_d(radius, height * 0.52, reach, bar, half, true), c, 350.0),
+                    part("handle", &["hold"], handle_d(radius, height * 0.52, reach, bar, half, half, true), c, 350.0),
                 ],
                 friction: 0.8,
                 kind: BodyKind::Dynamic,
@@ -160,15 +160,18 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
             let (radius, height, t) = (r.random_range(0.04..0.048), r.random_range(0.12..0.15), 0.006);
             let (reach, half) = (r.random_range(0.036..0.042), r.random_range(0.006..0.007));
             let bar = r.random_range(0.45..0.55) * height;
+            // A strap handle as deep as the pads are wide: the pads' contact patch then resists
+            // the full vessel's turn about the pinch axis when it tilts to pour.
+            let depth = r.random_range(0.009..0.011);
             let c = colour(r, BRIGHT);
             let (body, rim) = vessel(radius, t, height, 0.015, 12);
             ObjectSpec {
                 family: family.into(),
                 name,
                 parts: vec![
-                    part("body", &["contain"], body, c, 350.0),
-                    part("rim", &["pour"], rim, c, 350.0),
-                    part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, false), c, 350.0),
+                    part("body", &["contain"], body, c, 250.0),
+                    part("rim", &["pour"], rim, c, 250.0),
+                    part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, depth, false), c, 250.0),
                 ],
                 friction: 0.8,
                 kind: BodyKind::Dynamic,
