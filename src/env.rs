@@ -1,7 +1,12 @@
-//! The interface shared by the simulator and the real robot (Gymnasium-like; the full `Env`
-//! trait with observations arrives with the camera and tasks).
+//! The interface shared by the simulator and the real robot: `Action` out, `Observation` in.
+
+use nalgebra::Point3;
 
 use crate::error::{Error, Result};
+use crate::math::Iso;
+use crate::render::{Camera, Frame, Renderer};
+use crate::sim::World;
+use crate::sim::view::{FIRST_OBJECT, SceneView};
 
 /// What a policy outputs each control step.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
@@ -26,4 +31,88 @@ impl Action {
         }
         Ok(())
     }
+}
+
+/// Ground truth that only the `oracle` perception backend and the keypoint metrics read: what
+/// each (instance, part) id of the rendered frame is, and where its object is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PartTruth {
+    pub instance_id: u16,
+    /// 1-based, as in `Frame::part_id`.
+    pub part_id: u16,
+    pub object: String,
+    pub family: String,
+    pub part: String,
+    pub affordances: Vec<String>,
+    /// The object's pose in the base frame.
+    pub pose: Iso,
+}
+
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct GroundTruth {
+    pub parts: Vec<PartTruth>,
+}
+
+impl GroundTruth {
+    pub fn part(&self, instance_id: u16, part_id: u16) -> Option<&PartTruth> {
+        self.parts.iter().find(|p| p.instance_id == instance_id && p.part_id == part_id)
+    }
+
+    pub fn object_pose(&self, instance_id: u16) -> Option<Iso> {
+        self.parts.iter().find(|p| p.instance_id == instance_id).map(|p| p.pose)
+    }
+}
+
+/// What the agent sees each control step: the camera frame and the robot's own state (as RTDE
+/// reports it on the real robot), plus ground truth in simulation for the oracle only.
+#[derive(Debug, Clone)]
+pub struct Observation {
+    pub frame: Frame,
+    pub camera: Camera,
+    pub q: Vec<f64>,
+    pub tcp: Iso,
+    /// Commanded gripper closure in [0, 1].
+    pub gripper: f64,
+    /// The end-effector keypoints (base frame) from forward kinematics.
+    pub ee_points: Vec<Point3<f64>>,
+    /// Seconds since the episode began.
+    pub t: f64,
+    pub truth: Option<GroundTruth>,
+}
+
+/// Renders the world's camera and assembles the observation; `truth` also renders the
+/// ground-truth buffers and fills `Observation::truth`.
+pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, truth: bool) -> Result<Observation> {
+    view.sync_objects(renderer, world);
+    let camera = world.scene().camera.camera();
+    let frame = renderer.render(&view.render_scene(world), &camera, truth)?;
+    let robot = world.robot();
+    let travel = world.finger_travel().first().copied().unwrap_or(0.0);
+    let truth = truth.then(|| GroundTruth {
+        parts: world
+            .objects()
+            .flat_map(|(id, spec)| {
+                let pose = world.object_pose(id);
+                spec.parts.iter().enumerate().map(move |(k, p)| PartTruth {
+                    instance_id: FIRST_OBJECT + id.0 as u16,
+                    part_id: k as u16 + 1,
+                    object: spec.name.clone(),
+                    family: spec.family.clone(),
+                    part: p.name.clone(),
+                    affordances: p.affordances.clone(),
+                    pose,
+                })
+            })
+            .collect(),
+    });
+    Ok(Observation {
+        frame,
+        camera,
+        q: world.q().to_vec(),
+        tcp: world.tcp_pose(),
+        gripper: world.gripper_command(),
+        ee_points: robot.ee_keypoints(world.q(), travel),
+        t: world.time(),
+        truth,
+    })
 }

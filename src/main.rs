@@ -13,6 +13,8 @@ use afford2act::sim::{Robot, RobotModel, World, variation};
 use afford2act::config::task::Split;
 use afford2act::task::{self, episode};
 use afford2act::eval::experts;
+use afford2act::eval::keypoints as kpeval;
+use afford2act::keypoints;
 use afford2act::{bench, data, demo};
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -106,6 +108,48 @@ enum Command {
         n: usize,
         #[arg(long, default_value = "results/experts")]
         out: PathBuf,
+    },
+    /// The keypoint pipeline on a task: draws one reset's keypoints to --out, or with --eval
+    /// measures masks, correspondence, tracking and timings → results/keypoints/.
+    Keypoints {
+        #[arg(long)]
+        task: PathBuf,
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long, value_enum, default_value_t = Split::Unseen)]
+        split: Split,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Instance index within the split (default: seed modulo the split's size).
+        #[arg(long)]
+        instance: Option<usize>,
+        #[arg(long, default_value = "kp.png")]
+        out: PathBuf,
+        /// Perception backend for the affordance and the features. Only `oracle` (ground
+        /// truth) exists yet; the learned models come with their training command.
+        #[arg(long, default_value = "oracle")]
+        perception: String,
+        /// Point tracker: `lk` (pyramidal Lucas–Kanade, image only) or `oracle` (exact).
+        #[arg(long, default_value = "lk")]
+        tracker: String,
+        /// Object keypoints (the paper: 15; 4 end-effector points are added).
+        #[arg(long, default_value_t = 15)]
+        k: usize,
+        /// Mask quantile q.
+        #[arg(long, default_value_t = 0.9)]
+        quantile: f32,
+        /// Box-blur radius before thresholding (0: none; thin parts such as blades suffer).
+        #[arg(long, default_value_t = 1)]
+        smooth: usize,
+        #[arg(long)]
+        eval: bool,
+        #[arg(long, default_value_t = 5)]
+        episodes: usize,
+        /// Control steps per evaluation episode.
+        #[arg(long, default_value_t = 150)]
+        steps: usize,
+        #[arg(long, default_value = "results/keypoints")]
+        results: PathBuf,
     },
     /// Speed benchmarks; figures go to <out>/<suite>.{json,md}.
     Bench {
@@ -256,6 +300,38 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             bar.finish_and_clear();
             let ok = results.iter().filter(|r| r.1).count();
             println!("{ok}/{n} expert episodes succeeded; {} written to {}", if keep_failures { n } else { ok }, out.display());
+        }
+        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, k, quantile, smooth, eval, episodes, steps, results } => {
+            let t = task::load(&task)?;
+            let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
+            let robot = Arc::new(Robot::load(&scene.robot_path())?);
+            if perception != "oracle" {
+                anyhow::bail!("--perception {perception}: only the `oracle` backend is available so far");
+            }
+            let cfg = keypoints::PipelineConfig { k_object: k, quantile, smooth, ..Default::default() };
+            let mut pipe = keypoints::Pipeline::oracle(cfg, &tracker)?;
+            if eval {
+                let bar = progress(3 * episodes as u64, "keypoint episodes");
+                let report = kpeval::evaluate(t.as_ref(), &scene, &robot, &mut pipe, episodes, steps, experts::EVAL_SEED_BASE, &bar)?;
+                bar.finish_and_clear();
+                println!("{} with {} (oracle = ground truth)", report.task, report.pipeline);
+                for s in &report.splits {
+                    println!(
+                        "{:<7} mask IoU {:.3}  same part {:>5.1}%  canon err {:.3}  track err median {:.2} px p90 {:.2} px kept {:.1}%  first frame {:.1} ms  tracking {:.3} ms/step",
+                        s.split.name(), s.mask_iou_mean, 100.0 * s.same_part, s.canonical_error_median, s.track_error_median_px, s.track_error_p90_px, 100.0 * s.track_kept, s.first_frame_ms_median, s.tracking_ms_per_step_median
+                    );
+                }
+                kpeval::write(&results, &report)?;
+                println!("written to {}", results.display());
+            } else {
+                let n = t.config().objects.get(split).len();
+                let first = kpeval::picture(t.as_ref(), &scene, &robot, &mut pipe, split, instance.unwrap_or(seed as usize % n), seed, &out)?;
+                let tm = first.times;
+                println!(
+                    "{} {} seed {seed} with {}: {} object + {} end-effector keypoints; affordance {:.1} ms, features {:.1} ms, matching {:.1} ms -> {}",
+                    t.config().name, split.name(), pipe.label(), first.keypoints.n_object, first.keypoints.points.len() - first.keypoints.n_object, tm.affordance_ms, tm.features_ms, tm.matching_ms, out.display()
+                );
+            }
         }
         Command::Experts { task, scene, n, out } => {
             let t = task::load(&task)?;

@@ -1,6 +1,7 @@
 //! Metrics and reports. (The closed-loop policy evaluation joins this module with the policy.)
 
 pub mod experts;
+pub mod keypoints;
 
 /// Wilson score interval for `k` successes in `n` trials at 95 % confidence.
 pub fn wilson(k: usize, n: usize) -> (f64, f64) {

@@ -1,0 +1,225 @@
+//! Drives the keypoint pipeline through simulated episodes: the `keypoints` picture of one
+//! reset, and `keypoints --eval` — mask IoU against the ground-truth affordance parts,
+//! cross-instance correspondence (same part as the reference anchor, canonical-coordinate
+//! error), tracking error over whole expert episodes, and stage timings.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use indicatif::ProgressBar;
+use serde::Serialize;
+
+use crate::config::SceneConfig;
+use crate::config::task::Split;
+use crate::env::{Observation, observe};
+use crate::error::{Error, Result};
+use crate::keypoints::oracle::{OracleAffordance, OracleTracker};
+use crate::keypoints::{FirstFrame, Mask, Pipeline, PointTracker, Reference, draw, normalize_prompt};
+use crate::render::{Backend, Renderer};
+use crate::sim::Robot;
+use crate::sim::view::SceneView;
+use crate::task::{Task, episode};
+
+/// Demonstration seeds start at 0: the reference frame is the first frame of seen demo 0.
+pub const REFERENCE_SEED: u64 = 0;
+
+/// Renders the first frame of an episode with ground truth.
+fn first_obs(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, split: Split, index: usize, seed: u64, renderer: &mut Renderer) -> Result<Observation> {
+    let (world, _, _) = episode::reset(task, scene, robot, split, index, seed)?;
+    let mut view = SceneView::new(renderer, &world);
+    observe(renderer, &mut view, &world, true)
+}
+
+/// The task's reference keypoints: the first frame of the first seen demonstration.
+pub fn reference(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, renderer: &mut Renderer) -> Result<(Reference, Observation)> {
+    let obs = first_obs(task, scene, robot, Split::Seen, 0, REFERENCE_SEED, renderer)?;
+    Ok((pipe.reference(&obs, &task.config().prompts.canonical)?, obs))
+}
+
+/// Draws the keypoints of one reset to `out` (PNG); returns the first-frame result.
+#[allow(clippy::too_many_arguments)]
+pub fn picture(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, split: Split, index: usize, seed: u64, out: &Path) -> Result<FirstFrame> {
+    let mut renderer = Renderer::new(Backend::Auto)?;
+    let (reference, _) = reference(task, scene, robot, pipe, &mut renderer)?;
+    let obs = first_obs(task, scene, robot, split, index, seed, &mut renderer)?;
+    let first = pipe.start(&obs, &reference)?;
+    let c = draw::picture(obs.frame.width, obs.frame.height, &obs.frame.rgb, &first.heatmaps, &first.masks, &first.keypoints, 3);
+    crate::render::frame::write_png(out, c.width, c.height, png::ColorType::Rgb, &c.rgb)?;
+    Ok(first)
+}
+
+/// What a keypoint landed on: the object family, the part and its labels, and the canonical
+/// coordinate there (ground truth).
+struct Landing {
+    family: String,
+    part: String,
+    affordances: Vec<String>,
+    coord: [f32; 3],
+}
+
+/// The same functional part: a part of the same name, or, on an object of another category
+/// (a novel instance names its parts its own way: a can's body, a ball), a part carrying the
+/// anchor's prompt.
+fn same_part(anchor: &Landing, prompt: &str, m: &Landing) -> bool {
+    anchor.part == m.part || (anchor.family != m.family && m.affordances.iter().any(|a| normalize_prompt(a) == normalize_prompt(prompt)))
+}
+
+fn landing(obs: &Observation, p: [f32; 2]) -> Option<Landing> {
+    let f = &obs.frame;
+    if !(p[0] >= 0.0 && p[1] >= 0.0 && p[0] < f.width as f32 && p[1] < f.height as f32) {
+        return None;
+    }
+    let i = f.index(p[0] as u32, p[1] as u32);
+    let t = obs.truth.as_ref()?.part(f.instance_id[i], f.part_id[i])?;
+    Some(Landing { family: t.family.clone(), part: t.part.clone(), affordances: t.affordances.clone(), coord: f.surface_coord[i] })
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct SplitMetrics {
+    pub split: Split,
+    pub episodes: usize,
+    pub mask_iou_mean: f64,
+    /// Share of keypoints landing on a part of the same name as their reference anchor's.
+    pub same_part: f64,
+    /// Median canonical-coordinate distance (of [0, 1]^3) between a match and its anchor.
+    pub canonical_error_median: f64,
+    /// Tracker error against the exact tracks, pixels, over visible points of every step.
+    pub track_error_median_px: f64,
+    pub track_error_p90_px: f64,
+    /// Share of (point, step) pairs the tracker kept.
+    pub track_kept: f64,
+    pub steps: usize,
+    pub first_frame_ms_median: f64,
+    pub tracking_ms_per_step_median: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct KeypointReport {
+    pub task: String,
+    pub pipeline: String,
+    pub k_object: usize,
+    pub splits: Vec<SplitMetrics>,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn pct(v: &mut [f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Runs `episodes` expert episodes per split (seeds from `seed0`) for `steps` control steps
+/// each, with the pipeline's tracker compared against exact tracks.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, episodes: usize, steps: usize, seed0: u64, bar: &ProgressBar) -> Result<KeypointReport> {
+    let mut renderer = Renderer::new(Backend::Auto)?;
+    let (reference, ref_obs) = reference(task, scene, robot, pipe, &mut renderer)?;
+    let anchor_parts: Vec<Option<Landing>> = reference.anchors.iter().map(|a| landing(&ref_obs, a.pixel)).collect();
+    let prompts = &task.config().prompts.canonical;
+    let mut splits = Vec::new();
+    for split in Split::ALL {
+        let n_inst = task.config().objects.get(split).len();
+        let (mut ious, mut same, mut canon, mut errs, mut first_ms, mut track_ms) = (Vec::new(), 0usize, Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut total, mut kept, mut pairs, mut n_steps) = (0usize, 0usize, 0usize, 0usize);
+        for e in 0..episodes {
+            let seed = seed0 + e as u64;
+            let (mut world, mut st, mut rng) = episode::reset(task, scene, robot, split, e % n_inst, seed)?;
+            let mut view = SceneView::new(&mut renderer, &world);
+            let obs = observe(&mut renderer, &mut view, &world, true)?;
+            let first = pipe.start(&obs, &reference)?;
+            first_ms.push(first.times.affordance_ms + first.times.features_ms + first.times.matching_ms + first.times.tracking_ms + first.times.ee_ms);
+            for (p, m) in prompts.iter().zip(&first.masks) {
+                let gt = OracleAffordance::region(&obs, p)?;
+                let gt = Mask { width: gt.width, height: gt.height, data: gt.data.iter().map(|&v| v > 0.5).collect() };
+                ious.push(m.iou(&gt));
+            }
+            for (k, m) in first.matches.iter().enumerate() {
+                total += 1;
+                if let (Some(a), Some(l)) = (&anchor_parts[k], landing(&obs, m.pixel)) {
+                    if same_part(a, &reference.anchors[k].prompt, &l) {
+                        same += 1;
+                        canon.push(a.coord.iter().zip(&l.coord).map(|(x, y)| ((x - y) as f64).powi(2)).sum::<f64>().sqrt());
+                    }
+                }
+            }
+            let mut truth = OracleTracker::default();
+            truth.init(&obs, &first.keypoints.points[..first.keypoints.n_object], &[])?;
+            for _ in 0..steps.min(task.config().horizon) {
+                let a = task.expert(&world, &mut st, &mut rng);
+                world.control_step(&a)?;
+                task.after_step(&mut world, &mut st);
+                let obs = observe(&mut renderer, &mut view, &world, true)?;
+                let (kp, t) = pipe.step(&obs)?;
+                track_ms.push(t.tracking_ms);
+                n_steps += 1;
+                for k in 0..kp.n_object {
+                    let (gt, vis) = truth.locate(&obs, k)?;
+                    if !vis {
+                        continue;
+                    }
+                    pairs += 1;
+                    if kp.visible[k] {
+                        kept += 1;
+                        errs.push((((kp.points[k][0] - gt[0]).powi(2) + (kp.points[k][1] - gt[1]).powi(2)) as f64).sqrt());
+                    }
+                }
+            }
+            bar.inc(1);
+        }
+        splits.push(SplitMetrics {
+            split,
+            episodes,
+            mask_iou_mean: ious.iter().sum::<f64>() / ious.len().max(1) as f64,
+            same_part: same as f64 / total.max(1) as f64,
+            canonical_error_median: median(&mut canon),
+            track_error_median_px: median(&mut errs.clone()),
+            track_error_p90_px: pct(&mut errs, 0.9),
+            track_kept: kept as f64 / pairs.max(1) as f64,
+            steps: n_steps,
+            first_frame_ms_median: median(&mut first_ms),
+            tracking_ms_per_step_median: median(&mut track_ms),
+        });
+    }
+    Ok(KeypointReport { task: task.config().name.clone(), pipeline: pipe.label(), k_object: pipe.config.k_object, splits })
+}
+
+/// Writes `<dir>/<task>_<pipeline>.{json,md}`.
+pub fn write(dir: &Path, r: &KeypointReport) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let name = format!("{}_{}", r.task, r.pipeline.replace('+', "_"));
+    let jp = dir.join(format!("{name}.json"));
+    std::fs::write(&jp, serde_json::to_string_pretty(r).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))?;
+    let m = crate::bench::machine();
+    let mut md = format!(
+        "# Keypoints: `{}` with `{}` (K = {} object + 4 end-effector)\n\nMachine {} ({} cores). Affordance/features/tracker backends as named; `oracle` = ground truth (upper bound).\n\n",
+        r.task, r.pipeline, r.k_object, m.cpu, m.cores
+    );
+    md += "| split | episodes | mask IoU | same part | canonical err (median) | track err median px | p90 px | kept | steps | first frame ms | tracking ms/step |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
+    for s in &r.splits {
+        md += &format!(
+            "| {} | {} | {:.3} | {:.1}% | {:.3} | {:.2} | {:.2} | {:.1}% | {} | {:.1} | {:.3} |\n",
+            s.split.name(),
+            s.episodes,
+            s.mask_iou_mean,
+            100.0 * s.same_part,
+            s.canonical_error_median,
+            s.track_error_median_px,
+            s.track_error_p90_px,
+            100.0 * s.track_kept,
+            s.steps,
+            s.first_frame_ms_median,
+            s.tracking_ms_per_step_median
+        );
+    }
+    let mp = dir.join(format!("{name}.md"));
+    std::fs::write(&mp, md).map_err(|e| Error::io(&mp, e))
+}

@@ -1,0 +1,238 @@
+//! The Afford2Act keypoint pipeline (paper, section 3.A). On the first frame of an episode:
+//! affordance heatmap per prompt → quantile mask → dense features → the reference anchors
+//! matched inside the mask. Every step: the tracker follows the object points, and the 4
+//! end-effector points come from forward kinematics through the camera model (K = 15 + 4).
+//!
+//! The pipeline sees only `Observation`s; the oracle backend alone reads their ground truth.
+
+pub mod anchors;
+pub mod draw;
+pub mod mask;
+pub mod oracle;
+pub mod tracker;
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::env::Observation;
+use crate::error::{Error, Result};
+pub use anchors::{Anchor, FeatureMap, Match, match_anchors, select_anchors};
+pub use mask::{Heatmap, Mask, quantile_mask};
+pub use tracker::{LkParams, LucasKanade, PointTracker, TrackState};
+
+/// Prompt → affordance heatmap in [0, 1] on a frame.
+pub trait Affordance: Send {
+    fn predict(&mut self, obs: &Observation, prompt: &str) -> Result<Heatmap>;
+    fn name(&self) -> &'static str;
+}
+
+/// Frame → L2-normalised per-pixel descriptors.
+pub trait DenseFeatures: Send {
+    fn compute(&mut self, obs: &Observation) -> Result<FeatureMap>;
+    fn name(&self) -> &'static str;
+}
+
+/// `cut_with`, `Cut With ` and `cut with` are one prompt.
+pub fn normalize_prompt(p: &str) -> String {
+    p.trim().to_lowercase().split(|c: char| c == '_' || c.is_whitespace()).filter(|s| !s.is_empty()).collect::<Vec<_>>().join("_")
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PipelineConfig {
+    /// Mask quantile q: the mask keeps heatmap values ≥ the q-quantile.
+    pub quantile: f32,
+    /// The threshold is at least this share of the heatmap's peak.
+    pub floor: f32,
+    /// Box-blur radius (pixels) applied before thresholding.
+    pub smooth: usize,
+    /// Object keypoints, split across the task's prompts (the first prompts get the remainder).
+    pub k_object: usize,
+    /// Weight of pixel position against the descriptor when clustering anchors.
+    pub spatial: f32,
+}
+
+impl Default for PipelineConfig {
+    fn default() -> Self {
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 1, k_object: 15, spatial: 1.0 }
+    }
+}
+
+/// The reference keypoints of a task, stored with the policy.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Reference {
+    pub prompts: Vec<String>,
+    pub anchors: Vec<Anchor>,
+    pub backend: String,
+}
+
+/// The keypoints of one step: K object points then the end-effector points, in pixels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Keypoints {
+    pub points: Vec<[f32; 2]>,
+    pub confidence: Vec<f32>,
+    pub visible: Vec<bool>,
+    /// Number of object points (the rest are end-effector points).
+    pub n_object: usize,
+}
+
+/// Milliseconds spent in each stage (first-frame stages are 0 on later steps).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct StageTimes {
+    pub affordance_ms: f64,
+    pub features_ms: f64,
+    pub matching_ms: f64,
+    pub tracking_ms: f64,
+    pub ee_ms: f64,
+}
+
+/// What the first frame produced, for drawing and metrics.
+#[derive(Debug, Clone)]
+pub struct FirstFrame {
+    pub heatmaps: Vec<Heatmap>,
+    pub masks: Vec<Mask>,
+    pub matches: Vec<Match>,
+    pub keypoints: Keypoints,
+    pub times: StageTimes,
+}
+
+pub struct Pipeline {
+    pub config: PipelineConfig,
+    pub affordance: Box<dyn Affordance>,
+    pub features: Box<dyn DenseFeatures>,
+    pub tracker: Box<dyn PointTracker>,
+    groups: Vec<usize>,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// How many of `k` keypoints prompt `i` of `n` gets.
+pub fn share(k: usize, n: usize, i: usize) -> usize {
+    k / n + usize::from(i < k % n)
+}
+
+impl Pipeline {
+    pub fn new(config: PipelineConfig, affordance: Box<dyn Affordance>, features: Box<dyn DenseFeatures>, tracker: Box<dyn PointTracker>) -> Self {
+        Pipeline { config, affordance, features, tracker, groups: Vec::new() }
+    }
+
+    /// The embedded ground-truth pipeline: oracle affordance and features, and `tracker`
+    /// (`oracle` or `lk`).
+    pub fn oracle(config: PipelineConfig, tracker: &str) -> Result<Self> {
+        let t: Box<dyn PointTracker> = match tracker {
+            "oracle" => Box::new(oracle::OracleTracker::default()),
+            "lk" => Box::new(LucasKanade::new(LkParams::default())),
+            other => return Err(Error::Runtime(format!("unknown tracker '{other}' (expected oracle or lk)"))),
+        };
+        Ok(Pipeline::new(config, Box::new(oracle::OracleAffordance), Box::new(oracle::OracleFeatures::default()), t))
+    }
+
+    /// `affordance+features+tracker`, e.g. `oracle+oracle+lucas-kanade`.
+    pub fn label(&self) -> String {
+        format!("{}+{}+{}", self.affordance.name(), self.features.name(), self.tracker.name())
+    }
+
+    /// Heatmap and mask per prompt.
+    pub fn masks(&mut self, obs: &Observation, prompts: &[String]) -> Result<(Vec<Heatmap>, Vec<Mask>)> {
+        let mut hs = Vec::new();
+        let mut ms_ = Vec::new();
+        for p in prompts {
+            let h = self.affordance.predict(obs, p)?;
+            ms_.push(quantile_mask(&h, self.config.quantile, self.config.floor, self.config.smooth));
+            hs.push(h);
+        }
+        Ok((hs, ms_))
+    }
+
+    /// Reference anchors from the reference frame (first frame of the first seen demo).
+    pub fn reference(&mut self, obs: &Observation, prompts: &[String]) -> Result<Reference> {
+        if prompts.is_empty() {
+            return Err(Error::Runtime("a task needs at least one prompt".into()));
+        }
+        let (_, masks) = self.masks(obs, prompts)?;
+        let f = self.features.compute(obs)?;
+        let mut anchors = Vec::new();
+        for (i, (p, m)) in prompts.iter().zip(&masks).enumerate() {
+            anchors.extend(select_anchors(&f, m, p, share(self.config.k_object, prompts.len(), i), self.config.spatial)?);
+        }
+        Ok(Reference { prompts: prompts.to_vec(), anchors, backend: format!("{}+{}", self.affordance.name(), self.features.name()) })
+    }
+
+    /// First frame of an episode: masks, matches of the reference anchors inside their own
+    /// prompt's mask, and the tracker started on them.
+    pub fn start(&mut self, obs: &Observation, reference: &Reference) -> Result<FirstFrame> {
+        let mut times = StageTimes::default();
+        let t = Instant::now();
+        let (heatmaps, masks) = self.masks(obs, &reference.prompts)?;
+        times.affordance_ms = ms(t);
+        let t = Instant::now();
+        let f = self.features.compute(obs)?;
+        times.features_ms = ms(t);
+        let t = Instant::now();
+        let mut matches = Vec::new();
+        self.groups.clear();
+        for (i, (p, m)) in reference.prompts.iter().zip(&masks).enumerate() {
+            let group: Vec<Anchor> = reference.anchors.iter().filter(|a| &a.prompt == p).cloned().collect();
+            matches.extend(match_anchors(&group, &f, m)?);
+            self.groups.extend(std::iter::repeat_n(i, group.len()));
+        }
+        times.matching_ms = ms(t);
+        let t = Instant::now();
+        let pts: Vec<[f32; 2]> = matches.iter().map(|m| m.pixel).collect();
+        self.tracker.init(obs, &pts, &self.groups)?;
+        times.tracking_ms = ms(t);
+        let state = TrackState { points: pts, visible: vec![true; matches.len()], confidence: matches.iter().map(|m| m.confidence.clamp(0.0, 1.0)).collect() };
+        let (keypoints, ee_ms) = with_ee(obs, state);
+        times.ee_ms = ee_ms;
+        Ok(FirstFrame { heatmaps, masks, matches, keypoints, times })
+    }
+
+    /// A later step: track the object points, add the end-effector points.
+    pub fn step(&mut self, obs: &Observation) -> Result<(Keypoints, StageTimes)> {
+        let t = Instant::now();
+        let state = self.tracker.track(obs)?;
+        let tracking_ms = ms(t);
+        let (k, ee_ms) = with_ee(obs, state);
+        Ok((k, StageTimes { tracking_ms, ee_ms, ..StageTimes::default() }))
+    }
+}
+
+/// Appends the end-effector points projected through the camera model (off-screen points are
+/// kept, marked invisible).
+fn with_ee(obs: &Observation, s: TrackState) -> (Keypoints, f64) {
+    let t = Instant::now();
+    let n_object = s.points.len();
+    let mut k = Keypoints { points: s.points, confidence: s.confidence, visible: s.visible, n_object };
+    let (w, h) = (obs.frame.width, obs.frame.height);
+    for p in &obs.ee_points {
+        match obs.camera.project(p) {
+            Some(pr) => {
+                k.points.push([pr.u as f32, pr.v as f32]);
+                let v = pr.pixel(w, h).is_some();
+                k.visible.push(v);
+                k.confidence.push(v as u8 as f32);
+            }
+            None => {
+                k.points.push([0.0, 0.0]);
+                k.visible.push(false);
+                k.confidence.push(0.0);
+            }
+        }
+    }
+    (k, ms(t))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prompts_normalise_and_keypoints_split_across_prompts() {
+        assert_eq!(normalize_prompt(" Cut With"), "cut_with");
+        assert_eq!(normalize_prompt("brush__with"), "brush_with");
+        assert_eq!((0..2).map(|i| share(15, 2, i)).collect::<Vec<_>>(), vec![8, 7]);
+        assert_eq!((0..3).map(|i| share(15, 3, i)).sum::<usize>(), 15);
+    }
+}

@@ -1,0 +1,277 @@
+//! Stage 4: following the keypoints over the episode. `LucasKanade` is the embedded tracker:
+//! pyramidal Lucas–Kanade on grey images with a forward–backward check, and a rigid-group
+//! prior that carries a lost point with its group's median motion (the gripper occludes
+//! points as it closes on them).
+
+use crate::error::{Error, Result};
+
+/// A grey image in [0, 1], row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Gray {
+    pub width: usize,
+    pub height: usize,
+    pub data: Vec<f32>,
+}
+
+impl Gray {
+    /// Rec. 601 luma of packed RGB8.
+    pub fn from_rgb(width: u32, height: u32, rgb: &[u8]) -> Result<Self> {
+        if rgb.len() != 3 * (width * height) as usize {
+            return Err(Error::Runtime(format!("an RGB image of {width}x{height} needs {} bytes, got {}", 3 * width * height, rgb.len())));
+        }
+        let data = rgb.chunks(3).map(|p| (0.299 * p[0] as f32 + 0.587 * p[1] as f32 + 0.114 * p[2] as f32) / 255.0).collect();
+        Ok(Gray { width: width as usize, height: height as usize, data })
+    }
+
+    fn px(&self, x: isize, y: isize) -> f32 {
+        let x = x.clamp(0, self.width as isize - 1) as usize;
+        let y = y.clamp(0, self.height as isize - 1) as usize;
+        self.data[y * self.width + x]
+    }
+
+    /// Bilinear sample at continuous coordinates where pixel (i, j) has its centre at (i, j).
+    pub fn sample(&self, x: f32, y: f32) -> f32 {
+        let (x0, y0) = (x.floor(), y.floor());
+        let (ax, ay) = (x - x0, y - y0);
+        let (xi, yi) = (x0 as isize, y0 as isize);
+        let top = self.px(xi, yi) * (1.0 - ax) + self.px(xi + 1, yi) * ax;
+        let bot = self.px(xi, yi + 1) * (1.0 - ax) + self.px(xi + 1, yi + 1) * ax;
+        top * (1.0 - ay) + bot * ay
+    }
+
+    /// Half resolution after a [1 2 1]/4 blur in each direction.
+    fn down(&self) -> Gray {
+        let (w, h) = (self.width.div_ceil(2), self.height.div_ceil(2));
+        let k = |x: isize, y: isize| {
+            let row = |yy: isize| 0.25 * self.px(x - 1, yy) + 0.5 * self.px(x, yy) + 0.25 * self.px(x + 1, yy);
+            0.25 * row(y - 1) + 0.5 * row(y) + 0.25 * row(y + 1)
+        };
+        let data = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).map(|(x, y)| k(2 * x as isize, 2 * y as isize)).collect();
+        Gray { width: w, height: h, data }
+    }
+}
+
+/// Per-point result of one tracking step, in pixel coordinates (pixel centres at +0.5).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackState {
+    pub points: Vec<[f32; 2]>,
+    pub visible: Vec<bool>,
+    /// In [0, 1]: 1 for a confident track, falling with the forward–backward error; 0 lost.
+    pub confidence: Vec<f32>,
+}
+
+/// The tracking interface every backend implements.
+pub trait PointTracker: Send {
+    /// Starts tracking `points` on `frame`; `groups[i]` names the rigid group of point i.
+    fn init(&mut self, frame: &crate::env::Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()>;
+    /// Follows the points into `frame`.
+    fn track(&mut self, frame: &crate::env::Observation) -> Result<TrackState>;
+    fn name(&self) -> &'static str;
+}
+
+#[derive(Debug, Clone, Copy)]
+pub struct LkParams {
+    pub levels: usize,
+    /// Window half-size (pixels at each level).
+    pub radius: isize,
+    pub iterations: usize,
+    /// A point whose backward track misses its start by more than this (px) is lost.
+    pub fb_threshold: f32,
+}
+
+impl Default for LkParams {
+    fn default() -> Self {
+        LkParams { levels: 3, radius: 5, iterations: 12, fb_threshold: 1.0 }
+    }
+}
+
+fn pyramid(img: Gray, levels: usize) -> Vec<Gray> {
+    let mut p = vec![img];
+    while p.len() < levels && p[p.len() - 1].width >= 16 && p[p.len() - 1].height >= 16 {
+        let d = p[p.len() - 1].down();
+        p.push(d);
+    }
+    p
+}
+
+/// Tracks one point from `a` to `b` (pyramids, level 0 full size), starting from `guess` in
+/// `b`; `None` when the window's structure tensor is degenerate (a flat patch).
+fn lk_point(a: &[Gray], b: &[Gray], p: [f32; 2], guess: [f32; 2], prm: &LkParams) -> Option<[f32; 2]> {
+    let levels = a.len().min(b.len());
+    let mut d = [(guess[0] - p[0]) / (1 << (levels - 1)) as f32, (guess[1] - p[1]) / (1 << (levels - 1)) as f32];
+    for l in (0..levels).rev() {
+        let s = (1 << l) as f32;
+        // Pixel centres sit at integer coordinates inside this module.
+        let (px, py) = ((p[0] - 0.5) / s, (p[1] - 0.5) / s);
+        let (ia, ib) = (&a[l], &b[l]);
+        let r = prm.radius;
+        let mut tpl = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+        let (mut gxx, mut gxy, mut gyy) = (0.0f32, 0.0f32, 0.0f32);
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (x, y) = (px + dx as f32, py + dy as f32);
+                let gx = 0.5 * (ia.sample(x + 1.0, y) - ia.sample(x - 1.0, y));
+                let gy = 0.5 * (ia.sample(x, y + 1.0) - ia.sample(x, y - 1.0));
+                tpl.push((ia.sample(x, y), gx, gy));
+                gxx += gx * gx;
+                gxy += gx * gy;
+                gyy += gy * gy;
+            }
+        }
+        let det = gxx * gyy - gxy * gxy;
+        if det < 1e-9 || (gxx + gyy) < 1e-6 {
+            return None;
+        }
+        for _ in 0..prm.iterations {
+            let (mut bx, mut by) = (0.0f32, 0.0f32);
+            let mut k = 0;
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    let (v, gx, gy) = tpl[k];
+                    k += 1;
+                    let e = ib.sample(px + d[0] + dx as f32, py + d[1] + dy as f32) - v;
+                    bx += e * gx;
+                    by += e * gy;
+                }
+            }
+            let step = [-(gyy * bx - gxy * by) / det, -(gxx * by - gxy * bx) / det];
+            d[0] += step[0];
+            d[1] += step[1];
+            if step[0].abs() + step[1].abs() < 0.01 {
+                break;
+            }
+        }
+        if l > 0 {
+            d = [2.0 * d[0], 2.0 * d[1]];
+        }
+    }
+    let out = [p[0] + d[0], p[1] + d[1]];
+    out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// Pyramidal Lucas–Kanade with forward–backward checking and a rigid-group prior.
+pub struct LucasKanade {
+    pub params: LkParams,
+    prev: Vec<Gray>,
+    state: TrackState,
+    groups: Vec<usize>,
+}
+
+impl LucasKanade {
+    pub fn new(params: LkParams) -> Self {
+        LucasKanade { params, prev: Vec::new(), state: TrackState { points: Vec::new(), visible: Vec::new(), confidence: Vec::new() }, groups: Vec::new() }
+    }
+
+    /// One step on grey images (what `track` does after converting the frame).
+    pub fn step(&mut self, next: Gray) -> TrackState {
+        let nb = pyramid(next, self.params.levels);
+        let (w, h) = (nb[0].width as f32, nb[0].height as f32);
+        let n = self.state.points.len();
+        let mut pts = self.state.points.clone();
+        let mut vis = vec![false; n];
+        let mut conf = vec![0.0; n];
+        for i in 0..n {
+            let p = self.state.points[i];
+            let Some(fwd) = lk_point(&self.prev, &nb, p, p, &self.params) else { continue };
+            let Some(back) = lk_point(&nb, &self.prev, fwd, p, &self.params) else { continue };
+            let fb = ((back[0] - p[0]).powi(2) + (back[1] - p[1]).powi(2)).sqrt();
+            let inside = fwd[0] >= 0.0 && fwd[1] >= 0.0 && fwd[0] < w && fwd[1] < h;
+            if fb <= self.params.fb_threshold && inside {
+                pts[i] = fwd;
+                vis[i] = true;
+                conf[i] = (1.0 - fb / self.params.fb_threshold).clamp(0.05, 1.0);
+            }
+        }
+        // Lost points move with the median motion of their group's tracked points.
+        for i in (0..n).filter(|&i| !vis[i]) {
+            let mut dx: Vec<f32> = Vec::new();
+            let mut dy: Vec<f32> = Vec::new();
+            for j in (0..n).filter(|&j| vis[j] && self.groups[j] == self.groups[i]) {
+                dx.push(pts[j][0] - self.state.points[j][0]);
+                dy.push(pts[j][1] - self.state.points[j][1]);
+            }
+            if !dx.is_empty() {
+                let med = |v: &mut Vec<f32>| {
+                    v.sort_by(f32::total_cmp);
+                    v[v.len() / 2]
+                };
+                pts[i] = [pts[i][0] + med(&mut dx), pts[i][1] + med(&mut dy)];
+            }
+        }
+        self.prev = nb;
+        self.state = TrackState { points: pts, visible: vis, confidence: conf };
+        self.state.clone()
+    }
+
+    /// Starts on a grey image.
+    pub fn start(&mut self, img: Gray, points: &[[f32; 2]], groups: &[usize]) {
+        self.prev = pyramid(img, self.params.levels);
+        self.groups = if groups.len() == points.len() { groups.to_vec() } else { vec![0; points.len()] };
+        self.state = TrackState { points: points.to_vec(), visible: vec![true; points.len()], confidence: vec![1.0; points.len()] };
+    }
+}
+
+impl PointTracker for LucasKanade {
+    fn init(&mut self, obs: &crate::env::Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()> {
+        self.start(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?, points, groups);
+        Ok(())
+    }
+
+    fn track(&mut self, obs: &crate::env::Observation) -> Result<TrackState> {
+        if self.prev.is_empty() {
+            return Err(Error::Runtime("tracker used before init".into()));
+        }
+        Ok(self.step(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?))
+    }
+
+    fn name(&self) -> &'static str {
+        "lucas-kanade"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A smooth random-looking texture, shifted by (sx, sy) pixels.
+    fn texture(w: usize, h: usize, sx: f32, sy: f32) -> Gray {
+        let f = |x: f32, y: f32| 0.5 + 0.2 * (0.31 * x + 0.17 * y).sin() + 0.15 * (0.23 * x - 0.41 * y).cos() + 0.1 * (0.07 * x * 0.9 + 0.53 * y).sin();
+        Gray { width: w, height: h, data: (0..h).flat_map(|y| (0..w).map(move |x| f(x as f32 - sx, y as f32 - sy))).collect() }
+    }
+
+    #[test]
+    fn tracks_a_translated_texture_to_subpixel_accuracy() {
+        let mut lk = LucasKanade::new(LkParams::default());
+        let pts: Vec<[f32; 2]> = (0..19).map(|i| [40.0 + 7.0 * (i % 5) as f32, 50.0 + 9.0 * (i / 5) as f32]).collect();
+        lk.start(texture(160, 160, 0.0, 0.0), &pts, &[]);
+        let (sx, sy) = (3.4f32, -2.7f32);
+        let s = lk.step(texture(160, 160, sx, sy));
+        for (p, q) in pts.iter().zip(&s.points) {
+            let err = ((q[0] - p[0] - sx).powi(2) + (q[1] - p[1] - sy).powi(2)).sqrt();
+            assert!(err < 0.1, "error {err} px at {p:?}");
+        }
+        assert!(s.visible.iter().all(|&v| v));
+    }
+
+    #[test]
+    fn a_flat_patch_is_lost_and_follows_its_group() {
+        let mut img = texture(120, 120, 0.0, 0.0);
+        for y in 0..30 {
+            for x in 0..30 {
+                img.data[y * 120 + x] = 0.5;
+            }
+        }
+        let mut lk = LucasKanade::new(LkParams::default());
+        let pts = [[12.0, 12.0], [70.0, 70.0], [80.0, 60.0]];
+        lk.start(img.clone(), &pts, &[0, 0, 0]);
+        let mut next = texture(120, 120, 2.0, 1.0);
+        for y in 0..30 {
+            for x in 0..30 {
+                next.data[y * 120 + x] = 0.5;
+            }
+        }
+        let s = lk.step(next);
+        assert!(!s.visible[0] && s.visible[1] && s.visible[2]);
+        assert!((s.points[0][0] - 14.0).abs() < 0.2 && (s.points[0][1] - 13.0).abs() < 0.2, "{:?}", s.points[0]);
+    }
+}

@@ -1,0 +1,121 @@
+//! The keypoint pipeline on rendered task scenes: oracle correspondence across poses and
+//! instances, tracking against exact tracks, clear errors, and the `keypoints` command.
+
+mod common;
+
+use std::sync::Arc;
+
+use afford2act::config::SceneConfig;
+use afford2act::config::task::Split;
+use afford2act::env::observe;
+use afford2act::eval::keypoints as kpeval;
+use afford2act::keypoints::oracle::OracleAffordance;
+use afford2act::keypoints::{Pipeline, PipelineConfig};
+use afford2act::render::Renderer;
+use afford2act::sim::Robot;
+use afford2act::sim::view::SceneView;
+use afford2act::task::{self, Task, episode};
+
+fn setup(name: &str) -> (Arc<dyn Task>, SceneConfig, Arc<Robot>) {
+    let t = task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
+    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
+    (t, scene, robot)
+}
+
+fn part_at(obs: &afford2act::env::Observation, p: [f32; 2]) -> (String, [f32; 3]) {
+    let f = &obs.frame;
+    let i = f.index(p[0] as u32, p[1] as u32);
+    let t = obs.truth.as_ref().unwrap().part(f.instance_id[i], f.part_id[i]).expect("a keypoint on an object part");
+    (t.part.clone(), f.surface_coord[i])
+}
+
+#[test]
+fn oracle_correspondence_is_exact_on_a_reposed_instance_and_keeps_parts_across_instances() {
+    let (t, scene, robot) = setup("stir");
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let mut pipe = Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap();
+    let (reference, ref_obs) = kpeval::reference(t.as_ref(), &scene, &robot, &mut pipe, &mut r).unwrap();
+    assert_eq!(reference.anchors.len(), 15);
+    let anchors: Vec<(String, [f32; 3])> = reference.anchors.iter().map(|a| part_at(&ref_obs, a.pixel)).collect();
+    // Stir has two prompts: the spoon's handle (hold) and its scoop (stir) — 8 + 7 anchors.
+    assert_eq!(anchors.iter().filter(|(p, _)| p == "handle").count(), 8);
+    for (split, seed, max_err) in [(Split::Seen, 17u64, 0.1f32), (Split::Unseen, 5, 0.2)] {
+        let (world, _, _) = episode::reset(t.as_ref(), &scene, &robot, split, 0, seed).unwrap();
+        let mut view = SceneView::new(&mut r, &world);
+        let obs = observe(&mut r, &mut view, &world, true).unwrap();
+        let first = pipe.start(&obs, &reference).unwrap();
+        let dist = |a: &[f32; 3], b: &[f32; 3]| a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f32>().sqrt();
+        let mut errs = Vec::new();
+        for (k, (m, (part, coord))) in first.matches.iter().zip(&anchors).enumerate() {
+            let (p, c) = part_at(&obs, m.pixel);
+            assert_eq!(&p, part, "{split:?}: keypoint left its functional part");
+            // The closest canonical coordinate this frame shows on that part inside the mask:
+            // a re-posed object turns other faces to the camera, so "exact" is this optimum.
+            let mask = &first.masks[usize::from(k >= 8)];
+            let best = mask
+                .pixels()
+                .iter()
+                .filter_map(|&(x, y)| {
+                    let i = obs.frame.index(x, y);
+                    let t = obs.truth.as_ref().unwrap().part(obs.frame.instance_id[i], obs.frame.part_id[i])?;
+                    (&t.part == part).then(|| dist(&obs.frame.surface_coord[i], coord))
+                })
+                .fold(f32::MAX, f32::min);
+            let e = dist(&c, coord);
+            assert!(e <= best + 0.03, "{split:?} keypoint {k}: error {e}, best available {best}");
+            errs.push(e);
+        }
+        errs.sort_by(f32::total_cmp);
+        assert!(errs[errs.len() / 2] < max_err, "{split:?}: median canonical error {:?}", errs);
+        // 15 object points then the 4 end-effector points, all in the image at the start.
+        assert_eq!(first.keypoints.points.len(), 19);
+        assert!(first.keypoints.visible[15..].iter().all(|&v| v));
+    }
+}
+
+#[test]
+fn lucas_kanade_follows_the_exact_tracks_through_an_expert_episode() {
+    let (t, scene, robot) = setup("kick");
+    let mut pipe = Pipeline::oracle(PipelineConfig::default(), "lk").unwrap();
+    let bar = indicatif::ProgressBar::hidden();
+    let r = kpeval::evaluate(t.as_ref(), &scene, &robot, &mut pipe, 1, 40, 100_000, &bar).unwrap();
+    for s in &r.splits {
+        assert!(s.mask_iou_mean > 0.8, "{:?}", s);
+        assert!(s.track_error_median_px < 1.5, "{:?}", s);
+        assert!(s.track_kept > 0.7, "{:?}", s);
+    }
+    assert_eq!(r.pipeline, "oracle+oracle+lucas-kanade");
+}
+
+#[test]
+fn a_prompt_no_part_carries_is_a_clear_error() {
+    let (t, scene, robot) = setup("lift");
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let (world, _, _) = episode::reset(t.as_ref(), &scene, &robot, Split::Seen, 0, 1).unwrap();
+    let mut view = SceneView::new(&mut r, &world);
+    let obs = observe(&mut r, &mut view, &world, true).unwrap();
+    let e = OracleAffordance::region(&obs, "fly_with").unwrap_err().to_string();
+    assert!(e.contains("fly_with"), "{e}");
+    let mut no_truth = obs.clone();
+    no_truth.truth = None;
+    assert!(OracleAffordance::region(&no_truth, "hold").unwrap_err().to_string().contains("ground truth"));
+    assert!(OracleAffordance::region(&obs, " Hold ").is_ok());
+}
+
+#[test]
+fn keypoints_command_draws_the_picture() {
+    let out = std::env::temp_dir().join(format!("afford2act_kp_{}.png", std::process::id()));
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
+        .args(["keypoints", "--task", "tasks/cut.toml", "--split", "novel", "--seed", "3", "--out"])
+        .arg(&out)
+        .current_dir(common::root())
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
+    let stdout = String::from_utf8_lossy(&st.stdout);
+    assert!(stdout.contains("oracle") && stdout.contains("15 object + 4 end-effector"), "{stdout}");
+    let img = std::fs::read(&out).unwrap();
+    assert_eq!(&img[1..4], b"PNG");
+    std::fs::remove_file(&out).ok();
+}
