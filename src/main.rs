@@ -249,7 +249,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     let varied = variation::apply(&scene.with_object_jitter(seed, 0.03), seed);
                     let mut world = World::new(&varied, Arc::new(Robot::load(&varied.robot_path())?))?;
                     world.set_seed(seed);
-                    variation::place_clutter(&mut world, &varied, seed)?;
+                    variation::place_clutter(&mut world, &varied, seed, &[])?;
                     world.step_for(settle);
                     (varied, world)
                 }

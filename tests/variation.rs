@@ -69,6 +69,28 @@ fn clutter_never_overlaps_or_touches_task_objects_at_reset() {
 }
 
 #[test]
+fn clutter_keeps_out_of_the_sweeping_hands_strip() {
+    let t = task::load(&common::path("tasks/sweep.toml")).unwrap();
+    let s = scene("clutter");
+    let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());
+    let mut placed = 0;
+    for seed in 0..40 {
+        let (world, st, _) = episode::reset(t.as_ref(), &s, &robot, Split::Unseen, 1, seed).unwrap();
+        let discs = t.keep_out(&world, &st);
+        assert!(discs.len() > 5, "the hand's strip is a chain of discs");
+        for (id, spec) in world.objects().filter(|(_, sp)| sp.name.starts_with("clutter_")) {
+            placed += 1;
+            let p = world.object_pose(id).translation.vector;
+            for d in &discs {
+                // Every clutter footprint is over 2 cm, and the clearance comes on top.
+                assert!((p.x - d[0]).hypot(p.y - d[1]) > d[2] + 0.02, "seed {seed}: {} in the hand's strip", spec.name);
+            }
+        }
+    }
+    assert!(placed >= 40, "clutter still finds room ({placed} objects over 40 seeds)");
+}
+
+#[test]
 fn distractor_is_in_view_and_moves() {
     let s = variation::apply(&scene("distractor"), 3);
     let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());

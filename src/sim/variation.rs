@@ -73,9 +73,10 @@ fn footprint(spec: &ObjectSpec) -> f64 {
 }
 
 /// Places the scene's clutter around the objects already in the world, none overlapping
-/// another or closer than the knob's clearance to an existing object. Positions that cannot
-/// be found in 200 tries are skipped (deterministically).
-pub fn place_clutter(world: &mut World, scene: &SceneConfig, episode_seed: u64) -> Result<Vec<ObjectId>> {
+/// another or closer than the knob's clearance to an existing object or a `keep_out` disc
+/// (`[x, y, radius]`: table the task's arm will work over). Positions that cannot be found in
+/// 200 tries are skipped (deterministically).
+pub fn place_clutter(world: &mut World, scene: &SceneConfig, episode_seed: u64, keep_out: &[[f64; 3]]) -> Result<Vec<ObjectId>> {
     let Some(k) = &scene.variation.clutter else { return Ok(vec![]) };
     let mut r = knob_rng(k.seed, episode_seed);
     let n = r.random_range(k.count[0]..=k.count[1]);
@@ -85,6 +86,7 @@ pub fn place_clutter(world: &mut World, scene: &SceneConfig, episode_seed: u64) 
             let p = world.object_pose(id).translation.vector;
             (p.x, p.y, footprint(spec), true)
         })
+        .chain(keep_out.iter().map(|d| (d[0], d[1], d[2], true)))
         .collect();
     let mut ids = Vec::new();
     for i in 0..n {

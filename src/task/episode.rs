@@ -64,7 +64,8 @@ pub fn reset(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, split: Sp
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let spec = instance(task.config(), split, index)?;
     let st = task.reset(&mut world, spec, &mut rng)?;
-    if !variation::place_clutter(&mut world, &scene, seed)?.is_empty() {
+    let keep_out = task.keep_out(&world, &st);
+    if !variation::place_clutter(&mut world, &scene, seed, &keep_out)?.is_empty() {
         world.step_for(0.2);
     }
     Ok((world, st, rng))

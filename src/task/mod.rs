@@ -54,6 +54,11 @@ pub trait Task: Send + Sync {
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState>;
     /// The scripted expert's next action (privileged state allowed).
     fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action;
+    /// Discs `[x, y, radius]` of table the task needs clear beyond its objects' own footprints
+    /// (where the arm will work), kept free of clutter at reset.
+    fn keep_out(&self, _world: &World, _st: &TaskState) -> Vec<[f64; 3]> {
+        Vec::new()
+    }
     /// Task-specific physics after each control step (e.g. a bond that breaks under a blade).
     fn after_step(&self, _world: &mut World, _st: &mut TaskState) {}
     /// This step's sub-goal conditions (the rubric latches them).

@@ -237,6 +237,32 @@ impl Task for Sweep {
         a
     }
 
+    /// The corridor the hand follows: the grasp sits beside the head (the handle trails), so
+    /// while the bristles travel from behind the pile to the zone the hand sweeps a parallel
+    /// strip that the brush's and the zone's own footprints do not cover.
+    fn keep_out(&self, world: &World, st: &TaskState) -> Vec<[f64; 3]> {
+        let ex: &Expert = st.expert.downcast_ref().expect("sweep expert state");
+        let zone = world.object_pose(st.prop("zone")).translation.vector;
+        let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), (-ex.dir.y).atan2(-ex.dir.x));
+        let offset = heading * (ex.tool.grasp_local - ex.head_local);
+        let start = ex.pile - ex.dir * (self.cfg.param("pile_radius") + 0.05);
+        let end = Vector3::new(zone.x, zone.y, 0.0);
+        let grasp = (world.object_pose(st.main) * ex.tool.grasp_local).coords;
+        let grasp = Vector3::new(grasp.x, grasp.y, 0.0);
+        // From the pick-up to the first stroke's start, then along the stroke.
+        let segments = [(grasp, start + offset), (start + offset, end + offset)];
+        segments
+            .iter()
+            .flat_map(|&(a, b)| {
+                let n = ((b - a).norm() / 0.04).ceil().max(1.0) as usize;
+                (0..=n).map(move |i| {
+                    let p = a + (b - a) * (i as f64 / n as f64);
+                    [p.x, p.y, 0.06]
+                })
+            })
+            .collect()
+    }
+
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
         let zone = world.object_pose(st.prop("zone"));
         let ex: &Expert = st.expert.downcast_ref().expect("sweep expert state");
