@@ -39,14 +39,71 @@ impl Gray {
         top * (1.0 - ay) + bot * ay
     }
 
+    /// Bilinear samples of the (2r+1)² window centred at (x, y), row-major, into `out`. The
+    /// sub-pixel weights are shared by the whole window, so they are computed once.
+    fn window(&self, x: f32, y: f32, r: isize, out: &mut Vec<f32>) {
+        out.clear();
+        let (x0, y0) = (x.floor(), y.floor());
+        let (ax, ay) = (x - x0, y - y0);
+        let (w00, w10, w01, w11) = ((1.0 - ax) * (1.0 - ay), ax * (1.0 - ay), (1.0 - ax) * ay, ax * ay);
+        let (xi, yi) = (x0 as isize, y0 as isize);
+        let inside = xi - r >= 0 && yi - r >= 0 && xi + r + 1 < self.width as isize && yi + r + 1 < self.height as isize;
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let (px, py) = (xi + dx, yi + dy);
+                let v = if inside {
+                    let i = py as usize * self.width + px as usize;
+                    w00 * self.data[i] + w10 * self.data[i + 1] + w01 * self.data[i + self.width] + w11 * self.data[i + self.width + 1]
+                } else {
+                    w00 * self.px(px, py) + w10 * self.px(px + 1, py) + w01 * self.px(px, py + 1) + w11 * self.px(px + 1, py + 1)
+                };
+                out.push(v);
+            }
+        }
+    }
+
+    /// Central-difference gradients (x, y).
+    fn gradients(&self) -> (Gray, Gray) {
+        let (w, h) = (self.width, self.height);
+        let mut gx = vec![0.0; w * h];
+        let mut gy = vec![0.0; w * h];
+        let d = &self.data;
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                // Clamped at the borders, direct inside (the common case, kept branch-light).
+                let (l, r) = (if x > 0 { i - 1 } else { i }, if x + 1 < w { i + 1 } else { i });
+                let (u, b) = (if y > 0 { i - w } else { i }, if y + 1 < h { i + w } else { i });
+                gx[i] = 0.5 * (d[r] - d[l]);
+                gy[i] = 0.5 * (d[b] - d[u]);
+            }
+        }
+        (Gray { width: w, height: h, data: gx }, Gray { width: w, height: h, data: gy })
+    }
+
     /// Half resolution after a [1 2 1]/4 blur in each direction.
     fn down(&self) -> Gray {
         let (w, h) = (self.width.div_ceil(2), self.height.div_ceil(2));
-        let k = |x: isize, y: isize| {
-            let row = |yy: isize| 0.25 * self.px(x - 1, yy) + 0.5 * self.px(x, yy) + 0.25 * self.px(x + 1, yy);
-            0.25 * row(y - 1) + 0.5 * row(y) + 0.25 * row(y + 1)
-        };
-        let data = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).map(|(x, y)| k(2 * x as isize, 2 * y as isize)).collect();
+        // Separable: blur the rows at the kept columns, then the columns at the kept rows.
+        let (sw, sh) = (self.width as isize, self.height as isize);
+        let mut rows = vec![0.0f32; w * self.height];
+        for y in 0..sh {
+            let line = &self.data[y as usize * self.width..(y as usize + 1) * self.width];
+            for x in 0..w {
+                let c = 2 * x as isize;
+                let at = |i: isize| line[i.clamp(0, sw - 1) as usize];
+                rows[y as usize * w + x] = 0.25 * at(c - 1) + 0.5 * at(c) + 0.25 * at(c + 1);
+            }
+        }
+        let mut data = vec![0.0f32; w * h];
+        for y in 0..h {
+            let c = 2 * y as isize;
+            let row = |i: isize| i.clamp(0, sh - 1) as usize * w;
+            let (a, b, e) = (row(c - 1), row(c), row(c + 1));
+            for x in 0..w {
+                data[y * w + x] = 0.25 * rows[a + x] + 0.5 * rows[b + x] + 0.25 * rows[e + x];
+            }
+        }
         Gray { width: w, height: h, data }
     }
 }
@@ -85,54 +142,58 @@ impl Default for LkParams {
     }
 }
 
-fn pyramid(img: Gray, levels: usize) -> Vec<Gray> {
-    let mut p = vec![img];
-    while p.len() < levels && p[p.len() - 1].width >= 16 && p[p.len() - 1].height >= 16 {
-        let d = p[p.len() - 1].down();
-        p.push(d);
+/// One pyramid level: the image and its gradients.
+struct Level {
+    img: Gray,
+    gx: Gray,
+    gy: Gray,
+}
+
+fn pyramid(img: Gray, levels: usize) -> Vec<Level> {
+    let mut imgs = vec![img];
+    while imgs.len() < levels && imgs[imgs.len() - 1].width >= 16 && imgs[imgs.len() - 1].height >= 16 {
+        let d = imgs[imgs.len() - 1].down();
+        imgs.push(d);
     }
-    p
+    imgs.into_iter()
+        .map(|img| {
+            let (gx, gy) = img.gradients();
+            Level { img, gx, gy }
+        })
+        .collect()
 }
 
 /// Tracks one point from `a` to `b` (pyramids, level 0 full size), starting from `guess` in
 /// `b`; `None` when the window's structure tensor is degenerate (a flat patch).
-fn lk_point(a: &[Gray], b: &[Gray], p: [f32; 2], guess: [f32; 2], prm: &LkParams) -> Option<[f32; 2]> {
+fn lk_point(a: &[Level], b: &[Level], p: [f32; 2], guess: [f32; 2], prm: &LkParams) -> Option<[f32; 2]> {
     let levels = a.len().min(b.len());
     let mut d = [(guess[0] - p[0]) / (1 << (levels - 1)) as f32, (guess[1] - p[1]) / (1 << (levels - 1)) as f32];
+    let r = prm.radius;
+    let (mut tpl, mut gxs, mut gys, mut cur) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for l in (0..levels).rev() {
         let s = (1 << l) as f32;
         // Pixel centres sit at integer coordinates inside this module.
         let (px, py) = ((p[0] - 0.5) / s, (p[1] - 0.5) / s);
-        let (ia, ib) = (&a[l], &b[l]);
-        let r = prm.radius;
-        let mut tpl = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+        a[l].img.window(px, py, r, &mut tpl);
+        a[l].gx.window(px, py, r, &mut gxs);
+        a[l].gy.window(px, py, r, &mut gys);
         let (mut gxx, mut gxy, mut gyy) = (0.0f32, 0.0f32, 0.0f32);
-        for dy in -r..=r {
-            for dx in -r..=r {
-                let (x, y) = (px + dx as f32, py + dy as f32);
-                let gx = 0.5 * (ia.sample(x + 1.0, y) - ia.sample(x - 1.0, y));
-                let gy = 0.5 * (ia.sample(x, y + 1.0) - ia.sample(x, y - 1.0));
-                tpl.push((ia.sample(x, y), gx, gy));
-                gxx += gx * gx;
-                gxy += gx * gy;
-                gyy += gy * gy;
-            }
+        for (gx, gy) in gxs.iter().zip(&gys) {
+            gxx += gx * gx;
+            gxy += gx * gy;
+            gyy += gy * gy;
         }
         let det = gxx * gyy - gxy * gxy;
         if det < 1e-9 || (gxx + gyy) < 1e-6 {
             return None;
         }
         for _ in 0..prm.iterations {
+            b[l].img.window(px + d[0], py + d[1], r, &mut cur);
             let (mut bx, mut by) = (0.0f32, 0.0f32);
-            let mut k = 0;
-            for dy in -r..=r {
-                for dx in -r..=r {
-                    let (v, gx, gy) = tpl[k];
-                    k += 1;
-                    let e = ib.sample(px + d[0] + dx as f32, py + d[1] + dy as f32) - v;
-                    bx += e * gx;
-                    by += e * gy;
-                }
+            for k in 0..cur.len() {
+                let e = cur[k] - tpl[k];
+                bx += e * gxs[k];
+                by += e * gys[k];
             }
             let step = [-(gyy * bx - gxy * by) / det, -(gxx * by - gxy * bx) / det];
             d[0] += step[0];
@@ -152,7 +213,7 @@ fn lk_point(a: &[Gray], b: &[Gray], p: [f32; 2], guess: [f32; 2], prm: &LkParams
 /// Pyramidal Lucas–Kanade with forward–backward checking and a rigid-group prior.
 pub struct LucasKanade {
     pub params: LkParams,
-    prev: Vec<Gray>,
+    prev: Vec<Level>,
     state: TrackState,
     groups: Vec<usize>,
 }
@@ -165,7 +226,7 @@ impl LucasKanade {
     /// One step on grey images (what `track` does after converting the frame).
     pub fn step(&mut self, next: Gray) -> TrackState {
         let nb = pyramid(next, self.params.levels);
-        let (w, h) = (nb[0].width as f32, nb[0].height as f32);
+        let (w, h) = (nb[0].img.width as f32, nb[0].img.height as f32);
         let n = self.state.points.len();
         let mut pts = self.state.points.clone();
         let mut vis = vec![false; n];
