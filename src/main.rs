@@ -151,6 +151,15 @@ enum Command {
         #[arg(long, default_value = "results/keypoints")]
         results: PathBuf,
     },
+    /// Embeds every task prompt with the MiniLM text encoder and measures whether paraphrases
+    /// land nearest their own affordance, raw and in the template sentence.
+    Prompts {
+        /// Task files (default: every tasks/*.toml).
+        #[arg(long)]
+        task: Vec<PathBuf>,
+        #[arg(long, default_value = "results/keypoints")]
+        out: PathBuf,
+    },
     /// Speed benchmarks; figures go to <out>/<suite>.{json,md}.
     Bench {
         #[arg(long, default_value = "sim")]
@@ -332,6 +341,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     t.config().name, split.name(), pipe.label(), first.keypoints.n_object, first.keypoints.points.len() - first.keypoints.n_object, tm.affordance_ms, tm.features_ms, tm.matching_ms, out.display()
                 );
             }
+        }
+        Command::Prompts { task, out } => {
+            let files = if task.is_empty() { task::TASKS.iter().map(|t| PathBuf::from(format!("tasks/{t}.toml"))).collect() } else { task };
+            let cfgs = files.iter().map(|f| afford2act::config::task::TaskConfig::load(f)).collect::<Result<Vec<_>, _>>()?;
+            let t0 = std::time::Instant::now();
+            let enc = keypoints::text::TextEncoder::installed()?;
+            let load_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let report = afford2act::eval::prompts::study(&enc, &cfgs)?;
+            println!("MiniLM loaded in {load_ms:.0} ms; nearest canonical prompt correct: raw {:.0}%, template {:.0}% ({} paraphrases)", 100.0 * report.raw_accuracy, 100.0 * report.template_accuracy, report.rows.len());
+            for r in &report.rows {
+                println!("  {:<16} ({:<8}) raw -> {:<8} {:+.3}   template -> {:<8} {:+.3}", r.prompt, r.affordance, r.raw_nearest, r.raw_margin, r.template_nearest, r.template_margin);
+            }
+            afford2act::eval::prompts::write(&out, &report)?;
+            println!("written to {}", out.display());
         }
         Command::Experts { task, scene, n, out } => {
             let t = task::load(&task)?;

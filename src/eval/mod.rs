@@ -2,6 +2,7 @@
 
 pub mod experts;
 pub mod keypoints;
+pub mod prompts;
 
 /// Wilson score interval for `k` successes in `n` trials at 95 % confidence.
 pub fn wilson(k: usize, n: usize) -> (f64, f64) {

@@ -9,6 +9,7 @@ pub mod anchors;
 pub mod draw;
 pub mod mask;
 pub mod oracle;
+pub mod text;
 pub mod tracker;
 
 use std::time::Instant;
