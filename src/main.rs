@@ -132,6 +132,9 @@ enum Command {
         /// Point tracker: `lk` (pyramidal Lucas–Kanade, image only) or `oracle` (exact).
         #[arg(long, default_value = "lk")]
         tracker: String,
+        /// Keypoint-selection strategy: the paper's method or one of its E1 baselines.
+        #[arg(long, value_enum, default_value_t = keypoints::Strategy::Afford2act)]
+        strategy: keypoints::Strategy,
         /// Object keypoints (the paper: 15; 4 end-effector points are added).
         #[arg(long, default_value_t = 15)]
         k: usize,
@@ -310,24 +313,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let ok = results.iter().filter(|r| r.1).count();
             println!("{ok}/{n} expert episodes succeeded; {} written to {}", if keep_failures { n } else { ok }, out.display());
         }
-        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, k, quantile, smooth, eval, episodes, steps, results } => {
+        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, quantile, smooth, eval, episodes, steps, results } => {
             let t = task::load(&task)?;
             let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
             if perception != "oracle" {
                 anyhow::bail!("--perception {perception}: only the `oracle` backend is available so far");
             }
-            let cfg = keypoints::PipelineConfig { k_object: k, quantile, smooth, ..Default::default() };
+            let cfg = keypoints::PipelineConfig { k_object: k, quantile, smooth, strategy, ..Default::default() };
             let mut pipe = keypoints::Pipeline::oracle(cfg, &tracker)?;
             if eval {
                 let bar = progress(3 * episodes as u64, "keypoint episodes");
                 let report = kpeval::evaluate(t.as_ref(), &scene, &robot, &mut pipe, episodes, steps, experts::EVAL_SEED_BASE, &bar)?;
                 bar.finish_and_clear();
-                println!("{} with {} (oracle = ground truth)", report.task, report.pipeline);
+                println!("{}, strategy {}, with {} (oracle = ground truth)", report.task, report.strategy, report.pipeline);
                 for s in &report.splits {
                     println!(
-                        "{:<7} mask IoU {:.3}  same part {:>5.1}%  canon err {:.3}  track err median {:.2} px p90 {:.2} px kept {:.1}%  first frame {:.1} ms  tracking {:.3} ms/step",
-                        s.split.name(), s.mask_iou_mean, 100.0 * s.same_part, s.canonical_error_median, s.track_error_median_px, s.track_error_p90_px, 100.0 * s.track_kept, s.first_frame_ms_median, s.tracking_ms_per_step_median
+                        "{:<7} mask IoU {:.3}  on affordance {:>5.1}%  same part {:>5.1}%  canon err {:.3}  track err median {:.2} px p90 {:.2} px kept {:.1}%  first frame {:.1} ms  tracking {:.3} ms/step",
+                        s.split.name(), s.mask_iou_mean, 100.0 * s.on_affordance, 100.0 * s.same_part, s.canonical_error_median, s.track_error_median_px, s.track_error_p90_px, 100.0 * s.track_kept, s.first_frame_ms_median, s.tracking_ms_per_step_median
                     );
                 }
                 kpeval::write(&results, &report)?;
@@ -337,8 +340,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 let first = kpeval::picture(t.as_ref(), &scene, &robot, &mut pipe, split, instance.unwrap_or(seed as usize % n), seed, &out)?;
                 let tm = first.times;
                 println!(
-                    "{} {} seed {seed} with {}: {} object + {} end-effector keypoints; affordance {:.1} ms, features {:.1} ms, matching {:.1} ms -> {}",
-                    t.config().name, split.name(), pipe.label(), first.keypoints.n_object, first.keypoints.points.len() - first.keypoints.n_object, tm.affordance_ms, tm.features_ms, tm.matching_ms, out.display()
+                    "{} {} seed {seed}, {}: {} object + {} end-effector keypoints; regions {:.1} ms, features {:.1} ms, matching {:.1} ms -> {}",
+                    t.config().name, split.name(), pipe.strategy_label(), first.keypoints.n_object, first.keypoints.points.len() - first.keypoints.n_object, tm.affordance_ms, tm.features_ms, tm.matching_ms, out.display()
                 );
             }
         }

@@ -10,7 +10,7 @@ use afford2act::config::task::Split;
 use afford2act::env::observe;
 use afford2act::eval::keypoints as kpeval;
 use afford2act::keypoints::oracle::OracleAffordance;
-use afford2act::keypoints::{Pipeline, PipelineConfig};
+use afford2act::keypoints::{Pipeline, PipelineConfig, Strategy};
 use afford2act::render::Renderer;
 use afford2act::sim::Robot;
 use afford2act::sim::view::SceneView;
@@ -118,4 +118,29 @@ fn keypoints_command_draws_the_picture() {
     let img = std::fs::read(&out).unwrap();
     assert_eq!(&img[1..4], b"PNG");
     std::fs::remove_file(&out).ok();
+}
+
+#[test]
+fn e1_baselines_reproduce_the_papers_failures_on_novel_categories() {
+    let (t, scene, robot) = setup("lift");
+    let bar = indicatif::ProgressBar::hidden();
+    let run = |st: Strategy| {
+        let mut pipe = Pipeline::oracle(PipelineConfig { strategy: st, ..Default::default() }, "oracle").unwrap();
+        let r = kpeval::evaluate(t.as_ref(), &scene, &robot, &mut pipe, 2, 0, 100_000, &bar).unwrap();
+        assert_eq!(r.strategy, st.name());
+        r.splits
+    };
+    let ours = run(Strategy::Afford2act);
+    let det = run(Strategy::DetectorFeatures);
+    let seg = run(Strategy::SegmenterFeatures);
+    let dino = run(Strategy::DinoOnly);
+    for k in 0..3 {
+        assert!(ours[k].on_affordance > 0.95 && ours[k].same_part > 0.95, "{:?}", ours[k]);
+        assert!(dino[k].on_affordance < 0.5, "features over the whole image spread off the handle: {:?}", dino[k]);
+    }
+    // A detector or segmenter asked for "mug" finds a mug (seen, unseen) but not a teapot.
+    for r in [&det, &seg] {
+        assert!(r[0].same_part > 0.5 && r[1].same_part > 0.5, "{:?}", r);
+        assert_eq!(r[2].same_part, 0.0, "novel: {:?}", r[2]);
+    }
 }

@@ -14,7 +14,7 @@ use crate::config::task::Split;
 use crate::env::{Observation, observe};
 use crate::error::{Error, Result};
 use crate::keypoints::oracle::{OracleAffordance, OracleTracker};
-use crate::keypoints::{FirstFrame, Mask, Pipeline, PointTracker, Reference, draw, normalize_prompt};
+use crate::keypoints::{FirstFrame, Mask, Pipeline, PointTracker, Reference, Strategy, draw, normalize_prompt};
 use crate::render::{Backend, Renderer};
 use crate::sim::Robot;
 use crate::sim::view::SceneView;
@@ -33,7 +33,9 @@ fn first_obs(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, split: Sp
 /// The task's reference keypoints: the first frame of the first seen demonstration.
 pub fn reference(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, renderer: &mut Renderer) -> Result<(Reference, Observation)> {
     let obs = first_obs(task, scene, robot, Split::Seen, 0, REFERENCE_SEED, renderer)?;
-    Ok((pipe.reference(&obs, &task.config().prompts.canonical)?, obs))
+    // The detector's and segmenter's vocabulary: the category of the demonstrations.
+    let category = &task.config().objects.seen.first().ok_or_else(|| Error::invalid(&task.config().source, "objects.seen", "needs an instance"))?.family;
+    Ok((pipe.reference(&obs, &task.config().prompts.canonical, category)?, obs))
 }
 
 /// Draws the keypoints of one reset to `out` (PNG); returns the first-frame result.
@@ -81,6 +83,8 @@ pub struct SplitMetrics {
     pub mask_iou_mean: f64,
     /// Share of keypoints landing on a part of the same name as their reference anchor's.
     pub same_part: f64,
+    /// Share of keypoints on a part carrying one of the task's prompts (the functional parts).
+    pub on_affordance: f64,
     /// Median canonical-coordinate distance (of [0, 1]^3) between a match and its anchor.
     pub canonical_error_median: f64,
     /// Tracker error against the exact tracks, pixels, over visible points of every step.
@@ -96,6 +100,7 @@ pub struct SplitMetrics {
 #[derive(Debug, Clone, Serialize)]
 pub struct KeypointReport {
     pub task: String,
+    pub strategy: String,
     pub pipeline: String,
     pub k_object: usize,
     pub splits: Vec<SplitMetrics>,
@@ -123,13 +128,19 @@ fn pct(v: &mut [f64], q: f64) -> f64 {
 pub fn evaluate(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, episodes: usize, steps: usize, seed0: u64, bar: &ProgressBar) -> Result<KeypointReport> {
     let mut renderer = Renderer::new(Backend::Auto)?;
     let (reference, ref_obs) = reference(task, scene, robot, pipe, &mut renderer)?;
-    let anchor_parts: Vec<Option<Landing>> = reference.anchors.iter().map(|a| landing(&ref_obs, a.pixel)).collect();
+    // Where each anchor sits on the reference frame (a grid anchor holds box coordinates).
+    let ref_box = crate::keypoints::strategy::detect(&ref_obs, &reference.category)?.1;
+    let anchor_px = |a: &crate::keypoints::Anchor| match (reference.strategy, ref_box) {
+        (Strategy::DetectorGrid, Some([x0, y0, x1, y1])) => [x0 as f32 + a.pixel[0] * (x1 - x0) as f32, y0 as f32 + a.pixel[1] * (y1 - y0) as f32],
+        _ => a.pixel,
+    };
+    let anchor_parts: Vec<Option<Landing>> = reference.anchors.iter().map(|a| landing(&ref_obs, anchor_px(a))).collect();
     let prompts = &task.config().prompts.canonical;
     let mut splits = Vec::new();
     for split in Split::ALL {
         let n_inst = task.config().objects.get(split).len();
         let (mut ious, mut same, mut canon, mut errs, mut first_ms, mut track_ms) = (Vec::new(), 0usize, Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let (mut total, mut kept, mut pairs, mut n_steps) = (0usize, 0usize, 0usize, 0usize);
+        let (mut total, mut kept, mut pairs, mut n_steps, mut on_aff) = (0usize, 0usize, 0usize, 0usize, 0usize);
         for e in 0..episodes {
             let seed = seed0 + e as u64;
             let (mut world, mut st, mut rng) = episode::reset(task, scene, robot, split, e % n_inst, seed)?;
@@ -137,14 +148,21 @@ pub fn evaluate(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: 
             let obs = observe(&mut renderer, &mut view, &world, true)?;
             let first = pipe.start(&obs, &reference)?;
             first_ms.push(first.times.affordance_ms + first.times.features_ms + first.times.matching_ms + first.times.tracking_ms + first.times.ee_ms);
-            for (p, m) in prompts.iter().zip(&first.masks) {
-                let gt = OracleAffordance::region(&obs, p)?;
-                let gt = Mask { width: gt.width, height: gt.height, data: gt.data.iter().map(|&v| v > 0.5).collect() };
-                ious.push(m.iou(&gt));
+            // Mask IoU is the affordance mask's; other strategies search other regions.
+            if pipe.config.strategy == Strategy::Afford2act {
+                for (p, m) in prompts.iter().zip(&first.masks) {
+                    let gt = OracleAffordance::region(&obs, p)?;
+                    let gt = Mask { width: gt.width, height: gt.height, data: gt.data.iter().map(|&v| v > 0.5).collect() };
+                    ious.push(m.iou(&gt));
+                }
             }
             for (k, m) in first.matches.iter().enumerate() {
                 total += 1;
-                if let (Some(a), Some(l)) = (&anchor_parts[k], landing(&obs, m.pixel)) {
+                let l = landing(&obs, m.pixel);
+                if m.confidence > 0.0 && l.as_ref().is_some_and(|l| l.affordances.iter().any(|a| prompts.iter().any(|p| normalize_prompt(a) == normalize_prompt(p)))) {
+                    on_aff += 1;
+                }
+                if let (Some(a), Some(l)) = (&anchor_parts[k], l) {
                     if same_part(a, &reference.anchors[k].prompt, &l) {
                         same += 1;
                         canon.push(a.coord.iter().zip(&l.coord).map(|(x, y)| ((x - y) as f64).powi(2)).sum::<f64>().sqrt());
@@ -178,8 +196,9 @@ pub fn evaluate(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: 
         splits.push(SplitMetrics {
             split,
             episodes,
-            mask_iou_mean: ious.iter().sum::<f64>() / ious.len().max(1) as f64,
+            mask_iou_mean: if ious.is_empty() { f64::NAN } else { ious.iter().sum::<f64>() / ious.len() as f64 },
             same_part: same as f64 / total.max(1) as f64,
+            on_affordance: on_aff as f64 / total.max(1) as f64,
             canonical_error_median: median(&mut canon),
             track_error_median_px: median(&mut errs.clone()),
             track_error_p90_px: pct(&mut errs, 0.9),
@@ -189,27 +208,28 @@ pub fn evaluate(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: 
             tracking_ms_per_step_median: median(&mut track_ms),
         });
     }
-    Ok(KeypointReport { task: task.config().name.clone(), pipeline: pipe.label(), k_object: pipe.config.k_object, splits })
+    Ok(KeypointReport { task: task.config().name.clone(), strategy: pipe.config.strategy.name().into(), pipeline: pipe.label(), k_object: pipe.config.k_object, splits })
 }
 
 /// Writes `<dir>/<task>_<pipeline>.{json,md}`.
 pub fn write(dir: &Path, r: &KeypointReport) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let name = format!("{}_{}", r.task, r.pipeline.replace('+', "_"));
+    let name = format!("{}_{}_{}", r.task, r.strategy.replace('+', "_"), r.pipeline.replace('+', "_"));
     let jp = dir.join(format!("{name}.json"));
     std::fs::write(&jp, serde_json::to_string_pretty(r).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))?;
     let m = crate::bench::machine();
     let mut md = format!(
-        "# Keypoints: `{}` with `{}` (K = {} object + 4 end-effector)\n\nMachine {} ({} cores). Affordance/features/tracker backends as named; `oracle` = ground truth (upper bound).\n\n",
-        r.task, r.pipeline, r.k_object, m.cpu, m.cores
+        "# Keypoints: `{}`, strategy `{}`, backends `{}` (K = {} object + 4 end-effector)\n\nMachine {} ({} cores). Affordance/features/tracker backends as named; `oracle` = ground truth (upper bound). Mask IoU only for `afford2act` (the affordance mask).\n\n",
+        r.task, r.strategy, r.pipeline, r.k_object, m.cpu, m.cores
     );
-    md += "| split | episodes | mask IoU | same part | canonical err (median) | track err median px | p90 px | kept | steps | first frame ms | tracking ms/step |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
+    md += "| split | episodes | mask IoU | on affordance | same part | canonical err (median) | track err median px | p90 px | kept | steps | first frame ms | tracking ms/step |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
     for s in &r.splits {
         md += &format!(
-            "| {} | {} | {:.3} | {:.1}% | {:.3} | {:.2} | {:.2} | {:.1}% | {} | {:.1} | {:.3} |\n",
+            "| {} | {} | {:.3} | {:.1}% | {:.1}% | {:.3} | {:.2} | {:.2} | {:.1}% | {} | {:.1} | {:.3} |\n",
             s.split.name(),
             s.episodes,
             s.mask_iou_mean,
+            100.0 * s.on_affordance,
             100.0 * s.same_part,
             s.canonical_error_median,
             s.track_error_median_px,

@@ -9,6 +9,7 @@ pub mod anchors;
 pub mod draw;
 pub mod mask;
 pub mod oracle;
+pub mod strategy;
 pub mod text;
 pub mod tracker;
 
@@ -20,6 +21,7 @@ use crate::env::Observation;
 use crate::error::{Error, Result};
 pub use anchors::{Anchor, FeatureMap, Match, match_anchors, select_anchors};
 pub use mask::{Heatmap, Mask, quantile_mask};
+pub use strategy::Strategy;
 pub use tracker::{LkParams, LucasKanade, PointTracker, TrackState};
 
 /// Prompt → affordance heatmap in [0, 1] on a frame.
@@ -51,11 +53,12 @@ pub struct PipelineConfig {
     pub k_object: usize,
     /// Weight of pixel position against the descriptor when clustering anchors.
     pub spatial: f32,
+    pub strategy: Strategy,
 }
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 1, k_object: 15, spatial: 1.0 }
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 1, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act }
     }
 }
 
@@ -63,6 +66,12 @@ impl Default for PipelineConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Reference {
     pub prompts: Vec<String>,
+    pub strategy: Strategy,
+    /// The target's category for the detector and segmenter strategies.
+    pub category: String,
+    /// Keypoint groups (prompts, or one region); `Anchor::prompt` names each anchor's group.
+    pub groups: Vec<String>,
+    /// For `detector+grid`, `pixel` holds box-normalised coordinates and descriptors are empty.
     pub anchors: Vec<Anchor>,
     pub backend: String,
 }
@@ -147,44 +156,103 @@ impl Pipeline {
         Ok((hs, ms_))
     }
 
-    /// Reference anchors from the reference frame (first frame of the first seen demo).
-    pub fn reference(&mut self, obs: &Observation, prompts: &[String]) -> Result<Reference> {
+    /// The label, e.g. `afford2act` or `detector+grid`, with the backends.
+    pub fn strategy_label(&self) -> String {
+        format!("{} ({})", self.config.strategy.name(), self.label())
+    }
+
+    /// Reference anchors from the reference frame (first frame of the first seen demo);
+    /// `category` is the target's family for the detector and segmenter strategies.
+    pub fn reference(&mut self, obs: &Observation, prompts: &[String], category: &str) -> Result<Reference> {
         if prompts.is_empty() {
             return Err(Error::Runtime("a task needs at least one prompt".into()));
         }
-        let (_, masks) = self.masks(obs, prompts)?;
-        let f = self.features.compute(obs)?;
-        let mut anchors = Vec::new();
-        for (i, (p, m)) in prompts.iter().zip(&masks).enumerate() {
-            anchors.extend(select_anchors(&f, m, p, share(self.config.k_object, prompts.len(), i), self.config.spatial)?);
-        }
-        Ok(Reference { prompts: prompts.to_vec(), anchors, backend: format!("{}+{}", self.affordance.name(), self.features.name()) })
+        let st = self.config.strategy;
+        let (w, h) = (obs.frame.width, obs.frame.height);
+        let groups: Vec<(String, Mask)> = match st {
+            Strategy::Afford2act | Strategy::HandPicked => prompts.iter().cloned().zip(self.masks(obs, prompts)?.1).collect(),
+            Strategy::DinoOnly => vec![("image".into(), strategy::full(w, h))],
+            Strategy::DetectorFeatures | Strategy::DetectorGrid => vec![(category.to_string(), strategy::detect(obs, category)?.0)],
+            Strategy::SegmenterFeatures => vec![(category.to_string(), strategy::segment(obs, category)?)],
+        };
+        let k = self.config.k_object;
+        let anchors = if st == Strategy::DetectorGrid {
+            if strategy::bbox(&groups[0].1).is_none() {
+                return Err(Error::Runtime(format!("the reference frame has no '{category}' for the detector")));
+            }
+            strategy::grid(k).into_iter().map(|uv| Anchor { prompt: category.to_string(), pixel: uv, descriptor: Vec::new() }).collect()
+        } else {
+            let f = self.features.compute(obs)?;
+            let mut anchors = Vec::new();
+            for (i, (g, m)) in groups.iter().enumerate() {
+                anchors.extend(select_anchors(&f, m, g, share(k, groups.len(), i), self.config.spatial)?);
+            }
+            anchors
+        };
+        Ok(Reference {
+            prompts: prompts.to_vec(),
+            strategy: st,
+            category: category.to_string(),
+            groups: groups.into_iter().map(|(g, _)| g).collect(),
+            anchors,
+            backend: format!("{}+{}", self.affordance.name(), self.features.name()),
+        })
     }
 
-    /// First frame of an episode: masks, matches of the reference anchors inside their own
-    /// prompt's mask, and the tracker started on them.
+    /// First frame of an episode: the strategy's search regions, the reference anchors matched
+    /// in their group's region, and the tracker started on them. A region that comes out empty
+    /// (no affordance found, no object detected) leaves its keypoints at the image centre with
+    /// confidence 0 rather than failing the episode.
     pub fn start(&mut self, obs: &Observation, reference: &Reference) -> Result<FirstFrame> {
+        if reference.strategy != self.config.strategy {
+            return Err(Error::Runtime(format!("the reference was made with {}, the pipeline runs {}", reference.strategy.name(), self.config.strategy.name())));
+        }
         let mut times = StageTimes::default();
+        let (w, h) = (obs.frame.width, obs.frame.height);
         let t = Instant::now();
-        let (heatmaps, masks) = self.masks(obs, &reference.prompts)?;
+        let (heatmaps, masks): (Vec<Heatmap>, Vec<Mask>) = match reference.strategy {
+            Strategy::Afford2act => self.masks(obs, &reference.prompts)?,
+            Strategy::HandPicked => (Vec::new(), reference.groups.iter().map(|_| strategy::full(w, h)).collect()),
+            Strategy::DinoOnly => (Vec::new(), vec![strategy::full(w, h)]),
+            Strategy::DetectorFeatures | Strategy::DetectorGrid => (Vec::new(), vec![strategy::detect(obs, &reference.category)?.0]),
+            Strategy::SegmenterFeatures => (Vec::new(), vec![strategy::segment(obs, &reference.category)?]),
+        };
         times.affordance_ms = ms(t);
-        let t = Instant::now();
-        let f = self.features.compute(obs)?;
-        times.features_ms = ms(t);
-        let t = Instant::now();
+        let centre = Match { pixel: [w as f32 / 2.0, h as f32 / 2.0], confidence: 0.0 };
         let mut matches = Vec::new();
         self.groups.clear();
-        for (i, (p, m)) in reference.prompts.iter().zip(&masks).enumerate() {
-            let group: Vec<Anchor> = reference.anchors.iter().filter(|a| &a.prompt == p).cloned().collect();
-            matches.extend(match_anchors(&group, &f, m)?);
-            self.groups.extend(std::iter::repeat_n(i, group.len()));
+        if reference.strategy == Strategy::DetectorGrid {
+            let t = Instant::now();
+            let b = strategy::bbox(&masks[0]);
+            for a in &reference.anchors {
+                matches.push(match b {
+                    Some([x0, y0, x1, y1]) => Match { pixel: [x0 as f32 + a.pixel[0] * (x1 - x0) as f32, y0 as f32 + a.pixel[1] * (y1 - y0) as f32], confidence: 1.0 },
+                    None => centre,
+                });
+            }
+            self.groups = vec![0; matches.len()];
+            times.matching_ms = ms(t);
+        } else {
+            let t = Instant::now();
+            let f = self.features.compute(obs)?;
+            times.features_ms = ms(t);
+            let t = Instant::now();
+            for (i, (g, m)) in reference.groups.iter().zip(&masks).enumerate() {
+                let group: Vec<Anchor> = reference.anchors.iter().filter(|a| &a.prompt == g).cloned().collect();
+                if m.count() == 0 {
+                    matches.extend(std::iter::repeat_n(centre, group.len()));
+                } else {
+                    matches.extend(match_anchors(&group, &f, m)?);
+                }
+                self.groups.extend(std::iter::repeat_n(i, group.len()));
+            }
+            times.matching_ms = ms(t);
         }
-        times.matching_ms = ms(t);
         let t = Instant::now();
         let pts: Vec<[f32; 2]> = matches.iter().map(|m| m.pixel).collect();
         self.tracker.init(obs, &pts, &self.groups)?;
         times.tracking_ms = ms(t);
-        let state = TrackState { points: pts, visible: vec![true; matches.len()], confidence: matches.iter().map(|m| m.confidence.clamp(0.0, 1.0)).collect() };
+        let state = TrackState { points: pts, visible: matches.iter().map(|m| m.confidence > 0.0).collect(), confidence: matches.iter().map(|m| m.confidence.clamp(0.0, 1.0)).collect() };
         let (keypoints, ee_ms) = with_ee(obs, state);
         times.ee_ms = ee_ms;
         Ok(FirstFrame { heatmaps, masks, matches, keypoints, times })
