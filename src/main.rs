@@ -163,6 +163,23 @@ enum Command {
         #[arg(long, default_value = "results/keypoints")]
         out: PathBuf,
     },
+    /// Trains the learned affordance net on renders of seen instances (randomised scenes with
+    /// clutter) and writes models/affordance.{safetensors,json}.
+    TrainPerception {
+        #[arg(long, default_value = "scenes/all_factors.toml")]
+        scene: PathBuf,
+        /// Renders per task.
+        #[arg(long, default_value_t = 40)]
+        per_task: usize,
+        #[arg(long, default_value_t = 600)]
+        steps: usize,
+        #[arg(long, default_value_t = 8)]
+        batch: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value = "models")]
+        out: PathBuf,
+    },
     /// Speed benchmarks; figures go to <out>/<suite>.{json,md}.
     Bench {
         #[arg(long, default_value = "sim")]
@@ -317,11 +334,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let t = task::load(&task)?;
             let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
-            if perception != "oracle" {
-                anyhow::bail!("--perception {perception}: only the `oracle` backend is available so far");
-            }
             let cfg = keypoints::PipelineConfig { k_object: k, quantile, smooth, strategy, ..Default::default() };
             let mut pipe = keypoints::Pipeline::oracle(cfg, &tracker)?;
+            match perception.as_str() {
+                "oracle" => {}
+                // The learned affordance net; features stay the oracle's until the descriptor net exists.
+                "learned" => {
+                    let path = std::path::Path::new("models/affordance.safetensors");
+                    if !path.exists() {
+                        anyhow::bail!("{}: no learned affordance model; train one with `afford2act train-perception`", path.display());
+                    }
+                    let net = keypoints::learned::AffordanceNet::load(path)?;
+                    pipe.affordance = Box::new(keypoints::learned::LearnedAffordance::new(net, keypoints::text::TextEncoder::installed()?));
+                }
+                other => anyhow::bail!("--perception {other}: expected oracle or learned"),
+            }
             if eval {
                 let bar = progress(3 * episodes as u64, "keypoint episodes");
                 let report = kpeval::evaluate(t.as_ref(), &scene, &robot, &mut pipe, episodes, steps, experts::EVAL_SEED_BASE, &bar)?;
@@ -344,6 +371,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     t.config().name, split.name(), pipe.strategy_label(), first.keypoints.n_object, first.keypoints.points.len() - first.keypoints.n_object, tm.affordance_ms, tm.features_ms, tm.matching_ms, out.display()
                 );
             }
+        }
+        Command::TrainPerception { scene, per_task, steps, batch, seed, out } => {
+            let scene = SceneConfig::load(&scene)?;
+            let robot = Arc::new(Robot::load(&scene.robot_path())?);
+            let tasks = task::TASKS.iter().map(|t| task::load(&PathBuf::from(format!("tasks/{t}.toml")))).collect::<Result<Vec<_>, _>>()?;
+            let bar = progress((tasks.len() * per_task) as u64, "renders");
+            let r = afford2act::eval::perception::train_affordance(&tasks, &scene, &robot, per_task, steps, batch, seed, &out, &bar)?;
+            bar.finish_and_clear();
+            println!("affordance net: {} examples, {} steps, loss {:.3} -> {:.3}, {:.0} s; written to {}", r.train.examples, steps, r.train.losses[0], r.train.losses[r.train.losses.len() - 1], r.train.seconds, out.display());
         }
         Command::Prompts { task, out } => {
             let files = if task.is_empty() { task::TASKS.iter().map(|t| PathBuf::from(format!("tasks/{t}.toml"))).collect() } else { task };

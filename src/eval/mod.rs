@@ -2,6 +2,7 @@
 
 pub mod experts;
 pub mod keypoints;
+pub mod perception;
 pub mod prompts;
 
 /// Wilson score interval for `k` successes in `n` trials at 95 % confidence.

@@ -7,6 +7,7 @@
 
 pub mod anchors;
 pub mod draw;
+pub mod learned;
 pub mod mask;
 pub mod oracle;
 pub mod strategy;
