@@ -79,7 +79,7 @@ pub fn train_affordance(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
     })?;
     let record = ModelRecord {
         model: "affordance".into(),
-        architecture: "3 conv (16/32/32 ch, strides 2/2/1) with FiLM from the MiniLM prompt embedding after the first two, 1x1 head, 112x112 logits".into(),
+        architecture: "3 conv (16/32/32 ch, strides 2/2/1) with FiLM from the MiniLM prompt embedding after the first two, 2 residual dilated convs (d = 2, 4), 1x1 head, 112x112 logits".into(),
         trained_on: "ground-truth affordance masks of the tasks' train paraphrases on renders of seen instances (and clutter families); never unseen or novel instances".into(),
         scene: scene.name.clone(),
         tasks: tasks.iter().map(|t| t.config().name.clone()).collect(),

@@ -1,6 +1,6 @@
 //! The learned affordance backend: a small prompt-conditioned CNN. The prompt's MiniLM
 //! embedding (in the template sentence) modulates two conv stages by FiLM (per-channel scale
-//! and shift); the net predicts per-pixel logits of "this pixel is on a part affording the
+//! and shift), two residual dilated convs add context; the net predicts per-pixel logits of "this pixel is on a part affording the
 //! prompt" at half resolution. Trained by `train-perception` on renders of seen instances with
 //! their ground-truth affordance masks, saved as safetensors + a JSON record in `models/`.
 
@@ -37,6 +37,10 @@ fn shapes() -> Vec<(&'static str, Vec<usize>)> {
         ("c2.b", vec![CH[2]]),
         ("c3.w", vec![CH[3], CH[2], 3, 3]),
         ("c3.b", vec![CH[3]]),
+        ("c4.w", vec![CH[3], CH[3], 3, 3]),
+        ("c4.b", vec![CH[3]]),
+        ("c5.w", vec![CH[3], CH[3], 3, 3]),
+        ("c5.b", vec![CH[3]]),
         ("f1.w", vec![2 * CH[1], TEXT_DIM]),
         ("f1.b", vec![2 * CH[1]]),
         ("f2.w", vec![2 * CH[2], TEXT_DIM]),
@@ -76,6 +80,8 @@ impl AffordanceNet {
     /// Logits `[B, 1, SIDE, SIDE]` for images `[B, 3, SIDE, SIDE]` and embeddings `[B, 384]`.
     pub fn forward(&self, img: &Tensor, text: &Tensor) -> candle_core::Result<Tensor> {
         let conv = |n: &str, stride: usize| Conv2d::new(self.get(&format!("{n}.w")).clone(), Some(self.get(&format!("{n}.b")).clone()), Conv2dConfig { padding: 1, stride, ..Default::default() });
+        // Dilated stages widen the view to a whole object (a handle is told from a rim by context).
+        let dil = |n: &str, d: usize| Conv2d::new(self.get(&format!("{n}.w")).clone(), Some(self.get(&format!("{n}.b")).clone()), Conv2dConfig { padding: d, dilation: d, ..Default::default() });
         let film = |x: Tensor, n: &str, c: usize| -> candle_core::Result<Tensor> {
             let gb = Linear::new(self.get(&format!("{n}.w")).clone(), Some(self.get(&format!("{n}.b")).clone())).forward(text)?;
             let g = gb.narrow(1, 0, c)?.unsqueeze(2)?.unsqueeze(3)?;
@@ -87,6 +93,8 @@ impl AffordanceNet {
         let x = conv("c2", 2).forward(&x)?.relu()?;
         let x = film(x, "f2", CH[2])?;
         let x = conv("c3", 1).forward(&x)?.relu()?;
+        let x = (dil("c4", 2).forward(&x)?.relu()? + &x)?;
+        let x = (dil("c5", 4).forward(&x)?.relu()? + &x)?;
         let head = Conv2d::new(self.get("head.w").clone(), Some(self.get("head.b").clone()), Conv2dConfig::default());
         head.forward(&x)?.upsample_nearest2d(SIDE, SIDE)
     }
