@@ -1,7 +1,7 @@
 //! The learned affordance backend: a small prompt-conditioned CNN. The prompt's MiniLM
 //! embedding (in the template sentence) modulates two conv stages by FiLM (per-channel scale
-//! and shift), two residual dilated convs add context; the net predicts per-pixel logits of "this pixel is on a part affording the
-//! prompt" at half resolution. Trained by `train-perception` on renders of seen instances with
+//! and shift), two residual dilated convs add context, and the net predicts per-pixel logits of
+//! "this pixel is on a part affording the prompt" at half resolution. Trained by `train-perception` on renders of seen instances with
 //! their ground-truth affordance masks, saved as safetensors + a JSON record in `models/`.
 
 use std::collections::HashMap;
