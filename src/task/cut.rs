@@ -125,35 +125,31 @@ impl Task for Cut {
         if let Some(a) = ex.tool.pick(world, &obj, rng) {
             return a;
         }
-        match ex.tool.phase {
+        // The knife's x axis along the seam (blade plane = seam plane), edge down.
+        let seam = world.object_pose(ex.halves[0]);
+        let along = seam.rotation * Vector3::y();
+        let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), along.y.atan2(along.x));
+        let centre = seam.translation.vector;
+        let edge_z = |z: f64| z + ex.blade_half[2];
+        let (edge_target, tol) = match ex.tool.phase {
+            3 => (*ex.hover.get_or_insert(Point3::new(obj.translation.x, obj.translation.y, ex.food_top + 0.1)), 0.015),
+            // Travel high (a hanging blade must not sweep the food away), then come down.
+            4 => (Point3::new(centre.x, centre.y, ex.food_top + 0.1), 0.008),
+            5 => (Point3::new(centre.x, centre.y, ex.food_top + 0.02), 0.005),
+            6 => (Point3::new(centre.x, centre.y, ex.food_top + 0.002), 0.004),
             _ => {
-                // The knife's x axis along the seam (blade plane = seam plane), edge down.
-                let seam = world.object_pose(ex.halves[0]);
-                let along = seam.rotation * Vector3::y();
-                let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), along.y.atan2(along.x));
-                let centre = seam.translation.vector;
-                let edge_z = |z: f64| z + ex.blade_half[2];
-                let (edge_target, tol) = match ex.tool.phase {
-                    3 => (*ex.hover.get_or_insert(Point3::new(obj.translation.x, obj.translation.y, ex.food_top + 0.1)), 0.015),
-                    // Travel high (a hanging blade must not sweep the food away), then come down.
-                    4 => (Point3::new(centre.x, centre.y, ex.food_top + 0.1), 0.008),
-                    5 => (Point3::new(centre.x, centre.y, ex.food_top + 0.02), 0.005),
-                    6 => (Point3::new(centre.x, centre.y, ex.food_top + 0.002), 0.004),
-                    _ => {
-                        // Press down while stroking back and forth along the blade.
-                        ex.stroke += 0.6;
-                        let s = along * (0.012 * ex.stroke.sin());
-                        (Point3::new(centre.x + s.x, centre.y + s.y, 0.004), 0.0)
-                    }
-                };
-                let blade_target = Point3::new(edge_target.x, edge_target.y, edge_z(edge_target.z));
-                let (a, done) = move_held(world, st.main, &pose_placing(heading, &ex.blade_local, &blade_target), &ex.tool.style, 0.6, tol, rng);
-                if done && ex.tool.phase < 7 {
-                    ex.tool.phase += 1;
-                }
-                a
+                // Press down while stroking back and forth along the blade.
+                ex.stroke += 0.6;
+                let s = along * (0.012 * ex.stroke.sin());
+                (Point3::new(centre.x + s.x, centre.y + s.y, 0.004), 0.0)
             }
+        };
+        let blade_target = Point3::new(edge_target.x, edge_target.y, edge_z(edge_target.z));
+        let (a, done) = move_held(world, st.main, &pose_placing(heading, &ex.blade_local, &blade_target), &ex.tool.style, 0.6, tol, rng);
+        if done && ex.tool.phase < 7 {
+            ex.tool.phase += 1;
         }
+        a
     }
 
     fn after_step(&self, world: &mut World, st: &mut TaskState) {

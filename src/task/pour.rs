@@ -142,46 +142,42 @@ impl Task for Pour {
         if let Some(a) = ex.tool.pick(world, &obj, rng) {
             return a;
         }
-        match ex.tool.phase {
-            _ => {
-                // Where the vessel should be: upright yaw kept, tilted about its own y by
-                // `tilt`, lip 6 cm above the bowl's centre. The TCP goes where it sits relative
-                // to the vessel now (closed loop: a hanging vessel may have swung in the hand).
-                // The heading is fixed when the lift starts: once tilted, the vessel's x axis turns
-                // vertical and its heading from the current pose would be noise.
-                if ex.tool.phase == 3 && ex.yaw.is_none() {
-                    let x = obj.rotation * Vector3::x();
-                    ex.yaw = Some(UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x)));
-                }
-                let yaw = ex.yaw.expect("heading fixed at the lift");
-                let tilted = yaw * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -ex.tilt);
-                // Upright, the vessel's bottom clears the bowl's rim by 3 cm; tilted, the lip sinks
-                // with the vessel's height so the beads drop only a few centimetres.
-                // The beads leave the lip rolling along the pour direction: the lip goes over the
-                // near half of the bowl so that they land inside and roll against its far wall.
-                let pour_dir = yaw * -Vector3::x();
-                let near = bowl - pour_dir * (0.4 * ex.bowl_radius);
-                let lip_target = Point3::new(near.x, near.y, bowl.z + ex.bowl_height + 0.02 + ex.height * ex.tilt.cos().max(0.0));
-                let target = if ex.tool.phase == 3 {
-                    // First lift straight up, clear of the table.
-                    Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation)
-                } else {
-                    pose_placing(tilted, &ex.lip, &lip_target)
-                };
-                let (a, done) = move_held(world, st.main, &target, &ex.tool.style, 0.5, 0.01, rng);
-                if ex.tool.phase == 3 && (done || world.object_com(st.main).z - st.timers[0] > 0.12) {
-                    ex.tool.phase = 4;
-                } else if ex.tool.phase == 4 && done {
-                    ex.tool.phase = 5;
-                } else if ex.tool.phase == 5 {
-                    let max = self.cfg.param("tilt_max_deg").to_radians();
-                    // Slower past 80°, where the beads start to run out, so that they trickle.
-                    let rate = if ex.tilt > 80f64.to_radians() { 0.015 } else { 0.03 };
-                    ex.tilt = (ex.tilt + rate).min(max);
-                }
-                a
-            }
+        // Where the vessel should be: its heading kept, tilted about its own y by `tilt`,
+        // lip over the bowl. The TCP goes where it sits relative to the vessel now (closed
+        // loop: a hanging vessel may have swung in the hand).
+        // The heading is fixed when the lift starts: once tilted, the vessel's x axis turns
+        // vertical and its heading from the current pose would be noise.
+        if ex.tool.phase == 3 && ex.yaw.is_none() {
+            let x = obj.rotation * Vector3::x();
+            ex.yaw = Some(UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x)));
         }
+        let yaw = ex.yaw.expect("heading fixed at the lift");
+        let tilted = yaw * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -ex.tilt);
+        // Upright, the vessel's bottom clears the bowl's rim by 3 cm; tilted, the lip sinks
+        // with the vessel's height so the beads drop only a few centimetres.
+        // The beads leave the lip rolling along the pour direction: the lip goes over the
+        // near half of the bowl so that they land inside and roll against its far wall.
+        let pour_dir = yaw * -Vector3::x();
+        let near = bowl - pour_dir * (0.4 * ex.bowl_radius);
+        let lip_target = Point3::new(near.x, near.y, bowl.z + ex.bowl_height + 0.02 + ex.height * ex.tilt.cos().max(0.0));
+        let target = if ex.tool.phase == 3 {
+            // First lift straight up, clear of the table.
+            Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation)
+        } else {
+            pose_placing(tilted, &ex.lip, &lip_target)
+        };
+        let (a, done) = move_held(world, st.main, &target, &ex.tool.style, 0.5, 0.01, rng);
+        if ex.tool.phase == 3 && (done || world.object_com(st.main).z - st.timers[0] > 0.12) {
+            ex.tool.phase = 4;
+        } else if ex.tool.phase == 4 && done {
+            ex.tool.phase = 5;
+        } else if ex.tool.phase == 5 {
+            let max = self.cfg.param("tilt_max_deg").to_radians();
+            // Slower past 80°, where the beads start to run out, so that they trickle.
+            let rate = if ex.tilt > 80f64.to_radians() { 0.015 } else { 0.03 };
+            ex.tilt = (ex.tilt + rate).min(max);
+        }
+        a
     }
 
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {

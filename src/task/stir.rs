@@ -110,40 +110,36 @@ impl Task for Stir {
         if let Some(a) = ex.tool.pick(world, &obj, rng) {
             return a;
         }
-        match ex.tool.phase {
-            _ => {
-                // Desired tool pose: its heading kept, head dipped by `dip_deg` about the tool's
-                // y, head at a point of a circle inside the bowl. TCP follows through the
-                // current grasp (closed loop on how the tool sits in the hand).
-                let x = obj.rotation * Vector3::x();
-                let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x));
-                // Ry(-a) lifts the +x end (the handle) and lowers the head.
-                let dip = yaw * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -self.cfg.param("dip_deg").to_radians());
-                let r = (ex.bowl_radius - ex.head_radius - 0.012).clamp(0.005, 0.45 * ex.bowl_radius);
-                if ex.tool.phase == 3 {
-                    // Lift straight up first, clear of the table and the bowl.
-                    let lift = Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation);
-                    let (a, done) = move_held(world, st.main, &lift, &ex.tool.style, 0.6, 0.01, rng);
-                    if done || world.object_com(st.main).z - st.timers[0] > 0.1 {
-                        ex.tool.phase = 4;
-                    }
-                    return a;
-                }
-                let (head_target, tol) = match ex.tool.phase {
-                    4 => (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.bowl_height + 0.06), 0.01),
-                    5 => (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.stir_z), 0.008),
-                    _ => {
-                        ex.circle += 0.15;
-                        (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.stir_z), 0.0)
-                    }
-                };
-                let (a, done) = move_held(world, st.main, &pose_placing(dip, &ex.head_local, &head_target), &ex.tool.style, 0.6, tol, rng);
-                if done && ex.tool.phase < 6 {
-                    ex.tool.phase += 1;
-                }
-                a
+        // Desired tool pose: its heading kept, head dipped by `dip_deg` about the tool's
+        // y, head at a point of a circle inside the bowl. TCP follows through the
+        // current grasp (closed loop on how the tool sits in the hand).
+        let x = obj.rotation * Vector3::x();
+        let yaw = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), x.y.atan2(x.x));
+        // Ry(-a) lifts the +x end (the handle) and lowers the head.
+        let dip = yaw * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -self.cfg.param("dip_deg").to_radians());
+        let r = (ex.bowl_radius - ex.head_radius - 0.012).clamp(0.005, 0.45 * ex.bowl_radius);
+        if ex.tool.phase == 3 {
+            // Lift straight up first, clear of the table and the bowl.
+            let lift = Iso::from_parts((obj.translation.vector + up * 0.15).into(), obj.rotation);
+            let (a, done) = move_held(world, st.main, &lift, &ex.tool.style, 0.6, 0.01, rng);
+            if done || world.object_com(st.main).z - st.timers[0] > 0.1 {
+                ex.tool.phase = 4;
             }
+            return a;
         }
+        let (head_target, tol) = match ex.tool.phase {
+            4 => (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.bowl_height + 0.06), 0.01),
+            5 => (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.stir_z), 0.008),
+            _ => {
+                ex.circle += 0.15;
+                (Point3::new(bowl.x + r * ex.circle.cos(), bowl.y + r * ex.circle.sin(), bowl.z + ex.stir_z), 0.0)
+            }
+        };
+        let (a, done) = move_held(world, st.main, &pose_placing(dip, &ex.head_local, &head_target), &ex.tool.style, 0.6, tol, rng);
+        if done && ex.tool.phase < 6 {
+            ex.tool.phase += 1;
+        }
+        a
     }
 
     fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
