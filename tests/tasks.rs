@@ -159,4 +159,14 @@ fn malformed_task_files_name_file_and_field() {
         let err = task::load(&p).err().expect(expect).to_string();
         assert!(err.contains(expect) && err.contains("task.toml"), "expected '{expect}': {err}");
     }
+    // A pour or stir bowl that cannot hold anything is refused at load, naming the prop.
+    for name in ["pour", "stir"] {
+        let text = std::fs::read_to_string(common::path(&format!("tasks/{name}.toml"))).unwrap().replace("../scenes/default.toml", scene.to_str().unwrap());
+        let edit = text.replace("bowl = { family = \"bowl\"", "bowl = { family = \"ball\"");
+        assert_ne!(edit, text, "{name}: the bowl edit changed nothing");
+        let p = dir.join("task.toml");
+        std::fs::write(&p, edit).unwrap();
+        let err = task::load(&p).err().expect("a ball is no bowl").to_string();
+        assert!(err.contains("props.bowl") && err.contains("not an open vessel") && err.contains("task.toml"), "{name}: {err}");
+    }
 }

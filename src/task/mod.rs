@@ -100,6 +100,24 @@ pub fn prop(cfg: &TaskConfig, role: &str) -> Result<Arc<ObjectSpec>> {
     Ok(Arc::new(families::build(&inst.family, inst.seed).expect("families validated at load")))
 }
 
+/// Inner radius and height of an open vessel (a bowl, mug, pitcher): its floor disk's radius
+/// and its top; `None` for anything without a floor disk.
+pub fn vessel_size(spec: &ObjectSpec) -> Option<(f64, f64)> {
+    let floor = spec.parts.iter().flat_map(|p| &p.geoms).find_map(|g| match g.prim {
+        crate::sim::objects::Prim::Cylinder { radius, .. } if g.pose.translation.z < 0.01 => Some(radius),
+        _ => None,
+    })?;
+    Some((floor, spec.z_range().1))
+}
+
+/// A prop that must be an open vessel, with its inner radius and height; an error naming the
+/// task file and `props.<role>` otherwise.
+pub fn vessel_prop(cfg: &TaskConfig, role: &str) -> Result<(Arc<ObjectSpec>, f64, f64)> {
+    let spec = prop(cfg, role)?;
+    let (r, h) = vessel_size(&spec).ok_or_else(|| Error::invalid(&cfg.source, format!("props.{role}"), format!("'{}' is not an open vessel (no floor disk)", spec.family)))?;
+    Ok((spec, r, h))
+}
+
 /// The index of `spec`'s first part with `affordance`, or an error naming the task file.
 pub fn required_part(cfg: &TaskConfig, spec: &ObjectSpec, affordance: &str) -> Result<usize> {
     spec.parts_with(affordance)

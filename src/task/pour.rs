@@ -22,11 +22,11 @@ use crate::config::task::TaskConfig;
 use crate::env::Action;
 use crate::error::{Error, Result};
 use crate::math::Iso;
-use crate::sim::objects::{ObjectSpec, Prim, families};
+use crate::sim::objects::{ObjectSpec, families};
 use crate::sim::{ObjectId, World};
 use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing};
 use crate::task::lift::grasp_for;
-use crate::task::{Task, TaskState, prop, required_part, sample_xy};
+use crate::task::{Task, TaskState, required_part, sample_xy, vessel_prop, vessel_size};
 
 pub struct Pour {
     cfg: TaskConfig,
@@ -44,19 +44,10 @@ struct Expert {
     bowl_height: f64,
 }
 
-/// Inner radius and height of an open vessel, from its `contain` part's floor disk and walls.
-fn vessel_size(spec: &ObjectSpec) -> Option<(f64, f64)> {
-    let floor = spec.parts.iter().flat_map(|p| &p.geoms).find_map(|g| match g.prim {
-        Prim::Cylinder { radius, .. } if g.pose.translation.z < 0.01 => Some(radius),
-        _ => None,
-    })?;
-    Some((floor, spec.z_range().1))
-}
-
 impl Pour {
     pub fn new(cfg: TaskConfig) -> Result<Self> {
         cfg.require_keys(&["lift_height", "tilt_deg", "poured_fraction"], &["nominal_yaw", "bowl_distance", "beads", "tilt_max_deg"])?;
-        prop(&cfg, "bowl")?;
+        vessel_prop(&cfg, "bowl")?;
         Ok(Pour { cfg })
     }
 
@@ -92,8 +83,7 @@ impl Task for Pour {
         // The bowl sits on the pouring side: the vessel's -x (away from the handle).
         let away = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * -Vector3::x();
         let d = self.cfg.param("bowl_distance");
-        let bowl_spec = prop(&self.cfg, "bowl")?;
-        let (bowl_radius, bowl_height) = vessel_size(&bowl_spec).expect("bowls are vessels");
+        let (bowl_spec, bowl_radius, bowl_height) = vessel_prop(&self.cfg, "bowl")?;
         let bowl = world.add_resting(bowl_spec, x + d * away.x, y + d * away.y, 0.0, 0.0)?;
         // Beads fill the vessel in layers on a square grid inside its floor.
         let n = self.cfg.param("beads") as usize;

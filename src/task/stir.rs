@@ -23,10 +23,10 @@ use crate::config::task::TaskConfig;
 use crate::env::Action;
 use crate::error::Result;
 use crate::math::Iso;
-use crate::sim::objects::{ObjectSpec, Prim};
+use crate::sim::objects::ObjectSpec;
 use crate::sim::World;
 use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing, tool_grasp_point};
-use crate::task::{Task, TaskState, prop, required_part, sample_xy};
+use crate::task::{Task, TaskState, required_part, sample_xy, vessel_prop};
 
 pub struct Stir {
     cfg: TaskConfig,
@@ -46,20 +46,10 @@ struct Expert {
     circle: f64,
 }
 
-
-
-fn bowl_size(spec: &ObjectSpec) -> (f64, f64) {
-    let r = spec.parts.iter().flat_map(|p| &p.geoms).find_map(|g| match g.prim {
-        Prim::Cylinder { radius, .. } => Some(radius),
-        _ => None,
-    });
-    (r.unwrap_or(0.06), spec.z_range().1)
-}
-
 impl Stir {
     pub fn new(cfg: TaskConfig) -> Result<Self> {
         cfg.require_keys(&["lift_height", "turns"], &["nominal_yaw", "bowl_distance", "dip_deg"])?;
-        prop(&cfg, "bowl")?;
+        vessel_prop(&cfg, "bowl")?;
         Ok(Stir { cfg })
     }
 }
@@ -85,8 +75,7 @@ impl Task for Stir {
         let dip = self.cfg.param("dip_deg").to_radians();
         let reach_down = head_radius * dip.sin() + head_half[2] * dip.cos();
         let tool = world.add_resting(main, x, y, yaw, 0.0)?;
-        let bowl_spec = prop(&self.cfg, "bowl")?;
-        let (bowl_radius, bowl_height) = bowl_size(&bowl_spec);
+        let (bowl_spec, bowl_radius, bowl_height) = vessel_prop(&self.cfg, "bowl")?;
         let stir_z = (0.008 + 0.008 + reach_down).max(0.7 * bowl_height).min(bowl_height - 0.004);
         let bowl = world.add_resting(bowl_spec, x, y + self.cfg.param("bowl_distance"), 0.0, 0.0)?;
         world.step_for(0.25);
