@@ -116,3 +116,79 @@ pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, tru
         truth,
     })
 }
+
+/// The loop shared by the simulator and the real robot: observe, act, one control step at a
+/// time. Scoring is not part of it (the real robot has no rubric oracle).
+pub trait Env {
+    /// The current observation; `truth` asks the simulator for ground-truth buffers too (the
+    /// oracle backend); a real robot returns none.
+    fn observe(&mut self, truth: bool) -> Result<Observation>;
+    /// Applies one action for one control period.
+    fn step(&mut self, action: &Action) -> Result<()>;
+}
+
+/// A task episode in the simulator as an `Env`, with the rubric latched after every step.
+pub struct SimEnv<'r> {
+    pub task: std::sync::Arc<dyn crate::task::Task>,
+    pub world: World,
+    pub state: crate::task::TaskState,
+    pub rng: rand_chacha::ChaCha8Rng,
+    pub rubric: crate::task::episode::Rubric,
+    pub steps: usize,
+    renderer: &'r mut Renderer,
+    view: SceneView,
+    meshes: usize,
+}
+
+impl<'r> SimEnv<'r> {
+    /// Resets `task` for instance `index` of `split` with `seed` (see `episode::reset`).
+    pub fn new(
+        task: std::sync::Arc<dyn crate::task::Task>,
+        scene: &crate::config::SceneConfig,
+        robot: &std::sync::Arc<crate::sim::Robot>,
+        split: crate::config::task::Split,
+        index: usize,
+        seed: u64,
+        renderer: &'r mut Renderer,
+    ) -> Result<Self> {
+        let (world, mut state, rng) = crate::task::episode::reset(task.as_ref(), scene, robot, split, index, seed)?;
+        let mut rubric = crate::task::episode::Rubric::new(task.subgoals().len());
+        rubric.latch(&task.evaluate(&world, &mut state), 0);
+        let meshes = renderer.mesh_count();
+        let view = SceneView::new(renderer, &world);
+        Ok(SimEnv { task, world, state, rng, rubric, steps: 0, renderer, view, meshes })
+    }
+
+    /// The scripted expert's action for the current state (privileged: demonstrations only).
+    pub fn expert_action(&mut self) -> Action {
+        self.task.expert(&self.world, &mut self.state, &mut self.rng)
+    }
+
+    /// All sub-goals reached, or the task's horizon used up.
+    pub fn done(&self) -> bool {
+        self.rubric.complete() || self.steps >= self.task.config().horizon
+    }
+}
+
+impl Env for SimEnv<'_> {
+    fn observe(&mut self, truth: bool) -> Result<Observation> {
+        observe(self.renderer, &mut self.view, &self.world, truth)
+    }
+
+    fn step(&mut self, action: &Action) -> Result<()> {
+        action.validate()?;
+        self.world.control_step(action)?;
+        self.task.after_step(&mut self.world, &mut self.state);
+        self.steps += 1;
+        let conds = self.task.evaluate(&self.world, &mut self.state);
+        self.rubric.latch(&conds, self.steps);
+        Ok(())
+    }
+}
+
+impl Drop for SimEnv<'_> {
+    /// The episode's meshes leave the renderer with it (one renderer serves many episodes).
+    fn drop(&mut self) {
+        self.renderer.truncate_meshes(self.meshes);
+    }
+}

@@ -12,6 +12,8 @@ pub mod keypoints;
 pub mod error;
 pub mod eval;
 pub mod math;
+pub mod nn;
+pub mod policy;
 pub mod render;
 pub mod sim;
 pub mod task;

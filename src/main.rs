@@ -180,14 +180,68 @@ enum Command {
         #[arg(long, default_value = "models")]
         out: PathBuf,
     },
-    /// Speed benchmarks; figures go to <out>/<suite>.{json,md}.
-    Bench {
-        #[arg(long, default_value = "sim")]
-        suite: String,
-        #[arg(long, default_value = "scenes/default.toml")]
-        scene: PathBuf,
-        #[arg(long, default_value = "results/bench")]
+    /// Behaviour cloning: expert demonstrations → keypoint trajectories (the chosen perception
+    /// backend on the rendered frames) → a gated keypoint policy, saved as <out>.{safetensors,json}.
+    Train {
+        #[arg(long)]
+        task: PathBuf,
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long, default_value_t = 40)]
+        demos: usize,
+        #[arg(long, default_value_t = 600)]
+        steps: usize,
+        #[arg(long, default_value_t = 128)]
+        batch: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Object keypoints K (4 end-effector points are added).
+        #[arg(long, default_value_t = 15)]
+        k: usize,
+        /// Ablation: uniform token weights instead of the softmax gate.
+        #[arg(long)]
+        no_gating: bool,
+        /// Keypoint frames per token (1 = current only).
+        #[arg(long, default_value_t = 2)]
+        history: usize,
+        #[arg(long, default_value = "oracle")]
+        perception: String,
+        #[arg(long, default_value = "lk")]
+        tracker: String,
+        #[arg(long)]
         out: PathBuf,
+    },
+    /// Closed-loop evaluation of a trained policy: success and rubric sub-goals per split.
+    Eval {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        #[arg(long)]
+        task: PathBuf,
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long, default_value_t = 20)]
+        episodes: usize,
+        #[arg(long, value_delimiter = ',', default_value = "seen,unseen,novel")]
+        splits: Vec<Split>,
+        #[arg(long, default_value = "results/eval")]
+        out: PathBuf,
+    },
+    /// Benchmarks. `quick` and `paper`: the closed-loop policy benchmark (demonstrations,
+    /// training, evaluation; tables and plots in <out>, default results/<suite>). `sim`,
+    /// `render`, `tasks`: speed figures in <out>/<suite>.{json,md} (default results/bench).
+    Bench {
+        #[arg(long, default_value = "quick")]
+        suite: String,
+        /// Scene for the speed suites (default scenes/default.toml); for quick/paper it
+        /// replaces every task's own scene.
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Compare the table with a reference table.json and fail if a success rate falls
+        /// below the reference's 95 % interval (the CI regression gate).
+        #[arg(long)]
+        check: Option<PathBuf>,
         /// Fewer iterations (for CI smoke runs; the figures are noisier). Suites: sim, render, tasks.
         #[arg(long)]
         short: bool,
@@ -335,20 +389,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
             let cfg = keypoints::PipelineConfig { k_object: k, quantile, smooth, strategy, ..Default::default() };
-            let mut pipe = keypoints::Pipeline::oracle(cfg, &tracker)?;
-            match perception.as_str() {
-                "oracle" => {}
-                // The learned affordance net; features stay the oracle's until the descriptor net exists.
-                "learned" => {
-                    let path = std::path::Path::new("models/affordance.safetensors");
-                    if !path.exists() {
-                        anyhow::bail!("{}: no learned affordance model; train one with `afford2act train-perception`", path.display());
-                    }
-                    let net = keypoints::learned::AffordanceNet::load(path)?;
-                    pipe.affordance = Box::new(keypoints::learned::LearnedAffordance::new(net, keypoints::text::TextEncoder::installed()?));
-                }
-                other => anyhow::bail!("--perception {other}: expected oracle or learned"),
-            }
+            let mut pipe = keypoints::PerceptionSpec { perception, tracker, config: cfg }.build()?;
             if eval {
                 let bar = progress(3 * episodes as u64, "keypoint episodes");
                 let report = kpeval::evaluate(t.as_ref(), &scene, &robot, &mut pipe, episodes, steps, experts::EVAL_SEED_BASE, &bar)?;
@@ -410,8 +451,81 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             experts::write(&out, &name, &report)?;
             println!("written to {}", out.display());
         }
-        Command::Bench { suite, scene, out, short } => {
-            let scene = SceneConfig::load(&scene)?;
+        Command::Train { task, scene, demos, steps, batch, seed, k, no_gating, history, perception, tracker, out } => {
+            let t = task::load(&task)?;
+            let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
+            let robot = Arc::new(Robot::load(&scene.robot_path())?);
+            let spec = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, ..Default::default() } };
+            let pc = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, ..Default::default() };
+            let tc = afford2act::policy::train::TrainConfig { steps, batch, seed, ..Default::default() };
+            let dbar = progress(demos as u64, "demonstrations");
+            let tbar = progress(steps as u64, "training");
+            let ckpt = afford2act::eval::suite::train_policy(&t, &scene, &robot, &spec, pc, &tc, demos, &dbar, &|s, l| {
+                tbar.set_position(s as u64 + 1);
+                tbar.set_message(format!("training (loss {l:.4})"));
+            })?;
+            dbar.finish_and_clear();
+            tbar.finish_and_clear();
+            ckpt.save(&out)?;
+            let s = &ckpt.meta.summary;
+            println!(
+                "{}: {} train + {} validation demos, {} samples, {} parameters, {:.1} s; loss {:.4} -> {:.4}{}; written to {}",
+                t.config().name, s.train_demos, s.val_demos, s.samples, s.parameters, s.seconds,
+                s.losses.first().map_or(f32::NAN, |l| l.1), s.losses.last().map_or(f32::NAN, |l| l.1),
+                s.val_losses.last().map_or(String::new(), |v| format!(", validation {:.4}", v.1)),
+                out.with_extension("safetensors").display()
+            );
+        }
+        Command::Eval { checkpoint, task, scene, episodes, splits, out } => {
+            let started = std::time::Instant::now();
+            let t = task::load(&task)?;
+            let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
+            let robot = Arc::new(Robot::load(&scene.robot_path())?);
+            let ckpt = Arc::new(afford2act::policy::Checkpoint::load(&checkpoint)?);
+            anyhow::ensure!(ckpt.meta.task == t.config().name, "{}: trained for task '{}', not '{}'", checkpoint.display(), ckpt.meta.task, t.config().name);
+            let bar = progress((episodes * splits.len()) as u64, "episodes");
+            let variant = if ckpt.meta.policy.gating { "gated" } else { "no-gating" };
+            let res = afford2act::eval::suite::evaluate_policy(&t, &scene, &robot, &ckpt, variant, &splits, episodes, &bar)?;
+            bar.finish_and_clear();
+            afford2act::eval::report::write_records(&out, &res)?;
+            let m = bench::machine();
+            let records: Vec<_> = res.into_iter().map(|r| r.0).collect();
+            let table = afford2act::eval::report::Table {
+                suite: format!("eval {}", checkpoint.display()),
+                machine: format!("{} ({} cores, {})", m.cpu, m.cores, m.profile),
+                perception: format!("{} (oracle = ground truth)", ckpt.meta.reference.backend),
+                wall_seconds: started.elapsed().as_secs_f64(),
+                notes: vec![format!("checkpoint {} (task {}, commit {})", checkpoint.display(), ckpt.meta.task, ckpt.meta.git_commit)],
+                rows: afford2act::eval::report::rows(&records),
+            };
+            afford2act::eval::report::write(&out, &table)?;
+            print!("{}", afford2act::eval::report::markdown(&table));
+            println!("\nwritten to {}", out.display());
+        }
+        Command::Bench { suite, scene, out, check, short } => {
+            if let Some(s) = afford2act::eval::suite::Suite::by_name(&suite) {
+                let out = out.unwrap_or_else(|| PathBuf::from("results").join(&suite));
+                struct Bars;
+                impl afford2act::eval::suite::SuiteProgress for Bars {
+                    fn phase(&self, what: &str, len: u64) -> ProgressBar {
+                        progress(len, what)
+                    }
+                }
+                let table = afford2act::eval::suite::run_suite(&s, scene.as_deref(), &out, &Bars)?;
+                print!("{}", afford2act::eval::report::markdown(&table));
+                println!("\nwritten to {}", out.display());
+                if let Some(reference) = check {
+                    let text = std::fs::read_to_string(&reference).map_err(|e| anyhow::anyhow!("{}: {e}", reference.display()))?;
+                    let rt: afford2act::eval::report::Table = serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", reference.display()))?;
+                    let bad = afford2act::eval::report::regressions(&table, &rt);
+                    anyhow::ensure!(bad.is_empty(), "regression against {}:\n{}", reference.display(), bad.join("\n"));
+                    println!("no regression against {} ({} rows)", reference.display(), rt.rows.len());
+                }
+                return Ok(());
+            }
+            anyhow::ensure!(check.is_none(), "--check applies to the quick and paper suites");
+            let out = out.unwrap_or_else(|| PathBuf::from("results/bench"));
+            let scene = SceneConfig::load(&scene.unwrap_or_else(|| PathBuf::from("scenes/default.toml")))?;
             if suite == "render" {
                 let frames = if short { 20 } else { 200 };
                 let mut figures = Vec::new();
@@ -442,7 +556,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("written to {}", out.display());
                 return Ok(());
             }
-            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: sim, render, tasks)");
+            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: quick, paper, sim, render, tasks)");
             let robot = Robot::load(&scene.robot_path())?;
             let (steps, solves, repeats) = if short { (500, 5_000, 1) } else { (4_000, 50_000, 5) };
             let bar = ProgressBar::new(2).with_style(ProgressStyle::with_template("{msg:>24} [{bar:30}] {pos}/{len}")?);

@@ -6,6 +6,8 @@
 //! (position, quaternion x y z w), `gripper` [T], `opening` [T], `objects` [T, N, 7],
 //! `subgoals` [T, S] (u8, latched).
 
+pub mod trajectories;
+
 use std::path::{Path, PathBuf};
 
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};

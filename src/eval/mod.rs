@@ -1,9 +1,13 @@
 //! Metrics and reports. (The closed-loop policy evaluation joins this module with the policy.)
 
+pub mod closed_loop;
 pub mod experts;
 pub mod keypoints;
 pub mod perception;
+pub mod plots;
 pub mod prompts;
+pub mod report;
+pub mod suite;
 
 /// Wilson score interval for `k` successes in `n` trials at 95 % confidence.
 pub fn wilson(k: usize, n: usize) -> (f64, f64) {

@@ -7,17 +7,17 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use candle_core::{DType, Device, Module, Tensor, Var};
+use candle_core::{Device, Module, Tensor, Var};
 use candle_nn::{Conv2d, Conv2dConfig, Linear, Optimizer};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::env::Observation;
 use crate::error::{Error, Result};
 use crate::keypoints::text::{TextEncoder, prompt_sentence};
 use crate::keypoints::{Affordance, Heatmap};
+use crate::nn::Params;
 
 /// Input side of the net (frames are averaged down to it) and the text embedding size.
 pub const SIDE: usize = 112;
@@ -29,8 +29,8 @@ fn err(e: impl std::fmt::Display) -> Error {
 }
 
 /// Parameter names and shapes, in a fixed order (the checkpoint's keys).
-fn shapes() -> Vec<(&'static str, Vec<usize>)> {
-    vec![
+fn shapes() -> Vec<(String, Vec<usize>)> {
+    [
         ("c1.w", vec![CH[1], CH[0], 3, 3]),
         ("c1.b", vec![CH[1]]),
         ("c2.w", vec![CH[2], CH[1], 3, 3]),
@@ -48,33 +48,27 @@ fn shapes() -> Vec<(&'static str, Vec<usize>)> {
         ("head.w", vec![1, CH[3], 1, 1]),
         ("head.b", vec![1]),
     ]
+    .into_iter()
+    .map(|(n, s)| (n.to_string(), s))
+    .collect()
 }
 
 pub struct AffordanceNet {
-    vars: Vec<(String, Var)>,
+    params: Params,
 }
 
 impl AffordanceNet {
     /// Seeded He-normal weights, zero biases (FiLM starts as the identity).
     pub fn init(seed: u64) -> Result<Self> {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let vars = shapes()
-            .into_iter()
-            .map(|(name, shape)| {
-                let n: usize = shape.iter().product();
-                let fan_in: usize = shape[1..].iter().product::<usize>().max(1);
-                let std = if name.ends_with(".b") || name.starts_with('f') { 0.0 } else { (2.0 / fan_in as f32).sqrt() };
-                let normal = Normal::new(0.0f32, std.max(1e-12)).expect("finite std");
-                let data: Vec<f32> = (0..n).map(|_| if std == 0.0 { 0.0 } else { normal.sample(&mut rng) }).collect();
-                let t = Tensor::from_vec(data, shape, &Device::Cpu).map_err(err)?;
-                Ok((name.to_string(), Var::from_tensor(&t).map_err(err)?))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(AffordanceNet { vars })
+        let params = Params::init(&shapes(), seed, |name, shape| {
+            let fan_in: usize = shape[1..].iter().product::<usize>().max(1);
+            if name.ends_with(".b") || name.starts_with('f') { 0.0 } else { (2.0 / fan_in as f32).sqrt() }
+        })?;
+        Ok(AffordanceNet { params })
     }
 
     fn get(&self, name: &str) -> &Tensor {
-        self.vars.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_tensor()).expect("known parameter")
+        self.params.get(name)
     }
 
     /// Logits `[B, 1, SIDE, SIDE]` for images `[B, 3, SIDE, SIDE]` and embeddings `[B, 384]`.
@@ -100,32 +94,17 @@ impl AffordanceNet {
     }
 
     pub fn save(&self, path: &Path) -> Result<()> {
-        let map: HashMap<String, Tensor> = self.vars.iter().map(|(n, v)| (n.clone(), v.as_tensor().clone())).collect();
-        if let Some(d) = path.parent() {
-            std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
-        }
-        candle_core::safetensors::save(&map, path).map_err(|e| Error::Runtime(format!("{}: {e}", path.display())))
+        self.params.save(path)
     }
 
     /// Loads a checkpoint, checking every tensor's presence and shape (errors name the file
     /// and the tensor).
     pub fn load(path: &Path) -> Result<Self> {
-        let map = candle_core::safetensors::load(path, &Device::Cpu).map_err(|e| Error::Runtime(format!("{}: not a readable safetensors file ({e})", path.display())))?;
-        let vars = shapes()
-            .into_iter()
-            .map(|(name, shape)| {
-                let t = map.get(name).ok_or_else(|| Error::invalid(path, name, "tensor missing"))?;
-                if t.dims() != shape.as_slice() || t.dtype() != DType::F32 {
-                    return Err(Error::invalid(path, name, format!("expected f32 {shape:?}, found {:?} {:?}", t.dtype(), t.dims())));
-                }
-                Ok((name.to_string(), Var::from_tensor(t).map_err(err)?))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Ok(AffordanceNet { vars })
+        Ok(AffordanceNet { params: Params::load(path, &shapes())? })
     }
 
     pub fn vars(&self) -> Vec<Var> {
-        self.vars.iter().map(|(_, v)| v.clone()).collect()
+        self.params.vars()
     }
 }
 

@@ -63,6 +63,40 @@ impl Default for PipelineConfig {
     }
 }
 
+/// Which backends and settings a pipeline runs: what `--perception`, `--tracker` and the
+/// pipeline flags choose, stored with a policy so evaluation perceives as training did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PerceptionSpec {
+    /// `oracle` (ground truth) or `learned` (the affordance net in `models/`).
+    pub perception: String,
+    /// `lk` (Lucas–Kanade on the frames) or `oracle` (exact tracks).
+    pub tracker: String,
+    pub config: PipelineConfig,
+}
+
+/// Where `train-perception` writes and `--perception learned` reads the affordance net.
+pub const AFFORDANCE_MODEL: &str = "models/affordance.safetensors";
+
+impl PerceptionSpec {
+    pub fn build(&self) -> Result<Pipeline> {
+        let mut pipe = Pipeline::oracle(self.config, &self.tracker)?;
+        match self.perception.as_str() {
+            "oracle" => {}
+            // The learned affordance net; features stay the oracle's until the descriptor net exists.
+            "learned" => {
+                let path = std::path::Path::new(AFFORDANCE_MODEL);
+                if !path.exists() {
+                    return Err(Error::Runtime(format!("{}: no learned affordance model; train one with `afford2act train-perception`", path.display())));
+                }
+                let net = learned::AffordanceNet::load(path)?;
+                pipe.affordance = Box::new(learned::LearnedAffordance::new(net, text::TextEncoder::installed()?));
+            }
+            other => return Err(Error::Runtime(format!("perception '{other}': expected oracle or learned"))),
+        }
+        Ok(pipe)
+    }
+}
+
 /// The reference keypoints of a task, stored with the policy.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Reference {
@@ -138,6 +172,13 @@ impl Pipeline {
             other => return Err(Error::Runtime(format!("unknown tracker '{other}' (expected oracle or lk)"))),
         };
         Ok(Pipeline::new(config, Box::new(oracle::OracleAffordance), Box::new(oracle::OracleFeatures::default()), t))
+    }
+
+    /// Whether a later (tracking) step reads ground truth: only the exact-track oracle does.
+    /// (The first frame always renders it: the oracle backends and the embedded detector and
+    /// segmenter read it there.)
+    pub fn tracking_needs_truth(&self) -> bool {
+        self.tracker.name() == "oracle"
     }
 
     /// `affordance+features+tracker`, e.g. `oracle+oracle+lucas-kanade`.

@@ -47,6 +47,36 @@ pub struct EpisodeResult {
     pub records: Vec<StepRecord>,
 }
 
+/// The rubric's latch: the control step at which each sub-goal was first reached.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rubric {
+    pub first_step: Vec<Option<usize>>,
+}
+
+impl Rubric {
+    pub fn new(n: usize) -> Self {
+        Rubric { first_step: vec![None; n] }
+    }
+
+    pub fn latch(&mut self, conds: &[bool], step: usize) {
+        for (f, &c) in self.first_step.iter_mut().zip(conds) {
+            if c && f.is_none() {
+                *f = Some(step);
+            }
+        }
+    }
+
+    pub fn reached(&self) -> Vec<bool> {
+        self.first_step.iter().map(|f| f.is_some()).collect()
+    }
+
+    /// Every sub-goal reached: success (a ball that rolls into the goal on its own is not a
+    /// kick, so the earlier ones count too).
+    pub fn complete(&self) -> bool {
+        self.first_step.iter().all(|f| f.is_some())
+    }
+}
+
 pub fn pose7(p: &Iso) -> [f64; 7] {
     let t = p.translation.vector;
     let q = p.rotation.coords;
@@ -85,30 +115,19 @@ pub fn run_episode(
 ) -> Result<EpisodeResult> {
     let (mut world, mut st, mut rng) = reset(task, scene, robot, split, index, seed)?;
     let names: Vec<String> = task.subgoals().iter().map(|s| s.to_string()).collect();
-    let n = names.len();
-    debug_assert!(n > 0);
-    let mut first_step = vec![None; n];
-    let latch = |conds: &[bool], step: usize, first: &mut Vec<Option<usize>>| {
-        for (k, &c) in conds.iter().enumerate() {
-            if c && first[k].is_none() {
-                first[k] = Some(step);
-            }
-        }
-    };
-    let initial = task.evaluate(&world, &mut st);
-    latch(&initial, 0, &mut first_step);
+    let mut rubric = Rubric::new(names.len());
+    rubric.latch(&task.evaluate(&world, &mut st), 0);
     let mut records = Vec::new();
     let mut steps = 0;
     for t in 0..task.config().horizon {
-        if first_step.iter().all(|f| f.is_some()) {
+        if rubric.complete() {
             break;
         }
         let action = agent(task, &world, &mut st, &mut rng)?;
         world.control_step(&action)?;
         task.after_step(&mut world, &mut st);
         steps = t + 1;
-        let conds = task.evaluate(&world, &mut st);
-        latch(&conds, steps, &mut first_step);
+        rubric.latch(&task.evaluate(&world, &mut st), steps);
         if record {
             records.push(StepRecord {
                 action,
@@ -117,22 +136,19 @@ pub fn run_episode(
                 gripper: world.gripper_command(),
                 opening: world.gripper_opening(),
                 objects: world.objects().map(|(id, _)| pose7(&world.object_pose(id))).collect(),
-                subgoals: first_step.iter().map(|f| f.is_some()).collect(),
+                subgoals: rubric.reached(),
             });
         }
     }
-    let subgoals: Vec<bool> = first_step.iter().map(|f| f.is_some()).collect();
     Ok(EpisodeResult {
         task: task.config().name.clone(),
         split,
         instance: world.object_spec(st.main).name.clone(),
         seed,
-        // Success is the last sub-goal reached with every earlier one reached too (a ball that
-        // rolls into the goal on its own is not a kick).
-        success: subgoals.iter().all(|&s| s),
+        success: rubric.complete(),
         subgoal_names: names,
-        subgoals,
-        first_step,
+        subgoals: rubric.reached(),
+        first_step: rubric.first_step,
         steps,
         sim_seconds: world.time(),
         records,

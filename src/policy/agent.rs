@@ -1,0 +1,97 @@
+//! The agent: observations in, actions out. `KeypointAgent` runs the keypoint pipeline (first
+//! frame: affordance → anchors matched in the mask; later frames: tracking) and the policy on
+//! the keypoint history. It sees only `Observation`s; the pipeline's oracle backend alone reads
+//! their ground truth.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+
+use crate::env::{Action, Observation};
+use crate::error::Result;
+use crate::keypoints::{FirstFrame, Keypoints, Pipeline};
+use crate::nn::err;
+use crate::policy::features::{KeypointFrame, token_features};
+use crate::policy::{Checkpoint, PolicyConfig, k_eff};
+
+/// One control step of an agent, with what the reports and recordings show.
+#[derive(Debug, Clone)]
+pub struct AgentStep {
+    pub action: Action,
+    /// Gate weights ŵ over the keypoint tokens (empty for agents without a gate).
+    pub gate: Vec<f32>,
+    pub keypoints: Option<Keypoints>,
+    /// The first step's heatmaps, masks and matches.
+    pub first: Option<FirstFrame>,
+    pub perception_ms: f64,
+    pub policy_ms: f64,
+}
+
+impl AgentStep {
+    pub fn k_eff(&self) -> f32 {
+        k_eff(&self.gate)
+    }
+}
+
+pub trait Agent: Send {
+    /// Forget the episode (the next observation is a first frame).
+    fn reset(&mut self);
+    /// Whether the next observation must carry ground truth (oracle backends).
+    fn needs_truth(&self) -> bool;
+    fn act(&mut self, obs: &Observation) -> Result<AgentStep>;
+}
+
+pub struct KeypointAgent {
+    pub checkpoint: Arc<Checkpoint>,
+    pub pipeline: Pipeline,
+    history: Vec<KeypointFrame>,
+}
+
+impl KeypointAgent {
+    pub fn new(checkpoint: Arc<Checkpoint>) -> Result<Self> {
+        let pipeline = checkpoint.meta.perception.build()?;
+        Ok(KeypointAgent { checkpoint, pipeline, history: Vec::new() })
+    }
+}
+
+impl Agent for KeypointAgent {
+    fn reset(&mut self) {
+        self.history.clear();
+    }
+
+    fn needs_truth(&self) -> bool {
+        self.history.is_empty() || self.pipeline.tracking_needs_truth()
+    }
+
+    fn act(&mut self, obs: &Observation) -> Result<AgentStep> {
+        let t = Instant::now();
+        let (kp, first) = if self.history.is_empty() {
+            let f = self.pipeline.start(obs, &self.checkpoint.meta.reference)?;
+            (f.keypoints.clone(), Some(f))
+        } else {
+            (self.pipeline.step(obs)?.0, None)
+        };
+        let perception_ms = t.elapsed().as_secs_f64() * 1e3;
+        let t = Instant::now();
+        let c: &PolicyConfig = &self.checkpoint.policy.config;
+        self.history.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper));
+        if self.history.len() > c.history.max(1) {
+            self.history.remove(0);
+        }
+        let hist: Vec<&KeypointFrame> = self.history.iter().collect();
+        let mut row = token_features(c, &hist)?;
+        let norm = &self.checkpoint.meta.normalizer;
+        norm.features(&mut row);
+        let run = || -> candle_core::Result<(Vec<f32>, f32, Vec<f32>)> {
+            let tokens = Tensor::from_vec(row.clone(), (1, c.tokens(), c.token_dim()), &Device::Cpu)?;
+            let global = Tensor::from_vec(vec![obs.gripper as f32], (1, PolicyConfig::GLOBAL_DIM), &Device::Cpu)?;
+            let out = self.checkpoint.policy.forward(&tokens, &global)?;
+            let grip = candle_nn::ops::sigmoid(&out.grip)?.flatten_all()?.to_vec1::<f32>()?[0];
+            Ok((out.delta.flatten_all()?.to_vec1::<f32>()?, grip, out.gate.flatten_all()?.to_vec1::<f32>()?))
+        };
+        let (delta, gripper, gate) = run().map_err(err("policy"))?;
+        let action = Action { ee_delta: norm.denorm_action(&delta), gripper };
+        Ok(AgentStep { action, gate, keypoints: Some(kp), first, perception_ms, policy_ms: t.elapsed().as_secs_f64() * 1e3 })
+    }
+}

@@ -1,0 +1,113 @@
+//! From the keypoint pipeline's output to the policy's input: one `KeypointFrame` per step
+//! (pixels normalised to [-1, 1], so a checkpoint is independent of the image size), token
+//! features over a short history, and the standardisation statistics stored with the policy.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::keypoints::Keypoints;
+use crate::policy::PolicyConfig;
+
+/// One step's keypoints as the policy sees them, plus the commanded gripper state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct KeypointFrame {
+    /// `(u, v)` mapped from pixels to [-1, 1].
+    pub points: Vec<[f32; 2]>,
+    pub confidence: Vec<f32>,
+    pub visible: Vec<bool>,
+    pub gripper: f32,
+}
+
+impl KeypointFrame {
+    pub fn new(kp: &Keypoints, width: u32, height: u32, gripper: f64) -> Self {
+        KeypointFrame {
+            points: kp.points.iter().map(|p| [2.0 * p[0] / width as f32 - 1.0, 2.0 * p[1] / height as f32 - 1.0]).collect(),
+            confidence: kp.confidence.clone(),
+            visible: kp.visible.clone(),
+            gripper: gripper as f32,
+        }
+    }
+}
+
+/// Token features `[N · F]` for the newest frame of `hist` (oldest first; a history shorter
+/// than `config.history` repeats its oldest frame, as at an episode's start): the point, its
+/// displacement over each earlier history step, optionally the point relative to the
+/// end-effector centroid and the confidence/visibility.
+pub fn token_features(config: &PolicyConfig, hist: &[&KeypointFrame]) -> Result<Vec<f32>> {
+    let n = config.tokens();
+    let cur = *hist.last().ok_or_else(|| Error::Runtime("policy input needs at least one keypoint frame".into()))?;
+    for f in hist {
+        if f.points.len() != n || f.confidence.len() != n || f.visible.len() != n {
+            return Err(Error::Runtime(format!("the policy was built for K = {} + {} keypoints, the pipeline gave {}", config.k_object, config.n_ee, f.points.len())));
+        }
+    }
+    let back = |h: usize| hist[hist.len().saturating_sub(1 + h)];
+    let ee = &cur.points[config.k_object..];
+    let c = if ee.is_empty() { [0.0, 0.0] } else { [ee.iter().map(|p| p[0]).sum::<f32>() / ee.len() as f32, ee.iter().map(|p| p[1]).sum::<f32>() / ee.len() as f32] };
+    let mut out = Vec::with_capacity(n * config.token_dim());
+    for i in 0..n {
+        let p = cur.points[i];
+        out.extend(p);
+        for h in 1..config.history.max(1) {
+            let q = back(h).points[i];
+            out.extend([p[0] - q[0], p[1] - q[1]]);
+        }
+        if config.relative {
+            out.extend([p[0] - c[0], p[1] - c[1]]);
+        }
+        if config.confidence {
+            out.extend([cur.confidence[i], cur.visible[i] as u8 as f32]);
+        }
+    }
+    Ok(out)
+}
+
+/// Per-feature mean and std of the inputs (over all tokens) and of the 6 action deltas.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalizer {
+    pub feature_mean: Vec<f32>,
+    pub feature_std: Vec<f32>,
+    pub action_mean: [f32; 6],
+    pub action_std: [f32; 6],
+}
+
+fn mean_std(rows: impl Iterator<Item = Vec<f32>>, dim: usize, floor: f32) -> (Vec<f32>, Vec<f32>) {
+    let (mut s, mut s2, mut n) = (vec![0.0f64; dim], vec![0.0f64; dim], 0usize);
+    for r in rows {
+        for (k, v) in r.iter().enumerate() {
+            s[k] += *v as f64;
+            s2[k] += (*v as f64).powi(2);
+        }
+        n += 1;
+    }
+    let n = n.max(1) as f64;
+    let mean: Vec<f32> = s.iter().map(|v| (v / n) as f32).collect();
+    let std = s2.iter().zip(&s).map(|(q, m)| (((q / n) - (m / n).powi(2)).max(0.0).sqrt() as f32).max(floor)).collect();
+    (mean, std)
+}
+
+impl Normalizer {
+    /// From token feature rows `[N · F]` and actions; stds are floored so a constant feature
+    /// (a confidence that is always 1) does not blow up.
+    pub fn fit(config: &PolicyConfig, features: &[Vec<f32>], actions: &[[f32; 7]]) -> Self {
+        let f = config.token_dim();
+        let (feature_mean, feature_std) = mean_std(features.iter().flat_map(|r| r.chunks(f).map(|c| c.to_vec())), f, 1e-3);
+        let (am, asd) = mean_std(actions.iter().map(|a| a[..6].to_vec()), 6, 1e-4);
+        Normalizer { feature_mean, feature_std, action_mean: std::array::from_fn(|k| am[k]), action_std: std::array::from_fn(|k| asd[k]) }
+    }
+
+    pub fn features(&self, row: &mut [f32]) {
+        let f = self.feature_mean.len();
+        for (k, v) in row.iter_mut().enumerate() {
+            *v = (*v - self.feature_mean[k % f]) / self.feature_std[k % f];
+        }
+    }
+
+    pub fn action(&self, a: &[f32]) -> [f32; 6] {
+        std::array::from_fn(|k| (a[k] - self.action_mean[k]) / self.action_std[k])
+    }
+
+    pub fn denorm_action(&self, a: &[f32]) -> [f32; 6] {
+        std::array::from_fn(|k| a[k] * self.action_std[k] + self.action_mean[k])
+    }
+}

@@ -1,0 +1,171 @@
+//! The gated keypoint transformer (paper, section 3.B): each keypoint becomes a token
+//! `z_i = ψ(p_i)` (a linear embedding of its features plus a learned index embedding), a
+//! pre-norm Transformer encoder mixes the tokens, the gating layer scores each token
+//! (`s_i = w_gᵀ z̃_i + b_g`, `ŵ = softmax(s)`), the weighted sum `h = Σ ŵ_i z̃_i` (with the
+//! gripper state) feeds a shared MLP, and two linear heads give the end-effector delta (6) and
+//! the gripper command (1, as a logit).
+//!
+//! Everything is built from candle ops that have a backward pass (see `nn::layer_norm`).
+
+use candle_core::{D, Tensor};
+use serde::{Deserialize, Serialize};
+
+use crate::error::Result;
+use crate::nn::{Params, layer_norm, linear};
+
+/// Architecture and input options; stored in the checkpoint.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PolicyConfig {
+    /// Object keypoints (the end-effector adds `n_ee`).
+    pub k_object: usize,
+    pub n_ee: usize,
+    pub d_model: usize,
+    pub heads: usize,
+    pub layers: usize,
+    pub mlp_hidden: usize,
+    /// Steps of keypoint history per token (1 = the current frame only; each further step adds
+    /// the displacement since then).
+    pub history: usize,
+    /// The softmax gate; off gives uniform weights ŵ_i = 1/K (the ablation).
+    pub gating: bool,
+    /// Each token also carries its point relative to the end-effector points' centroid (the
+    /// paper leaves the token's contents open; this makes "where is the part from the gripper"
+    /// a linear read-out).
+    pub relative: bool,
+    /// Each token also carries the tracker's confidence and visibility.
+    pub confidence: bool,
+}
+
+impl Default for PolicyConfig {
+    fn default() -> Self {
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true }
+    }
+}
+
+impl PolicyConfig {
+    pub fn tokens(&self) -> usize {
+        self.k_object + self.n_ee
+    }
+
+    /// Features per token (see `features::token_features`).
+    pub fn token_dim(&self) -> usize {
+        2 + 2 * (self.history.max(1) - 1) + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 }
+    }
+
+    /// Global features appended to `h`: the commanded gripper state.
+    pub const GLOBAL_DIM: usize = 1;
+
+    pub fn shapes(&self) -> Vec<(String, Vec<usize>)> {
+        let (d, f, n, hd) = (self.d_model, self.token_dim(), self.tokens(), self.mlp_hidden);
+        let mut s: Vec<(String, Vec<usize>)> = vec![("embed.w".into(), vec![d, f]), ("embed.b".into(), vec![d]), ("index".into(), vec![n, d])];
+        for l in 0..self.layers {
+            for (name, shape) in [
+                ("ln1.g", vec![d]),
+                ("ln1.b", vec![d]),
+                ("qkv.w", vec![3 * d, d]),
+                ("qkv.b", vec![3 * d]),
+                ("out.w", vec![d, d]),
+                ("out.b", vec![d]),
+                ("ln2.g", vec![d]),
+                ("ln2.b", vec![d]),
+                ("ff1.w", vec![2 * d, d]),
+                ("ff1.b", vec![2 * d]),
+                ("ff2.w", vec![d, 2 * d]),
+                ("ff2.b", vec![d]),
+            ] {
+                s.push((format!("l{l}.{name}"), shape));
+            }
+        }
+        s.extend([
+            ("lnf.g".into(), vec![d]),
+            ("lnf.b".into(), vec![d]),
+            ("gate.w".into(), vec![1, d]),
+            ("gate.b".into(), vec![1]),
+            ("mlp1.w".into(), vec![hd, d + Self::GLOBAL_DIM]),
+            ("mlp1.b".into(), vec![hd]),
+            ("mlp2.w".into(), vec![hd, hd]),
+            ("mlp2.b".into(), vec![hd]),
+            ("delta.w".into(), vec![6, hd]),
+            ("delta.b".into(), vec![6]),
+            ("grip.w".into(), vec![1, hd]),
+            ("grip.b".into(), vec![1]),
+        ]);
+        s
+    }
+}
+
+/// What one forward pass gives: normalised deltas `[B, 6]`, gripper logits `[B, 1]`, gate
+/// weights `[B, N]`.
+pub struct Output {
+    pub delta: Tensor,
+    pub grip: Tensor,
+    pub gate: Tensor,
+}
+
+pub struct KeypointPolicy {
+    pub config: PolicyConfig,
+    pub params: Params,
+}
+
+impl KeypointPolicy {
+    /// Seeded init: weights N(0, 1/fan_in), biases 0, LayerNorm gains 1, index embedding
+    /// N(0, 0.1²).
+    pub fn init(config: PolicyConfig, seed: u64) -> Result<Self> {
+        let params = Params::init(&config.shapes(), seed, |name, shape| {
+            if name.ends_with(".g") {
+                -1.0
+            } else if name.ends_with(".b") {
+                0.0
+            } else if name == "index" {
+                0.1
+            } else {
+                (1.0 / shape[1] as f32).sqrt()
+            }
+        })?;
+        Ok(KeypointPolicy { config, params })
+    }
+
+    fn p(&self, name: &str) -> &Tensor {
+        self.params.get(name)
+    }
+
+    /// `tokens` `[B, N, F]` (normalised features), `global` `[B, 1]`.
+    pub fn forward(&self, tokens: &Tensor, global: &Tensor) -> candle_core::Result<Output> {
+        let c = &self.config;
+        let (b, n, _) = tokens.dims3()?;
+        let d = c.d_model;
+        let mut z = linear(tokens, self.p("embed.w"), self.p("embed.b"))?.broadcast_add(self.p("index"))?;
+        for l in 0..c.layers {
+            let q = |s: &str| self.p(&format!("l{l}.{s}"));
+            let x = layer_norm(&z, q("ln1.g"), q("ln1.b"))?;
+            let qkv = linear(&x, q("qkv.w"), q("qkv.b"))?;
+            let dh = d / c.heads;
+            let split = |k: usize| qkv.narrow(2, k * d, d)?.reshape((b, n, c.heads, dh))?.transpose(1, 2)?.contiguous();
+            let (qh, kh, vh) = (split(0)?, split(1)?, split(2)?);
+            let att = (qh.matmul(&kh.transpose(2, 3)?.contiguous()?)? / (dh as f64).sqrt())?;
+            let att = candle_nn::ops::softmax(&att, D::Minus1)?;
+            let y = att.matmul(&vh)?.transpose(1, 2)?.contiguous()?.reshape((b, n, d))?;
+            z = (z + linear(&y, q("out.w"), q("out.b"))?)?;
+            let x = layer_norm(&z, q("ln2.g"), q("ln2.b"))?;
+            let ff = linear(&linear(&x, q("ff1.w"), q("ff1.b"))?.relu()?, q("ff2.w"), q("ff2.b"))?;
+            z = (z + ff)?;
+        }
+        let z = layer_norm(&z, self.p("lnf.g"), self.p("lnf.b"))?;
+        let gate = if c.gating {
+            let s = linear(&z, self.p("gate.w"), self.p("gate.b"))?.squeeze(2)?;
+            candle_nn::ops::softmax(&s, D::Minus1)?
+        } else {
+            Tensor::ones((b, n), z.dtype(), z.device())?.affine(1.0 / n as f64, 0.0)?
+        };
+        let h = z.broadcast_mul(&gate.unsqueeze(2)?)?.sum(1)?;
+        let h = Tensor::cat(&[&h, global], 1)?;
+        let m = linear(&linear(&h, self.p("mlp1.w"), self.p("mlp1.b"))?.relu()?, self.p("mlp2.w"), self.p("mlp2.b"))?.relu()?;
+        Ok(Output { delta: linear(&m, self.p("delta.w"), self.p("delta.b"))?, grip: linear(&m, self.p("grip.w"), self.p("grip.b"))?, gate })
+    }
+}
+
+/// The effective number of keypoints the gate attends to: `1 / Σ ŵ_i²` (K when uniform).
+pub fn k_eff(w: &[f32]) -> f32 {
+    let s: f32 = w.iter().map(|x| x * x).sum();
+    if s > 0.0 { 1.0 / s } else { 0.0 }
+}
