@@ -180,3 +180,54 @@ pub fn regressions(current: &Table, reference: &Table) -> Vec<String> {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(task: &str, split: Split, seed: u64, sub: [bool; 2]) -> EpisodeRecord {
+        EpisodeRecord {
+            task: task.into(),
+            variant: "gated".into(),
+            split,
+            instance: "x".into(),
+            seed,
+            success: sub.iter().all(|&s| s),
+            subgoal_names: vec!["reach".into(), "done".into()],
+            subgoals: sub.to_vec(),
+            first_step: sub.iter().map(|&s| s.then_some(1)).collect(),
+            steps: 10,
+            error: None,
+            k_eff_mean: 4.0,
+            k_eff: vec![],
+            gates: vec![],
+        }
+    }
+
+    fn table(records: &[EpisodeRecord]) -> Table {
+        Table { suite: "t".into(), machine: "m".into(), perception: "p".into(), wall_seconds: 1.0, notes: vec![], rows: rows(records) }
+    }
+
+    #[test]
+    fn rows_count_successes_and_subgoals_and_regressions_use_the_interval() {
+        let mut r: Vec<EpisodeRecord> = (0..10).map(|i| rec("lift", Split::Seen, i, [true, i < 8])).collect();
+        r.extend((0..4).map(|i| rec("lift", Split::Novel, i, [i < 2, false])));
+        let t = table(&r);
+        assert_eq!(t.rows.len(), 2);
+        let seen = &t.rows[0];
+        assert_eq!((seen.split, seen.episodes, seen.successes), (Split::Seen, 10, 8));
+        assert_eq!(seen.subgoal_rates, vec![1.0, 0.8]);
+        assert!((seen.ci95.0 - 0.4902).abs() < 1e-4);
+        assert_eq!(t.rows[1].subgoal_rates, vec![0.5, 0.0]);
+        assert!(csv(&t).lines().nth(1).unwrap().starts_with("lift,gated,seen,10,8,0.8000"));
+        // 5/10 is inside [49 %, 94 %]: fine; 4/10 is below it; a missing row fails too.
+        let five: Vec<EpisodeRecord> = (0..10).map(|i| rec("lift", Split::Seen, i, [true, i < 5])).collect();
+        let mut cur = table(&five);
+        cur.rows.push(t.rows[1].clone());
+        assert!(regressions(&cur, &t).is_empty());
+        let four: Vec<EpisodeRecord> = (0..10).map(|i| rec("lift", Split::Seen, i, [true, i < 4])).collect();
+        let bad = regressions(&table(&four), &t);
+        assert_eq!(bad.len(), 2, "{bad:?}");
+        assert!(bad[0].contains("below") && bad[1].contains("missing"));
+    }
+}

@@ -1,0 +1,189 @@
+//! The policy end to end: gradients reach every parameter, the gate's ablation is uniform,
+//! checkpoints are checked on load, a policy trained on a few lift demos lifts the mug in
+//! closed loop, episodes are reproducible at any thread count, NaN actions fail an episode.
+
+mod common;
+
+use std::sync::{Arc, OnceLock};
+
+use afford2act::config::SceneConfig;
+use afford2act::config::task::Split;
+use afford2act::env::Observation;
+use afford2act::eval::closed_loop::{self, EpisodeRecord};
+use afford2act::eval::suite;
+use afford2act::keypoints::{PerceptionSpec, PipelineConfig};
+use afford2act::policy::train::TrainConfig;
+use afford2act::policy::{Agent, AgentStep, Checkpoint, KeypointAgent, KeypointPolicy, PolicyConfig, k_eff};
+use afford2act::render::{Backend, Renderer};
+use afford2act::sim::Robot;
+use afford2act::task::{self, Task};
+use candle_core::{Device, Tensor};
+use indicatif::ProgressBar;
+
+fn setup() -> (Arc<dyn Task>, SceneConfig, Arc<Robot>) {
+    let t = task::load(&common::path("tasks/lift.toml")).unwrap();
+    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
+    (t, scene, robot)
+}
+
+fn perception() -> PerceptionSpec {
+    PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig::default() }
+}
+
+/// One lift policy for the whole file: 16 oracle-keypoint demos, 300 AdamW steps (the quick suite).
+fn trained() -> &'static (Arc<Checkpoint>, Vec<f32>) {
+    static CKPT: OnceLock<(Arc<Checkpoint>, Vec<f32>)> = OnceLock::new();
+    CKPT.get_or_init(|| {
+        let (t, scene, robot) = setup();
+        let tc = TrainConfig { steps: 300, ..TrainConfig::default() };
+        let c = suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 16, &ProgressBar::hidden(), &|_, _| {}).unwrap();
+        let losses = c.meta.summary.losses.iter().map(|l| l.1).collect();
+        (Arc::new(c), losses)
+    })
+}
+
+fn batch(c: &PolicyConfig, b: usize) -> (Tensor, Tensor) {
+    let n = b * c.tokens() * c.token_dim();
+    let x: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+    (Tensor::from_vec(x, (b, c.tokens(), c.token_dim()), &Device::Cpu).unwrap(), Tensor::ones((b, 1), candle_core::DType::F32, &Device::Cpu).unwrap())
+}
+
+#[test]
+fn every_parameter_gets_a_gradient() {
+    for gating in [true, false] {
+        let c = PolicyConfig { gating, ..PolicyConfig::default() };
+        let p = KeypointPolicy::init(c.clone(), 3).unwrap();
+        let (x, g) = batch(&c, 4);
+        let out = p.forward(&x, &g).unwrap();
+        let loss = (out.delta.sqr().unwrap().mean_all().unwrap() + out.grip.sqr().unwrap().mean_all().unwrap()).unwrap();
+        let grads = loss.backward().unwrap();
+        for (name, t) in p.params.iter() {
+            // Without the gate its two parameters are unused, by design.
+            if !gating && name.starts_with("gate.") {
+                continue;
+            }
+            let gr = grads.get(t).unwrap_or_else(|| panic!("{name} has no gradient (gating {gating})"));
+            let norm = gr.sqr().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap();
+            assert!(norm > 0.0 && norm.is_finite(), "{name}: gradient norm {norm}");
+        }
+    }
+}
+
+#[test]
+fn gating_off_is_uniform_and_k_eff_is_k() {
+    let c = PolicyConfig { gating: false, ..PolicyConfig::default() };
+    let p = KeypointPolicy::init(c.clone(), 1).unwrap();
+    let (x, g) = batch(&c, 2);
+    let w = p.forward(&x, &g).unwrap().gate.to_vec2::<f32>().unwrap();
+    for row in &w {
+        assert!(row.iter().all(|&v| (v - 1.0 / 19.0).abs() < 1e-6));
+        assert!((k_eff(row) - 19.0).abs() < 1e-3);
+    }
+    // With the gate, weights are a distribution that depends on the input.
+    let p = KeypointPolicy::init(PolicyConfig::default(), 1).unwrap();
+    let w = p.forward(&x, &g).unwrap().gate.to_vec2::<f32>().unwrap();
+    assert!((w[0].iter().sum::<f32>() - 1.0).abs() < 1e-5);
+    assert!(w[0].iter().zip(&w[0][1..]).any(|(a, b)| (a - b).abs() > 1e-6));
+    assert!(k_eff(&w[0]) < 19.0);
+}
+
+#[test]
+fn loss_falls_and_the_policy_lifts_the_mug_in_closed_loop() {
+    let (ckpt, losses) = trained();
+    let first: f32 = losses[..3].iter().sum::<f32>() / 3.0;
+    let last: f32 = losses[losses.len() - 3..].iter().sum::<f32>() / 3.0;
+    assert!(last < 0.5 * first, "training loss {first} -> {last}");
+    let (t, scene, robot) = setup();
+    let res = suite::evaluate_policy(&t, &scene, &robot, ckpt, "gated", &[Split::Seen], 4, &ProgressBar::hidden()).unwrap();
+    let ok = res.iter().filter(|r| r.0.success).count();
+    // Real physics, a small run: most seen episodes lift and hold the mug; an untrained
+    // policy lifts none (checked below).
+    assert!(ok >= 2, "{ok}/4 lift episodes succeeded: {:?}", res.iter().map(|r| (&r.0.subgoals, r.0.steps)).collect::<Vec<_>>());
+    let untrained = Arc::new(Checkpoint { meta: ckpt.meta.clone(), policy: KeypointPolicy::init(ckpt.meta.policy.clone(), 99).unwrap() });
+    let res = suite::evaluate_policy(&t, &scene, &robot, &untrained, "untrained", &[Split::Seen], 2, &ProgressBar::hidden()).unwrap();
+    assert!(res.iter().all(|r| !r.0.success));
+}
+
+fn records(threads: usize) -> Vec<EpisodeRecord> {
+    let (t, scene, robot) = setup();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| suite::evaluate_policy(&t, &scene, &robot, &trained().0, "gated", &[Split::Unseen], 2, &ProgressBar::hidden()).unwrap()).into_iter().map(|r| r.0).collect()
+}
+
+#[test]
+fn the_same_seed_reproduces_an_episode_record_at_any_thread_count() {
+    let a = records(1);
+    let b = records(2);
+    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
+    assert!(a.iter().all(|r| r.k_eff.len() == r.steps || r.error.is_some()));
+    assert!(a[0].gates[0].len() == 19);
+}
+
+#[test]
+fn training_is_deterministic() {
+    let (t, scene, robot) = setup();
+    let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
+    let run = || suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 3, &ProgressBar::hidden(), &|_, _| {}).unwrap().meta.summary.losses;
+    assert_eq!(run(), run());
+}
+
+#[test]
+fn truncated_or_mismatched_checkpoints_are_clear_errors() {
+    let (ckpt, _) = trained();
+    let dir = std::env::temp_dir().join(format!("a2a_ckpt_{}", std::process::id()));
+    let stem = dir.join("lift");
+    ckpt.save(&stem).unwrap();
+    let back = Checkpoint::load(&stem).unwrap();
+    assert_eq!(back.meta, ckpt.meta);
+    // Truncated weights.
+    let st = stem.with_extension("safetensors");
+    let bytes = std::fs::read(&st).unwrap();
+    std::fs::write(&st, &bytes[..bytes.len() / 2]).unwrap();
+    let e = Checkpoint::load(&stem).err().expect("truncated file refused").to_string();
+    assert!(e.contains("lift.safetensors"), "{e}");
+    std::fs::write(&st, &bytes).unwrap();
+    // A K that does not match the reference's anchors.
+    let js = stem.with_extension("json");
+    let text = std::fs::read_to_string(&js).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["policy"]["k_object"] = 12.into();
+    std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
+    let e = Checkpoint::load(&stem).err().expect("wrong K refused").to_string();
+    assert!(e.contains("lift.json") && e.contains("policy.k_object"), "{e}");
+    // Garbage JSON.
+    std::fs::write(&js, "{ not json").unwrap();
+    assert!(Checkpoint::load(&stem).err().unwrap().to_string().contains("lift.json"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A broken policy: the keypoint agent's perception, then NaN.
+struct NanAgent(KeypointAgent);
+
+impl Agent for NanAgent {
+    fn reset(&mut self) {
+        self.0.reset()
+    }
+    fn needs_truth(&self) -> bool {
+        self.0.needs_truth()
+    }
+    fn act(&mut self, obs: &Observation) -> afford2act::Result<AgentStep> {
+        let mut s = self.0.act(obs)?;
+        if obs.t > 1.0 {
+            s.action.ee_delta[2] = f32::NAN;
+        }
+        Ok(s)
+    }
+}
+
+#[test]
+fn a_nan_action_fails_the_episode_without_a_crash() {
+    let (t, scene, robot) = setup();
+    let mut agent = NanAgent(KeypointAgent::new(trained().0.clone()).unwrap());
+    let mut renderer = Renderer::new(Backend::Auto).unwrap();
+    let (r, _) = closed_loop::episode(&t, &scene, &robot, &mut agent, "nan", Split::Seen, 0, 7, &mut renderer, None).unwrap();
+    assert!(!r.success);
+    let e = r.error.expect("error recorded");
+    assert!(e.contains("ee_delta[2]") && e.contains("NaN"), "{e}");
+    assert!(r.steps > 5 && r.steps < 20, "stopped at step {}", r.steps);
+}
