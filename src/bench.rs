@@ -279,3 +279,51 @@ pub fn write(dir: &Path, suite: &str, figures: &[Figure]) -> Result<()> {
     std::fs::write(&mp, md).map_err(|e| Error::io(&mp, e))?;
     Ok(())
 }
+
+impl Figure {
+    /// A figure where lower is better (a time): it meets `target` when `value ≤ target`.
+    fn at_most(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
+        Figure { meets_target: target.map(|t| value <= t), ..Figure::new(name, value, unit, target, detail) }
+    }
+}
+
+/// Policy figures: demonstration collection, training one policy from `demos` demos with the
+/// default settings (target ≤ 60 s on 2 cores), and one policy step (B = 1).
+pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
+    use crate::eval::suite;
+    use crate::policy::{PolicyConfig, train::TrainConfig};
+    let t = crate::task::load(task_path)?;
+    let scene = SceneConfig::load(&t.config().scene_path())?;
+    let robot = std::sync::Arc::new(Robot::load(&scene.robot_path())?);
+    let name = t.config().name.clone();
+    let spec = crate::keypoints::PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: Default::default() };
+    let start = Instant::now();
+    let (reference, data) = suite::demonstrations(&t, &scene, &robot, &spec, demos, &indicatif::ProgressBar::hidden())?;
+    let collect = start.elapsed().as_secs_f64();
+    let steps: usize = data.iter().map(|d| d.frames.len()).sum();
+    let tc = TrainConfig::default();
+    let start = Instant::now();
+    let ckpt = suite::fit(t.as_ref(), &reference, &data, &spec, PolicyConfig::default(), &tc, &|_, _| {})?;
+    let train = start.elapsed().as_secs_f64();
+    let c = &ckpt.policy.config;
+    let x = candle_core::Tensor::zeros((1, c.tokens(), c.token_dim()), candle_core::DType::F32, &candle_core::Device::Cpu).map_err(crate::nn::err("bench"))?;
+    let g = candle_core::Tensor::zeros((1, 1), candle_core::DType::F32, &candle_core::Device::Cpu).map_err(crate::nn::err("bench"))?;
+    let n = 300;
+    let start = Instant::now();
+    for _ in 0..n {
+        ckpt.policy.forward(&x, &g).map_err(crate::nn::err("bench"))?;
+    }
+    let step_ms = start.elapsed().as_secs_f64() * 1e3 / n as f64;
+    let cores = machine().cores;
+    Ok(vec![
+        Figure::at_most(&format!("{name}_demo_collection_s"), collect, "s", None, format!("{demos} expert demos ({} succeeded, {steps} steps) rendered with the oracle+LK pipeline on every frame, {cores} cores", data.len())),
+        Figure::at_most(
+            &format!("{name}_policy_training_s"),
+            train,
+            "s",
+            Some(60.0),
+            format!("{} AdamW steps at batch {}, {} parameters, {} train demos, {cores} cores", tc.steps, tc.batch, ckpt.meta.summary.parameters, ckpt.meta.summary.train_demos),
+        ),
+        Figure::at_most(&format!("{name}_policy_step_ms"), step_ms, "ms", None, format!("one forward pass at batch 1 (K = {} + {}), mean of {n} calls", c.k_object, c.n_ee)),
+    ])
+}

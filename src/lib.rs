@@ -17,5 +17,6 @@ pub mod policy;
 pub mod render;
 pub mod sim;
 pub mod task;
+pub mod viz;
 
 pub use error::{Error, Result};

@@ -225,6 +225,10 @@ enum Command {
         splits: Vec<Split>,
         #[arg(long, default_value = "results/eval")]
         out: PathBuf,
+        /// Also write a rerun recording of the first episode of the first split (open it with
+        /// `rerun <file>`, viewer 0.36).
+        #[arg(long)]
+        record: Option<PathBuf>,
     },
     /// Benchmarks. `quick` and `paper`: the closed-loop policy benchmark (demonstrations,
     /// training, evaluation; tables and plots in <out>, default results/<suite>). `sim`,
@@ -476,7 +480,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out.with_extension("safetensors").display()
             );
         }
-        Command::Eval { checkpoint, task, scene, episodes, splits, out } => {
+        Command::Eval { checkpoint, task, scene, episodes, splits, out, record } => {
             let started = std::time::Instant::now();
             let t = task::load(&task)?;
             let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
@@ -488,6 +492,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let res = afford2act::eval::suite::evaluate_policy(&t, &scene, &robot, &ckpt, variant, &splits, episodes, &bar)?;
             bar.finish_and_clear();
             afford2act::eval::report::write_records(&out, &res)?;
+            if let (Some(path), Some(&split)) = (record, splits.first()) {
+                let mut rec = afford2act::viz::Recording::create(&path)?;
+                let mut agent = afford2act::policy::KeypointAgent::new(ckpt.clone())?;
+                let mut renderer = Renderer::new(Backend::Auto)?;
+                let seed = afford2act::eval::closed_loop::POLICY_SEED_BASE;
+                let (r, _) = afford2act::eval::closed_loop::episode(&t, &scene, &robot, &mut agent, variant, split, 0, seed, &mut renderer, Some(&mut |v| rec.log_step(v)))?;
+                rec.finish()?;
+                println!("recorded {} episode seed {seed} ({} steps, success {}) to {}", split.name(), r.steps, r.success, path.display());
+            }
             let m = bench::machine();
             let records: Vec<_> = res.into_iter().map(|r| r.0).collect();
             let table = afford2act::eval::report::Table {
@@ -543,6 +556,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("written to {}", out.display());
                 return Ok(());
             }
+            if suite == "policy" {
+                let figures = bench::policy_rate(&PathBuf::from("tasks/lift.toml"), if short { 10 } else { 40 })?;
+                for f in &figures {
+                    println!("{:<32} {:>8.2} {:<3} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
+                }
+                bench::write(&out, &suite, &figures)?;
+                println!("written to {}", out.display());
+                return Ok(());
+            }
             if suite == "tasks" {
                 let n = if short { 2 } else { 10 };
                 let mut figures = Vec::new();
@@ -556,7 +578,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("written to {}", out.display());
                 return Ok(());
             }
-            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: quick, paper, sim, render, tasks)");
+            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: quick, paper, sim, render, tasks, policy)");
             let robot = Robot::load(&scene.robot_path())?;
             let (steps, solves, repeats) = if short { (500, 5_000, 1) } else { (4_000, 50_000, 5) };
             let bar = ProgressBar::new(2).with_style(ProgressStyle::with_template("{msg:>24} [{bar:30}] {pos}/{len}")?);
