@@ -16,6 +16,7 @@ pub mod nn;
 pub mod policy;
 pub mod render;
 pub mod sim;
+pub mod real;
 pub mod task;
 pub mod viz;
 

@@ -187,8 +187,13 @@ enum Command {
         task: PathBuf,
         #[arg(long)]
         scene: Option<PathBuf>,
+        /// Expert demonstrations to collect (seeds 0…), unless --demos-dir is given.
         #[arg(long, default_value_t = 40)]
         demos: usize,
+        /// Train on recorded demonstrations (`afford2act demos --out DIR`) instead, replayed
+        /// from their seeds and actions.
+        #[arg(long)]
+        demos_dir: Option<PathBuf>,
         #[arg(long, default_value_t = 600)]
         steps: usize,
         #[arg(long, default_value_t = 128)]
@@ -455,7 +460,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             experts::write(&out, &name, &report)?;
             println!("written to {}", out.display());
         }
-        Command::Train { task, scene, demos, steps, batch, seed, k, no_gating, history, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, steps, batch, seed, k, no_gating, history, perception, tracker, out } => {
             let t = task::load(&task)?;
             let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
@@ -464,7 +469,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let tc = afford2act::policy::train::TrainConfig { steps, batch, seed, ..Default::default() };
             let dbar = progress(demos as u64, "demonstrations");
             let tbar = progress(steps as u64, "training");
-            let ckpt = afford2act::eval::suite::train_policy(&t, &scene, &robot, &spec, pc, &tc, demos, &dbar, &|s, l| {
+            let (reference, data) = match &demos_dir {
+                Some(dir) => afford2act::eval::suite::recorded_demonstrations(&t, &scene, &robot, &spec, dir, &dbar)?,
+                None => afford2act::eval::suite::demonstrations(&t, &scene, &robot, &spec, demos, &dbar)?,
+            };
+            dbar.finish_and_clear();
+            let ckpt = afford2act::eval::suite::fit(t.as_ref(), &reference, &data, &spec, pc, &tc, &|s, l| {
                 tbar.set_position(s as u64 + 1);
                 tbar.set_message(format!("training (loss {l:.4})"));
             })?;

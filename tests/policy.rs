@@ -187,3 +187,50 @@ fn a_nan_action_fails_the_episode_without_a_crash() {
     assert!(e.contains("ee_delta[2]") && e.contains("NaN"), "{e}");
     assert!(r.steps > 5 && r.steps < 20, "stopped at step {}", r.steps);
 }
+
+#[test]
+fn a_recorded_episode_is_a_rerun_file_with_every_step() {
+    let (t, scene, robot) = setup();
+    let dir = std::env::temp_dir().join(format!("a2a_rrd_{}", std::process::id()));
+    let path = dir.join("lift.rrd");
+    let mut rec = afford2act::viz::Recording::create(&path).unwrap();
+    let mut agent = KeypointAgent::new(trained().0.clone()).unwrap();
+    let mut renderer = Renderer::new(Backend::Auto).unwrap();
+    let mut logged = 0;
+    let (r, _) = closed_loop::episode(&t, &scene, &robot, &mut agent, "gated", Split::Seen, 1, 11, &mut renderer, Some(&mut |v| {
+        assert_eq!(v.step, logged);
+        assert_eq!(v.agent.first.is_some(), logged == 0);
+        logged += 1;
+        rec.log_step(v)
+    }))
+    .unwrap();
+    rec.finish().unwrap();
+    assert_eq!(logged, r.steps);
+    let bytes = std::fs::read(&path).unwrap();
+    // The rrd stream header, then one camera frame per step (224×224 RGB, compressed).
+    assert!(bytes.starts_with(b"RRF2"), "{:?}", &bytes[..8]);
+    assert!(bytes.len() > 5_000 * r.steps, "{} bytes for {} steps", bytes.len(), r.steps);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn recorded_demos_replay_to_the_same_keypoint_trajectories() {
+    let (t, scene, robot) = setup();
+    let dir = std::env::temp_dir().join(format!("a2a_demos_{}", std::process::id()));
+    let st = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
+        .args(["demos", "--task", common::path("tasks/lift.toml").to_str().unwrap(), "--split", "seen", "--n", "2", "--out", dir.to_str().unwrap()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let bar = ProgressBar::hidden();
+    let (reference, live) = suite::demonstrations(&t, &scene, &robot, &perception(), 2, &bar).unwrap();
+    let (_, replayed) = suite::recorded_demonstrations(&t, &scene, &robot, &perception(), &dir, &bar).unwrap();
+    assert_eq!(reference.anchors.len(), 15);
+    assert_eq!(live.len(), 2);
+    assert_eq!(serde_json::to_string(&live).unwrap(), serde_json::to_string(&replayed).unwrap());
+    // A file of another task is refused by name.
+    let kick = task::load(&common::path("tasks/kick.toml")).unwrap();
+    let e = suite::recorded_demonstrations(&kick, &scene, &robot, &perception(), &dir, &bar).err().unwrap().to_string();
+    assert!(e.contains("episode_000000.safetensors") && e.contains("task"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -170,5 +170,8 @@ pub fn evaluate(
                 r
             },
         )
+        .collect::<Vec<Result<_>>>()
+        .into_iter()
+        // The first failure in job order, whatever thread hit it first.
         .collect()
 }

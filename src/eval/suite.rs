@@ -34,6 +34,19 @@ pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Rob
     Ok((reference, all))
 }
 
+/// The reference keypoints and the keypoint trajectories of recorded demonstrations in `dir`
+/// (replayed from their seeds and actions, see `trajectories::from_files`).
+pub fn recorded_demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, dir: &Path, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
+    let mut renderer = Renderer::new(Backend::Auto)?;
+    let mut pipe = perception.build()?;
+    let (reference, _) = crate::eval::keypoints::reference(task.as_ref(), scene, robot, &mut pipe, &mut renderer)?;
+    let all = trajectories::from_files(task, scene, robot, perception, &reference, dir, bar)?;
+    if all.is_empty() {
+        return Err(crate::Error::Runtime(format!("{}: no successful demonstrations to train on", dir.display())));
+    }
+    Ok((reference, all))
+}
+
 /// Trains a policy on keypoint demonstrations. `progress(step, loss)` reports training.
 pub fn fit(task: &dyn Task, reference: &Reference, demos: &[Demo], perception: &PerceptionSpec, policy: PolicyConfig, tc: &TrainConfig, progress: &dyn Fn(usize, f32)) -> Result<Checkpoint> {
     let policy = PolicyConfig { k_object: reference.anchors.len(), ..policy };

@@ -1,0 +1,121 @@
+//! The RTDE client against the emulated controller on loopback.
+
+use std::time::{Duration, Instant};
+
+use afford2act::real::client::Client;
+use afford2act::real::emulator::Emulator;
+use afford2act::real::rtde::{Value, VarType};
+
+fn connect(emu: &Emulator) -> Client {
+    let mut c = Client::connect(&emu.addr().to_string(), Duration::from_secs(2)).unwrap();
+    c.negotiate().unwrap();
+    c
+}
+
+#[test]
+fn negotiation_recipes_and_inputs_round_trip_every_input_type() {
+    let emu = Emulator::start("127.0.0.1:0").unwrap();
+    emu.set_state(|s| {
+        s.q = [0.1, -1.2, 1.3, -0.4, 0.5, 0.6];
+        s.tcp = [-0.3, -0.1, 0.25, 3.1, 0.0, 0.1];
+    });
+    let mut c = connect(&emu);
+    assert_eq!(c.controller_version().unwrap()[0], 5);
+    let out = c.setup_outputs(&["timestamp", "actual_q", "actual_TCP_pose", "robot_mode", "safety_status", "runtime_state", "actual_digital_input_bits", "joint_mode", "actual_tool_accelerometer", "input_int_register_24", "input_double_register_24", "input_bit_register_64", "tool_output_mode"], 125.0).unwrap();
+    assert_eq!(
+        out.types,
+        vec![VarType::Double, VarType::Vector6d, VarType::Vector6d, VarType::Int32, VarType::Int32, VarType::Uint32, VarType::Uint64, VarType::Vector6Int32, VarType::Vector3d, VarType::Int32, VarType::Double, VarType::Bool, VarType::Uint8]
+    );
+    let inp = c.setup_inputs(&["input_int_register_24", "input_double_register_24", "input_bit_register_64", "input_bit_registers0_to_31", "standard_digital_output", "external_force_torque"]).unwrap();
+    let s = c.start(out).unwrap();
+    let values = vec![Value::Int32(-77), Value::Double(0.125), Value::Bool(true), Value::Uint32(0xF0F0_0001), Value::Uint8(9), Value::Vector6d([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])];
+    s.send_inputs(&inp, &values).unwrap();
+    let t = Instant::now();
+    loop {
+        let v = s.latest().unwrap();
+        if let Some(v) = v.filter(|v| v.values[9] == Value::Int32(-77)) {
+            assert_eq!(v.values[1], Value::Vector6d([0.1, -1.2, 1.3, -0.4, 0.5, 0.6]));
+            assert_eq!(v.values[2], Value::Vector6d([-0.3, -0.1, 0.25, 3.1, 0.0, 0.1]));
+            assert_eq!(v.values[3], Value::Int32(7));
+            assert_eq!(v.values[10], Value::Double(0.125));
+            assert_eq!(v.values[11], Value::Bool(true));
+            break;
+        }
+        assert!(t.elapsed() < Duration::from_secs(2), "inputs never came back");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    for (n, v) in inp.names.iter().zip(&values) {
+        assert_eq!(emu.input(n).as_ref(), Some(v), "{n}");
+    }
+}
+
+#[test]
+fn unknown_and_taken_variables_are_named() {
+    let emu = Emulator::start("127.0.0.1:0").unwrap();
+    let mut a = connect(&emu);
+    let e = a.setup_outputs(&["actual_q", "actual_banana"], 125.0).unwrap_err().to_string();
+    assert!(e.contains("'actual_banana'") && e.contains("NOT_FOUND"), "{e}");
+    a.setup_inputs(&["input_double_register_0"]).unwrap();
+    let mut b = connect(&emu);
+    let e = b.setup_inputs(&["input_double_register_0"]).unwrap_err().to_string();
+    assert!(e.contains("'input_double_register_0'") && e.contains("IN_USE"), "{e}");
+}
+
+#[test]
+fn streams_at_500_hz_for_10_s_without_a_dropped_or_late_package() {
+    let emu = Emulator::start("127.0.0.1:0").unwrap();
+    let mut c = connect(&emu);
+    let out = c.setup_outputs(&["timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "actual_TCP_speed", "robot_mode", "safety_status", "runtime_state"], 500.0).unwrap();
+    let s = c.start(out).unwrap();
+    let start = Instant::now();
+    let (mut last_count, mut last_ts, mut gaps, mut late, mut seen) = (0u64, None::<f64>, 0usize, 0usize, 0usize);
+    let mut t0 = None;
+    // Poll faster than the stream: each sample is checked for a gap in the controller's
+    // timestamps (a dropped package) and for arriving behind the controller's clock.
+    while start.elapsed() < Duration::from_secs(10) {
+        if let Some(v) = s.latest().unwrap().filter(|v| v.count != last_count) {
+            let Value::Double(ts) = v.values[0] else { panic!("timestamp type") };
+            let (tr, ts0) = *t0.get_or_insert((v.received, ts));
+            if let Some(prev) = last_ts {
+                let missed = ((ts - prev) / 0.002).round() as i64 - (v.count - last_count) as i64;
+                gaps += missed.max(0) as usize;
+            }
+            let lag = v.received.duration_since(tr).as_secs_f64() - (ts - ts0);
+            if lag > 0.010 {
+                late += 1;
+            }
+            last_count = v.count;
+            last_ts = Some(ts);
+            seen += 1;
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    let received = s.received();
+    assert!((4_900..=5_100).contains(&received), "{received} packages in 10 s");
+    assert!(seen > 4_000, "polled {seen} distinct samples");
+    assert_eq!(gaps, 0, "dropped packages");
+    assert_eq!(late, 0, "packages more than 10 ms behind the controller's clock");
+}
+
+#[test]
+fn garbage_on_the_port_drops_that_client_and_the_emulator_keeps_serving() {
+    use std::io::Write;
+    let emu = Emulator::start("127.0.0.1:0").unwrap();
+    let mut good = connect(&emu);
+    let out = good.setup_outputs(&["timestamp"], 100.0).unwrap();
+    let s = good.start(out).unwrap();
+    for junk in [&b"\xff\xff\xffhello"[..], b"\x00\x01", b"\x00\x05zzz", b"\x00\x04V"] {
+        let mut bad = std::net::TcpStream::connect(emu.addr()).unwrap();
+        bad.write_all(junk).unwrap();
+        drop(bad);
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let before = s.received();
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(s.received() > before + 10, "the good client stopped receiving");
+    let errors = emu.errors();
+    assert!(errors.iter().any(|e| e.contains("package size")), "{errors:?}");
+    assert!(errors.iter().any(|e| e.contains("unknown package type")), "{errors:?}");
+    // A new client still negotiates.
+    connect(&emu).controller_version().unwrap();
+}
