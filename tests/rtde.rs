@@ -119,3 +119,93 @@ fn garbage_on_the_port_drops_that_client_and_the_emulator_keeps_serving() {
     // A new client still negotiates.
     connect(&emu).controller_version().unwrap();
 }
+
+mod program {
+    use super::*;
+    use afford2act::real::script::{self, COUNTER_REGISTER, MODE_REGISTER, STATE_REGISTER, ServoParams, TARGET_REGISTERS};
+    use std::io::Write;
+
+    /// An emulator running the control program, and a client streaming its state at 500 Hz.
+    fn running() -> (Emulator, afford2act::real::client::Streaming, afford2act::real::rtde::Recipe, std::net::SocketAddr) {
+        let emu = Emulator::start("127.0.0.1:0").unwrap();
+        emu.set_state(|s| s.tcp = [-0.3, -0.1, 0.3, 3.14159, 0.0, 0.0]);
+        let secondary = emu.serve_program("127.0.0.1:0", ServoParams::default(), 0.25).unwrap();
+        let mut c = connect(&emu);
+        let mut names: Vec<&str> = TARGET_REGISTERS.to_vec();
+        names.extend([COUNTER_REGISTER, MODE_REGISTER]);
+        let inp = c.setup_inputs(&names).unwrap();
+        let out = c.setup_outputs(&["timestamp", "actual_TCP_pose", STATE_REGISTER], 500.0).unwrap();
+        let s = c.start(out).unwrap();
+        let mut sec = std::net::TcpStream::connect(secondary).unwrap();
+        sec.write_all(script::program(&ServoParams::default()).as_bytes()).unwrap();
+        (emu, s, inp, secondary)
+    }
+
+    fn command(s: &afford2act::real::client::Streaming, inp: &afford2act::real::rtde::Recipe, target: [f64; 6], counter: i32, mode: i32) {
+        let mut v: Vec<Value> = target.iter().map(|&x| Value::Double(x)).collect();
+        v.extend([Value::Int32(counter), Value::Int32(mode)]);
+        s.send_inputs(inp, &v).unwrap();
+    }
+
+    #[test]
+    fn the_program_servos_to_targets_and_the_watchdog_stops_a_stalled_agent() {
+        let (emu, s, inp, _) = running();
+        let target = [-0.25, -0.1, 0.3, 3.14159, 0.0, 0.0];
+        let mut last = Instant::now();
+        for k in 0..40 {
+            command(&s, &inp, target, k + 1, 1);
+            last = Instant::now();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        // 0.4 s at ≤ 0.25 m/s: the 5 cm move is done (RTDE shows the emulated TCP there).
+        let v = s.latest().unwrap().unwrap();
+        let Value::Vector6d(p) = v.values[1] else { panic!() };
+        assert!((p[0] + 0.25).abs() < 2e-3, "tcp x {}", p[0]);
+        assert_eq!(v.values[2], Value::Int32(1), "program running");
+        // The agent stalls: the stop must come within 100 ms of the last command.
+        while !script::is_stopped(&emu) {
+            assert!(last.elapsed() < Duration::from_millis(100), "not stopped {:?} after the last command", last.elapsed());
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+        let log = emu.program_log().expect("program ended");
+        assert!(log.watchdog_stop_after.is_some_and(|t| (0.05..0.1).contains(&t)), "{log:?}");
+        assert_eq!(emu.state().tcp_speed, [0.0; 6]);
+    }
+
+    #[test]
+    fn a_dropped_connection_stops_the_arm_within_100_ms() {
+        let (emu, s, inp, _) = running();
+        for k in 0..10 {
+            command(&s, &inp, [-0.3, -0.05, 0.3, 3.14159, 0.0, 0.0], k + 1, 1);
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let t = Instant::now();
+        drop(s);
+        while !script::is_stopped(&emu) {
+            assert!(t.elapsed() < Duration::from_millis(100), "not stopped {:?} after the drop", t.elapsed());
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    #[test]
+    fn the_stop_mode_stops_at_once_and_other_programs_are_refused() {
+        let (emu, s, inp, secondary) = running();
+        let mut other = std::net::TcpStream::connect(secondary).unwrap();
+        other.write_all(b"def foo():\n  movej([0,0,0,0,0,0])\nend\n").unwrap();
+        drop(other);
+        command(&s, &inp, [-0.3, -0.1, 0.3, 3.14159, 0.0, 0.0], 1, 1);
+        std::thread::sleep(Duration::from_millis(20));
+        let t = Instant::now();
+        command(&s, &inp, [-0.3, -0.1, 0.3, 3.14159, 0.0, 0.0], 2, 2);
+        while !script::is_stopped(&emu) {
+            assert!(t.elapsed() < Duration::from_millis(30));
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+        assert!(emu.program_log().unwrap().stopped_by_mode);
+        std::thread::sleep(Duration::from_millis(250));
+        assert!(emu.errors().iter().any(|e| e.contains("not the afford2act_servo program")), "{:?}", emu.errors());
+        assert!(script::program(&ServoParams::default()).contains("servoj(get_inverse_kin(target"));
+    }
+}

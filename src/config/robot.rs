@@ -51,9 +51,18 @@ pub struct LimitsConfig {
     pub max_tcp_speed: f64,
     /// Largest TCP rotation speed an action may ask for (rad/s).
     pub max_tcp_rot_speed: f64,
-    /// TCP targets are clipped into this box (base frame, m).
+    /// TCP targets are clipped into this box (base frame, m); on the real robot a target
+    /// outside it is refused.
     pub workspace_min: [f64; 3],
     pub workspace_max: [f64; 3],
+    /// Largest angle (rad) between the tool's z axis and straight down that the real robot
+    /// may be commanded to (pouring tilts the tool; nothing should point it at the ceiling).
+    #[serde(default = "default_tilt")]
+    pub max_tool_tilt: f64,
+}
+
+fn default_tilt() -> f64 {
+    2.0
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -137,6 +146,7 @@ impl RobotConfig {
         c.positive("limits.max_tcp_rot_speed", l.max_tcp_rot_speed)?;
         c.finite("limits.workspace_min", &l.workspace_min)?;
         c.finite("limits.workspace_max", &l.workspace_max)?;
+        c.range("limits.max_tool_tilt", l.max_tool_tilt, 0.0, std::f64::consts::PI)?;
         if (0..3).any(|i| l.workspace_min[i] >= l.workspace_max[i]) {
             return Err(Error::invalid(p, "limits.workspace_min", "must be below limits.workspace_max on every axis"));
         }

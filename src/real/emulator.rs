@@ -42,16 +42,19 @@ impl Default for EmulatedState {
 }
 
 #[derive(Default)]
-struct Shared {
+pub(crate) struct Shared {
     state: Mutex<EmulatedState>,
+    /// Output registers written by the emulated program.
+    outputs: Mutex<HashMap<String, Value>>,
+    program: Mutex<Option<crate::real::script::ProgramLog>>,
     inputs: Mutex<HashMap<String, Value>>,
     /// Input variable → the client holding it (a second client gets IN_USE).
     owners: Mutex<HashMap<String, u64>>,
-    errors: Mutex<Vec<String>>,
+    pub(crate) errors: Mutex<Vec<String>>,
     packages_sent: AtomicU64,
 }
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
     // A panicking client thread must not take the controller down with it.
     m.lock().unwrap_or_else(|p| p.into_inner())
 }
@@ -119,6 +122,52 @@ impl Emulator {
     pub fn packages_sent(&self) -> u64 {
         self.shared.packages_sent.load(Ordering::Relaxed)
     }
+
+    /// What the emulated control program did, once it has ended.
+    pub fn program_log(&self) -> Option<crate::real::script::ProgramLog> {
+        lock(&self.shared.program).clone()
+    }
+
+    pub fn handle(&self) -> Handle {
+        Handle { shared: self.shared.clone(), stop: self.stop.clone() }
+    }
+}
+
+/// A cheap handle on the emulator's state for its worker threads.
+#[derive(Clone)]
+pub struct Handle {
+    shared: Arc<Shared>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Handle {
+    pub fn input(&self, name: &str) -> Option<Value> {
+        lock(&self.shared.inputs).get(name).cloned()
+    }
+
+    pub fn set_state(&self, f: impl FnOnce(&mut EmulatedState)) {
+        f(&mut lock(&self.shared.state));
+    }
+
+    pub fn set_output(&self, name: &str, v: Value) {
+        lock(&self.shared.outputs).insert(name.to_string(), v);
+    }
+
+    pub fn output(&self, name: &str) -> Option<Value> {
+        lock(&self.shared.outputs).get(name).cloned()
+    }
+
+    pub fn stopped(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    pub(crate) fn shared(&self) -> &Shared {
+        &self.shared
+    }
+
+    pub(crate) fn record_program(&self, log: crate::real::script::ProgramLog) {
+        *lock(&self.shared.program) = Some(log);
+    }
 }
 
 impl Drop for Emulator {
@@ -130,7 +179,7 @@ impl Drop for Emulator {
     }
 }
 
-fn output_value(name: &str, t: VarType, s: &EmulatedState, inputs: &HashMap<String, Value>, timestamp: f64) -> Value {
+fn output_value(name: &str, t: VarType, s: &EmulatedState, inputs: &HashMap<String, Value>, outputs: &HashMap<String, Value>, timestamp: f64) -> Value {
     match name {
         "timestamp" => Value::Double(timestamp),
         "actual_q" => Value::Vector6d(s.q),
@@ -145,6 +194,7 @@ fn output_value(name: &str, t: VarType, s: &EmulatedState, inputs: &HashMap<Stri
         "speed_scaling" | "target_speed_fraction" => Value::Double(1.0),
         // Input registers read back what clients wrote.
         n if n.starts_with("input_") => inputs.get(n).cloned().unwrap_or_else(|| Value::zero(t)),
+        n if n.starts_with("output_") => outputs.get(n).cloned().unwrap_or_else(|| Value::zero(t)),
         _ => Value::zero(t),
     }
 }
@@ -289,8 +339,9 @@ fn stream(recipe: Recipe, period: Duration, sh: &Shared, w: &Mutex<TcpStream>, o
         let values: Vec<Value> = {
             let s = lock(&sh.state);
             let inputs = lock(&sh.inputs);
+            let outputs = lock(&sh.outputs);
             let ts = seq as f64 * period.as_secs_f64();
-            recipe.names.iter().zip(&recipe.types).map(|(n, t)| output_value(n, *t, &s, &inputs, ts)).collect()
+            recipe.names.iter().zip(&recipe.types).map(|(n, t)| output_value(n, *t, &s, &inputs, &outputs, ts)).collect()
         };
         let Ok(p) = recipe.encode(&values) else { return };
         if lock(w).write_all(&p.encode()).is_err() {

@@ -5,4 +5,6 @@
 pub mod client;
 pub mod emulator;
 pub mod rtde;
+pub mod safety;
+pub mod script;
 pub mod vars;
