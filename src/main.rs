@@ -235,6 +235,21 @@ enum Command {
         #[arg(long)]
         record: Option<PathBuf>,
     },
+    /// An emulated UR3e controller: RTDE on --port, the afford2act control program on
+    /// --secondary-port, the robot at its home pose (kinematics from --robot).
+    RtdeSim {
+        #[arg(long, default_value = "robots/ur3e.toml")]
+        robot: PathBuf,
+        #[arg(long, default_value = "127.0.0.1")]
+        host: String,
+        #[arg(long, default_value_t = 30004)]
+        port: u16,
+        #[arg(long, default_value_t = 30002)]
+        secondary_port: u16,
+        /// Stop after this many seconds (default: run until killed).
+        #[arg(long)]
+        seconds: Option<f64>,
+    },
     /// Benchmarks. `quick` and `paper`: the closed-loop policy benchmark (demonstrations,
     /// training, evaluation; tables and plots in <out>, default results/<suite>). `sim`,
     /// `render`, `tasks`: speed figures in <out>/<suite>.{json,md} (default results/bench).
@@ -524,6 +539,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             afford2act::eval::report::write(&out, &table)?;
             print!("{}", afford2act::eval::report::markdown(&table));
             println!("\nwritten to {}", out.display());
+        }
+        Command::RtdeSim { robot, host, port, secondary_port, seconds } => {
+            use afford2act::real::{emulator::Emulator, rtde_pose, script::ServoParams};
+            let robot = Arc::new(Robot::load(&robot)?);
+            let emu = Emulator::start(&format!("{host}:{port}"))?;
+            let home: [f64; 6] = robot.home().try_into().map_err(|_| anyhow::anyhow!("rtde-sim needs a 6-joint arm"))?;
+            let tcp = rtde_pose(&robot.tcp(&home));
+            emu.set_state(|s| {
+                s.q = home;
+                s.target_q = home;
+                s.tcp = tcp;
+            });
+            let max_speed = robot.config.limits.max_tcp_speed;
+            let sec = emu.serve_program(&format!("{host}:{secondary_port}"), ServoParams::default(), max_speed, Some(robot))?;
+            println!("rtde-sim: RTDE on {}, control program on {sec}", emu.addr());
+            use std::io::Write as _;
+            std::io::stdout().flush()?;
+            let start = std::time::Instant::now();
+            while seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+            for e in emu.errors() {
+                eprintln!("rtde-sim: {e}");
+            }
         }
         Command::Bench { suite, scene, out, check, short } => {
             if let Some(s) = afford2act::eval::suite::Suite::by_name(&suite) {

@@ -129,7 +129,7 @@ mod program {
     fn running() -> (Emulator, afford2act::real::client::Streaming, afford2act::real::rtde::Recipe, std::net::SocketAddr) {
         let emu = Emulator::start("127.0.0.1:0").unwrap();
         emu.set_state(|s| s.tcp = [-0.3, -0.1, 0.3, 3.14159, 0.0, 0.0]);
-        let secondary = emu.serve_program("127.0.0.1:0", ServoParams::default(), 0.25).unwrap();
+        let secondary = emu.serve_program("127.0.0.1:0", ServoParams::default(), 0.25, None).unwrap();
         let mut c = connect(&emu);
         let mut names: Vec<&str> = TARGET_REGISTERS.to_vec();
         names.extend([COUNTER_REGISTER, MODE_REGISTER]);
@@ -208,4 +208,34 @@ mod program {
         assert!(emu.errors().iter().any(|e| e.contains("not the afford2act_servo program")), "{:?}", emu.errors());
         assert!(script::program(&ServoParams::default()).contains("servoj(get_inverse_kin(target"));
     }
+}
+
+/// ur-rtde (PyPI 1.6.5, installed by scripts/setup.sh) asks for every variable it knows, at
+/// 500 Hz, on the fixed port 30004; it must read what `rtde-sim` serves.
+#[test]
+fn the_ur_rtde_python_client_reads_the_emulated_robot() {
+    use std::io::BufRead;
+    let robot = afford2act::sim::Robot::load(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("robots/ur3e.toml")).unwrap();
+    let home = robot.home().to_vec();
+    let tcp = afford2act::real::rtde_pose(&robot.tcp(&home));
+    let mut sim = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
+        .args(["rtde-sim", "--robot", &format!("{}/robots/ur3e.toml", env!("CARGO_MANIFEST_DIR")), "--secondary-port", "0", "--seconds", "30"])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufReader::new(sim.stdout.take().unwrap()).read_line(&mut line).unwrap();
+    assert!(line.contains("RTDE on 127.0.0.1:30004"), "{line}");
+    let py = "import json, rtde_receive\nr = rtde_receive.RTDEReceiveInterface('127.0.0.1')\nprint(json.dumps({'q': r.getActualQ(), 'tcp': r.getActualTCPPose(), 'mode': r.getRobotMode()}))\nr.disconnect()\n";
+    let out = std::process::Command::new("python3").args(["-c", py]).output().expect("python3");
+    let _ = sim.kill();
+    let _ = sim.wait();
+    assert!(out.status.success(), "ur-rtde failed (run ./scripts/setup.sh to install it): {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let q: Vec<f64> = serde_json::from_value(v["q"].clone()).unwrap();
+    let p: Vec<f64> = serde_json::from_value(v["tcp"].clone()).unwrap();
+    // The wire carries exact doubles; the 1e-12 allows for the JSON hop back from Python.
+    assert!(q.iter().zip(&home).all(|(a, b)| (a - b).abs() < 1e-12), "{q:?} vs {home:?}");
+    assert!(p.iter().zip(&tcp).all(|(a, b)| (a - b).abs() < 1e-12), "{p:?} vs {tcp:?}");
+    assert_eq!(v["mode"], 7);
 }

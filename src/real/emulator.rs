@@ -249,7 +249,8 @@ fn serve(sock: TcpStream, sh: &Arc<Shared>, stop: &Arc<AtomicBool>, id: u64) -> 
                     }
                     Kind::SetupOutputs => {
                         let hz = p.payload.get(..8).map(|b| f64::from_be_bytes(b.try_into().expect("8 bytes"))).ok_or("O without a frequency")?;
-                        let names: Vec<String> = read_string(&p.payload[8..]).split(',').map(|s| s.trim().to_string()).collect();
+                        // ur_rtde ends the list with a comma; the controller ignores empty names.
+                        let names: Vec<String> = read_string(&p.payload[8..]).split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
                         let types: Vec<Option<VarType>> = names.iter().map(|n| vars::output_type(n)).collect();
                         let answer: Vec<&str> = types.iter().map(|t| t.map_or("NOT_FOUND", |t| t.name())).collect();
                         let ok = types.iter().all(|t| t.is_some()) && hz > 0.0 && hz <= 500.0;
@@ -262,7 +263,7 @@ fn serve(sock: TcpStream, sh: &Arc<Shared>, stop: &Arc<AtomicBool>, id: u64) -> 
                         send(Package::new(Kind::SetupOutputs, pl))?;
                     }
                     Kind::SetupInputs => {
-                        let names: Vec<String> = read_string(&p.payload).split(',').map(|s| s.trim().to_string()).collect();
+                        let names: Vec<String> = read_string(&p.payload).split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
                         let mut owners = lock(&sh.owners);
                         let answer: Vec<String> = names
                             .iter()

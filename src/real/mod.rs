@@ -8,3 +8,18 @@ pub mod rtde;
 pub mod safety;
 pub mod script;
 pub mod vars;
+
+use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+use crate::math::Iso;
+
+/// A pose as RTDE reports it: position (m) and rotation vector (axis × angle, rad).
+pub fn rtde_pose(p: &Iso) -> [f64; 6] {
+    let t = p.translation.vector;
+    let r = p.rotation.scaled_axis();
+    [t.x, t.y, t.z, r.x, r.y, r.z]
+}
+
+pub fn iso_from_rtde(p: &[f64; 6]) -> Iso {
+    Iso::from_parts(Translation3::new(p[0], p[1], p[2]), UnitQuaternion::from_scaled_axis(Vector3::new(p[3], p[4], p[5])))
+}

@@ -111,7 +111,7 @@ impl Emulator {
     /// sends our program starts its emulation on the emulated arm: each cycle the TCP moves
     /// toward the target registers (at most `max_speed` m/s), and the watchdog and stop mode
     /// stop it as the URScript would. Anything else is logged as an error and ignored.
-    pub fn serve_program(&self, bind: &str, params: ServoParams, max_speed: f64) -> Result<SocketAddr> {
+    pub fn serve_program(&self, bind: &str, params: ServoParams, max_speed: f64, robot: Option<std::sync::Arc<crate::sim::Robot>>) -> Result<SocketAddr> {
         let listener = TcpListener::bind(bind).map_err(|e| Error::Runtime(format!("secondary interface: cannot listen on {bind}: {e}")))?;
         let addr = listener.local_addr().map_err(|e| Error::Runtime(e.to_string()))?;
         listener.set_nonblocking(true).map_err(|e| Error::Runtime(e.to_string()))?;
@@ -134,8 +134,8 @@ impl Emulator {
                         }
                         let text = String::from_utf8_lossy(&text);
                         if text.contains(&format!("def {PROGRAM_NAME}():")) {
-                            let e = emu.clone();
-                            std::thread::spawn(move || run_program(&e, params, max_speed));
+                            let (e, r) = (emu.clone(), robot.clone());
+                            std::thread::spawn(move || run_program(&e, params, max_speed, r.as_deref()));
                         } else {
                             lock(&emu.shared().errors).push(format!("secondary interface: not the {PROGRAM_NAME} program ({} bytes)", text.len()));
                         }
@@ -149,7 +149,7 @@ impl Emulator {
 }
 
 /// The emulated program: the register protocol on the emulated TCP.
-fn run_program(emu: &Handle, p: ServoParams, max_speed: f64) {
+fn run_program(emu: &Handle, p: ServoParams, max_speed: f64, robot: Option<&crate::sim::Robot>) {
     emu.set_output(STATE_REGISTER, Value::Int32(1));
     let mut log = ProgramLog { started: true, ..Default::default() };
     let mut last = register_i32(emu, COUNTER_REGISTER);
@@ -194,6 +194,17 @@ fn run_program(emu: &Handle, p: ServoParams, max_speed: f64) {
                     s.tcp_speed[k] = d[k] * f / p.dt;
                 }
                 s.tcp[3..].copy_from_slice(&target[3..]);
+                // With a robot model behind it, the joints follow the TCP by inverse kinematics.
+                if let Some(r) = robot {
+                    let goal = crate::real::iso_from_rtde(&s.tcp);
+                    if let Ok(sol) = r.chain.ik(&goal, &s.q, &crate::sim::IkParams::default()) {
+                        for k in 0..6.min(sol.q.len()) {
+                            s.qd[k] = (sol.q[k] - s.q[k]) / p.dt;
+                            s.q[k] = sol.q[k];
+                        }
+                        s.target_q = s.q;
+                    }
+                }
             });
         }
     }
