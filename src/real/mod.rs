@@ -1,9 +1,11 @@
 //! The real UR3e over RTDE (issue 7, in progress): the wire format (`rtde`), the controller's
-//! variable tables (`vars`), a client (`client`) and an emulated controller (`emulator`) that
-//! speaks the protocol on loopback.
+//! variable tables (`vars`), a client (`client`), an emulated controller (`emulator`) that
+//! speaks the protocol on loopback, the control program and its watchdog (`script`), the
+//! safety checks every command passes (`safety`) and the gripper socket (`gripper`).
 
 pub mod client;
 pub mod emulator;
+pub mod gripper;
 pub mod rtde;
 pub mod safety;
 pub mod script;
