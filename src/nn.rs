@@ -103,7 +103,7 @@ pub fn layer_norm(x: &Tensor, gain: &Tensor, bias: &Tensor) -> candle_core::Resu
 /// `x W^T + b` for `x` of any rank ≥ 2 (the last dimension is the input features).
 pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     let dims = x.dims().to_vec();
-    let (last, lead) = dims.split_last().expect("rank >= 1");
+    let (last, lead) = dims.split_last().ok_or_else(|| candle_core::Error::Msg("linear: a scalar input has no feature dimension".into()))?;
     let rows: usize = lead.iter().product();
     let y = x.reshape((rows, *last))?.matmul(&w.t()?)?.broadcast_add(b)?;
     let mut out = lead.to_vec();
