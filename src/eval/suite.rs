@@ -21,12 +21,17 @@ use crate::render::{Backend, Renderer};
 use crate::sim::Robot;
 use crate::task::Task;
 
+/// The task's reference keypoints (first frame of seen demo 0) with `perception`.
+fn task_reference(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec) -> Result<Reference> {
+    let mut renderer = Renderer::new(Backend::Auto)?;
+    let mut pipe = perception.build()?;
+    Ok(crate::eval::keypoints::reference(task.as_ref(), scene, robot, &mut pipe, &mut renderer)?.0)
+}
+
 /// The task's reference keypoints (first frame of seen demo 0) and `demos` expert
 /// demonstrations (seeds 0…) as keypoint trajectories from `perception` on the rendered frames.
 pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, demos: usize, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
-    let mut renderer = Renderer::new(Backend::Auto)?;
-    let mut pipe = perception.build()?;
-    let (reference, _) = crate::eval::keypoints::reference(task.as_ref(), scene, robot, &mut pipe, &mut renderer)?;
+    let reference = task_reference(task, scene, robot, perception)?;
     let all = trajectories::collect(task, scene, robot, perception, &reference, demos, 0, bar)?;
     if all.is_empty() {
         return Err(crate::Error::Runtime(format!("{}: none of the {demos} expert demonstrations succeeded", task.config().name)));
@@ -37,9 +42,7 @@ pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Rob
 /// The reference keypoints and the keypoint trajectories of recorded demonstrations in `dir`
 /// (replayed from their seeds and actions, see `trajectories::from_files`).
 pub fn recorded_demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, dir: &Path, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
-    let mut renderer = Renderer::new(Backend::Auto)?;
-    let mut pipe = perception.build()?;
-    let (reference, _) = crate::eval::keypoints::reference(task.as_ref(), scene, robot, &mut pipe, &mut renderer)?;
+    let reference = task_reference(task, scene, robot, perception)?;
     let all = trajectories::from_files(task, scene, robot, perception, &reference, dir, bar)?;
     if all.is_empty() {
         return Err(crate::Error::Runtime(format!("{}: no successful demonstrations to train on", dir.display())));
