@@ -86,7 +86,7 @@ impl Client {
         if p.len() < 16 {
             return Err(Error::Runtime(format!("rtde: controller version answer has {} bytes, expected 16", p.len())));
         }
-        Ok(std::array::from_fn(|i| u32::from_be_bytes(p[4 * i..4 * i + 4].try_into().expect("4 bytes"))))
+        Ok(std::array::from_fn(|i| u32::from_be_bytes(rtde::be_bytes(&p[4 * i..]))))
     }
 
     fn recipe(&mut self, kind: Kind, payload: Vec<u8>, names: &[&str]) -> Result<Recipe> {

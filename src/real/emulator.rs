@@ -248,7 +248,7 @@ fn serve(sock: TcpStream, sh: &Arc<Shared>, stop: &Arc<AtomicBool>, id: u64) -> 
                         send(Package::new(Kind::GetUrcontrolVersion, pl))?;
                     }
                     Kind::SetupOutputs => {
-                        let hz = p.payload.get(..8).map(|b| f64::from_be_bytes(b.try_into().expect("8 bytes"))).ok_or("O without a frequency")?;
+                        let hz = p.payload.get(..8).map(|b| f64::from_be_bytes(crate::real::rtde::be_bytes(b))).ok_or("O without a frequency")?;
                         // ur_rtde ends the list with a comma; the controller ignores empty names.
                         let names: Vec<String> = read_string(&p.payload[8..]).split(',').map(|s| s.trim().to_string()).filter(|s| !s.is_empty()).collect();
                         let types: Vec<Option<VarType>> = names.iter().map(|n| vars::output_type(n)).collect();

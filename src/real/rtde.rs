@@ -31,6 +31,13 @@ impl Kind {
     }
 }
 
+/// The first `N` bytes of `b` (callers check the length first).
+pub fn be_bytes<const N: usize>(b: &[u8]) -> [u8; N] {
+    let mut a = [0u8; N];
+    a.copy_from_slice(&b[..N]);
+    a
+}
+
 /// The RTDE variable types.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum VarType {
@@ -147,13 +154,13 @@ impl Value {
         if b.len() < t.size() {
             return Err(DecodeError::Truncated { needed: t.size(), got: b.len() });
         }
-        let f = |i: usize| f64::from_be_bytes(b[8 * i..8 * i + 8].try_into().expect("8 bytes"));
-        let u = |i: usize| u32::from_be_bytes(b[4 * i..4 * i + 4].try_into().expect("4 bytes"));
+        let f = |i: usize| f64::from_be_bytes(be_bytes(&b[8 * i..]));
+        let u = |i: usize| u32::from_be_bytes(be_bytes(&b[4 * i..]));
         Ok(match t {
             VarType::Bool => Value::Bool(b[0] != 0),
             VarType::Uint8 => Value::Uint8(b[0]),
             VarType::Uint32 => Value::Uint32(u(0)),
-            VarType::Uint64 => Value::Uint64(u64::from_be_bytes(b[..8].try_into().expect("8 bytes"))),
+            VarType::Uint64 => Value::Uint64(u64::from_be_bytes(be_bytes(b))),
             VarType::Int32 => Value::Int32(u(0) as i32),
             VarType::Double => Value::Double(f(0)),
             VarType::Vector3d => Value::Vector3d(std::array::from_fn(f)),
