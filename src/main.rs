@@ -169,12 +169,17 @@ enum Command {
         #[arg(long, default_value = "scenes/all_factors.toml")]
         scene: PathBuf,
         /// Renders per task.
-        #[arg(long, default_value_t = 40)]
+        #[arg(long, default_value_t = 80)]
         per_task: usize,
-        #[arg(long, default_value_t = 600)]
+        #[arg(long, default_value_t = 1500)]
         steps: usize,
-        #[arg(long, default_value_t = 8)]
+        #[arg(long, default_value_t = 12)]
         batch: usize,
+        /// Side of the training crops in pixels (a multiple of 8).
+        #[arg(long, default_value_t = 64)]
+        crop: usize,
+        #[arg(long, default_value_t = 3e-3)]
+        lr: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         #[arg(long, default_value = "models")]
@@ -246,9 +251,70 @@ enum Command {
         port: u16,
         #[arg(long, default_value_t = 30002)]
         secondary_port: u16,
+        #[arg(long, default_value_t = 63352)]
+        gripper_port: u16,
+        /// Put this task's simulated scene behind the emulator (lockstep: one control period
+        /// per agent step); without it the arm is kinematic and follows the servo targets in
+        /// real time.
+        #[arg(long)]
+        task: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "seen")]
+        split: Split,
+        #[arg(long, default_value_t = 0)]
+        instance: usize,
+        #[arg(long, default_value_t = 200000)]
+        seed: u64,
         /// Stop after this many seconds (default: run until killed).
         #[arg(long)]
         seconds: Option<f64>,
+    },
+    /// Runs a trained policy on a UR3e over RTDE (or on the emulated one with `--camera sim`):
+    /// the same agent as `eval`, every command through the safety layer and the watchdog.
+    Deploy {
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// The robot controller's address.
+        #[arg(long, default_value = "127.0.0.1")]
+        robot: String,
+        /// `sim`: start the emulated robot with the task's scene on --robot (loopback) and use
+        /// its renderer; `replay:<dir>`: the PNG frames of a directory.
+        #[arg(long, default_value = "sim")]
+        camera: String,
+        /// Camera calibration (intrinsics, camera pose in the base); needed for real cameras.
+        #[arg(long)]
+        calibration: Option<PathBuf>,
+        /// Connect, read, run the policy and print the commands; send no motion.
+        #[arg(long)]
+        dry_run: bool,
+        /// Task file (default tasks/<the checkpoint's task>.toml).
+        #[arg(long)]
+        task: Option<PathBuf>,
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "seen")]
+        split: Split,
+        #[arg(long)]
+        instance: Option<usize>,
+        /// Episode seed of the emulated scene (eval's first episode uses 200000).
+        #[arg(long, default_value_t = 200000)]
+        seed: u64,
+        /// Step limit (default: the task's horizon).
+        #[arg(long)]
+        steps: Option<usize>,
+        #[arg(long, default_value_t = 30004)]
+        rtde_port: u16,
+        #[arg(long, default_value_t = 30002)]
+        secondary_port: u16,
+        #[arg(long, default_value_t = 63352)]
+        gripper_port: u16,
+        /// Without the gripper socket (arm only).
+        #[arg(long)]
+        no_gripper: bool,
+        /// Run as fast as the controller echoes steps instead of at the control rate (emulator only).
+        #[arg(long)]
+        no_pace: bool,
+        #[arg(long, default_value = "results/deploy")]
+        out: PathBuf,
     },
     /// Benchmarks. `quick` and `paper`: the closed-loop policy benchmark (demonstrations,
     /// training, evaluation; tables and plots in <out>, default results/<suite>). `sim`,
@@ -437,14 +503,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
-        Command::TrainPerception { scene, per_task, steps, batch, seed, out } => {
+        Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out } => {
             let scene = SceneConfig::load(&scene)?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
             let tasks = task::TASKS.iter().map(|t| task::load(&PathBuf::from(format!("tasks/{t}.toml")))).collect::<Result<Vec<_>, _>>()?;
             let bar = progress((tasks.len() * per_task) as u64, "renders");
-            let r = afford2act::eval::perception::train_affordance(&tasks, &scene, &robot, per_task, steps, batch, seed, &out, &bar)?;
+            let cfg = keypoints::learned::TrainConfig { steps, batch, crop, lr, seed, ..Default::default() };
+            let r = afford2act::eval::perception::train_affordance(&tasks, &scene, &robot, per_task, &cfg, &out, &bar)?;
             bar.finish_and_clear();
-            println!("affordance net: {} examples, {} steps, loss {:.3} -> {:.3}, {:.0} s; written to {}", r.train.examples, steps, r.train.losses[0], r.train.losses[r.train.losses.len() - 1], r.train.seconds, out.display());
+            let l = &r.train.losses;
+            println!("affordance net: {} renders, {} prompts, {} parameters, {steps} steps, loss {:.3} -> {:.3}, {:.0} s; written to {}", r.train.renders, r.train.prompts, r.parameters, l[0], l[l.len() - 1], r.train.seconds, out.display());
         }
         Command::Prompts { task, out } => {
             let files = if task.is_empty() { task::TASKS.iter().map(|t| PathBuf::from(format!("tasks/{t}.toml"))).collect() } else { task };
@@ -540,29 +608,78 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             print!("{}", afford2act::eval::report::markdown(&table));
             println!("\nwritten to {}", out.display());
         }
-        Command::RtdeSim { robot, host, port, secondary_port, seconds } => {
-            use afford2act::real::{emulator::Emulator, rtde_pose, script::ServoParams};
-            let robot = Arc::new(Robot::load(&robot)?);
-            let emu = Emulator::start(&format!("{host}:{port}"))?;
-            let home: [f64; 6] = robot.home().try_into().map_err(|_| anyhow::anyhow!("rtde-sim needs a 6-joint arm"))?;
-            let tcp = rtde_pose(&robot.tcp(&home));
-            emu.set_state(|s| {
-                s.q = home;
-                s.target_q = home;
-                s.tcp = tcp;
-            });
-            let max_speed = robot.config.limits.max_tcp_speed;
-            let sec = emu.serve_program(&format!("{host}:{secondary_port}"), ServoParams::default(), max_speed, Some(robot))?;
-            println!("rtde-sim: RTDE on {}, control program on {sec}", emu.addr());
+        Command::RtdeSim { robot, host, port, secondary_port, gripper_port, task, split, instance, seed, seconds } => {
+            use afford2act::real::{emulator::Emulator, gripper::GripperEmulator, rtde_pose, script::ServoParams, sim_robot};
+            // Either the full scene (lockstep) or the kinematic arm; the handles live until the end.
+            let mut keep: Vec<Box<dyn std::any::Any>> = Vec::new();
+            if let Some(task) = task {
+                let t = task::load(&task)?;
+                let scene = SceneConfig::load(&t.config().scene_path())?;
+                let robot = Arc::new(Robot::load(&scene.robot_path())?);
+                let n = t.config().objects.get(split).len();
+                let s = sim_robot::SimRobot::start(sim_robot::SimRobotConfig { task: t, scene, robot, split, index: instance % n.max(1), seed, host, rtde_port: port, secondary_port, gripper_port })?;
+                println!("rtde-sim: {} scene; RTDE on {}, control program on {}, gripper on {}", task.display(), s.rtde, s.secondary, s.gripper);
+                keep.push(Box::new(s));
+            } else {
+                let robot = Arc::new(Robot::load(&robot)?);
+                let emu = Emulator::start(&format!("{host}:{port}"))?;
+                let home: [f64; 6] = robot.home().try_into().map_err(|_| anyhow::anyhow!("rtde-sim needs a 6-joint arm"))?;
+                let tcp = rtde_pose(&robot.tcp(&home));
+                emu.set_state(|s| {
+                    s.q = home;
+                    s.target_q = home;
+                    s.tcp = tcp;
+                });
+                let max_speed = robot.config.limits.max_tcp_speed;
+                let sec = emu.serve_program(&format!("{host}:{secondary_port}"), ServoParams::default(), max_speed, Some(robot))?;
+                let g = GripperEmulator::start(&format!("{host}:{gripper_port}"))?;
+                println!("rtde-sim: RTDE on {}, control program on {sec}, gripper on {}", emu.addr(), g.addr());
+                keep.push(Box::new(g));
+                keep.push(Box::new(emu));
+            }
             use std::io::Write as _;
             std::io::stdout().flush()?;
             let start = std::time::Instant::now();
             while seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
                 std::thread::sleep(std::time::Duration::from_millis(50));
             }
-            for e in emu.errors() {
-                eprintln!("rtde-sim: {e}");
+            for k in &keep {
+                if let Some(emu) = k.downcast_ref::<Emulator>() {
+                    for e in emu.errors() {
+                        eprintln!("rtde-sim: {e}");
+                    }
+                }
             }
+        }
+        Command::Deploy { checkpoint, robot, camera, calibration, dry_run, task, scene, split, instance, seed, steps, rtde_port, secondary_port, gripper_port, no_gripper, no_pace, out } => {
+            use afford2act::real::{deploy, ur3e::Ur3eOptions};
+            let ur = Ur3eOptions { host: robot, rtde_port, secondary_port, gripper_port, dry_run, pace: !no_pace, use_gripper: !no_gripper, ..Default::default() };
+            let cfg = deploy::DeployConfig { checkpoint: checkpoint.clone(), camera, calibration, task, scene, split, instance, seed, steps, ur };
+            let o = deploy::deploy(&cfg)?;
+            for c in &o.commands {
+                let t = c.target;
+                println!(
+                    "step {:>3}: target x {:+.4} y {:+.4} z {:+.4} m, r [{:+.4} {:+.4} {:+.4}] rad, gripper {:>3}{}{}{}",
+                    c.step, t[0], t[1], t[2], t[3], t[4], t[5], c.gripper, if c.speed_scaled { " (speed-scaled)" } else { "" }, if c.clipped { " (clipped to the workspace)" } else { "" }, if c.sent { "" } else { " [dry run: not sent]" }
+                );
+            }
+            let r = &o.record;
+            println!("{} steps, step time median {:.1} ms, p99 {:.1} ms, first frame {:.1} ms", r.steps, r.percentile(0.5), r.percentile(0.99), r.first_frame_ms);
+            if let Some(why) = &r.stopped {
+                println!("stopped: {why}");
+            }
+            if let Some(s) = &o.sim {
+                let marks: Vec<String> = o.subgoal_names.iter().zip(&s.reached).map(|(n, r)| format!("{n} {}", if *r { "Y" } else { "-" })).collect();
+                println!("emulated scene: success {} after {} steps ({})", s.success, s.steps, marks.join(", "));
+                if let Some(e) = &s.error {
+                    println!("emulated scene stopped: {e}");
+                }
+            }
+            std::fs::create_dir_all(&out)?;
+            let stem = checkpoint.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "policy".into());
+            let path = out.join(format!("{stem}{}.json", if dry_run { "_dry_run" } else { "" }));
+            std::fs::write(&path, serde_json::to_string_pretty(&o)? + "\n")?;
+            println!("written to {}", path.display());
         }
         Command::Bench { suite, scene, out, check, short } => {
             if let Some(s) = afford2act::eval::suite::Suite::by_name(&suite) {

@@ -41,3 +41,9 @@ pub fn from_rapier(pose: &RPose) -> Iso {
     let f: Isometry3<f32> = (*pose).into();
     f.cast::<f64>()
 }
+
+/// `v` scaled down to norm `max` if longer (the speed limits of one control period).
+pub fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
+    let n = v.norm();
+    if n > max { v * (max / n) } else { v }
+}

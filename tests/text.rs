@@ -67,28 +67,31 @@ fn a_missing_or_corrupt_model_is_a_clear_error() {
 
 #[test]
 fn affordance_net_checkpoints_fail_clearly_and_training_lowers_the_loss() {
-    use afford2act::keypoints::learned::{AffordanceNet, Example, SIDE, TEXT_DIM, train};
+    use afford2act::keypoints::learned::{AffordanceNet, Crops, Example, Render, TEXT_DIM, TrainConfig, train};
     let dir = std::env::temp_dir().join(format!("afford2act_aff_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let bad = dir.join("affordance.safetensors");
-    std::fs::write(&bad, b"\x10\x00\x00\x00\x00\x00\x00\x00{\"c1.w\": 3}").unwrap();
+    std::fs::write(&bad, b"\x10\x00\x00\x00\x00\x00\x00\x00{\"e0.w\": 3}").unwrap();
     let e = AffordanceNet::load(&bad).err().expect("corrupt").to_string();
     assert!(e.contains("affordance.safetensors"), "{e}");
     // A checkpoint of another architecture names the tensor that does not fit.
     let mut other = std::collections::HashMap::new();
-    other.insert("c1.w".to_string(), candle_core::Tensor::zeros((4, 3, 3, 3), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap());
+    other.insert("e0.w".to_string(), candle_core::Tensor::zeros((4, 3, 3, 3), candle_core::DType::F32, &candle_core::Device::Cpu).unwrap());
     candle_core::safetensors::save(&other, &bad).unwrap();
     let e = AffordanceNet::load(&bad).err().expect("wrong shape").to_string();
-    assert!(e.contains("c1.w"), "{e}");
+    assert!(e.contains("e0.w"), "{e}");
 
     // A toy set: vertical stripes in the red channel, horizontal ones in green; the prompt
     // says which stripes are the target (so the answer depends on the text, through FiLM).
+    const S: usize = 48;
     let text = |k: usize| (0..TEXT_DIM).map(|i| if i % 2 == k { 0.07 } else { 0.0 }).collect::<Vec<f32>>();
-    let stripe = |c: usize, i: usize| if c == 0 { ((i % SIDE) / 8 % 2) as f32 } else { ((i / SIDE) / 8 % 2) as f32 };
-    let image: Vec<f32> = (0..3 * SIDE * SIDE).map(|j| if j / (SIDE * SIDE) == 2 { 0.0 } else { stripe(j / (SIDE * SIDE), j % (SIDE * SIDE)) }).collect();
-    let data: Vec<Example> = (0..2).map(|k| Example { image: image.clone(), mask: (0..SIDE * SIDE).map(|i| stripe(k, i)).collect(), text: text(k) }).collect();
+    let stripe = |k: usize, i: usize| if k == 0 { (i % S) / 6 % 2 == 0 } else { (i / S) / 6 % 2 == 0 };
+    let rgb: Vec<u8> = (0..S * S).flat_map(|i| [255 * stripe(0, i) as u8, 255 * stripe(1, i) as u8, 0]).collect();
+    let masks = (0..2).map(|k| (0..S * S).map(|i| stripe(k, i)).collect()).collect();
+    let set = Crops { renders: vec![Render { width: S as u32, height: S as u32, rgb, masks, objects: vec![], task: 0 }], prompts: (0..2).map(|k| Example { text: text(k), label: k, task: 0 }).collect() };
     let net = AffordanceNet::init(1).unwrap();
-    let losses = train(&net, &data, 60, 2, 1e-2, 1, &|_, _| {}).unwrap();
+    let cfg = TrainConfig { steps: 80, batch: 2, crop: 32, lr: 1e-2, seed: 1, other_prompts: 0.0 };
+    let losses = train(&net, &set, &cfg, &|_, _| {}).unwrap();
     assert!(losses[losses.len() - 1] < 0.6 * losses[0], "{losses:?}");
     net.save(&bad).unwrap();
     assert!(AffordanceNet::load(&bad).is_ok());

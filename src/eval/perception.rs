@@ -12,7 +12,8 @@ use crate::config::SceneConfig;
 use crate::config::task::Split;
 use crate::env::observe;
 use crate::error::{Error, Result};
-use crate::keypoints::learned::{AffordanceNet, Example, TrainRecord, image_tensor, mask_tensor, train};
+use crate::keypoints::learned::{AffordanceNet, Crops, Example, Render, TrainConfig, TrainRecord, train};
+use crate::keypoints::normalize_prompt;
 use crate::keypoints::oracle::OracleAffordance;
 use crate::keypoints::text::{TextEncoder, prompt_sentence};
 use crate::render::{Backend, Renderer};
@@ -26,65 +27,101 @@ pub const TRAIN_SEED_BASE: u64 = 500_000;
 /// The affordance a paraphrase stands for in its task (as `eval::prompts` labels them).
 fn label(task: &dyn Task, p: &str) -> String {
     let c = &task.config().prompts.canonical;
-    if c.iter().any(|x| x == p) { p.to_string() } else { c.last().expect("validated").clone() }
+    let n = normalize_prompt(p);
+    c.iter().find(|x| normalize_prompt(x) == n).or(c.last()).map(|x| normalize_prompt(x)).unwrap_or(n)
 }
 
-/// `per_task` renders per task of its seen instances in `scene`, one example per `train`
-/// paraphrase.
-pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, text: &TextEncoder, bar: &ProgressBar) -> Result<Vec<Example>> {
-    let mut r = Renderer::new(Backend::Auto)?;
-    let mut out = Vec::new();
+/// `per_task` renders per task of its seen instances in `scene`, each with the ground-truth
+/// region of every task's affordance label, and every task's `train` paraphrases embedded.
+pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, text: &TextEncoder, bar: &ProgressBar) -> Result<(Vec<String>, Crops)> {
+    let mut labels: Vec<String> = Vec::new();
     for t in tasks {
-        let prompts = &t.config().prompts.train;
-        let emb = text.embed(&prompts.iter().map(|p| prompt_sentence(p)).collect::<Vec<_>>())?;
+        for c in &t.config().prompts.canonical {
+            let c = normalize_prompt(c);
+            if !labels.contains(&c) {
+                labels.push(c);
+            }
+        }
+    }
+    let mut prompts = Vec::new();
+    for (ti, t) in tasks.iter().enumerate() {
+        let train = &t.config().prompts.train;
+        let emb = text.embed(&train.iter().map(|p| prompt_sentence(p)).collect::<Vec<_>>())?;
+        for (p, v) in train.iter().zip(emb) {
+            let l = label(t.as_ref(), p);
+            let label = labels.iter().position(|x| *x == l).ok_or_else(|| Error::Runtime(format!("prompt '{p}' has no label")))?;
+            prompts.push(Example { text: v, label, task: ti });
+        }
+    }
+    let mut r = Renderer::new(Backend::Auto)?;
+    let mut renders = Vec::new();
+    for (ti, t) in tasks.iter().enumerate() {
         let n = t.config().objects.get(Split::Seen).len();
         for e in 0..per_task {
             let (world, _, _) = episode::reset(t.as_ref(), scene, robot, Split::Seen, e % n, TRAIN_SEED_BASE + e as u64)?;
             let mut view = SceneView::new(&mut r, &world);
             let obs = observe(&mut r, &mut view, &world, true)?;
-            let image = image_tensor(obs.frame.width, obs.frame.height, &obs.frame.rgb);
-            for (p, v) in prompts.iter().zip(&emb) {
-                let gt = OracleAffordance::region(&obs, &label(t.as_ref(), p))?;
-                out.push(Example { image: image.clone(), mask: mask_tensor(gt.width, gt.height, &gt.data), text: v.clone() });
-            }
+            let f = &obs.frame;
+            // A label no part in view carries is an empty target (a negative for that prompt).
+            let masks = labels.iter().map(|l| OracleAffordance::region(&obs, l).map(|h| h.data.iter().map(|&v| v > 0.5).collect()).unwrap_or_else(|_| vec![false; f.rgb.len() / 3])).collect();
+            let mut ids: Vec<u16> = f.instance_id.iter().copied().filter(|&i| i >= 16).collect();
+            ids.sort_unstable();
+            ids.dedup();
+            let objects = ids
+                .iter()
+                .map(|&id| {
+                    let (mut sx, mut sy, mut k) = (0.0f64, 0.0f64, 0usize);
+                    for (i, _) in f.instance_id.iter().enumerate().filter(|(_, v)| **v == id) {
+                        sx += (i % f.width as usize) as f64;
+                        sy += (i / f.width as usize) as f64;
+                        k += 1;
+                    }
+                    [(sx / k as f64) as f32, (sy / k as f64) as f32]
+                })
+                .collect();
+            renders.push(Render { width: f.width, height: f.height, rgb: f.rgb.clone(), masks, objects, task: ti });
             bar.inc(1);
         }
     }
-    Ok(out)
+    Ok((labels, Crops { renders, prompts }))
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct ModelRecord {
     pub model: String,
     pub architecture: String,
+    pub parameters: usize,
     pub trained_on: String,
     pub scene: String,
     pub tasks: Vec<String>,
+    pub labels: Vec<String>,
     pub renders_per_task: usize,
     pub train: TrainRecord,
+    pub git_commit: String,
 }
 
 /// Builds the set, trains, writes `<dir>/affordance.safetensors` and `<dir>/affordance.json`.
-#[allow(clippy::too_many_arguments)]
-pub fn train_affordance(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, steps: usize, batch: usize, seed: u64, dir: &Path, bar: &ProgressBar) -> Result<ModelRecord> {
+pub fn train_affordance(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, cfg: &TrainConfig, dir: &Path, bar: &ProgressBar) -> Result<ModelRecord> {
     let text = TextEncoder::installed()?;
     let t0 = std::time::Instant::now();
-    let data = dataset(tasks, scene, robot, per_task, &text, bar)?;
-    bar.set_length(bar.length().unwrap_or(0) + steps as u64);
-    let net = AffordanceNet::init(seed)?;
-    let lr = 3e-3;
-    let losses = train(&net, &data, steps, batch, lr, seed, &|step, l| {
+    let (labels, set) = dataset(tasks, scene, robot, per_task, &text, bar)?;
+    bar.set_length(bar.length().unwrap_or(0) + cfg.steps as u64);
+    let net = AffordanceNet::init(cfg.seed)?;
+    let losses = train(&net, &set, cfg, &|step, l| {
         bar.set_message(format!("training, loss {l:.3}"));
         bar.set_position(bar.position().max((tasks.len() * per_task + step) as u64));
     })?;
     let record = ModelRecord {
         model: "affordance".into(),
-        architecture: "3 conv (16/32/32 ch, strides 2/2/1) with FiLM from the MiniLM prompt embedding after the first two, 2 residual dilated convs (d = 2, 4), 1x1 head, 112x112 logits".into(),
-        trained_on: "ground-truth affordance masks of the tasks' train paraphrases on renders of seen instances (and clutter families); never unseen or novel instances".into(),
+        architecture: format!("U-Net, channels {:?} at 1, 1/2, 1/4, 1/8 resolution, FiLM from the MiniLM prompt embedding after every encoder stage, 2 residual dilated convs (d = 2, 4) at 1/8, nearest-upsampling decoder with skips, 1x1 head, full-resolution logits", crate::keypoints::learned::CH),
+        parameters: net.parameters(),
+        trained_on: "ground-truth affordance masks of every task's train paraphrases on renders of seen instances (and clutter families); never unseen or novel instances".into(),
         scene: scene.name.clone(),
         tasks: tasks.iter().map(|t| t.config().name.clone()).collect(),
+        labels,
         renders_per_task: per_task,
-        train: TrainRecord { steps, batch, lr, seed, examples: data.len(), losses, seconds: t0.elapsed().as_secs_f64() },
+        train: TrainRecord { config: *cfg, renders: set.renders.len(), prompts: set.prompts.len(), losses, seconds: t0.elapsed().as_secs_f64() },
+        git_commit: crate::policy::checkpoint::git_commit(),
     };
     net.save(&dir.join("affordance.safetensors"))?;
     let jp = dir.join("affordance.json");

@@ -79,6 +79,8 @@ struct Regs {
     vals: [u8; 8],
     pos: f64,
     t: Option<Instant>,
+    /// The fingers are a simulation's, which sets the position (`set_position`).
+    external: bool,
 }
 
 impl Regs {
@@ -88,7 +90,7 @@ impl Regs {
         let now = Instant::now();
         let dt = self.t.map_or(0.0, |t| now.duration_since(t).as_secs_f64());
         self.t = Some(now);
-        if self.vals[0] == 1 && self.vals[1] == 1 {
+        if self.vals[0] == 1 && self.vals[1] == 1 && !self.external {
             let target = self.vals[6] as f64;
             let rate = 425.0 * (0.2 + 0.8 * self.vals[3] as f64 / 255.0);
             let step = (target - self.pos).clamp(-rate * dt, rate * dt);
@@ -129,6 +131,19 @@ impl GripperEmulator {
 
     pub fn addr(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// The last position request (PRE, 0–255).
+    pub fn request(&self) -> u8 {
+        self.regs.lock().unwrap_or_else(|p| p.into_inner()).vals[6]
+    }
+
+    /// From now on the finger position is what the caller measures (a simulated gripper).
+    pub fn set_position(&self, pos: u8) {
+        let mut r = self.regs.lock().unwrap_or_else(|p| p.into_inner());
+        r.external = true;
+        r.pos = pos as f64;
+        r.vals[2] = pos;
     }
 
     /// The current finger position (0–255).

@@ -3,13 +3,17 @@
 //! speaks the protocol on loopback, the control program and its watchdog (`script`), the
 //! safety checks every command passes (`safety`) and the gripper socket (`gripper`).
 
+pub mod camera;
 pub mod client;
 pub mod emulator;
 pub mod gripper;
 pub mod rtde;
 pub mod safety;
 pub mod script;
+pub mod sim_robot;
+pub mod ur3e;
 pub mod vars;
+pub mod deploy;
 
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 

@@ -1,13 +1,15 @@
 //! Nothing reaches the real robot unchecked: each action becomes a target pose only if it is
-//! finite, inside the workspace box and within the tool-tilt limit; its speed is scaled down
-//! to the TCP translation and rotation limits (a refusal stops the episode and the robot
-//! holds; a scaled step is reported but not an error).
+//! finite, inside the workspace box and within the tool-tilt limit; its speed is limited to
+//! the TCP translation and rotation limits, and a target just outside the box is clipped onto
+//! it, as the simulator clips (so a policy that leans on the table behaves the same on both),
+//! but one that would need more than `CLIP_TOLERANCE` of clipping is refused. A refusal stops
+//! the episode and the robot holds; a scaled or clipped step is reported but not an error.
 
 use nalgebra::Vector3;
 
 use crate::config::RobotConfig;
 use crate::env::Action;
-use crate::math::{Iso, apply_delta};
+use crate::math::{Iso, apply_delta, clamp_norm};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Limits {
@@ -36,6 +38,9 @@ impl Limits {
     }
 }
 
+/// The most a target may lie outside the workspace box and be clipped onto it (m).
+pub const CLIP_TOLERANCE: f64 = 0.01;
+
 /// Why an action was refused.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Refusal {
@@ -60,33 +65,36 @@ pub struct Checked {
     pub target: Iso,
     pub gripper: f64,
     pub scaled: bool,
+    /// The target was clipped onto the workspace box.
+    pub clipped: bool,
 }
 
 /// `current ⊕ action` if it is safe, speed-limited; a refusal otherwise.
 pub fn check(limits: &Limits, current: &Iso, action: &Action) -> Result<Checked, Refusal> {
     action.validate().map_err(|e| Refusal::NotFinite(e.to_string()))?;
     let d = action.ee_delta.map(|v| v as f64);
-    let mut dp = Vector3::new(d[0], d[1], d[2]);
-    let mut dr = Vector3::new(d[3], d[4], d[5]);
-    let (max_p, max_r) = (limits.max_tcp_speed * limits.dt, limits.max_tcp_rot_speed * limits.dt);
-    let scale = (dp.norm() / max_p).max(dr.norm() / max_r).max(1.0);
-    if scale > 1.0 {
-        dp /= scale;
-        dr /= scale;
-    }
-    let target = apply_delta(current, dp, dr);
-    let t = target.translation.vector;
+    // Translation and rotation are limited each on its own, exactly as the simulator limits
+    // them, so a policy sees the same motion on the emulated and the simulated arm.
+    let (p, r) = (Vector3::new(d[0], d[1], d[2]), Vector3::new(d[3], d[4], d[5]));
+    let dp = clamp_norm(p, limits.max_tcp_speed * limits.dt);
+    let dr = clamp_norm(r, limits.max_tcp_rot_speed * limits.dt);
+    let scaled = dp != p || dr != r;
+    let mut target = apply_delta(current, dp, dr);
+    let mut clipped = false;
     for (k, axis) in ['x', 'y', 'z'].into_iter().enumerate() {
-        if !(limits.workspace_min[k]..=limits.workspace_max[k]).contains(&t[k]) {
-            return Err(Refusal::OutsideWorkspace { axis, value: t[k], min: limits.workspace_min[k], max: limits.workspace_max[k] });
+        let (lo, hi, v) = (limits.workspace_min[k], limits.workspace_max[k], target.translation.vector[k]);
+        if !(lo - CLIP_TOLERANCE..=hi + CLIP_TOLERANCE).contains(&v) {
+            return Err(Refusal::OutsideWorkspace { axis, value: v, min: lo, max: hi });
         }
+        clipped |= v < lo || v > hi;
+        target.translation.vector[k] = v.clamp(lo, hi);
     }
     let z = target.rotation * Vector3::z();
     let angle = z.dot(&-Vector3::z()).clamp(-1.0, 1.0).acos();
     if angle > limits.max_tool_tilt {
         return Err(Refusal::Tilt { angle, max: limits.max_tool_tilt });
     }
-    Ok(Checked { target, gripper: (action.gripper as f64).clamp(0.0, 1.0), scaled: scale > 1.0 })
+    Ok(Checked { target, gripper: (action.gripper as f64).clamp(0.0, 1.0), scaled, clipped })
 }
 
 #[cfg(test)]
@@ -132,8 +140,13 @@ mod tests {
         assert!(matches!(e, Refusal::NotFinite(_)) && e.to_string().contains("ee_delta[0]"));
         let e = check(&limits(), &down(), &Action { ee_delta: [0.0; 6], gripper: f32::INFINITY }).unwrap_err();
         assert!(matches!(e, Refusal::NotFinite(_)));
+        // 5 mm below the box: clipped onto it, as the simulator does.
         let low = Iso::from_parts(Translation3::new(0.0, -0.3, 0.015), down().rotation);
-        let e = check(&limits(), &low, &act([0.0, 0.0, -0.01, 0.0, 0.0, 0.0])).unwrap_err();
+        let c = check(&limits(), &low, &act([0.0, 0.0, -0.01, 0.0, 0.0, 0.0])).unwrap();
+        assert!(c.clipped && (c.target.translation.z - 0.01).abs() < 1e-12);
+        // 2 cm below it (the arm is already outside): refused.
+        let below = Iso::from_parts(Translation3::new(0.0, -0.3, 0.0), down().rotation);
+        let e = check(&limits(), &below, &act([0.0, 0.0, -0.01, 0.0, 0.0, 0.0])).unwrap_err();
         assert!(matches!(e, Refusal::OutsideWorkspace { axis: 'z', .. }), "{e}");
         let tilted = Iso::from_parts(down().translation, UnitQuaternion::from_euler_angles(0.0, 0.95, 0.0) * down().rotation);
         let e = check(&limits(), &tilted, &act([0.0, 0.0, 0.0, 0.0, 0.1, 0.0])).unwrap_err();

@@ -6,8 +6,11 @@
 //!
 //! Registers: `input_double_register_0..5` target pose (x, y, z, rx, ry, rz; base frame, m and
 //! axis-angle), `input_int_register_0` watchdog counter (the agent increments it with every
-//! command), `input_int_register_1` mode (0 hold, 1 servo, 2 stop), `output_int_register_0`
-//! program state (1 running, 2 stopped).
+//! command, and a heartbeat thread while the agent is alive), `input_int_register_1` mode (0
+//! hold, 1 servo, 2 stop), `input_int_register_2` the agent's step number, echoed on
+//! `output_int_register_1` once the controller has taken the step's target (the agent waits
+//! for the echo: the emulated scene advances one control period per step, in lockstep), and
+//! `output_int_register_0` program state (1 running, 2 stopped).
 
 use std::io::Read;
 use std::net::{SocketAddr, TcpListener};
@@ -21,6 +24,8 @@ pub const SECONDARY_PORT: u16 = 30002;
 pub const TARGET_REGISTERS: [&str; 6] = ["input_double_register_0", "input_double_register_1", "input_double_register_2", "input_double_register_3", "input_double_register_4", "input_double_register_5"];
 pub const COUNTER_REGISTER: &str = "input_int_register_0";
 pub const MODE_REGISTER: &str = "input_int_register_1";
+pub const STEP_REGISTER: &str = "input_int_register_2";
+pub const APPLIED_REGISTER: &str = "output_int_register_1";
 pub const STATE_REGISTER: &str = "output_int_register_0";
 const PROGRAM_NAME: &str = "afford2act_servo";
 
@@ -52,6 +57,7 @@ pub fn program(p: &ServoParams) -> String {
   while True:
     counter = read_input_integer_register(0)
     mode = read_input_integer_register(1)
+    write_output_integer_register(1, read_input_integer_register(2))
     if counter != last:
       last = counter
       stale = 0.0
@@ -82,18 +88,28 @@ end
     )
 }
 
-fn register_f64(emu: &Handle, name: &str) -> f64 {
+pub(crate) fn register_f64(emu: &Handle, name: &str) -> f64 {
     match emu.input(name) {
         Some(Value::Double(v)) => v,
         _ => 0.0,
     }
 }
 
-fn register_i32(emu: &Handle, name: &str) -> i32 {
+pub(crate) fn register_i32(emu: &Handle, name: &str) -> i32 {
     match emu.input(name) {
         Some(Value::Int32(v)) => v,
         _ => 0,
     }
+}
+
+/// What the uploaded program does on the emulated arm.
+#[derive(Clone)]
+pub enum ProgramEmulation {
+    /// The TCP moves toward the target registers in real time (at most `max_speed` m/s), the
+    /// joints following by IK when a robot model is given; watchdog and stop as the URScript.
+    Kinematic { params: ServoParams, max_speed: f64, robot: Option<std::sync::Arc<crate::sim::Robot>> },
+    /// A simulated scene (`real::sim_robot`) takes each step's target in lockstep.
+    Scene,
 }
 
 /// What the emulated program did, for tests and the emulator's log.
@@ -112,6 +128,11 @@ impl Emulator {
     /// toward the target registers (at most `max_speed` m/s), and the watchdog and stop mode
     /// stop it as the URScript would. Anything else is logged as an error and ignored.
     pub fn serve_program(&self, bind: &str, params: ServoParams, max_speed: f64, robot: Option<std::sync::Arc<crate::sim::Robot>>) -> Result<SocketAddr> {
+        self.serve_program_as(bind, ProgramEmulation::Kinematic { params, max_speed, robot })
+    }
+
+    /// As `serve_program`, with the program's effect chosen by `emulation`.
+    pub fn serve_program_as(&self, bind: &str, emulation: ProgramEmulation) -> Result<SocketAddr> {
         let listener = TcpListener::bind(bind).map_err(|e| Error::Runtime(format!("secondary interface: cannot listen on {bind}: {e}")))?;
         let addr = listener.local_addr().map_err(|e| Error::Runtime(e.to_string()))?;
         listener.set_nonblocking(true).map_err(|e| Error::Runtime(e.to_string()))?;
@@ -134,8 +155,17 @@ impl Emulator {
                         }
                         let text = String::from_utf8_lossy(&text);
                         if text.contains(&format!("def {PROGRAM_NAME}():")) {
-                            let (e, r) = (emu.clone(), robot.clone());
-                            std::thread::spawn(move || run_program(&e, params, max_speed, r.as_deref()));
+                            let e = emu.clone();
+                            match emulation.clone() {
+                                ProgramEmulation::Kinematic { params, max_speed, robot } => {
+                                    std::thread::spawn(move || run_program(&e, params, max_speed, robot.as_deref()));
+                                }
+                                // The scene's controller thread follows the registers itself.
+                                ProgramEmulation::Scene => {
+                                    e.set_output(STATE_REGISTER, Value::Int32(1));
+                                    e.record_program(ProgramLog { started: true, ..Default::default() });
+                                }
+                            }
                         } else {
                             lock(&emu.shared().errors).push(format!("secondary interface: not the {PROGRAM_NAME} program ({} bytes)", text.len()));
                         }
@@ -168,6 +198,7 @@ fn run_program(emu: &Handle, p: ServoParams, max_speed: f64, robot: Option<&crat
             last_change = Instant::now();
         }
         let mode = register_i32(emu, MODE_REGISTER);
+        emu.set_output(APPLIED_REGISTER, Value::Int32(register_i32(emu, STEP_REGISTER)));
         let stale = last_change.elapsed().as_secs_f64();
         if mode == 2 || stale > p.watchdog {
             emu.set_state(|s| {

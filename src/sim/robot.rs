@@ -113,6 +113,12 @@ impl Robot {
         j.lower + g.clamp(0.0, 1.0) * (j.upper - j.lower)
     }
 
+    /// The gripper command whose travel is `travel` (the inverse of `finger_travel`).
+    pub fn closure_of_travel(&self, travel: f64) -> f64 {
+        let j = &self.gripper.joints[self.finger_joint];
+        ((travel - j.lower) / (j.upper - j.lower)).clamp(0.0, 1.0)
+    }
+
     /// Full-model joint vector of the arm from chain joint values.
     pub fn arm_q_full(&self, q: &[f64]) -> Vec<f64> {
         let mut full = vec![0.0; self.arm.joints.len()];

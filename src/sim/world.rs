@@ -16,7 +16,7 @@ use rapier3d::prelude::*;
 use crate::config::scene::{ObjectConfig, SceneConfig};
 use crate::env::Action;
 use crate::error::{Error, Result};
-use crate::math::{Iso, apply_delta, from_rapier, iso_from_xyz_rpy, to_rapier};
+use crate::math::{Iso, apply_delta, clamp_norm, from_rapier, iso_from_xyz_rpy, to_rapier};
 use crate::sim::kinematics::{IkParams, IkSolution};
 use crate::sim::objects::{BodyKind, ObjectSpec, Prim, prim_volume};
 use crate::sim::robot::Robot;
@@ -673,7 +673,3 @@ impl World {
     }
 }
 
-fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
-    let n = v.norm();
-    if n > max { v * (max / n) } else { v }
-}

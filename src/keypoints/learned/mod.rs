@@ -1,0 +1,214 @@
+//! The learned affordance backend: a small prompt-conditioned U-Net. The prompt's MiniLM
+//! embedding (in the template sentence) modulates every encoder stage by FiLM (per-channel
+//! scale and shift); the decoder brings the coarse context (is this thin loop attached to a
+//! cup?) back to full resolution through skip connections, because the parts that afford an
+//! action are a few pixels wide at the camera's 224 px (a mug handle is 3–5 px). Fully
+//! convolutional: trained on crops around the objects (`train.rs`), run on whole frames.
+
+pub mod train;
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{Device, Module, Tensor, Var};
+use candle_nn::{Conv2d, Conv2dConfig};
+
+use crate::env::Observation;
+use crate::error::{Error, Result};
+use crate::keypoints::text::{TextEncoder, prompt_sentence};
+use crate::keypoints::{Affordance, Heatmap};
+use crate::nn::Params;
+
+pub use train::{Crops, Example, Render, TrainConfig, TrainRecord, train};
+
+pub const TEXT_DIM: usize = 384;
+/// Channels at full, 1/2, 1/4 and 1/8 resolution.
+pub const CH: [usize; 4] = [12, 20, 32, 48];
+/// Inputs are padded to a multiple of this (three stride-2 stages).
+pub const STRIDE: usize = 8;
+
+pub(crate) fn err(e: impl std::fmt::Display) -> Error {
+    Error::Runtime(format!("affordance net: {e}"))
+}
+
+/// (name, [out, in, k, k]) of every conv, in a fixed order; FiLM layers `f<i>` map the text
+/// embedding to 2·C_i (scale, shift) for encoder stage i.
+fn convs() -> Vec<(&'static str, usize, usize, usize)> {
+    let [c0, c1, c2, c3] = CH;
+    vec![
+        ("e0", c0, 3, 3),
+        ("e1a", c1, c0, 3),
+        ("e1b", c1, c1, 3),
+        ("e2a", c2, c1, 3),
+        ("e2b", c2, c2, 3),
+        ("e3a", c3, c2, 3),
+        ("e3b", c3, c3, 3),
+        ("e3c", c3, c3, 3),
+        ("d2", c2, c3 + c2, 3),
+        ("d1", c1, c2 + c1, 3),
+        ("d0", c0, c1 + c0, 3),
+        ("head", 1, c0, 1),
+    ]
+}
+
+fn shapes() -> Vec<(String, Vec<usize>)> {
+    let mut s = Vec::new();
+    for (n, o, i, k) in convs() {
+        s.push((format!("{n}.w"), vec![o, i, k, k]));
+        s.push((format!("{n}.b"), vec![o]));
+    }
+    for (i, c) in CH.iter().enumerate() {
+        s.push((format!("f{i}.w"), vec![2 * c, TEXT_DIM]));
+        s.push((format!("f{i}.b"), vec![2 * c]));
+    }
+    s
+}
+
+pub struct AffordanceNet {
+    params: Params,
+}
+
+impl AffordanceNet {
+    /// Seeded He-normal conv weights, zero biases; FiLM starts as the identity.
+    pub fn init(seed: u64) -> Result<Self> {
+        let params = Params::init(&shapes(), seed, |name, shape| {
+            let fan_in: usize = shape[1..].iter().product::<usize>().max(1);
+            if name.ends_with(".b") || name.starts_with('f') { 0.0 } else { (2.0 / fan_in as f32).sqrt() }
+        })?;
+        Ok(AffordanceNet { params })
+    }
+
+    pub fn parameters(&self) -> usize {
+        self.params.count()
+    }
+
+    fn conv(&self, name: &str, x: &Tensor, stride: usize, dilation: usize) -> candle_core::Result<Tensor> {
+        let w = self.params.get(&format!("{name}.w"));
+        let k = w.dim(3)?;
+        let cfg = Conv2dConfig { padding: dilation * (k / 2), stride, dilation, ..Default::default() };
+        Conv2d::new(w.clone(), Some(self.params.get(&format!("{name}.b")).clone()), cfg).forward(x)
+    }
+
+    fn film(&self, x: Tensor, stage: usize, text: &Tensor) -> candle_core::Result<Tensor> {
+        let c = CH[stage];
+        let gb = crate::nn::linear(text, self.params.get(&format!("f{stage}.w")), self.params.get(&format!("f{stage}.b")))?;
+        let g = gb.narrow(1, 0, c)?.unsqueeze(2)?.unsqueeze(3)?;
+        let b = gb.narrow(1, c, c)?.unsqueeze(2)?.unsqueeze(3)?;
+        x.broadcast_mul(&(g + 1.0)?)?.broadcast_add(&b)
+    }
+
+    /// Logits `[B, 1, H, W]` for images `[B, 3, H, W]` (H, W multiples of `STRIDE`, values
+    /// standardised by `image_tensor`) and prompt embeddings `[B, 384]`.
+    pub fn forward(&self, img: &Tensor, text: &Tensor) -> candle_core::Result<Tensor> {
+        let (_, _, h, w) = img.dims4()?;
+        if h % STRIDE != 0 || w % STRIDE != 0 {
+            candle_core::bail!("input of {w}x{h} is not a multiple of {STRIDE}");
+        }
+        let e0 = self.film(self.conv("e0", img, 1, 1)?.relu()?, 0, text)?;
+        let e1 = self.conv("e1a", &e0, 2, 1)?.relu()?;
+        let e1 = self.film(self.conv("e1b", &e1, 1, 1)?.relu()?, 1, text)?;
+        let e2 = self.conv("e2a", &e1, 2, 1)?.relu()?;
+        let e2 = self.film(self.conv("e2b", &e2, 1, 1)?.relu()?, 2, text)?;
+        let e3 = self.conv("e3a", &e2, 2, 1)?.relu()?;
+        // Dilated residual stages: the bottleneck sees a whole object and its surroundings.
+        let e3 = (self.conv("e3b", &e3, 1, 2)?.relu()? + &e3)?;
+        let e3 = (self.conv("e3c", &e3, 1, 4)?.relu()? + &e3)?;
+        let e3 = self.film(e3, 3, text)?;
+        let up = |x: &Tensor, skip: &Tensor| -> candle_core::Result<Tensor> {
+            let (_, _, sh, sw) = skip.dims4()?;
+            Tensor::cat(&[&x.upsample_nearest2d(sh, sw)?, skip], 1)
+        };
+        let d2 = self.conv("d2", &up(&e3, &e2)?, 1, 1)?.relu()?;
+        let d1 = self.conv("d1", &up(&d2, &e1)?, 1, 1)?.relu()?;
+        let d0 = self.conv("d0", &up(&d1, &e0)?, 1, 1)?.relu()?;
+        self.conv("head", &d0, 1, 1)
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        self.params.save(path)
+    }
+
+    /// Loads a checkpoint, checking every tensor's presence and shape (errors name the file
+    /// and the tensor).
+    pub fn load(path: &Path) -> Result<Self> {
+        Ok(AffordanceNet { params: Params::load(path, &shapes())? })
+    }
+
+    pub fn vars(&self) -> Vec<Var> {
+        self.params.vars()
+    }
+}
+
+/// Per-channel standardisation of 8-bit RGB (fixed constants, so training and inference agree).
+pub fn standardise(v: u8) -> f32 {
+    (v as f32 / 255.0 - 0.5) / 0.25
+}
+
+/// A frame's RGB as CHW floats, zero-padded right and bottom to a multiple of `STRIDE`;
+/// returns the tensor data and the padded (width, height).
+pub fn image_tensor(width: u32, height: u32, rgb: &[u8]) -> (Vec<f32>, usize, usize) {
+    let (w, h) = (width as usize, height as usize);
+    let (pw, ph) = (w.div_ceil(STRIDE) * STRIDE, h.div_ceil(STRIDE) * STRIDE);
+    let mut out = vec![0.0f32; 3 * pw * ph];
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..3 {
+                out[c * pw * ph + y * pw + x] = standardise(rgb[3 * (y * w + x) + c]);
+            }
+        }
+    }
+    (out, pw, ph)
+}
+
+/// The trained net as the pipeline's `Affordance`: prompts go through the template sentence
+/// and MiniLM (embeddings cached per prompt).
+pub struct LearnedAffordance {
+    pub net: AffordanceNet,
+    pub text: TextEncoder,
+    cache: HashMap<String, Vec<f32>>,
+}
+
+impl LearnedAffordance {
+    pub fn new(net: AffordanceNet, text: TextEncoder) -> Self {
+        LearnedAffordance { net, text, cache: HashMap::new() }
+    }
+
+    pub fn embedding(&mut self, prompt: &str) -> Result<Vec<f32>> {
+        let key = super::normalize_prompt(prompt);
+        if key.is_empty() {
+            return Err(Error::Runtime(format!("prompt '{prompt}' is empty")));
+        }
+        if let Some(v) = self.cache.get(&key) {
+            return Ok(v.clone());
+        }
+        let v = self.text.embed(&[prompt_sentence(prompt)])?.remove(0);
+        self.cache.insert(key, v.clone());
+        Ok(v)
+    }
+
+    /// Per-pixel probabilities for an RGB image (any size) and a prompt embedding.
+    pub fn probabilities(net: &AffordanceNet, width: u32, height: u32, rgb: &[u8], text: &[f32]) -> Result<Vec<f32>> {
+        let (img, pw, ph) = image_tensor(width, height, rgb);
+        let dev = Device::Cpu;
+        let run = || -> candle_core::Result<Vec<f32>> {
+            let img = Tensor::from_vec(img, (1, 3, ph, pw), &dev)?;
+            let txt = Tensor::from_vec(text.to_vec(), (1, TEXT_DIM), &dev)?;
+            let p = candle_nn::ops::sigmoid(&net.forward(&img, &txt)?)?;
+            p.narrow(2, 0, height as usize)?.narrow(3, 0, width as usize)?.flatten_all()?.to_vec1::<f32>()
+        };
+        run().map_err(err)
+    }
+}
+
+impl Affordance for LearnedAffordance {
+    fn predict(&mut self, obs: &Observation, prompt: &str) -> Result<Heatmap> {
+        let e = self.embedding(prompt)?;
+        let f = &obs.frame;
+        let p = Self::probabilities(&self.net, f.width, f.height, &f.rgb, &e)?;
+        Heatmap::new(f.width, f.height, p)
+    }
+
+    fn name(&self) -> &'static str {
+        "learned"
+    }
+}

@@ -1,0 +1,178 @@
+//! Training the affordance net on crops: most crops are centred on the prompt's ground-truth
+//! part or on an object (the informative pixels are a few percent of a frame), the rest fall
+//! anywhere (the arm, the table and clutter must stay dark). Prompts of other tasks on the same
+//! render teach the net to follow the text (a `kick` prompt on a mug has an empty target).
+//! Seeded: the same set and seed give the same weights.
+
+use candle_core::{Device, Tensor};
+use candle_nn::Optimizer;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::{AffordanceNet, STRIDE, TEXT_DIM, err, standardise};
+use crate::error::{Error, Result};
+
+/// One rendered frame with the ground-truth region of every affordance label.
+pub struct Render {
+    pub width: u32,
+    pub height: u32,
+    pub rgb: Vec<u8>,
+    /// Per label (index into the set's labels), row-major.
+    pub masks: Vec<Vec<bool>>,
+    /// Pixel centroids of the objects in view (task object, props, clutter).
+    pub objects: Vec<[f32; 2]>,
+    pub task: usize,
+}
+
+/// A training prompt: its embedding, the label it stands for, the task it came from.
+pub struct Example {
+    pub text: Vec<f32>,
+    pub label: usize,
+    pub task: usize,
+}
+
+pub struct Crops {
+    pub renders: Vec<Render>,
+    pub prompts: Vec<Example>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+pub struct TrainConfig {
+    pub steps: usize,
+    pub batch: usize,
+    /// Crop side in pixels (a multiple of 8).
+    pub crop: usize,
+    pub lr: f64,
+    pub seed: u64,
+    /// Share of prompts drawn from other tasks than the render's.
+    pub other_prompts: f64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig { steps: 1500, batch: 12, crop: 64, lr: 3e-3, seed: 0, other_prompts: 0.3 }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TrainRecord {
+    pub config: TrainConfig,
+    pub renders: usize,
+    pub prompts: usize,
+    pub losses: Vec<f32>,
+    pub seconds: f64,
+}
+
+fn centroid(mask: &[bool], w: usize) -> Option<[f32; 2]> {
+    let (mut sx, mut sy, mut n) = (0.0f64, 0.0f64, 0usize);
+    for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m) {
+        sx += (i % w) as f64;
+        sy += (i / w) as f64;
+        n += 1;
+    }
+    (n > 0).then(|| [(sx / n as f64) as f32, (sy / n as f64) as f32])
+}
+
+/// One augmented crop: CHW image, target mask, and the prompt's embedding.
+fn sample(set: &Crops, cfg: &TrainConfig, rng: &mut ChaCha8Rng, img: &mut Vec<f32>, tgt: &mut Vec<f32>, txt: &mut Vec<f32>) {
+    let r = &set.renders[rng.random_range(0..set.renders.len())];
+    let own: Vec<&Example> = set.prompts.iter().filter(|p| p.task == r.task).collect();
+    let p = if own.is_empty() || rng.random_bool(cfg.other_prompts) { &set.prompts[rng.random_range(0..set.prompts.len())] } else { own[rng.random_range(0..own.len())] };
+    let (w, h, s) = (r.width as usize, r.height as usize, cfg.crop);
+    let mask = &r.masks[p.label];
+    let u: f64 = rng.random();
+    let centre = match (u < 0.6, centroid(mask, w)) {
+        (true, Some(c)) => Some(c),
+        _ if u < 0.9 && !r.objects.is_empty() => Some(r.objects[rng.random_range(0..r.objects.len())]),
+        _ => None,
+    };
+    let jitter = s as f32 / 3.0;
+    let (cx, cy) = match centre {
+        Some([x, y]) => (x + rng.random_range(-jitter..=jitter), y + rng.random_range(-jitter..=jitter)),
+        None => (rng.random_range(0.0..w as f32), rng.random_range(0.0..h as f32)),
+    };
+    let x0 = ((cx - s as f32 / 2.0).round().max(0.0) as usize).min(w.saturating_sub(s));
+    let y0 = ((cy - s as f32 / 2.0).round().max(0.0) as usize).min(h.saturating_sub(s));
+    let flip = rng.random_bool(0.5);
+    let gain: f32 = rng.random_range(0.75..1.25);
+    let tint: [f32; 3] = std::array::from_fn(|_| rng.random_range(0.9..1.1));
+    let base = img.len();
+    img.resize(base + 3 * s * s, standardise(0));
+    for c in 0..3 {
+        for y in 0..s.min(h) {
+            for x in 0..s.min(w) {
+                let sx = if flip { x0 + s.min(w) - 1 - x } else { x0 + x };
+                let v = (r.rgb[3 * ((y0 + y) * w + sx) + c] as f32 * gain * tint[c]).clamp(0.0, 255.0);
+                img[base + c * s * s + y * s + x] = standardise(v as u8);
+            }
+        }
+    }
+    let tb = tgt.len();
+    tgt.resize(tb + s * s, 0.0);
+    for y in 0..s.min(h) {
+        for x in 0..s.min(w) {
+            let sx = if flip { x0 + s.min(w) - 1 - x } else { x0 + x };
+            tgt[tb + y * s + x] = mask[(y0 + y) * w + sx] as u8 as f32;
+        }
+    }
+    txt.extend_from_slice(&p.text);
+}
+
+/// Positive-weighted BCE with logits plus a soft Dice term per crop (parts are thin: Dice
+/// rewards overlap directly, as the mask IoU it is judged by).
+fn loss(logits: &Tensor, target: &Tensor, pos_weight: f64) -> candle_core::Result<Tensor> {
+    let softplus = |x: &Tensor| -> candle_core::Result<Tensor> { x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()? };
+    let pos = (target * softplus(&logits.neg()?)?)?;
+    let neg = ((target.neg()? + 1.0)? * softplus(logits)?)?;
+    let bce = ((pos * pos_weight)? + neg)?.mean_all()?;
+    let p = candle_nn::ops::sigmoid(logits)?.flatten_from(1)?;
+    let t = target.flatten_from(1)?;
+    let inter = (&p * &t)?.sum(1)?;
+    let dice = ((inter * 2.0)? + 1.0)?.div(&((p.sum(1)? + t.sum(1)?)? + 1.0)?)?;
+    bce + (1.0 - dice)?.mean_all()?
+}
+
+/// AdamW with a cosine-decayed learning rate on seeded, augmented crops; calls `progress`
+/// and records the loss every 10 steps.
+pub fn train(net: &AffordanceNet, set: &Crops, cfg: &TrainConfig, progress: &dyn Fn(usize, f32)) -> Result<Vec<f32>> {
+    if set.renders.is_empty() || set.prompts.is_empty() {
+        return Err(Error::Runtime("affordance net: no training renders or prompts".into()));
+    }
+    if cfg.crop == 0 || cfg.crop % STRIDE != 0 || cfg.batch == 0 {
+        return Err(Error::Runtime(format!("affordance net: crop {} must be a positive multiple of {STRIDE} and batch {} positive", cfg.crop, cfg.batch)));
+    }
+    let (s, b) = (cfg.crop, cfg.batch);
+    let pos: usize = set.renders.iter().flat_map(|r| r.masks.iter()).map(|m| m.iter().filter(|v| **v).count()).sum();
+    let all: usize = set.renders.iter().map(|r| r.masks.len() * r.masks.first().map_or(0, Vec::len)).sum();
+    // Crops are centred on parts, so positives are denser than in whole frames: a mild weight.
+    let pos_weight = ((all - pos) as f64 / pos.max(1) as f64 / 8.0).clamp(1.0, 10.0);
+    let mut opt = candle_nn::AdamW::new(net.vars(), candle_nn::ParamsAdamW { lr: cfg.lr, weight_decay: 1e-4, ..Default::default() }).map_err(err)?;
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let dev = Device::Cpu;
+    let mut losses = Vec::new();
+    for step in 0..cfg.steps {
+        opt.set_learning_rate(cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / cfg.steps as f64).cos()));
+        let (mut img, mut tgt, mut txt) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..b {
+            sample(set, cfg, &mut rng, &mut img, &mut tgt, &mut txt);
+        }
+        let run = || -> candle_core::Result<f32> {
+            let img = Tensor::from_vec(img, (b, 3, s, s), &dev)?;
+            let tgt = Tensor::from_vec(tgt, (b, 1, s, s), &dev)?;
+            let txt = Tensor::from_vec(txt, (b, TEXT_DIM), &dev)?;
+            let l = loss(&net.forward(&img, &txt)?, &tgt, pos_weight)?;
+            opt.backward_step(&l)?;
+            l.to_scalar::<f32>()
+        };
+        let l = run().map_err(err)?;
+        if !l.is_finite() {
+            return Err(Error::Runtime(format!("affordance net: the loss became {l} at step {step}")));
+        }
+        if step % 10 == 0 || step + 1 == cfg.steps {
+            losses.push(l);
+            progress(step, l);
+        }
+    }
+    Ok(losses)
+}

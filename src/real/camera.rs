@@ -1,0 +1,189 @@
+//! The robot's side camera: a `FrameSource` gives RGB frames (and, from the simulator alone,
+//! ground truth), and a calibration file gives the pinhole model in the robot base, the same
+//! `render::Camera` the simulator renders with, so the end-effector keypoints are projected
+//! exactly as in simulation.
+//!
+//! Sources: `replay:<dir>` (the PNG files of a directory in name order, for tests and offline
+//! runs), `sim` (the emulated scene's renderer, `real::sim_robot`). A live V4L2/UVC source is
+//! not built: the maintained V4L2 crates generate their bindings with bindgen at build time,
+//! which needs libclang on every machine that builds the default binary.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Check, load_toml};
+use crate::env::GroundTruth;
+use crate::error::{Error, Result};
+use crate::math::Iso;
+use crate::render::{Camera, Frame, Intrinsics};
+
+pub trait FrameSource: Send {
+    /// The next frame; `truth` asks for ground truth, which only a simulated camera has.
+    fn grab(&mut self, truth: bool) -> Result<(Frame, Option<GroundTruth>)>;
+    fn name(&self) -> String;
+}
+
+/// A calibration file: intrinsics and the camera pose in the robot base (OpenCV axes).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Calibration {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// Camera origin in the base frame (m).
+    pub translation: [f64; 3],
+    /// Camera orientation in the base frame as a unit quaternion (w, x, y, z).
+    pub rotation_wxyz: [f64; 4],
+    #[serde(default = "near")]
+    pub near: f64,
+    #[serde(default = "far")]
+    pub far: f64,
+}
+
+fn near() -> f64 {
+    0.05
+}
+
+fn far() -> f64 {
+    10.0
+}
+
+impl Calibration {
+    pub fn from_camera(c: &Camera) -> Self {
+        let k = &c.intrinsics;
+        let q = c.pose.rotation;
+        let t = c.pose.translation.vector;
+        Calibration { width: k.width, height: k.height, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, translation: [t.x, t.y, t.z], rotation_wxyz: [q.w, q.i, q.j, q.k], near: c.near, far: c.far }
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let c: Calibration = load_toml(path)?;
+        let ck = Check { path };
+        for (f, v) in [("fx", c.fx), ("fy", c.fy), ("near", c.near), ("far", c.far)] {
+            ck.positive(f, v)?;
+        }
+        if c.width == 0 || c.height == 0 {
+            return Err(Error::invalid(path, "width", "image size must be positive"));
+        }
+        ck.finite("cx", &[c.cx, c.cy])?;
+        ck.finite("translation", &c.translation)?;
+        ck.finite("rotation_wxyz", &c.rotation_wxyz)?;
+        let n = c.rotation_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if (n - 1.0).abs() > 1e-3 {
+            return Err(Error::invalid(path, "rotation_wxyz", format!("must be a unit quaternion, its norm is {n:.4}")));
+        }
+        if c.far <= c.near {
+            return Err(Error::invalid(path, "far", "must exceed near"));
+        }
+        Ok(c)
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let text = toml::to_string(self).map_err(|e| Error::Runtime(format!("{}: {e}", path.display())))?;
+        std::fs::write(path, format!("# afford2act camera calibration: intrinsics (px) and camera pose in the robot base (OpenCV axes)\n{text}")).map_err(|e| Error::io(path, e))
+    }
+
+    pub fn camera(&self) -> Camera {
+        let [w, x, y, z] = self.rotation_wxyz;
+        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
+        let pose = Iso::from_parts(nalgebra::Translation3::new(self.translation[0], self.translation[1], self.translation[2]), q);
+        Camera { intrinsics: Intrinsics { width: self.width, height: self.height, fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy }, pose, near: self.near, far: self.far }
+    }
+}
+
+/// The PNG images of a directory, in file-name order; the last one repeats once they run out
+/// (a still scene), unless `strict`.
+pub struct ReplaySource {
+    files: Vec<PathBuf>,
+    next: usize,
+    pub strict: bool,
+}
+
+impl ReplaySource {
+    pub fn open(dir: &Path) -> Result<Self> {
+        let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+        let mut files: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png"))).collect();
+        files.sort();
+        if files.is_empty() {
+            return Err(Error::Runtime(format!("{}: no .png frames to replay", dir.display())));
+        }
+        Ok(ReplaySource { files, next: 0, strict: false })
+    }
+
+    pub fn len(&self) -> usize {
+        self.files.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.files.is_empty()
+    }
+}
+
+/// Reads an 8-bit RGB or RGBA PNG as a frame without buffers.
+pub fn read_png(path: &Path) -> Result<Frame> {
+    let bad = |m: String| Error::Parse { path: path.to_path_buf(), message: m };
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut dec = png::Decoder::new(std::io::BufReader::new(file));
+    dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
+    let mut reader = dec.read_info().map_err(|e| bad(format!("not a readable PNG ({e})")))?;
+    let mut buf = vec![0u8; reader.output_buffer_size().ok_or_else(|| bad("image too large".into()))?];
+    let info = reader.next_frame(&mut buf).map_err(|e| bad(format!("not a readable PNG ({e})")))?;
+    let (w, h) = (info.width, info.height);
+    let px = (w * h) as usize;
+    let rgb = match info.color_type {
+        png::ColorType::Rgb => buf[..3 * px].to_vec(),
+        png::ColorType::Rgba => buf[..4 * px].chunks(4).flat_map(|c| [c[0], c[1], c[2]]).collect(),
+        png::ColorType::Grayscale => buf[..px].iter().flat_map(|&g| [g, g, g]).collect(),
+        png::ColorType::GrayscaleAlpha => buf[..2 * px].chunks(2).flat_map(|c| [c[0], c[0], c[0]]).collect(),
+        other => return Err(bad(format!("colour type {other:?} is not supported"))),
+    };
+    Ok(Frame { width: w, height: h, rgb, depth: Vec::new(), instance_id: Vec::new(), part_id: Vec::new(), surface_coord: Vec::new() })
+}
+
+impl FrameSource for ReplaySource {
+    fn grab(&mut self, _truth: bool) -> Result<(Frame, Option<GroundTruth>)> {
+        if self.next >= self.files.len() {
+            if self.strict {
+                return Err(Error::Runtime(format!("replay: the {} frames ran out", self.files.len())));
+            }
+            self.next = self.files.len() - 1;
+        }
+        let f = read_png(&self.files[self.next])?;
+        self.next += 1;
+        Ok((f, None))
+    }
+
+    fn name(&self) -> String {
+        format!("replay of {} frames", self.files.len())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn calibration_round_trips_and_bad_fields_are_named() {
+        let cam = Camera { intrinsics: Intrinsics::from_vfov(224, 224, 50.0), pose: crate::render::look_at(nalgebra::Point3::new(0.6, -0.9, 0.7), nalgebra::Point3::new(0.0, -0.3, 0.05), nalgebra::Vector3::z()), near: 0.05, far: 5.0 };
+        let dir = std::env::temp_dir().join(format!("a2a_calib_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("cam.toml");
+        Calibration::from_camera(&cam).save(&p).unwrap();
+        let back = Calibration::load(&p).unwrap().camera();
+        let x = nalgebra::Point3::new(0.1, -0.35, 0.02);
+        let (a, b) = (cam.project(&x).unwrap(), back.project(&x).unwrap());
+        assert!((a.u - b.u).abs() < 1e-9 && (a.v - b.v).abs() < 1e-9, "{a:?} {b:?}");
+        let text = std::fs::read_to_string(&p).unwrap().replace("fx = ", "fx = -");
+        std::fs::write(&p, text).unwrap();
+        let e = Calibration::load(&p).unwrap_err().to_string();
+        assert!(e.contains("cam.toml") && e.contains("fx"), "{e}");
+        std::fs::write(&p, "width = 224\n").unwrap();
+        let e = Calibration::load(&p).unwrap_err().to_string();
+        assert!(e.contains("cam.toml") && e.contains("height"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

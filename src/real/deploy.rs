@@ -1,0 +1,154 @@
+//! `deploy`: the policy on the robot, one episode. The loop is the simulator's (observe →
+//! act → step) on any `Env`; it stops at the step limit, when `done` says so (the emulated
+//! scene's rubric), at the first refused or failed step (the robot holds, then stops), or on a
+//! robot fault. What happened is returned even when the episode ended on an error.
+
+use std::time::Instant;
+
+use serde::Serialize;
+
+use crate::env::Env;
+use crate::policy::Agent;
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct DeployRecord {
+    pub steps: usize,
+    /// Why the episode ended early (refusal, fault, lost connection), if it did.
+    pub stopped: Option<String>,
+    /// Milliseconds from asking for the observation to the command being taken, per step.
+    pub step_ms: Vec<f64>,
+    pub first_frame_ms: f64,
+}
+
+impl DeployRecord {
+    pub fn percentile(&self, p: f64) -> f64 {
+        let mut v = self.step_ms.clone();
+        if v.is_empty() {
+            return 0.0;
+        }
+        v.sort_by(f64::total_cmp);
+        v[((p * (v.len() - 1) as f64).round() as usize).min(v.len() - 1)]
+    }
+}
+
+/// Runs `agent` on `env` for at most `max_steps` steps; `on_step(step, action)` sees each
+/// action before it is sent.
+pub fn run(agent: &mut dyn Agent, env: &mut dyn Env, max_steps: usize, done: &dyn Fn() -> bool, on_step: &mut dyn FnMut(usize, &crate::env::Action)) -> DeployRecord {
+    agent.reset();
+    let mut rec = DeployRecord::default();
+    while rec.steps < max_steps && !done() {
+        let t = Instant::now();
+        let outcome = (|| {
+            let obs = env.observe(agent.needs_truth())?;
+            let s = agent.act(&obs)?;
+            if rec.steps == 0 {
+                rec.first_frame_ms = s.perception_ms;
+            }
+            on_step(rec.steps, &s.action);
+            env.step(&s.action)
+        })();
+        if let Err(e) = outcome {
+            rec.stopped = Some(format!("step {}: {e}", rec.steps));
+            break;
+        }
+        rec.step_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        rec.steps += 1;
+    }
+    rec
+}
+
+/// Everything `afford2act deploy` needs.
+#[derive(Clone)]
+pub struct DeployConfig {
+    pub checkpoint: std::path::PathBuf,
+    /// `sim` (start the emulated robot with the scene on `ur.host`) or `replay:<dir>`.
+    pub camera: String,
+    pub calibration: Option<std::path::PathBuf>,
+    /// The emulated scene (sim camera only): task file, scene file, split, instance, seed.
+    pub task: Option<std::path::PathBuf>,
+    pub scene: Option<std::path::PathBuf>,
+    pub split: crate::config::task::Split,
+    pub instance: Option<usize>,
+    pub seed: u64,
+    pub steps: Option<usize>,
+    pub ur: crate::real::ur3e::Ur3eOptions,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct DeployOutcome {
+    pub checkpoint: String,
+    pub camera: String,
+    pub dry_run: bool,
+    pub record: DeployRecord,
+    pub commands: Vec<crate::real::ur3e::CommandLog>,
+    /// The emulated scene's own verdict (sim camera only).
+    pub sim: Option<crate::real::sim_robot::SimReport>,
+    pub subgoal_names: Vec<String>,
+}
+
+/// Loads the policy, connects (starting the emulated robot for `--camera sim`), runs one
+/// episode and returns what happened. Errors before the first step are errors; an episode
+/// that ends early is an outcome with the reason in `record.stopped`.
+pub fn deploy(cfg: &DeployConfig) -> crate::error::Result<DeployOutcome> {
+    use crate::error::Error;
+    use std::sync::Arc;
+    let ckpt = Arc::new(crate::policy::Checkpoint::load(&cfg.checkpoint)?);
+    let mut agent = crate::policy::KeypointAgent::new(ckpt.clone())?;
+    let task_path = cfg.task.clone().unwrap_or_else(|| std::path::PathBuf::from(format!("tasks/{}.toml", ckpt.meta.task)));
+    let task = crate::task::load(&task_path)?;
+    if task.config().name != ckpt.meta.task {
+        return Err(Error::Runtime(format!("{}: trained for task '{}', not '{}'", cfg.checkpoint.display(), ckpt.meta.task, task.config().name)));
+    }
+    let scene = crate::config::SceneConfig::load(&cfg.scene.clone().unwrap_or_else(|| task.config().scene_path()))?;
+    let robot = Arc::new(crate::sim::Robot::load(&scene.robot_path())?);
+    let mut ur = cfg.ur.clone();
+    let (sim, source, camera): (Option<crate::real::sim_robot::SimRobot>, Box<dyn crate::real::camera::FrameSource>, crate::render::Camera) = if cfg.camera == "sim" {
+        let n = task.config().objects.get(cfg.split).len();
+        let index = cfg.instance.unwrap_or(0) % n.max(1);
+        let s = crate::real::sim_robot::SimRobot::start(crate::real::sim_robot::SimRobotConfig {
+            task: task.clone(),
+            scene: scene.clone(),
+            robot: robot.clone(),
+            split: cfg.split,
+            index,
+            seed: cfg.seed,
+            host: ur.host.clone(),
+            rtde_port: ur.rtde_port,
+            secondary_port: ur.secondary_port,
+            gripper_port: ur.gripper_port,
+        })?;
+        // Port 0 asked for free ports: connect to the ones it got.
+        (ur.rtde_port, ur.secondary_port, ur.gripper_port) = (s.rtde.port(), s.secondary.port(), s.gripper.port());
+        let cam = match &cfg.calibration {
+            Some(p) => crate::real::camera::Calibration::load(p)?.camera(),
+            None => s.camera_model,
+        };
+        let src = Box::new(s.camera());
+        (Some(s), src, cam)
+    } else if let Some(dir) = cfg.camera.strip_prefix("replay:") {
+        let calib = cfg.calibration.as_ref().ok_or_else(|| Error::Runtime(format!("--camera {}: a real camera needs --calibration <file.toml>", cfg.camera)))?;
+        (None, Box::new(crate::real::camera::ReplaySource::open(std::path::Path::new(dir))?), crate::real::camera::Calibration::load(calib)?.camera())
+    } else {
+        return Err(Error::Runtime(format!("--camera {}: expected sim or replay:<dir> (live V4L2 capture is not built)", cfg.camera)));
+    };
+    if agent.needs_truth() && sim.is_none() {
+        return Err(Error::Runtime(format!("{}: its perception backend ({}) reads simulator ground truth; on a real camera use a learned-perception policy", cfg.checkpoint.display(), ckpt.meta.perception.perception)));
+    }
+    let mut env = crate::real::ur3e::Ur3eEnv::connect(robot.clone(), camera, source, ur.clone())?;
+    let max_steps = cfg.steps.unwrap_or(task.config().horizon);
+    // A dry run moves nothing, so the scene's rubric cannot end it: it runs its steps.
+    let done = || !ur.dry_run && sim.as_ref().is_some_and(|s| s.report().success);
+    let record = run(&mut agent, &mut env, max_steps, &done, &mut |_, _| {});
+    env.stop();
+    let commands = std::mem::take(&mut env.log);
+    drop(env);
+    Ok(DeployOutcome {
+        checkpoint: cfg.checkpoint.display().to_string(),
+        camera: cfg.camera.clone(),
+        dry_run: ur.dry_run,
+        record,
+        commands,
+        sim: sim.as_ref().map(|s| s.report()),
+        subgoal_names: task.subgoals().iter().map(|s| s.to_string()).collect(),
+    })
+}

@@ -1,0 +1,205 @@
+//! `deploy` end to end on the emulated robot: policy → RTDE → emulator → simulated scene →
+//! rendered frame → policy, compared with the simulator's own `eval` of the same episode.
+
+mod common;
+
+use std::sync::Arc;
+
+use afford2act::config::SceneConfig;
+use afford2act::config::task::Split;
+use afford2act::eval::closed_loop;
+use afford2act::math::{apply_delta, clamp_norm};
+use afford2act::policy::{Checkpoint, KeypointAgent};
+use afford2act::env::{Action, Env, Observation};
+use afford2act::policy::{Agent, AgentStep};
+use afford2act::real::deploy::{DeployConfig, deploy, run};
+use afford2act::real::sim_robot::{SimRobot, SimRobotConfig};
+use afford2act::real::ur3e::{Ur3eEnv, Ur3eOptions};
+use afford2act::render::{Backend, Renderer};
+use afford2act::sim::Robot;
+use nalgebra::Vector3;
+
+const CHECKPOINT: &str = "results/quick/models/lift_gated";
+
+fn config(seed: u64, instance: usize, dry_run: bool, steps: Option<usize>) -> DeployConfig {
+    DeployConfig {
+        checkpoint: common::path(CHECKPOINT),
+        camera: "sim".into(),
+        calibration: None,
+        task: Some(common::path("tasks/lift.toml")),
+        scene: None,
+        split: Split::Seen,
+        instance: Some(instance),
+        seed,
+        steps,
+        ur: Ur3eOptions { rtde_port: 0, secondary_port: 0, gripper_port: 0, dry_run, pace: false, ..Default::default() },
+    }
+}
+
+/// The simulator's own episode: success, steps, and the target pose of every step
+/// (`tcp ⊕ delta` with the speed limits, as the world computes it).
+fn eval(seed: u64, instance: usize) -> (bool, usize, Vec<[f64; 3]>) {
+    let task = afford2act::task::load(&common::path("tasks/lift.toml")).unwrap();
+    let scene = SceneConfig::load(&task.config().scene_path()).unwrap();
+    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
+    let ckpt = Arc::new(Checkpoint::load(&common::path(CHECKPOINT)).unwrap());
+    let mut agent = KeypointAgent::new(ckpt).unwrap();
+    let mut r = Renderer::new(Backend::Auto).unwrap();
+    let lim = robot.config.limits.clone();
+    let dt = 1.0 / robot.config.control.rate_hz;
+    let mut targets = Vec::new();
+    let (rec, _) = closed_loop::episode(&task, &scene, &robot, &mut agent, "gated", Split::Seen, instance, seed, &mut r, Some(&mut |v| {
+        let d = v.agent.action.ee_delta.map(|x| x as f64);
+        let t = apply_delta(&v.obs.tcp, clamp_norm(Vector3::new(d[0], d[1], d[2]), lim.max_tcp_speed * dt), clamp_norm(Vector3::new(d[3], d[4], d[5]), lim.max_tcp_rot_speed * dt));
+        targets.push(std::array::from_fn(|k| t.translation.vector[k].clamp(lim.workspace_min[k], lim.workspace_max[k])));
+        Ok(())
+    }))
+    .unwrap();
+    (rec.success, rec.steps, targets)
+}
+
+#[test]
+fn deploy_on_the_emulated_robot_follows_the_simulators_episode() {
+    // The protocol's only lossy channel is the gripper (a 0–255 position request), so the
+    // first command is exact and the episodes then drift apart by fractions of a millimetre.
+    for (seed, instance) in [(200_001u64, 1usize), (200_003, 0)] {
+        let (success, steps, targets) = eval(seed, instance);
+        let o = deploy(&config(seed, instance, false, None)).unwrap();
+        let sim = o.sim.clone().unwrap();
+        assert!(o.record.stopped.is_none(), "{:?}", o.record.stopped);
+        assert!(o.commands.iter().all(|c| c.sent));
+        let dev = |k: usize| (0..3).map(|j| (o.commands[k].target[j] - targets[k][j]).abs()).fold(0.0, f64::max);
+        assert!(dev(0) < 1e-9, "first command differs by {} m", dev(0));
+        let early = (0..10).map(dev).fold(0.0, f64::max);
+        assert!(early < 1e-3, "seed {seed}: the first 10 targets differ by up to {early} m");
+        assert_eq!(sim.success, success, "seed {seed}: deploy {sim:?}, eval success {success}");
+        assert!(sim.steps.abs_diff(steps) <= 5, "seed {seed}: {} steps vs eval's {steps}", sim.steps);
+        assert_eq!(sim.steps, o.record.steps);
+    }
+}
+
+#[test]
+fn a_dry_run_runs_the_policy_and_moves_nothing() {
+    let o = deploy(&config(200_001, 1, true, Some(8))).unwrap();
+    assert_eq!(o.record.steps, 8, "{:?}", o.record.stopped);
+    assert_eq!(o.commands.len(), 8);
+    assert!(o.commands.iter().all(|c| !c.sent));
+    // The scene never advanced: no program was uploaded and no register was written.
+    let sim = o.sim.unwrap();
+    assert_eq!(sim.steps, 0);
+    // A still robot: every command is planned from the same pose (the first two agree).
+    assert!((0..3).all(|k| (o.commands[0].target[k] - o.commands[1].target[k]).abs() < 0.03));
+}
+
+/// An agent that sends `bad` from step `at` on (and holds still before).
+struct BadAgent {
+    at: usize,
+    n: usize,
+    bad: Action,
+}
+
+impl Agent for BadAgent {
+    fn reset(&mut self) {
+        self.n = 0;
+    }
+    fn needs_truth(&self) -> bool {
+        false
+    }
+    fn act(&mut self, _: &Observation) -> afford2act::Result<AgentStep> {
+        self.n += 1;
+        let action = if self.n > self.at { self.bad } else { Action { ee_delta: [0.0, 0.0, -0.001, 0.0, 0.0, 0.0], gripper: 0.0 } };
+        Ok(AgentStep { action, gate: vec![], keypoints: None, first: None, perception_ms: 0.0, policy_ms: 0.0 })
+    }
+}
+
+fn sim_robot() -> SimRobot {
+    let task = afford2act::task::load(&common::path("tasks/lift.toml")).unwrap();
+    let scene = SceneConfig::load(&task.config().scene_path()).unwrap();
+    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
+    SimRobot::start(SimRobotConfig { task, scene, robot, split: Split::Seen, index: 0, seed: 7, host: "127.0.0.1".into(), rtde_port: 0, secondary_port: 0, gripper_port: 0 }).unwrap()
+}
+
+fn connect(s: &SimRobot, pace: bool) -> Ur3eEnv {
+    let robot = Arc::new(Robot::load(&common::path("robots/ur3e.toml")).unwrap());
+    let ur = Ur3eOptions { rtde_port: s.rtde.port(), secondary_port: s.secondary.port(), gripper_port: s.gripper.port(), pace, ..Default::default() };
+    Ur3eEnv::connect(robot, s.camera_model, Box::new(s.camera()), ur).unwrap()
+}
+
+#[test]
+fn nan_and_out_of_box_actions_are_not_sent() {
+    let nan = Action { ee_delta: [0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0], gripper: 0.0 };
+    // Far below the table: beyond what clipping onto the workspace box may absorb.
+    let deep = Action { ee_delta: [0.0, 0.0, -0.02, 0.0, 0.0, 0.0], gripper: 0.0 };
+    for (bad, why) in [(nan, "non-finite"), (deep, "outside the workspace")] {
+        let s = sim_robot();
+        let mut env = connect(&s, false);
+        let mut agent = BadAgent { at: 3, n: 0, bad };
+        // The arm starts 30 cm up; put the "deep" step where it crosses the box: 3 mm steps first.
+        let rec = if why == "non-finite" {
+            run(&mut agent, &mut env, 20, &|| false, &mut |_, _| {})
+        } else {
+            agent.at = 1000;
+            env.step(&Action { ee_delta: [0.0; 6], gripper: 0.0 }).unwrap();
+            let z = env.state().unwrap().tcp[2];
+            let lim = &Robot::load(&common::path("robots/ur3e.toml")).unwrap().config.limits;
+            // Move straight down to just above the floor of the box, then push through it.
+            let mut k = 0;
+            while env.state().unwrap().tcp[2] > lim.workspace_min[2] + 0.005 && k < 200 {
+                let dz = (lim.workspace_min[2] + 0.004 - env.state().unwrap().tcp[2]).max(-0.02) as f32;
+                if env.step(&Action { ee_delta: [0.0, 0.0, dz, 0.0, 0.0, 0.0], gripper: 0.0 }).is_err() {
+                    break;
+                }
+                k += 1;
+            }
+            assert!(env.state().unwrap().tcp[2] < z);
+            let before = s.report().steps;
+            agent.at = 0;
+            let r = run(&mut agent, &mut env, 5, &|| false, &mut |_, _| {});
+            assert_eq!(s.report().steps, before, "a refused step reached the scene");
+            r
+        };
+        let stopped = rec.stopped.clone().unwrap_or_default();
+        assert!(stopped.contains(why), "{stopped}");
+        if why == "non-finite" {
+            assert_eq!(rec.steps, 3);
+            assert_eq!(s.report().steps, 3, "the NaN step must not reach the scene");
+        }
+    }
+}
+
+#[test]
+fn a_stalled_agent_is_stopped_by_the_watchdog() {
+    // The real-time emulated arm (the lockstep scene does not move between steps at all),
+    // with a replayed camera and the default scene's calibration.
+    use afford2act::real::{emulator::Emulator, gripper::GripperEmulator, rtde_pose, script::ServoParams};
+    let robot = Arc::new(Robot::load(&common::path("robots/ur3e.toml")).unwrap());
+    let emu = Emulator::start("127.0.0.1:0").unwrap();
+    let home: [f64; 6] = std::array::from_fn(|k| robot.home()[k]);
+    let tcp = rtde_pose(&robot.tcp(&home));
+    emu.set_state(|s| {
+        s.q = home;
+        s.tcp = tcp;
+    });
+    let sec = emu.serve_program("127.0.0.1:0", ServoParams::default(), 0.25, Some(robot.clone())).unwrap();
+    let grip = GripperEmulator::start("127.0.0.1:0").unwrap();
+    let scene = SceneConfig::load(&common::path("scenes/default.toml")).unwrap();
+    let camera = scene.camera.camera();
+    let dir = std::env::temp_dir().join(format!("a2a_replay_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
+    afford2act::render::frame::write_png(&dir.join("f0.png"), w, h, png::ColorType::Rgb, &vec![128u8; (3 * w * h) as usize]).unwrap();
+    let source = Box::new(afford2act::real::camera::ReplaySource::open(&dir).unwrap());
+    let ur = Ur3eOptions { rtde_port: emu.addr().port(), secondary_port: sec.port(), gripper_port: grip.addr().port(), ..Default::default() };
+    let mut env = Ur3eEnv::connect(robot, camera, source, ur).unwrap();
+    env.step(&Action { ee_delta: [0.0, 0.0, -0.001, 0.0, 0.0, 0.0], gripper: 0.0 }).unwrap();
+    assert!(env.observe(false).is_ok());
+    // No command for 300 ms (the control period is 100 ms): the heartbeat stops counting,
+    // the program's watchdog stops the arm, and the next observation says so.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let e = env.observe(false).unwrap_err().to_string();
+    assert!(e.contains("stopped the arm"), "{e}");
+    let log = emu.program_log().expect("the program ran");
+    let after = log.watchdog_stop_after.expect("stopped by the watchdog");
+    assert!(after < 0.1, "stopped {after} s after the last counter change");
+    std::fs::remove_dir_all(&dir).ok();
+}
