@@ -282,7 +282,11 @@ pub fn write(dir: &Path, suite: &str, figures: &[Figure]) -> Result<()> {
 
 impl Figure {
     /// A figure where lower is better (a time): it meets `target` when `value ≤ target`.
-    fn at_most(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
+    pub fn at_least(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
+        Figure::new(name, value, unit, target, detail)
+    }
+
+    pub fn at_most(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
         Figure { meets_target: target.map(|t| value <= t), ..Figure::new(name, value, unit, target, detail) }
     }
 }

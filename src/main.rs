@@ -268,6 +268,14 @@ enum Command {
         #[arg(long)]
         seconds: Option<f64>,
     },
+    /// Writes a scene camera's calibration file (the format `deploy --calibration` reads; a
+    /// template for a real camera's).
+    Calibration {
+        #[arg(long, default_value = "scenes/default.toml")]
+        scene: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Runs a trained policy on a UR3e over RTDE (or on the emulated one with `--camera sim`):
     /// the same agent as `eval`, every command through the safety layer and the watchdog.
     Deploy {
@@ -651,6 +659,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 }
             }
         }
+        Command::Calibration { scene, out } => {
+            let scene = SceneConfig::load(&scene)?;
+            afford2act::real::camera::Calibration::from_camera(&scene.camera.camera()).save(&out)?;
+            println!("written to {}", out.display());
+        }
         Command::Deploy { checkpoint, robot, camera, calibration, dry_run, task, scene, split, instance, seed, steps, rtde_port, secondary_port, gripper_port, no_gripper, no_pace, out } => {
             use afford2act::real::{deploy, ur3e::Ur3eOptions};
             let ur = Ur3eOptions { host: robot, rtde_port, secondary_port, gripper_port, dry_run, pace: !no_pace, use_gripper: !no_gripper, ..Default::default() };
@@ -717,6 +730,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 anyhow::ensure!(!figures.is_empty(), "no backend could render");
                 for f in &figures {
                     println!("{:<24} {:>8.1} {:<9} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
+                }
+                bench::write(&out, &suite, &figures)?;
+                println!("written to {}", out.display());
+                return Ok(());
+            }
+            if suite == "rtde" {
+                let robot = Robot::load(&PathBuf::from("robots/ur3e.toml"))?;
+                let figures = afford2act::real::latency::rtde_latency(&robot, if short { 2.0 } else { 10.0 })?;
+                for f in &figures {
+                    println!("{:<34} {:>8.3} {:<3} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
                 }
                 bench::write(&out, &suite, &figures)?;
                 println!("written to {}", out.display());

@@ -203,3 +203,38 @@ fn a_stalled_agent_is_stopped_by_the_watchdog() {
     assert!(after < 0.1, "stopped {after} s after the last counter change");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_real_camera_needs_a_calibration_and_a_policy_without_ground_truth() {
+    let dir = std::env::temp_dir().join(format!("a2a_replay_gt_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    afford2act::render::frame::write_png(&dir.join("f0.png"), 224, 224, png::ColorType::Rgb, &vec![90u8; 3 * 224 * 224]).unwrap();
+    let mut cfg = config(200_001, 1, true, Some(2));
+    cfg.camera = format!("replay:{}", dir.display());
+    let e = deploy(&cfg).err().expect("no calibration").to_string();
+    assert!(e.contains("--calibration"), "{e}");
+    cfg.calibration = Some(common::path("robots/camera_default.toml"));
+    // The committed policy uses the oracle backend, which a real camera cannot feed.
+    let e = deploy(&cfg).err().expect("oracle policy on a real camera").to_string();
+    assert!(e.contains("ground truth"), "{e}");
+    cfg.camera = "v4l2:/dev/video0".into();
+    let e = deploy(&cfg).err().expect("unknown camera").to_string();
+    assert!(e.contains("expected sim or replay"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_protective_stop_ends_the_episode_with_its_name() {
+    let s = sim_robot();
+    let mut env = connect(&s, false);
+    let mut agent = BadAgent { at: 1000, n: 0, bad: Action::default() };
+    let rec = run(&mut agent, &mut env, 2, &|| false, &mut |_, _| {});
+    assert_eq!(rec.steps, 2);
+    s.emulator().set_state(|st| st.safety_status = 3);
+    // The next state package (2 ms at 500 Hz) carries it.
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let rec = run(&mut agent, &mut env, 2, &|| false, &mut |_, _| {});
+    let why = rec.stopped.unwrap_or_default();
+    assert!(why.contains("PROTECTIVE_STOP"), "{why}");
+    assert_eq!(rec.steps, 0);
+}

@@ -88,7 +88,7 @@ fn affordance_net_checkpoints_fail_clearly_and_training_lowers_the_loss() {
     let stripe = |k: usize, i: usize| if k == 0 { (i % S) / 6 % 2 == 0 } else { (i / S) / 6 % 2 == 0 };
     let rgb: Vec<u8> = (0..S * S).flat_map(|i| [255 * stripe(0, i) as u8, 255 * stripe(1, i) as u8, 0]).collect();
     let masks = (0..2).map(|k| (0..S * S).map(|i| stripe(k, i)).collect()).collect();
-    let set = Crops { renders: vec![Render { width: S as u32, height: S as u32, rgb, masks, objects: vec![], task: 0 }], prompts: (0..2).map(|k| Example { text: text(k), label: k, task: 0 }).collect() };
+    let set = Crops { renders: vec![Render { width: S as u32, height: S as u32, rgb, masks, objects: vec![], negatives: vec![], task: 0 }], prompts: (0..2).map(|k| Example { text: text(k), label: k, task: 0 }).collect() };
     let net = AffordanceNet::init(1).unwrap();
     let cfg = TrainConfig { steps: 80, batch: 2, crop: 32, lr: 1e-2, seed: 1, other_prompts: 0.0 };
     let losses = train(&net, &set, &cfg, &|_, _| {}).unwrap();

@@ -64,22 +64,25 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
             let f = &obs.frame;
             // A label no part in view carries is an empty target (a negative for that prompt).
             let masks = labels.iter().map(|l| OracleAffordance::region(&obs, l).map(|h| h.data.iter().map(|&v| v > 0.5).collect()).unwrap_or_else(|_| vec![false; f.rgb.len() / 3])).collect();
-            let mut ids: Vec<u16> = f.instance_id.iter().copied().filter(|&i| i >= 16).collect();
-            ids.sort_unstable();
-            ids.dedup();
-            let objects = ids
-                .iter()
-                .map(|&id| {
-                    let (mut sx, mut sy, mut k) = (0.0f64, 0.0f64, 0usize);
-                    for (i, _) in f.instance_id.iter().enumerate().filter(|(_, v)| **v == id) {
-                        sx += (i % f.width as usize) as f64;
-                        sy += (i / f.width as usize) as f64;
-                        k += 1;
+            let w = f.width as usize;
+            let centroids = |keys: Vec<(usize, u32)>| -> Vec<[f32; 2]> {
+                // Mean pixel of each key's pixels (keys in first-seen order, deterministic).
+                let mut acc: Vec<(u32, f64, f64, usize)> = Vec::new();
+                for (i, k) in keys {
+                    match acc.iter_mut().find(|a| a.0 == k) {
+                        Some(a) => {
+                            a.1 += (i % w) as f64;
+                            a.2 += (i / w) as f64;
+                            a.3 += 1;
+                        }
+                        None => acc.push((k, (i % w) as f64, (i / w) as f64, 1)),
                     }
-                    [(sx / k as f64) as f32, (sy / k as f64) as f32]
-                })
-                .collect();
-            renders.push(Render { width: f.width, height: f.height, rgb: f.rgb.clone(), masks, objects, task: ti });
+                }
+                acc.iter().map(|a| [(a.1 / a.3 as f64) as f32, (a.2 / a.3 as f64) as f32]).collect()
+            };
+            let objects = centroids(f.instance_id.iter().enumerate().filter(|(_, v)| **v >= 16).map(|(i, v)| (i, *v as u32)).collect());
+            let negatives = centroids(f.instance_id.iter().zip(&f.part_id).enumerate().filter(|(_, (v, _))| **v == 1).map(|(i, (_, p))| (i, *p as u32)).collect());
+            renders.push(Render { width: f.width, height: f.height, rgb: f.rgb.clone(), masks, objects, negatives, task: ti });
             bar.inc(1);
         }
     }

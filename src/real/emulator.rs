@@ -52,6 +52,15 @@ pub(crate) struct Shared {
     owners: Mutex<HashMap<String, u64>>,
     pub(crate) errors: Mutex<Vec<String>>,
     packages_sent: AtomicU64,
+    probe: Mutex<Option<Probe>>,
+}
+
+/// Latency probe: when each state package left, and how long after it the input package that
+/// echoes its timestamp in the probe register arrived.
+struct Probe {
+    register: String,
+    sent: HashMap<u64, Instant>,
+    latencies: Vec<f64>,
 }
 
 pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -117,6 +126,17 @@ impl Emulator {
     /// Errors of dropped clients, oldest first.
     pub fn errors(&self) -> Vec<String> {
         lock(&self.shared.errors).clone()
+    }
+
+    /// From now on, measure the time from each state package to the input package whose
+    /// `register` (a double input register) carries that package's timestamp.
+    pub fn enable_probe(&self, register: &str) {
+        *lock(&self.shared.probe) = Some(Probe { register: register.into(), sent: HashMap::new(), latencies: Vec::new() });
+    }
+
+    /// Seconds from state package to echoing command, in arrival order.
+    pub fn probe_latencies(&self) -> Vec<f64> {
+        lock(&self.shared.probe).as_ref().map(|p| p.latencies.clone()).unwrap_or_default()
     }
 
     pub fn packages_sent(&self) -> u64 {
@@ -303,6 +323,12 @@ fn serve(sock: TcpStream, sh: &Arc<Shared>, stop: &Arc<AtomicBool>, id: u64) -> 
                         let rid = *p.payload.first().ok_or("empty data package")?;
                         let r = inputs.get(&rid).ok_or_else(|| format!("data package for unknown input recipe {rid}"))?;
                         let values = r.decode(&p.payload).map_err(|e| e.to_string())?;
+                        if let Some(probe) = lock(&sh.probe).as_mut()
+                            && let Some(Value::Double(ts)) = r.names.iter().position(|n| *n == probe.register).map(|i| values[i].clone())
+                            && let Some(t) = probe.sent.remove(&ts.to_bits())
+                        {
+                            probe.latencies.push(t.elapsed().as_secs_f64());
+                        }
                         let mut store = lock(&sh.inputs);
                         for (n, v) in r.names.iter().zip(values) {
                             store.insert(n.clone(), v);
@@ -345,6 +371,15 @@ fn stream(recipe: Recipe, period: Duration, sh: &Shared, w: &Mutex<TcpStream>, o
             recipe.names.iter().zip(&recipe.types).map(|(n, t)| output_value(n, *t, &s, &inputs, &outputs, ts)).collect()
         };
         let Ok(p) = recipe.encode(&values) else { return };
+        if let Some(probe) = lock(&sh.probe).as_mut() {
+            let ts = seq as f64 * period.as_secs_f64();
+            probe.sent.insert(ts.to_bits(), Instant::now());
+            // Packages nobody answered are forgotten after a second.
+            if probe.sent.len() > 1000 {
+                let old = Instant::now() - Duration::from_secs(1);
+                probe.sent.retain(|_, t| *t > old);
+            }
+        }
         if lock(w).write_all(&p.encode()).is_err() {
             return;
         }

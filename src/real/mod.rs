@@ -7,6 +7,7 @@ pub mod camera;
 pub mod client;
 pub mod emulator;
 pub mod gripper;
+pub mod latency;
 pub mod rtde;
 pub mod safety;
 pub mod script;

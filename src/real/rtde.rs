@@ -306,6 +306,36 @@ pub fn parse_types(names: &[String], answer: &str) -> Result<Vec<VarType>, Strin
         .collect()
 }
 
+/// Everything a byte stream can reach in the decoding path, for the fuzz target
+/// (`fuzz/fuzz_targets/rtde_decoder.rs`) and its seeded stand-in in the tests: the first byte
+/// picks how the stream is cut into reads, the next bytes a recipe of types, the rest is fed
+/// to a `Decoder`; every package is decoded with the recipe, and every answer string parsed.
+/// It must return (errors are fine) and never panic.
+pub fn fuzz_decode(data: &[u8]) {
+    let Some((&cut, rest)) = data.split_first() else { return };
+    let ntypes = (rest.first().copied().unwrap_or(0) % 8) as usize;
+    let types: Vec<VarType> = rest.iter().skip(1).take(ntypes).map(|b| VarType::ALL[*b as usize % VarType::ALL.len()]).collect();
+    let names: Vec<String> = (0..types.len()).map(|i| format!("v{i}")).collect();
+    let recipe = Recipe { id: rest.get(1).copied().unwrap_or(1), names: names.clone(), types };
+    let stream = rest.get(1 + ntypes..).unwrap_or(&[]);
+    let mut dec = Decoder::default();
+    let step = (cut as usize % 17) + 1;
+    for chunk in stream.chunks(step) {
+        dec.feed(chunk);
+        loop {
+            match dec.next() {
+                Ok(Some(p)) => {
+                    let _ = recipe.decode(&p.payload);
+                    let _ = parse_types(&names, &String::from_utf8_lossy(p.payload.get(1..).unwrap_or(&[])));
+                }
+                Ok(None) => break,
+                // A broken stream stays broken: the client drops the connection.
+                Err(_) => return,
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -322,6 +352,23 @@ mod tests {
             VarType::Vector6d => Value::Vector6d([1.0, -2.0, 3.5, -4.25, 5e-9, f64::MAX]),
             VarType::Vector6Int32 => Value::Vector6Int32([i32::MIN, -1, 0, 1, 2, i32::MAX]),
             VarType::Vector6Uint32 => Value::Vector6Uint32([0, 1, 2, 3, 4, u32::MAX]),
+        }
+    }
+
+    #[test]
+    fn random_streams_never_panic_the_decoder() {
+        // The fuzz target's function on seeded random streams, with valid packages mixed in.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for i in 0..20_000 {
+            let n = rng.random_range(0..200);
+            let mut d: Vec<u8> = (0..n).map(|_| rng.random()).collect();
+            if i % 3 == 0 {
+                let p = Package::new(Kind::DataPackage, (0..rng.random_range(0..60)).map(|_| rng.random()).collect()).encode();
+                let at = rng.random_range(0..=d.len());
+                d.splice(at..at, p);
+            }
+            fuzz_decode(&d);
         }
     }
 

@@ -102,6 +102,11 @@ impl SimRobot {
         self.report.lock().unwrap_or_else(|p| p.into_inner()).clone()
     }
 
+    /// The RTDE side (e.g. to raise a protective stop in a test).
+    pub fn emulator(&self) -> &Emulator {
+        &self._emulator
+    }
+
     /// A camera on the emulated scene.
     pub fn camera(&self) -> SimCamera {
         SimCamera { requests: self.frames.clone() }

@@ -1,6 +1,7 @@
 //! Training the affordance net on crops: most crops are centred on the prompt's ground-truth
-//! part or on an object (the informative pixels are a few percent of a frame), the rest fall
-//! anywhere (the arm, the table and clutter must stay dark). Prompts of other tasks on the same
+//! part or on an object (the informative pixels are a few percent of a frame), some on the
+//! robot's links (the gripper's fingers look like a handle: without these hard negatives the
+//! net fired on them), the rest fall anywhere (table and clutter must stay dark). Prompts of other tasks on the same
 //! render teach the net to follow the text (a `kick` prompt on a mug has an empty target).
 //! Seeded: the same set and seed give the same weights.
 
@@ -22,6 +23,9 @@ pub struct Render {
     pub masks: Vec<Vec<bool>>,
     /// Pixel centroids of the objects in view (task object, props, clutter).
     pub objects: Vec<[f32; 2]>,
+    /// Pixel centroids of things that afford nothing but look like they might (the robot's
+    /// links and gripper: dark bars next to a grey block look like a handle).
+    pub negatives: Vec<[f32; 2]>,
     pub task: usize,
 }
 
@@ -82,9 +86,10 @@ fn sample(set: &Crops, cfg: &TrainConfig, rng: &mut ChaCha8Rng, img: &mut Vec<f3
     let (w, h, s) = (r.width as usize, r.height as usize, cfg.crop);
     let mask = &r.masks[p.label];
     let u: f64 = rng.random();
-    let centre = match (u < 0.6, centroid(mask, w)) {
+    let centre = match (u < 0.55, centroid(mask, w)) {
         (true, Some(c)) => Some(c),
-        _ if u < 0.9 && !r.objects.is_empty() => Some(r.objects[rng.random_range(0..r.objects.len())]),
+        _ if u < 0.75 && !r.objects.is_empty() => Some(r.objects[rng.random_range(0..r.objects.len())]),
+        _ if u < 0.9 && !r.negatives.is_empty() => Some(r.negatives[rng.random_range(0..r.negatives.len())]),
         _ => None,
     };
     let jitter = s as f32 / 3.0;
