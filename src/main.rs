@@ -184,6 +184,12 @@ enum Command {
         seed: u64,
         #[arg(long, default_value = "models")]
         out: PathBuf,
+        /// Which models to train.
+        #[arg(long, value_enum, default_value = "both")]
+        models: afford2act::eval::perception::Models,
+        /// Training steps of the descriptor net.
+        #[arg(long, default_value_t = 1200)]
+        descriptor_steps: usize,
     },
     /// Behaviour cloning: expert demonstrations → keypoint trajectories (the chosen perception
     /// backend on the rendered frames) → a gated keypoint policy, saved as <out>.{safetensors,json}.
@@ -511,16 +517,19 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
-        Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out } => {
+        Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out, models, descriptor_steps } => {
             let scene = SceneConfig::load(&scene)?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
             let tasks = task::TASKS.iter().map(|t| task::load(&PathBuf::from(format!("tasks/{t}.toml")))).collect::<Result<Vec<_>, _>>()?;
             let bar = progress((tasks.len() * per_task) as u64, "renders");
             let cfg = keypoints::learned::TrainConfig { steps, batch, crop, lr, seed, ..Default::default() };
-            let r = afford2act::eval::perception::train_affordance(&tasks, &scene, &robot, per_task, &cfg, &out, &bar)?;
+            let dcfg = keypoints::learned::descriptors::DescriptorTrainConfig { steps: descriptor_steps, seed, ..Default::default() };
+            let records = afford2act::eval::perception::train_perception(&tasks, &scene, &robot, per_task, models, &cfg, &dcfg, &out, &bar)?;
             bar.finish_and_clear();
-            let l = &r.train.losses;
-            println!("affordance net: {} renders, {} prompts, {} parameters, {steps} steps, loss {:.3} -> {:.3}, {:.0} s; written to {}", r.train.renders, r.train.prompts, r.parameters, l[0], l[l.len() - 1], r.train.seconds, out.display());
+            for r in &records {
+                let l: Vec<f32> = serde_json::from_value(r.train["losses"].clone()).unwrap_or_default();
+                println!("{} net: {} parameters, loss {:.3} -> {:.3}, {:.0} s training; written to {}", r.model, r.parameters, l.first().unwrap_or(&f32::NAN), l.last().unwrap_or(&f32::NAN), r.train["seconds"].as_f64().unwrap_or(0.0), out.join(format!("{}.safetensors", r.model)).display());
+            }
         }
         Command::Prompts { task, out } => {
             let files = if task.is_empty() { task::TASKS.iter().map(|t| PathBuf::from(format!("tasks/{t}.toml"))).collect() } else { task };

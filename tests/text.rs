@@ -88,7 +88,7 @@ fn affordance_net_checkpoints_fail_clearly_and_training_lowers_the_loss() {
     let stripe = |k: usize, i: usize| if k == 0 { (i % S) / 6 % 2 == 0 } else { (i / S) / 6 % 2 == 0 };
     let rgb: Vec<u8> = (0..S * S).flat_map(|i| [255 * stripe(0, i) as u8, 255 * stripe(1, i) as u8, 0]).collect();
     let masks = (0..2).map(|k| (0..S * S).map(|i| stripe(k, i)).collect()).collect();
-    let set = Crops { renders: vec![Render { width: S as u32, height: S as u32, rgb, masks, objects: vec![], negatives: vec![], task: 0 }], prompts: (0..2).map(|k| Example { text: text(k), label: k, task: 0 }).collect() };
+    let set = Crops { renders: vec![Render { width: S as u32, height: S as u32, rgb, masks, objects: vec![], negatives: vec![], surface: vec![], task: 0 }], prompts: (0..2).map(|k| Example { text: text(k), label: k, task: 0 }).collect() };
     let net = AffordanceNet::init(1).unwrap();
     let cfg = TrainConfig { steps: 80, batch: 2, crop: 32, lr: 1e-2, seed: 1, other_prompts: 0.0 };
     let losses = train(&net, &set, &cfg, &|_, _| {}).unwrap();
@@ -96,4 +96,38 @@ fn affordance_net_checkpoints_fail_clearly_and_training_lowers_the_loss() {
     net.save(&bad).unwrap();
     assert!(AffordanceNet::load(&bad).is_ok());
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
+    use afford2act::config::SceneConfig;
+    use afford2act::config::task::Split;
+    use afford2act::keypoints::learned::{AffordanceNet, LearnedAffordance};
+    use afford2act::keypoints::{Affordance, PipelineConfig, normalize_prompt, quantile_mask};
+    use afford2act::render::{Backend, Renderer};
+    use afford2act::sim::view::SceneView;
+    let net = AffordanceNet::load(&common::path(afford2act::keypoints::AFFORDANCE_MODEL)).expect("the shipped models/affordance.safetensors");
+    let mut aff = LearnedAffordance::new(net, encoder());
+    let mut r = Renderer::new(Backend::Auto).unwrap();
+    let c = PipelineConfig::default();
+    let mut worst = (1.0f64, String::new());
+    for name in afford2act::task::TASKS {
+        let t = afford2act::task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
+        let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+        let robot = std::sync::Arc::new(afford2act::sim::Robot::load(&scene.robot_path()).unwrap());
+        let (world, _, _) = afford2act::task::episode::reset(t.as_ref(), &scene, &robot, Split::Seen, 0, 3).unwrap();
+        let mut view = SceneView::new(&mut r, &world);
+        let obs = afford2act::env::observe(&mut r, &mut view, &world, false).unwrap();
+        let canon = &t.config().prompts.canonical;
+        for p in &t.config().prompts.train {
+            let n = normalize_prompt(p);
+            let label = canon.iter().find(|x| normalize_prompt(x) == n).or(canon.last()).unwrap();
+            let mask = |q: &str| quantile_mask(&aff.predict(&obs, q).unwrap(), c.quantile, c.floor, c.smooth);
+            let iou = mask(p).iou(&mask(label));
+            if iou < worst.0 {
+                worst = (iou, format!("{name}: '{p}' vs '{label}'"));
+            }
+        }
+    }
+    assert!(worst.0 >= 0.8, "lowest paraphrase mask IoU {:.3} ({})", worst.0, worst.1);
 }

@@ -12,6 +12,7 @@ use crate::config::SceneConfig;
 use crate::config::task::Split;
 use crate::env::observe;
 use crate::error::{Error, Result};
+use crate::keypoints::learned::descriptors::{DescriptorNet, DescriptorTrainConfig};
 use crate::keypoints::learned::{AffordanceNet, Crops, Example, Render, TrainConfig, TrainRecord, train};
 use crate::keypoints::normalize_prompt;
 use crate::keypoints::oracle::OracleAffordance;
@@ -55,10 +56,11 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
     }
     let mut r = Renderer::new(Backend::Auto)?;
     let mut renders = Vec::new();
+    let mut part_names: Vec<String> = Vec::new();
     for (ti, t) in tasks.iter().enumerate() {
         let n = t.config().objects.get(Split::Seen).len();
         for e in 0..per_task {
-            let (world, _, _) = episode::reset(t.as_ref(), scene, robot, Split::Seen, e % n, TRAIN_SEED_BASE + e as u64)?;
+            let (world, state, _) = episode::reset(t.as_ref(), scene, robot, Split::Seen, e % n, TRAIN_SEED_BASE + e as u64)?;
             let mut view = SceneView::new(&mut r, &world);
             let obs = observe(&mut r, &mut view, &world, true)?;
             let f = &obs.frame;
@@ -82,7 +84,21 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
             };
             let objects = centroids(f.instance_id.iter().enumerate().filter(|(_, v)| **v >= 16).map(|(i, v)| (i, *v as u32)).collect());
             let negatives = centroids(f.instance_id.iter().zip(&f.part_id).enumerate().filter(|(_, (v, _))| **v == 1).map(|(i, (_, p))| (i, *p as u32)).collect());
-            renders.push(Render { width: f.width, height: f.height, rgb: f.rgb.clone(), masks, objects, negatives, task: ti });
+            let main = crate::sim::view::FIRST_OBJECT + state.main.0 as u16;
+            let gt = obs.truth.as_ref().ok_or_else(|| Error::Runtime("training renders need ground truth".into()))?;
+            let mut surface = Vec::new();
+            for (i, (&id, &pid)) in f.instance_id.iter().zip(&f.part_id).enumerate() {
+                let Some(part) = gt.part(id, pid).filter(|_| id == main) else { continue };
+                let k = match part_names.iter().position(|n| *n == part.part) {
+                    Some(k) => k,
+                    None => {
+                        part_names.push(part.part.clone());
+                        part_names.len() - 1
+                    }
+                };
+                surface.push((i as u32, k as u16, f.surface_coord[i]));
+            }
+            renders.push(Render { width: f.width, height: f.height, rgb: f.rgb.clone(), masks, objects, negatives, surface, task: ti });
             bar.inc(1);
         }
     }
@@ -99,35 +115,77 @@ pub struct ModelRecord {
     pub tasks: Vec<String>,
     pub labels: Vec<String>,
     pub renders_per_task: usize,
-    pub train: TrainRecord,
+    pub render_seconds: f64,
+    pub train: serde_json::Value,
     pub git_commit: String,
 }
 
-/// Builds the set, trains, writes `<dir>/affordance.safetensors` and `<dir>/affordance.json`.
-pub fn train_affordance(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, cfg: &TrainConfig, dir: &Path, bar: &ProgressBar) -> Result<ModelRecord> {
+/// Which learned perception models `train-perception` trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Models {
+    Affordance,
+    Descriptors,
+    Both,
+}
+
+fn write_record(dir: &Path, stem: &str, record: &ModelRecord) -> Result<()> {
+    let jp = dir.join(format!("{stem}.json"));
+    std::fs::write(&jp, serde_json::to_string_pretty(record).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))
+}
+
+/// Builds the set once and trains the chosen models on it, writing
+/// `<dir>/{affordance,descriptors}.{safetensors,json}`.
+#[allow(clippy::too_many_arguments)]
+pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
     let text = TextEncoder::installed()?;
     let t0 = std::time::Instant::now();
     let (labels, set) = dataset(tasks, scene, robot, per_task, &text, bar)?;
-    bar.set_length(bar.length().unwrap_or(0) + cfg.steps as u64);
-    let net = AffordanceNet::init(cfg.seed)?;
-    let losses = train(&net, &set, cfg, &|step, l| {
-        bar.set_message(format!("training, loss {l:.3}"));
-        bar.set_position(bar.position().max((tasks.len() * per_task + step) as u64));
-    })?;
-    let record = ModelRecord {
-        model: "affordance".into(),
-        architecture: format!("U-Net, channels {:?} at 1, 1/2, 1/4, 1/8 resolution, FiLM from the MiniLM prompt embedding after every encoder stage, 2 residual dilated convs (d = 2, 4) at 1/8, nearest-upsampling decoder with skips, 1x1 head, full-resolution logits", crate::keypoints::learned::CH),
-        parameters: net.parameters(),
-        trained_on: "ground-truth affordance masks of every task's train paraphrases on renders of seen instances (and clutter families); never unseen or novel instances".into(),
+    let render_s = t0.elapsed().as_secs_f64();
+    let base = |model: &str, architecture: String, parameters: usize, train: serde_json::Value| ModelRecord {
+        model: model.into(),
+        architecture,
+        parameters,
+        trained_on: "ground truth (affordance part masks of every task's train paraphrases; canonical part coordinates) on renders of seen instances (and clutter families); never unseen or novel instances".into(),
         scene: scene.name.clone(),
         tasks: tasks.iter().map(|t| t.config().name.clone()).collect(),
-        labels,
+        labels: labels.clone(),
         renders_per_task: per_task,
-        train: TrainRecord { config: *cfg, renders: set.renders.len(), prompts: set.prompts.len(), losses, seconds: t0.elapsed().as_secs_f64() },
+        render_seconds: render_s,
+        train,
         git_commit: crate::policy::checkpoint::git_commit(),
     };
-    net.save(&dir.join("affordance.safetensors"))?;
-    let jp = dir.join("affordance.json");
-    std::fs::write(&jp, serde_json::to_string_pretty(&record).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))?;
-    Ok(record)
+    let unet = format!("U-Net, channels {:?} at 1, 1/2, 1/4, 1/8 resolution, 2 residual dilated convs (d = 2, 4) at 1/8, nearest-upsampling decoder with skips", crate::keypoints::learned::CH);
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut out = Vec::new();
+    let mut done = tasks.len() * per_task;
+    if matches!(which, Models::Affordance | Models::Both) {
+        bar.set_length(bar.length().unwrap_or(0) + cfg.steps as u64);
+        let t = std::time::Instant::now();
+        let net = AffordanceNet::init(cfg.seed)?;
+        let losses = train(&net, &set, cfg, &|step, l| {
+            bar.set_message(format!("affordance net, loss {l:.3}"));
+            bar.set_position((done + step) as u64);
+        })?;
+        done += cfg.steps;
+        net.save(&dir.join("affordance.safetensors"))?;
+        let rec = TrainRecord { config: *cfg, renders: set.renders.len(), prompts: set.prompts.len(), losses, seconds: t.elapsed().as_secs_f64() };
+        let r = base("affordance", format!("{unet}, FiLM from the MiniLM prompt embedding after every encoder stage, 1 logit per pixel"), net.parameters(), serde_json::to_value(rec).map_err(|e| Error::Runtime(e.to_string()))?);
+        write_record(dir, "affordance", &r)?;
+        out.push(r);
+    }
+    if matches!(which, Models::Descriptors | Models::Both) {
+        bar.set_length(bar.length().unwrap_or(0) + dcfg.steps as u64);
+        let t = std::time::Instant::now();
+        let net = DescriptorNet::init(dcfg.seed)?;
+        let losses = crate::keypoints::learned::descriptors::train(&net, &set, dcfg, &|step, l| {
+            bar.set_message(format!("descriptor net, loss {l:.3}"));
+            bar.set_position((done + step) as u64);
+        })?;
+        net.save(&dir.join("descriptors.safetensors"))?;
+        let train = serde_json::json!({ "config": dcfg, "renders": set.renders.len(), "losses": losses, "seconds": t.elapsed().as_secs_f64() });
+        let r = base("descriptors", format!("{unet}, {} channels per pixel, L2-normalised; InfoNCE on ground-truth correspondences", crate::keypoints::learned::descriptors::DESC_DIM), net.parameters(), train);
+        write_record(dir, "descriptors", &r)?;
+        out.push(r);
+    }
+    Ok(out)
 }

@@ -10,6 +10,7 @@ pub mod draw;
 pub mod learned;
 pub mod mask;
 pub mod oracle;
+pub mod redetect;
 pub mod strategy;
 pub mod text;
 pub mod tracker;
@@ -76,20 +77,32 @@ pub struct PerceptionSpec {
 
 /// Where `train-perception` writes and `--perception learned` reads the affordance net.
 pub const AFFORDANCE_MODEL: &str = "models/affordance.safetensors";
+/// Where `train-perception` writes and `--perception learned` reads the descriptor net.
+pub const DESCRIPTOR_MODEL: &str = "models/descriptors.safetensors";
 
 impl PerceptionSpec {
     pub fn build(&self) -> Result<Pipeline> {
         let mut pipe = Pipeline::oracle(self.config, &self.tracker)?;
         match self.perception.as_str() {
             "oracle" => {}
-            // The learned affordance net; features stay the oracle's until the descriptor net exists.
+            // The learned affordance net and descriptor net (embedded CPU models in `models/`).
             "learned" => {
-                let path = std::path::Path::new(AFFORDANCE_MODEL);
-                if !path.exists() {
-                    return Err(Error::Runtime(format!("{}: no learned affordance model; train one with `afford2act train-perception`", path.display())));
-                }
-                let net = learned::AffordanceNet::load(path)?;
+                let load = |p: &str| -> Result<std::path::PathBuf> {
+                    let path = std::path::PathBuf::from(p);
+                    if !path.exists() {
+                        return Err(Error::Runtime(format!("{}: no learned perception model; train them with `afford2act train-perception`", path.display())));
+                    }
+                    Ok(path)
+                };
+                let net = learned::AffordanceNet::load(&load(AFFORDANCE_MODEL)?)?;
                 pipe.affordance = Box::new(learned::LearnedAffordance::new(net, text::TextEncoder::installed()?));
+                let net = learned::descriptors::DescriptorNet::load(&load(DESCRIPTOR_MODEL)?)?;
+                pipe.features = Box::new(learned::descriptors::LearnedFeatures { net });
+                // The learned tracker: Lucas–Kanade, re-detecting lost points by descriptor.
+                if self.tracker == "lk" {
+                    let net = learned::descriptors::DescriptorNet::load(&load(DESCRIPTOR_MODEL)?)?;
+                    pipe.tracker = Box::new(redetect::Redetecting::new(LucasKanade::new(LkParams::default()), Box::new(learned::descriptors::LearnedFeatures { net })));
+                }
             }
             other => return Err(Error::Runtime(format!("perception '{other}': expected oracle or learned"))),
         }

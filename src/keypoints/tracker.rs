@@ -264,6 +264,15 @@ impl LucasKanade {
         self.state.clone()
     }
 
+    /// Moves point `i` (a re-detection): it is tracked from `p` on, as a confident point.
+    pub fn relocate(&mut self, i: usize, p: [f32; 2], confidence: f32) {
+        if i < self.state.points.len() {
+            self.state.points[i] = p;
+            self.state.visible[i] = true;
+            self.state.confidence[i] = confidence;
+        }
+    }
+
     /// Starts on a grey image.
     pub fn start(&mut self, img: Gray, points: &[[f32; 2]], groups: &[usize]) {
         self.prev = pyramid(img, self.params.levels);

@@ -5,6 +5,7 @@
 //! action are a few pixels wide at the camera's 224 px (a mug handle is 3–5 px). Fully
 //! convolutional: trained on crops around the objects (`train.rs`), run on whole frames.
 
+pub mod descriptors;
 pub mod train;
 
 use std::collections::HashMap;
@@ -33,7 +34,7 @@ pub(crate) fn err(e: impl std::fmt::Display) -> Error {
 
 /// (name, [out, in, k, k]) of every conv, in a fixed order; FiLM layers `f<i>` map the text
 /// embedding to 2·C_i (scale, shift) for encoder stage i.
-fn convs() -> Vec<(&'static str, usize, usize, usize)> {
+fn convs(out: usize) -> Vec<(&'static str, usize, usize, usize)> {
     let [c0, c1, c2, c3] = CH;
     vec![
         ("e0", c0, 3, 3),
@@ -47,39 +48,61 @@ fn convs() -> Vec<(&'static str, usize, usize, usize)> {
         ("d2", c2, c3 + c2, 3),
         ("d1", c1, c2 + c1, 3),
         ("d0", c0, c1 + c0, 3),
-        ("head", 1, c0, 1),
+        ("head", out, c0, 1),
     ]
 }
 
-fn shapes() -> Vec<(String, Vec<usize>)> {
+fn shapes(out: usize, film: bool) -> Vec<(String, Vec<usize>)> {
     let mut s = Vec::new();
-    for (n, o, i, k) in convs() {
+    for (n, o, i, k) in convs(out) {
         s.push((format!("{n}.w"), vec![o, i, k, k]));
         s.push((format!("{n}.b"), vec![o]));
     }
-    for (i, c) in CH.iter().enumerate() {
-        s.push((format!("f{i}.w"), vec![2 * c, TEXT_DIM]));
-        s.push((format!("f{i}.b"), vec![2 * c]));
+    if film {
+        for (i, c) in CH.iter().enumerate() {
+            s.push((format!("f{i}.w"), vec![2 * c, TEXT_DIM]));
+            s.push((format!("f{i}.b"), vec![2 * c]));
+        }
     }
     s
 }
 
-pub struct AffordanceNet {
+/// The U-Net both learned models share: `out` channels at full resolution, optionally
+/// conditioned on a text embedding by FiLM after every encoder stage.
+pub struct UNet {
     params: Params,
+    out: usize,
+    film: bool,
 }
 
-impl AffordanceNet {
+impl UNet {
     /// Seeded He-normal conv weights, zero biases; FiLM starts as the identity.
-    pub fn init(seed: u64) -> Result<Self> {
-        let params = Params::init(&shapes(), seed, |name, shape| {
+    pub fn init(out: usize, film: bool, seed: u64) -> Result<Self> {
+        let params = Params::init(&shapes(out, film), seed, |name, shape| {
             let fan_in: usize = shape[1..].iter().product::<usize>().max(1);
             if name.ends_with(".b") || name.starts_with('f') { 0.0 } else { (2.0 / fan_in as f32).sqrt() }
         })?;
-        Ok(AffordanceNet { params })
+        Ok(UNet { params, out, film })
+    }
+
+    pub fn load(path: &Path, out: usize, film: bool) -> Result<Self> {
+        Ok(UNet { params: Params::load(path, &shapes(out, film))?, out, film })
+    }
+
+    pub fn save(&self, path: &Path) -> Result<()> {
+        self.params.save(path)
+    }
+
+    pub fn vars(&self) -> Vec<Var> {
+        self.params.vars()
     }
 
     pub fn parameters(&self) -> usize {
         self.params.count()
+    }
+
+    pub fn out(&self) -> usize {
+        self.out
     }
 
     fn conv(&self, name: &str, x: &Tensor, stride: usize, dilation: usize) -> candle_core::Result<Tensor> {
@@ -89,7 +112,8 @@ impl AffordanceNet {
         Conv2d::new(w.clone(), Some(self.params.get(&format!("{name}.b")).clone()), cfg).forward(x)
     }
 
-    fn film(&self, x: Tensor, stage: usize, text: &Tensor) -> candle_core::Result<Tensor> {
+    fn film(&self, x: Tensor, stage: usize, text: Option<&Tensor>) -> candle_core::Result<Tensor> {
+        let Some(text) = text.filter(|_| self.film) else { return Ok(x) };
         let c = CH[stage];
         let gb = crate::nn::linear(text, self.params.get(&format!("f{stage}.w")), self.params.get(&format!("f{stage}.b")))?;
         let g = gb.narrow(1, 0, c)?.unsqueeze(2)?.unsqueeze(3)?;
@@ -97,12 +121,15 @@ impl AffordanceNet {
         x.broadcast_mul(&(g + 1.0)?)?.broadcast_add(&b)
     }
 
-    /// Logits `[B, 1, H, W]` for images `[B, 3, H, W]` (H, W multiples of `STRIDE`, values
-    /// standardised by `image_tensor`) and prompt embeddings `[B, 384]`.
-    pub fn forward(&self, img: &Tensor, text: &Tensor) -> candle_core::Result<Tensor> {
+    /// `[B, out, H, W]` for images `[B, 3, H, W]` (H, W multiples of `STRIDE`, values
+    /// standardised by `image_tensor`) and, for a FiLM net, embeddings `[B, 384]`.
+    pub fn forward(&self, img: &Tensor, text: Option<&Tensor>) -> candle_core::Result<Tensor> {
         let (_, _, h, w) = img.dims4()?;
         if h % STRIDE != 0 || w % STRIDE != 0 {
             candle_core::bail!("input of {w}x{h} is not a multiple of {STRIDE}");
+        }
+        if self.film && text.is_none() {
+            candle_core::bail!("this net is conditioned on a prompt embedding");
         }
         let e0 = self.film(self.conv("e0", img, 1, 1)?.relu()?, 0, text)?;
         let e1 = self.conv("e1a", &e0, 2, 1)?.relu()?;
@@ -123,19 +150,39 @@ impl AffordanceNet {
         let d0 = self.conv("d0", &up(&d1, &e0)?, 1, 1)?.relu()?;
         self.conv("head", &d0, 1, 1)
     }
+}
+
+/// The prompt-conditioned affordance net: one logit per pixel.
+pub struct AffordanceNet {
+    net: UNet,
+}
+
+impl AffordanceNet {
+    pub fn init(seed: u64) -> Result<Self> {
+        Ok(AffordanceNet { net: UNet::init(1, true, seed)? })
+    }
+
+    pub fn parameters(&self) -> usize {
+        self.net.parameters()
+    }
+
+    /// Logits `[B, 1, H, W]` for images `[B, 3, H, W]` and prompt embeddings `[B, 384]`.
+    pub fn forward(&self, img: &Tensor, text: &Tensor) -> candle_core::Result<Tensor> {
+        self.net.forward(img, Some(text))
+    }
 
     pub fn save(&self, path: &Path) -> Result<()> {
-        self.params.save(path)
+        self.net.save(path)
     }
 
     /// Loads a checkpoint, checking every tensor's presence and shape (errors name the file
     /// and the tensor).
     pub fn load(path: &Path) -> Result<Self> {
-        Ok(AffordanceNet { params: Params::load(path, &shapes())? })
+        Ok(AffordanceNet { net: UNet::load(path, 1, true)? })
     }
 
     pub fn vars(&self) -> Vec<Var> {
-        self.params.vars()
+        self.net.vars()
     }
 }
 

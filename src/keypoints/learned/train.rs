@@ -26,6 +26,9 @@ pub struct Render {
     /// Pixel centroids of things that afford nothing but look like they might (the robot's
     /// links and gripper: dark bars next to a grey block look like a handle).
     pub negatives: Vec<[f32; 2]>,
+    /// Pixels of the task's own object: (flat index, part-name index, canonical coordinate),
+    /// the ground truth of the descriptor net's correspondences.
+    pub surface: Vec<(u32, u16, [f32; 3])>,
     pub task: usize,
 }
 
