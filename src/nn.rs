@@ -110,3 +110,8 @@ pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor>
     out.push(w.dim(0)?);
     y.reshape(out)
 }
+
+/// Cosine decay from `lr` at step 0 to `lr · floor` at the last step.
+pub fn cosine_lr(lr: f64, step: usize, steps: usize, floor: f64) -> f64 {
+    lr * (floor + (1.0 - floor) * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / steps.max(1) as f64).cos()))
+}

@@ -140,18 +140,18 @@ fn nan_and_out_of_box_actions_are_not_sent() {
         } else {
             agent.at = 1000;
             env.step(&Action { ee_delta: [0.0; 6], gripper: 0.0 }).unwrap();
-            let z = env.state().unwrap().tcp[2];
+            let z = env.state().unwrap().controller.tcp[2];
             let lim = &Robot::load(&common::path("robots/ur3e.toml")).unwrap().config.limits;
             // Move straight down to just above the floor of the box, then push through it.
             let mut k = 0;
-            while env.state().unwrap().tcp[2] > lim.workspace_min[2] + 0.005 && k < 200 {
-                let dz = (lim.workspace_min[2] + 0.004 - env.state().unwrap().tcp[2]).max(-0.02) as f32;
+            while env.state().unwrap().controller.tcp[2] > lim.workspace_min[2] + 0.005 && k < 200 {
+                let dz = (lim.workspace_min[2] + 0.004 - env.state().unwrap().controller.tcp[2]).max(-0.02) as f32;
                 if env.step(&Action { ee_delta: [0.0, 0.0, dz, 0.0, 0.0, 0.0], gripper: 0.0 }).is_err() {
                     break;
                 }
                 k += 1;
             }
-            assert!(env.state().unwrap().tcp[2] < z);
+            assert!(env.state().unwrap().controller.tcp[2] < z);
             let before = s.report().steps;
             agent.at = 0;
             let r = run(&mut agent, &mut env, 5, &|| false, &mut |_, _| {});

@@ -167,7 +167,7 @@ pub fn train(policy: &KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[
     let (mut losses, mut val_losses) = (Vec::new(), Vec::new());
     for step in 0..tc.steps {
         // Cosine decay to a tenth: the last steps settle instead of bouncing.
-        let lr = tc.lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / tc.steps as f64).cos()));
+        let lr = crate::nn::cosine_lr(tc.lr, step, tc.steps, 0.1);
         opt.set_learning_rate(lr);
         let mut b = Batch::new();
         for _ in 0..tc.batch {

@@ -1,7 +1,7 @@
 //! A stand-in controller that speaks RTDE on a TCP port: protocol negotiation, the controller
 //! version, output and input recipes, start/pause, data packages streamed at the requested
 //! frequency on each client's own thread, and input packages written into its registers.
-//! Values come from an `EmulatedState` that the caller (or a simulator thread) updates;
+//! Values come from an `ControllerState` that the caller (or a simulator thread) updates;
 //! variables it does not simulate are well-typed zeros. A client that sends garbage is
 //! dropped with the error logged; the others keep being served.
 
@@ -17,9 +17,9 @@ use crate::error::{Error, Result};
 use crate::real::rtde::{Decoder, Kind, Package, PROTOCOL_VERSION, Recipe, Value, VarType};
 use crate::real::vars;
 
-/// What the emulated controller reports.
+/// What a controller reports over RTDE (the emulator serves it; `Ur3eEnv` reads it back).
 #[derive(Debug, Clone, PartialEq)]
-pub struct EmulatedState {
+pub struct ControllerState {
     pub q: [f64; 6],
     pub qd: [f64; 6],
     pub target_q: [f64; 6],
@@ -35,15 +35,15 @@ pub struct EmulatedState {
     pub runtime_state: u32,
 }
 
-impl Default for EmulatedState {
+impl Default for ControllerState {
     fn default() -> Self {
-        EmulatedState { q: [0.0; 6], qd: [0.0; 6], target_q: [0.0; 6], tcp: [0.0; 6], tcp_speed: [0.0; 6], robot_mode: 7, safety_mode: 1, safety_status: 1, runtime_state: 2 }
+        ControllerState { q: [0.0; 6], qd: [0.0; 6], target_q: [0.0; 6], tcp: [0.0; 6], tcp_speed: [0.0; 6], robot_mode: 7, safety_mode: 1, safety_status: 1, runtime_state: 2 }
     }
 }
 
 #[derive(Default)]
 pub(crate) struct Shared {
-    state: Mutex<EmulatedState>,
+    state: Mutex<ControllerState>,
     /// Output registers written by the emulated program.
     outputs: Mutex<HashMap<String, Value>>,
     program: Mutex<Option<crate::real::script::ProgramLog>>,
@@ -110,11 +110,11 @@ impl Emulator {
         self.addr
     }
 
-    pub fn set_state(&self, f: impl FnOnce(&mut EmulatedState)) {
+    pub fn set_state(&self, f: impl FnOnce(&mut ControllerState)) {
         f(&mut lock(&self.shared.state));
     }
 
-    pub fn state(&self) -> EmulatedState {
+    pub fn state(&self) -> ControllerState {
         lock(&self.shared.state).clone()
     }
 
@@ -165,7 +165,7 @@ impl Handle {
         lock(&self.shared.inputs).get(name).cloned()
     }
 
-    pub fn set_state(&self, f: impl FnOnce(&mut EmulatedState)) {
+    pub fn set_state(&self, f: impl FnOnce(&mut ControllerState)) {
         f(&mut lock(&self.shared.state));
     }
 
@@ -199,7 +199,7 @@ impl Drop for Emulator {
     }
 }
 
-fn output_value(name: &str, t: VarType, s: &EmulatedState, inputs: &HashMap<String, Value>, outputs: &HashMap<String, Value>, timestamp: f64) -> Value {
+fn output_value(name: &str, t: VarType, s: &ControllerState, inputs: &HashMap<String, Value>, outputs: &HashMap<String, Value>, timestamp: f64) -> Value {
     match name {
         "timestamp" => Value::Double(timestamp),
         "actual_q" => Value::Vector6d(s.q),

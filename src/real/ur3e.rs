@@ -18,6 +18,7 @@ use crate::env::{Action, Env, Observation};
 use crate::error::{Error, Result};
 use crate::real::camera::FrameSource;
 use crate::real::client::{Client, Sample, Streaming};
+use crate::real::emulator::ControllerState;
 use crate::real::gripper::{GripperClient, position_request};
 use crate::real::rtde::{Recipe, Value};
 use crate::real::safety::{Limits, check};
@@ -69,14 +70,7 @@ const OUTPUTS: [&str; 11] = ["timestamp", "actual_q", "actual_qd", "actual_TCP_p
 #[derive(Debug, Clone, PartialEq)]
 pub struct RobotState {
     pub timestamp: f64,
-    pub q: [f64; 6],
-    pub qd: [f64; 6],
-    pub tcp: [f64; 6],
-    pub tcp_speed: [f64; 6],
-    pub robot_mode: i32,
-    pub safety_mode: i32,
-    pub safety_status: i32,
-    pub runtime_state: u32,
+    pub controller: ControllerState,
     pub program_state: i32,
     pub applied_step: i32,
 }
@@ -101,21 +95,24 @@ impl RobotState {
             Some(Value::Uint32(x)) => *x,
             _ => return Err(bad(8)),
         };
-        Ok(RobotState { timestamp: d(0)?, q: v6(1)?, qd: v6(2)?, tcp: v6(3)?, tcp_speed: v6(4)?, robot_mode: int(5)?, safety_mode: int(6)?, safety_status: int(7)?, runtime_state, program_state: int(9)?, applied_step: int(10)? })
+        let q = v6(1)?;
+        let controller = ControllerState { q, qd: v6(2)?, target_q: q, tcp: v6(3)?, tcp_speed: v6(4)?, robot_mode: int(5)?, safety_mode: int(6)?, safety_status: int(7)?, runtime_state };
+        Ok(RobotState { timestamp: d(0)?, controller, program_state: int(9)?, applied_step: int(10)? })
     }
 
     /// Why the robot cannot take commands, if it cannot (RTDE guide codes).
     pub fn fault(&self) -> Option<String> {
         const SAFETY: [&str; 12] = ["?", "NORMAL", "REDUCED", "PROTECTIVE_STOP", "RECOVERY", "SAFEGUARD_STOP", "SYSTEM_EMERGENCY_STOP", "ROBOT_EMERGENCY_STOP", "VIOLATION", "FAULT", "VALIDATE_JOINT_ID", "UNDEFINED_SAFETY_MODE"];
         let name = |c: i32| SAFETY.get(c as usize).copied().unwrap_or("unknown");
-        if !matches!(self.safety_status, 1 | 2) {
-            return Some(format!("safety status {} ({}): the robot stopped", self.safety_status, name(self.safety_status)));
+        let c = &self.controller;
+        if !matches!(c.safety_status, 1 | 2) {
+            return Some(format!("safety status {} ({}): the robot stopped", c.safety_status, name(c.safety_status)));
         }
-        if !matches!(self.safety_mode, 1 | 2) {
-            return Some(format!("safety mode {} ({}): the robot stopped", self.safety_mode, name(self.safety_mode)));
+        if !matches!(c.safety_mode, 1 | 2) {
+            return Some(format!("safety mode {} ({}): the robot stopped", c.safety_mode, name(c.safety_mode)));
         }
-        if self.robot_mode != 7 {
-            return Some(format!("robot mode {} (not RUNNING)", self.robot_mode));
+        if c.robot_mode != 7 {
+            return Some(format!("robot mode {} (not RUNNING)", c.robot_mode));
         }
         None
     }
@@ -220,7 +217,7 @@ impl Ur3eEnv {
     fn start_program(&mut self, first: &RobotState) -> Result<()> {
         let (Some(recipe), stream) = (self.inputs.clone(), self.stream.clone()) else { return Ok(()) };
         // Hold at the current pose before the program reads the registers.
-        self.command(|c| *c = Command { target: first.tcp, mode: 0, step: 0, counter: 1, issued: Instant::now() })?;
+        self.command(|c| *c = Command { target: first.controller.tcp, mode: 0, step: 0, counter: 1, issued: Instant::now() })?;
         let addr = format!("{}:{}", self.opts.host, self.opts.secondary_port);
         let a = addr.to_socket_addrs().map_err(|e| Error::Runtime(format!("secondary interface {addr}: {e}")))?.next().ok_or_else(|| Error::Runtime(format!("secondary interface {addr}: no address")))?;
         let mut s = TcpStream::connect_timeout(&a, Duration::from_secs(2)).map_err(|e| Error::Runtime(format!("secondary interface {addr}: {e}")))?;
@@ -315,14 +312,14 @@ impl Env for Ur3eEnv {
             Some(g) => g.get("POS")? as f64 / 255.0,
             None => 0.0,
         };
-        let q = s.q.to_vec();
+        let q = s.controller.q.to_vec();
         let ee_points = self.robot.ee_keypoints(&q, self.robot.finger_travel(closure));
-        Ok(Observation { frame, camera: self.camera, q, tcp: iso_from_rtde(&s.tcp), gripper: self.grip_request as f64 / 255.0, ee_points, t: self.step as f64 * self.limits.dt, truth })
+        Ok(Observation { frame, camera: self.camera, q, tcp: iso_from_rtde(&s.controller.tcp), gripper: self.grip_request as f64 / 255.0, ee_points, t: self.step as f64 * self.limits.dt, truth })
     }
 
     fn step(&mut self, action: &Action) -> Result<()> {
         let s = self.state()?;
-        let checked = match check(&self.limits, &iso_from_rtde(&s.tcp), action) {
+        let checked = match check(&self.limits, &iso_from_rtde(&s.controller.tcp), action) {
             Ok(c) => c,
             Err(refusal) => {
                 // Nothing is sent: the program keeps holding the last target.

@@ -171,7 +171,7 @@ pub fn train(net: &DescriptorNet, set: &Crops, cfg: &DescriptorTrainConfig, prog
     let (s, dev) = (cfg.crop, Device::Cpu);
     let mut losses = Vec::new();
     for step in 0..cfg.steps {
-        opt.set_learning_rate(cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / cfg.steps as f64).cos()));
+        opt.set_learning_rate(crate::nn::cosine_lr(cfg.lr, step, cfg.steps, 0.0));
         let mut pairs = Vec::new();
         for _ in 0..cfg.pairs * 20 {
             if pairs.len() == cfg.pairs {

@@ -160,7 +160,7 @@ pub fn train(net: &AffordanceNet, set: &Crops, cfg: &TrainConfig, progress: &dyn
     let dev = Device::Cpu;
     let mut losses = Vec::new();
     for step in 0..cfg.steps {
-        opt.set_learning_rate(cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * step as f64 / cfg.steps as f64).cos()));
+        opt.set_learning_rate(crate::nn::cosine_lr(cfg.lr, step, cfg.steps, 0.0));
         let (mut img, mut tgt, mut txt) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..b {
             sample(set, cfg, &mut rng, &mut img, &mut tgt, &mut txt);
