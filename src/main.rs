@@ -291,7 +291,8 @@ enum Command {
         #[arg(long, default_value = "127.0.0.1")]
         robot: String,
         /// `sim`: start the emulated robot with the task's scene on --robot (loopback) and use
-        /// its renderer; `replay:<dir>`: the PNG frames of a directory.
+        /// its renderer; `replay:<dir>`: the PNG frames of a directory; `v4l2:<device>`: a
+        /// live V4L2/UVC camera.
         #[arg(long, default_value = "sim")]
         camera: String,
         /// Camera calibration (intrinsics, camera pose in the base); needed for real cameras.

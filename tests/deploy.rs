@@ -217,9 +217,12 @@ fn a_real_camera_needs_a_calibration_and_a_policy_without_ground_truth() {
     // The committed policy uses the oracle backend, which a real camera cannot feed.
     let e = deploy(&cfg).err().expect("oracle policy on a real camera").to_string();
     assert!(e.contains("ground truth"), "{e}");
-    cfg.camera = "v4l2:/dev/video0".into();
+    cfg.camera = "v4l2:/dev/video-afford2act-missing".into();
+    let e = deploy(&cfg).err().expect("no such camera").to_string();
+    assert!(e.contains("/dev/video-afford2act-missing"), "{e}");
+    cfg.camera = "gige:cam0".into();
     let e = deploy(&cfg).err().expect("unknown camera").to_string();
-    assert!(e.contains("expected sim or replay"), "{e}");
+    assert!(e.contains("expected sim, replay:<dir> or v4l2:<device>"), "{e}");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -80,6 +80,9 @@ fn affordance_net_checkpoints_fail_clearly_and_training_lowers_the_loss() {
     candle_core::safetensors::save(&other, &bad).unwrap();
     let e = AffordanceNet::load(&bad).err().expect("wrong shape").to_string();
     assert!(e.contains("e0.w"), "{e}");
+    // The descriptor net's checkpoints are checked the same way.
+    let e = afford2act::keypoints::learned::descriptors::DescriptorNet::load(&bad).err().expect("not a descriptor net").to_string();
+    assert!(e.contains("affordance.safetensors") && e.contains("e0.w"), "{e}");
 
     // A toy set: vertical stripes in the red channel, horizontal ones in green; the prompt
     // says which stripes are the target (so the answer depends on the text, through FiLM).

@@ -85,8 +85,10 @@ impl PerceptionSpec {
         let mut pipe = Pipeline::oracle(self.config, &self.tracker)?;
         match self.perception.as_str() {
             "oracle" => {}
-            // The learned affordance net and descriptor net (embedded CPU models in `models/`).
-            "learned" => {
+            // The learned affordance net and descriptor net (embedded CPU models in `models/`);
+            // `learned-affordance` and `learned-features` swap in one of them alone (stage
+            // ablations: the other stays the oracle's, and the label says so).
+            "learned" | "learned-affordance" | "learned-features" => {
                 let load = |p: &str| -> Result<std::path::PathBuf> {
                     let path = std::path::PathBuf::from(p);
                     if !path.exists() {
@@ -94,17 +96,21 @@ impl PerceptionSpec {
                     }
                     Ok(path)
                 };
-                let net = learned::AffordanceNet::load(&load(AFFORDANCE_MODEL)?)?;
-                pipe.affordance = Box::new(learned::LearnedAffordance::new(net, text::TextEncoder::installed()?));
-                let net = learned::descriptors::DescriptorNet::load(&load(DESCRIPTOR_MODEL)?)?;
-                pipe.features = Box::new(learned::descriptors::LearnedFeatures { net });
-                // The learned tracker: Lucas–Kanade, re-detecting lost points by descriptor.
-                if self.tracker == "lk" {
+                if self.perception != "learned-features" {
+                    let net = learned::AffordanceNet::load(&load(AFFORDANCE_MODEL)?)?;
+                    pipe.affordance = Box::new(learned::LearnedAffordance::new(net, text::TextEncoder::installed()?));
+                }
+                if self.perception != "learned-affordance" {
                     let net = learned::descriptors::DescriptorNet::load(&load(DESCRIPTOR_MODEL)?)?;
-                    pipe.tracker = Box::new(redetect::Redetecting::new(LucasKanade::new(LkParams::default()), Box::new(learned::descriptors::LearnedFeatures { net })));
+                    pipe.features = Box::new(learned::descriptors::LearnedFeatures { net });
+                    // The learned tracker: Lucas–Kanade, re-detecting lost points by descriptor.
+                    if self.tracker == "lk" {
+                        let net = learned::descriptors::DescriptorNet::load(&load(DESCRIPTOR_MODEL)?)?;
+                        pipe.tracker = Box::new(redetect::Redetecting::new(LucasKanade::new(LkParams::default()), Box::new(learned::descriptors::LearnedFeatures { net })));
+                    }
                 }
             }
-            other => return Err(Error::Runtime(format!("perception '{other}': expected oracle or learned"))),
+            other => return Err(Error::Runtime(format!("perception '{other}': expected oracle, learned, learned-affordance or learned-features"))),
         }
         Ok(pipe)
     }

@@ -4,9 +4,8 @@
 //! exactly as in simulation.
 //!
 //! Sources: `replay:<dir>` (the PNG files of a directory in name order, for tests and offline
-//! runs), `sim` (the emulated scene's renderer, `real::sim_robot`). A live V4L2/UVC source is
-//! not built: the maintained V4L2 crates generate their bindings with bindgen at build time,
-//! which needs libclang on every machine that builds the default binary.
+//! runs), `sim` (the emulated scene's renderer, `real::sim_robot`), `v4l2:<device>` (a live
+//! camera, `real::v4l2`).
 
 use std::path::{Path, PathBuf};
 

@@ -86,6 +86,16 @@ pub struct DeployOutcome {
     pub subgoal_names: Vec<String>,
 }
 
+#[cfg(target_os = "linux")]
+fn v4l2_source(dev: &str, cam: &crate::render::Camera) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
+    Ok(Box::new(crate::real::v4l2::V4l2Source::open(std::path::Path::new(dev), cam.intrinsics.width, cam.intrinsics.height)?))
+}
+
+#[cfg(not(target_os = "linux"))]
+fn v4l2_source(dev: &str, _: &crate::render::Camera) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
+    Err(crate::error::Error::Runtime(format!("--camera v4l2:{dev}: V4L2 exists on Linux only")))
+}
+
 /// Loads the policy, connects (starting the emulated robot for `--camera sim`), runs one
 /// episode and returns what happened. Errors before the first step are errors; an episode
 /// that ends early is an outcome with the reason in `record.stopped`.
@@ -128,8 +138,12 @@ pub fn deploy(cfg: &DeployConfig) -> crate::error::Result<DeployOutcome> {
     } else if let Some(dir) = cfg.camera.strip_prefix("replay:") {
         let calib = cfg.calibration.as_ref().ok_or_else(|| Error::Runtime(format!("--camera {}: a real camera needs --calibration <file.toml>", cfg.camera)))?;
         (None, Box::new(crate::real::camera::ReplaySource::open(std::path::Path::new(dir))?), crate::real::camera::Calibration::load(calib)?.camera())
+    } else if let Some(dev) = cfg.camera.strip_prefix("v4l2:") {
+        let calib = cfg.calibration.as_ref().ok_or_else(|| Error::Runtime(format!("--camera {}: a real camera needs --calibration <file.toml>", cfg.camera)))?;
+        let cam = crate::real::camera::Calibration::load(calib)?.camera();
+        (None, v4l2_source(dev, &cam)?, cam)
     } else {
-        return Err(Error::Runtime(format!("--camera {}: expected sim or replay:<dir> (live V4L2 capture is not built)", cfg.camera)));
+        return Err(Error::Runtime(format!("--camera {}: expected sim, replay:<dir> or v4l2:<device>", cfg.camera)));
     };
     if agent.needs_truth() && sim.is_none() {
         return Err(Error::Runtime(format!("{}: its perception backend ({}) reads simulator ground truth; on a real camera use a learned-perception policy", cfg.checkpoint.display(), ckpt.meta.perception.perception)));

@@ -13,6 +13,8 @@ pub mod safety;
 pub mod script;
 pub mod sim_robot;
 pub mod ur3e;
+#[cfg(target_os = "linux")]
+pub mod v4l2;
 pub mod vars;
 pub mod deploy;
 

@@ -1,0 +1,105 @@
+//! A live V4L2/UVC camera (`--camera v4l2:/dev/video0`) through the `linuxvideo` crate: the
+//! device is asked for the calibration's size in RGB3, else BGR3 or YUYV (converted here,
+//! BT.601), and each `grab` dequeues the newest buffer as an RGB frame.
+
+use std::path::{Path, PathBuf};
+
+use linuxvideo::format::{PixFormat, PixelFormat};
+use linuxvideo::stream::ReadStream;
+use linuxvideo::{BufType, Device};
+
+use crate::env::GroundTruth;
+use crate::error::{Error, Result};
+use crate::real::camera::FrameSource;
+use crate::render::Frame;
+
+pub struct V4l2Source {
+    path: PathBuf,
+    stream: ReadStream,
+    format: PixelFormat,
+    width: u32,
+    height: u32,
+    stride: usize,
+}
+
+impl V4l2Source {
+    pub fn open(path: &Path, width: u32, height: u32) -> Result<Self> {
+        let e = |what: &str, err: std::io::Error| Error::Runtime(format!("camera {}: {what}: {err}", path.display()));
+        let dev = Device::open(path).map_err(|x| e("cannot open", x))?;
+        let formats: Vec<PixelFormat> = dev.formats(BufType::VIDEO_CAPTURE).map(|f| f.map(|f| f.pixel_format())).collect::<std::io::Result<_>>().map_err(|x| e("cannot list formats", x))?;
+        let format = [PixelFormat::RGB3, PixelFormat::BGR3, PixelFormat::YUYV]
+            .into_iter()
+            .find(|f| formats.contains(f))
+            .ok_or_else(|| Error::Runtime(format!("camera {}: none of RGB3, BGR3, YUYV among its formats {formats:?}", path.display())))?;
+        let capture = dev.video_capture(PixFormat::new(width, height, format)).map_err(|x| e("cannot set the format", x))?;
+        let got = capture.format();
+        if (got.width(), got.height()) != (width, height) {
+            return Err(Error::Runtime(format!("camera {}: asked for {width}x{height}, the device gives {}x{}: calibrate at a size it supports", path.display(), got.width(), got.height())));
+        }
+        let stride = got.bytes_per_line() as usize;
+        let stream = capture.into_stream().map_err(|x| e("cannot start streaming", x))?;
+        Ok(V4l2Source { path: path.to_path_buf(), stream, format, width, height, stride })
+    }
+}
+
+/// One packed YUYV pair (Y0 U Y1 V) to two RGB pixels (BT.601, limited range).
+fn yuyv(y: u8, u: u8, v: u8) -> [u8; 3] {
+    let (c, d, e) = (y as f32 - 16.0, u as f32 - 128.0, v as f32 - 128.0);
+    let px = |x: f32| x.round().clamp(0.0, 255.0) as u8;
+    [px(1.164 * c + 1.596 * e), px(1.164 * c - 0.392 * d - 0.813 * e), px(1.164 * c + 2.017 * d)]
+}
+
+fn convert(format: PixelFormat, w: usize, h: usize, stride: usize, data: &[u8]) -> Option<Vec<u8>> {
+    let mut rgb = Vec::with_capacity(3 * w * h);
+    for y in 0..h {
+        let row = data.get(y * stride..y * stride + if format == PixelFormat::YUYV { 2 * w } else { 3 * w })?;
+        if format == PixelFormat::YUYV {
+            for q in row.chunks_exact(4) {
+                rgb.extend(yuyv(q[0], q[1], q[3]));
+                rgb.extend(yuyv(q[2], q[1], q[3]));
+            }
+        } else if format == PixelFormat::BGR3 {
+            row.chunks_exact(3).for_each(|p| rgb.extend([p[2], p[1], p[0]]));
+        } else {
+            rgb.extend_from_slice(row);
+        }
+    }
+    Some(rgb)
+}
+
+impl FrameSource for V4l2Source {
+    fn grab(&mut self, _truth: bool) -> Result<(Frame, Option<GroundTruth>)> {
+        let (w, h, stride, format) = (self.width as usize, self.height as usize, self.stride, self.format);
+        let rgb = self
+            .stream
+            .dequeue(|buf| Ok(convert(format, w, h, stride, &buf)))
+            .map_err(|e| Error::Runtime(format!("camera {}: no frame: {e}", self.path.display())))?
+            .ok_or_else(|| Error::Runtime(format!("camera {}: a frame shorter than {w}x{h}", self.path.display())))?;
+        Ok((Frame { width: self.width, height: self.height, rgb, depth: Vec::new(), instance_id: Vec::new(), part_id: Vec::new(), surface_coord: Vec::new() }, None))
+    }
+
+    fn name(&self) -> String {
+        format!("V4L2 {} ({}x{})", self.path.display(), self.width, self.height)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn yuyv_and_bgr_rows_become_rgb_and_short_buffers_are_refused() {
+        // Y = 235 with neutral chroma is white, Y = 16 black; strides may pad rows.
+        let data = [235, 128, 16, 128, 0, 0, 16, 128, 235, 128, 9, 9];
+        let rgb = convert(PixelFormat::YUYV, 2, 2, 6, &data).unwrap();
+        assert_eq!(rgb, vec![255, 255, 255, 0, 0, 0, 0, 0, 0, 255, 255, 255]);
+        assert_eq!(convert(PixelFormat::BGR3, 1, 1, 3, &[1, 2, 3]).unwrap(), vec![3, 2, 1]);
+        assert!(convert(PixelFormat::RGB3, 2, 2, 6, &[0; 8]).is_none());
+    }
+
+    #[test]
+    fn a_missing_device_is_an_error_naming_it() {
+        let e = V4l2Source::open(Path::new("/dev/video-afford2act-missing"), 224, 224).err().expect("no such device").to_string();
+        assert!(e.contains("/dev/video-afford2act-missing"), "{e}");
+    }
+}
