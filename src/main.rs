@@ -171,7 +171,7 @@ enum Command {
         /// Renders per task.
         #[arg(long, default_value_t = 80)]
         per_task: usize,
-        #[arg(long, default_value_t = 1500)]
+        #[arg(long, default_value_t = 2000)]
         steps: usize,
         #[arg(long, default_value_t = 12)]
         batch: usize,

@@ -138,6 +138,7 @@ fn write_record(dir: &Path, stem: &str, record: &ModelRecord) -> Result<()> {
 #[allow(clippy::too_many_arguments)]
 pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
     let text = TextEncoder::installed()?;
+    let commit = crate::policy::checkpoint::git_commit();
     let t0 = std::time::Instant::now();
     let (labels, set) = dataset(tasks, scene, robot, per_task, &text, bar)?;
     let render_s = t0.elapsed().as_secs_f64();
@@ -152,7 +153,7 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
         renders_per_task: per_task,
         render_seconds: render_s,
         train,
-        git_commit: crate::policy::checkpoint::git_commit(),
+        git_commit: commit.clone(),
     };
     let unet = format!("U-Net, channels {:?} at 1, 1/2, 1/4, 1/8 resolution, 2 residual dilated convs (d = 2, 4) at 1/8, nearest-upsampling decoder with skips", crate::keypoints::learned::CH);
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;

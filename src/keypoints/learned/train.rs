@@ -58,7 +58,7 @@ pub struct TrainConfig {
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        TrainConfig { steps: 1500, batch: 12, crop: 64, lr: 3e-3, seed: 0, other_prompts: 0.3 }
+        TrainConfig { steps: 2000, batch: 12, crop: 64, lr: 3e-3, seed: 0, other_prompts: 0.3 }
     }
 }
 
@@ -89,9 +89,9 @@ fn sample(set: &Crops, cfg: &TrainConfig, rng: &mut ChaCha8Rng, img: &mut Vec<f3
     let (w, h, s) = (r.width as usize, r.height as usize, cfg.crop);
     let mask = &r.masks[p.label];
     let u: f64 = rng.random();
-    let centre = match (u < 0.5, centroid(mask, w)) {
+    let centre = match (u < 0.55, centroid(mask, w)) {
         (true, Some(c)) => Some(c),
-        _ if u < 0.65 && !r.objects.is_empty() => Some(r.objects[rng.random_range(0..r.objects.len())]),
+        _ if u < 0.75 && !r.objects.is_empty() => Some(r.objects[rng.random_range(0..r.objects.len())]),
         _ if u < 0.9 && !r.negatives.is_empty() => Some(r.negatives[rng.random_range(0..r.negatives.len())]),
         _ => None,
     };
@@ -153,9 +153,9 @@ pub fn train(net: &AffordanceNet, set: &Crops, cfg: &TrainConfig, progress: &dyn
     let (s, b) = (cfg.crop, cfg.batch);
     let pos: usize = set.renders.iter().flat_map(|r| r.masks.iter()).map(|m| m.iter().filter(|v| **v).count()).sum();
     let all: usize = set.renders.iter().map(|r| r.masks.len() * r.masks.first().map_or(0, Vec::len)).sum();
-    // Crops are centred on parts, so positives are denser than in whole frames: a mild weight
-    // (a heavy one made the net fire on anything handle-like, the gripper's fingers included).
-    let pos_weight = ((all - pos) as f64 / pos.max(1) as f64 / 8.0).clamp(1.0, 3.0);
+    // Crops are centred on parts, so positives are denser than in whole frames: a milder
+    // weight than the frame's ratio (a cap of 3 instead of 10 lost the knives' thin blades).
+    let pos_weight = ((all - pos) as f64 / pos.max(1) as f64 / 8.0).clamp(1.0, 10.0);
     let mut opt = candle_nn::AdamW::new(net.vars(), candle_nn::ParamsAdamW { lr: cfg.lr, weight_decay: 1e-4, ..Default::default() }).map_err(err)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let dev = Device::Cpu;
