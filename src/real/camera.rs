@@ -23,16 +23,11 @@ pub trait FrameSource: Send {
     fn name(&self) -> String;
 }
 
-/// A calibration file: intrinsics and the camera pose in the robot base (OpenCV axes).
+/// A calibration file: the camera pose in the robot base (OpenCV axes) and, in its
+/// `[intrinsics]` table, the pinhole model (`width, height, fx, fy, cx, cy` in pixels).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Calibration {
-    pub width: u32,
-    pub height: u32,
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
     /// Camera origin in the base frame (m).
     pub translation: [f64; 3],
     /// Camera orientation in the base frame as a unit quaternion (w, x, y, z).
@@ -41,6 +36,7 @@ pub struct Calibration {
     pub near: f64,
     #[serde(default = "far")]
     pub far: f64,
+    pub intrinsics: Intrinsics,
 }
 
 fn near() -> f64 {
@@ -53,22 +49,22 @@ fn far() -> f64 {
 
 impl Calibration {
     pub fn from_camera(c: &Camera) -> Self {
-        let k = &c.intrinsics;
         let q = c.pose.rotation;
         let t = c.pose.translation.vector;
-        Calibration { width: k.width, height: k.height, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, translation: [t.x, t.y, t.z], rotation_wxyz: [q.w, q.i, q.j, q.k], near: c.near, far: c.far }
+        Calibration { translation: [t.x, t.y, t.z], rotation_wxyz: [q.w, q.i, q.j, q.k], near: c.near, far: c.far, intrinsics: c.intrinsics }
     }
 
     pub fn load(path: &Path) -> Result<Self> {
         let c: Calibration = load_toml(path)?;
         let ck = Check { path };
-        for (f, v) in [("fx", c.fx), ("fy", c.fy), ("near", c.near), ("far", c.far)] {
+        let k = &c.intrinsics;
+        for (f, v) in [("intrinsics.fx", k.fx), ("intrinsics.fy", k.fy), ("near", c.near), ("far", c.far)] {
             ck.positive(f, v)?;
         }
-        if c.width == 0 || c.height == 0 {
-            return Err(Error::invalid(path, "width", "image size must be positive"));
+        if k.width == 0 || k.height == 0 {
+            return Err(Error::invalid(path, "intrinsics.width", "image size must be positive"));
         }
-        ck.finite("cx", &[c.cx, c.cy])?;
+        ck.finite("intrinsics.cx", &[k.cx, k.cy])?;
         ck.finite("translation", &c.translation)?;
         ck.finite("rotation_wxyz", &c.rotation_wxyz)?;
         let n = c.rotation_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
@@ -90,7 +86,7 @@ impl Calibration {
         let [w, x, y, z] = self.rotation_wxyz;
         let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
         let pose = Iso::from_parts(nalgebra::Translation3::new(self.translation[0], self.translation[1], self.translation[2]), q);
-        Camera { intrinsics: Intrinsics { width: self.width, height: self.height, fx: self.fx, fy: self.fy, cx: self.cx, cy: self.cy }, pose, near: self.near, far: self.far }
+        Camera { intrinsics: self.intrinsics, pose, near: self.near, far: self.far }
     }
 }
 
@@ -180,7 +176,7 @@ mod tests {
         std::fs::write(&p, text).unwrap();
         let e = Calibration::load(&p).unwrap_err().to_string();
         assert!(e.contains("cam.toml") && e.contains("fx"), "{e}");
-        std::fs::write(&p, "width = 224\n").unwrap();
+        std::fs::write(&p, "translation = [0.0, 0.0, 1.0]\nrotation_wxyz = [1.0, 0.0, 0.0, 0.0]\n[intrinsics]\nwidth = 224\n").unwrap();
         let e = Calibration::load(&p).unwrap_err().to_string();
         assert!(e.contains("cam.toml") && e.contains("height"), "{e}");
         std::fs::remove_dir_all(&dir).ok();

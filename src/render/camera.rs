@@ -6,6 +6,7 @@ use nalgebra::{Matrix4, Point3, Rotation3, Unit, Vector3};
 use crate::math::Iso;
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Intrinsics {
     pub width: u32,
     pub height: u32,
