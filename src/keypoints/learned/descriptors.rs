@@ -8,7 +8,6 @@
 use std::path::Path;
 
 use candle_core::{D, Device, Tensor};
-use candle_nn::Optimizer;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -166,12 +165,10 @@ pub fn train(net: &DescriptorNet, set: &Crops, cfg: &DescriptorTrainConfig, prog
     if cfg.crop == 0 || cfg.crop % STRIDE != 0 || cfg.pairs == 0 {
         return Err(Error::Runtime(format!("descriptor net: crop {} must be a positive multiple of {STRIDE}, pairs positive", cfg.crop)));
     }
-    let mut opt = candle_nn::AdamW::new(net.net.vars(), candle_nn::ParamsAdamW { lr: cfg.lr, weight_decay: 1e-4, ..Default::default() }).map_err(err)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let (s, dev) = (cfg.crop, Device::Cpu);
-    let mut losses = Vec::new();
-    for step in 0..cfg.steps {
-        opt.set_learning_rate(crate::nn::cosine_lr(cfg.lr, step, cfg.steps, 0.0));
+    let e = |x: candle_core::Error| Error::Runtime(format!("descriptor net: {x}"));
+    super::optimise("descriptor net", net.net.vars(), cfg.lr, cfg.steps, progress, |_| {
         let mut pairs = Vec::new();
         for _ in 0..cfg.pairs * 20 {
             if pairs.len() == cfg.pairs {
@@ -190,11 +187,12 @@ pub fn train(net: &DescriptorNet, set: &Crops, cfg: &DescriptorTrainConfig, prog
             fill_crop(&set.renders[p.b], p.ob, s, &mut rng, &mut img);
         }
         let n = pairs.len();
-        let run = || -> candle_core::Result<f32> {
+        let run = || -> candle_core::Result<Tensor> {
             let x = Tensor::from_vec(img, (2 * n, 3, s, s), &dev)?;
             let d = net.net.forward(&x, None)?.permute((0, 2, 3, 1))?.reshape((2 * n * s * s, DESC_DIM))?;
             let d = d.broadcast_div(&(d.sqr()?.sum_keepdim(D::Minus1)? + 1e-8)?.sqrt()?)?;
-            let mut total: Option<Tensor> = None;
+            // 0 + l is exact: the sum is the same as folding from the first pair's loss.
+            let mut total = Tensor::zeros((), candle_core::DType::F32, &dev)?;
             for (k, p) in pairs.iter().enumerate() {
                 let (ba, bb) = ((2 * k * s * s) as u32, ((2 * k + 1) * s * s) as u32);
                 let ia: Vec<u32> = p.anchors.iter().map(|i| i + ba).collect();
@@ -203,24 +201,10 @@ pub fn train(net: &DescriptorNet, set: &Crops, cfg: &DescriptorTrainConfig, prog
                 let db = d.index_select(&Tensor::from_vec(ib.clone(), ib.len(), &dev)?, 0)?;
                 let logits = (da.matmul(&db.t()?)? / cfg.temperature)?;
                 let target = Tensor::from_vec((0..ia.len() as u32).collect::<Vec<_>>(), ia.len(), &dev)?;
-                let l = candle_nn::loss::cross_entropy(&logits, &target)?;
-                total = Some(match total {
-                    Some(t) => (t + l)?,
-                    None => l,
-                });
+                total = (total + candle_nn::loss::cross_entropy(&logits, &target)?)?;
             }
-            let l = (total.expect("at least one pair") / n as f64)?;
-            opt.backward_step(&l)?;
-            l.to_scalar::<f32>()
+            total / n as f64
         };
-        let l = run().map_err(err)?;
-        if !l.is_finite() {
-            return Err(Error::Runtime(format!("descriptor net: the loss became {l} at step {step}")));
-        }
-        if step % 10 == 0 || step + 1 == cfg.steps {
-            losses.push(l);
-            progress(step, l);
-        }
-    }
-    Ok(losses)
+        run().map_err(e)
+    })
 }

@@ -32,6 +32,31 @@ pub(crate) fn err(e: impl std::fmt::Display) -> Error {
     Error::Runtime(format!("affordance net: {e}"))
 }
 
+/// The loop both learned nets train with: AdamW (weight decay 1e-4) with a cosine-decayed
+/// learning rate. `loss(step)` builds the step's batch and returns its loss, back-propagated
+/// here; a non-finite loss stops training naming `what` and the step; the loss is recorded
+/// (and `progress` called) every 10 steps and at the last.
+pub(crate) fn optimise(what: &str, vars: Vec<Var>, lr: f64, steps: usize, progress: &dyn Fn(usize, f32), mut loss: impl FnMut(usize) -> Result<Tensor>) -> Result<Vec<f32>> {
+    let e = |x: candle_core::Error| Error::Runtime(format!("{what}: {x}"));
+    use candle_nn::Optimizer;
+    let mut opt = candle_nn::AdamW::new(vars, candle_nn::ParamsAdamW { lr, weight_decay: 1e-4, ..Default::default() }).map_err(e)?;
+    let mut losses = Vec::new();
+    for step in 0..steps {
+        opt.set_learning_rate(crate::nn::cosine_lr(lr, step, steps, 0.0));
+        let l = loss(step)?;
+        opt.backward_step(&l).map_err(e)?;
+        let l = l.to_scalar::<f32>().map_err(e)?;
+        if !l.is_finite() {
+            return Err(Error::Runtime(format!("{what}: the loss became {l} at step {step}")));
+        }
+        if step % 10 == 0 || step + 1 == steps {
+            losses.push(l);
+            progress(step, l);
+        }
+    }
+    Ok(losses)
+}
+
 /// (name, [out, in, k, k]) of every conv, in a fixed order; FiLM layers `f<i>` map the text
 /// embedding to 2·C_i (scale, shift) for encoder stage i.
 fn convs(out: usize) -> Vec<(&'static str, usize, usize, usize)> {

@@ -6,7 +6,6 @@
 //! Seeded: the same set and seed give the same weights.
 
 use candle_core::{Device, Tensor};
-use candle_nn::Optimizer;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -156,32 +155,19 @@ pub fn train(net: &AffordanceNet, set: &Crops, cfg: &TrainConfig, progress: &dyn
     // Crops are centred on parts, so positives are denser than in whole frames: a milder
     // weight than the frame's ratio (a cap of 3 instead of 10 lost the knives' thin blades).
     let pos_weight = ((all - pos) as f64 / pos.max(1) as f64 / 8.0).clamp(1.0, 10.0);
-    let mut opt = candle_nn::AdamW::new(net.vars(), candle_nn::ParamsAdamW { lr: cfg.lr, weight_decay: 1e-4, ..Default::default() }).map_err(err)?;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let dev = Device::Cpu;
-    let mut losses = Vec::new();
-    for step in 0..cfg.steps {
-        opt.set_learning_rate(crate::nn::cosine_lr(cfg.lr, step, cfg.steps, 0.0));
+    super::optimise("affordance net", net.vars(), cfg.lr, cfg.steps, progress, |_| {
         let (mut img, mut tgt, mut txt) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..b {
             sample(set, cfg, &mut rng, &mut img, &mut tgt, &mut txt);
         }
-        let run = || -> candle_core::Result<f32> {
+        let run = || -> candle_core::Result<Tensor> {
             let img = Tensor::from_vec(img, (b, 3, s, s), &dev)?;
             let tgt = Tensor::from_vec(tgt, (b, 1, s, s), &dev)?;
             let txt = Tensor::from_vec(txt, (b, TEXT_DIM), &dev)?;
-            let l = loss(&net.forward(&img, &txt)?, &tgt, pos_weight)?;
-            opt.backward_step(&l)?;
-            l.to_scalar::<f32>()
+            loss(&net.forward(&img, &txt)?, &tgt, pos_weight)
         };
-        let l = run().map_err(err)?;
-        if !l.is_finite() {
-            return Err(Error::Runtime(format!("affordance net: the loss became {l} at step {step}")));
-        }
-        if step % 10 == 0 || step + 1 == cfg.steps {
-            losses.push(l);
-            progress(step, l);
-        }
-    }
-    Ok(losses)
+        run().map_err(err)
+    })
 }
