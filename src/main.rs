@@ -125,8 +125,9 @@ enum Command {
         instance: Option<usize>,
         #[arg(long, default_value = "kp.png")]
         out: PathBuf,
-        /// Perception backend for the affordance and the features. Only `oracle` (ground
-        /// truth) exists yet; the learned models come with their training command.
+        /// Perception backend for the affordance and the features: `oracle` (ground truth),
+        /// `learned` (the nets in models/), or `learned-affordance` / `learned-features` (one
+        /// learned stage, the other the oracle's).
         #[arg(long, default_value = "oracle")]
         perception: String,
         /// Point tracker: `lk` (pyramidal Lucas–Kanade, image only) or `oracle` (exact).
@@ -144,6 +145,9 @@ enum Command {
         /// Box-blur radius before thresholding (0: none; thin parts such as blades suffer).
         #[arg(long, default_value_t = 1)]
         smooth: usize,
+        /// Look for the affordance in the whole frame, not in the task's workspace.
+        #[arg(long)]
+        full_frame: bool,
         #[arg(long)]
         eval: bool,
         #[arg(long, default_value_t = 5)]
@@ -333,7 +337,9 @@ enum Command {
     },
     /// Benchmarks. `quick` and `paper`: the closed-loop policy benchmark (demonstrations,
     /// training, evaluation; tables and plots in <out>, default results/<suite>). `sim`,
-    /// `render`, `tasks`: speed figures in <out>/<suite>.{json,md} (default results/bench).
+    /// `render`, `tasks`, `policy`, `perception` (the learned keypoint pipeline's first frame
+    /// and tracking, one core), `rtde`: speed figures in <out>/<suite>.{json,md} (default
+    /// results/bench).
     Bench {
         #[arg(long, default_value = "quick")]
         suite: String,
@@ -489,11 +495,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let ok = results.iter().filter(|r| r.1).count();
             println!("{ok}/{n} expert episodes succeeded; {} written to {}", if keep_failures { n } else { ok }, out.display());
         }
-        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, quantile, smooth, eval, episodes, steps, results } => {
+        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, quantile, smooth, full_frame, eval, episodes, steps, results } => {
             let t = task::load(&task)?;
             let scene = SceneConfig::load(&scene.unwrap_or_else(|| t.config().scene_path()))?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
-            let cfg = keypoints::PipelineConfig { k_object: k, quantile, smooth, strategy, ..Default::default() };
+            let cfg = keypoints::PipelineConfig { k_object: k, quantile, smooth, strategy, full_frame, ..Default::default() };
             let mut pipe = keypoints::PerceptionSpec { perception, tracker, config: cfg }.build()?;
             if eval {
                 let bar = progress(3 * episodes as u64, "keypoint episodes");
@@ -764,6 +770,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("written to {}", out.display());
                 return Ok(());
             }
+            if suite == "perception" {
+                let (n, steps) = if short { (3, 5) } else { (10, 20) };
+                let bar = progress(2 * task::TASKS.len() as u64, "tasks");
+                let mut figures = Vec::new();
+                for name in task::TASKS {
+                    let path = PathBuf::from(format!("tasks/{name}.toml"));
+                    figures.extend(afford2act::eval::speed::perception_rate(&path, "learned", false, n, steps)?);
+                    bar.inc(1);
+                    // The whole-frame figure, for how much the workspace saves.
+                    figures.extend(afford2act::eval::speed::perception_rate(&path, "learned", true, n.min(3), 0)?.into_iter().take(1));
+                    bar.inc(1);
+                }
+                bar.finish_and_clear();
+                for f in &figures {
+                    println!("{:<44} {:>8.2} {:<3} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
+                }
+                bench::write(&out, &suite, &figures)?;
+                println!("written to {}", out.display());
+                return Ok(());
+            }
             if suite == "tasks" {
                 let n = if short { 2 } else { 10 };
                 let mut figures = Vec::new();
@@ -777,7 +803,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 println!("written to {}", out.display());
                 return Ok(());
             }
-            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: quick, paper, sim, render, tasks, policy)");
+            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: quick, paper, sim, render, tasks, policy, perception, rtde)");
             let robot = Robot::load(&scene.robot_path())?;
             let (steps, solves, repeats) = if short { (500, 5_000, 1) } else { (4_000, 50_000, 5) };
             let bar = ProgressBar::new(2).with_style(ProgressStyle::with_template("{msg:>24} [{bar:30}] {pos}/{len}")?);

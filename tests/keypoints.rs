@@ -144,3 +144,33 @@ fn e1_baselines_reproduce_the_papers_failures_on_novel_categories() {
         assert_eq!(r[2].same_part, 0.0, "novel: {:?}", r[2]);
     }
 }
+
+#[test]
+fn the_task_workspace_holds_every_instances_affordance_parts_and_cuts_the_robot_out() {
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    for name in task::TASKS {
+        let (t, scene, robot) = setup(name);
+        let ws = kpeval::workspace(t.as_ref(), &scene, &robot).unwrap();
+        for split in Split::ALL {
+            for i in 0..t.config().objects.get(split).len() {
+                let seed = 31 * i as u64 + 7;
+                let (world, _, _) = episode::reset(t.as_ref(), &scene, &robot, split, i, seed).unwrap();
+                let mut view = SceneView::new(&mut r, &world);
+                let obs = observe(&mut r, &mut view, &world, true).unwrap();
+                let (w, h) = (obs.frame.width, obs.frame.height);
+                let roi = ws.roi(&obs.camera, w, h);
+                // The region is a real crop: the gripper hangs above it at reset.
+                assert!(roi.width() * roi.height() < w * h / 2, "{name}: workspace covers {roi:?} of {w}x{h}");
+                for p in &t.config().prompts.canonical {
+                    let part = OracleAffordance::region(&obs, p).unwrap();
+                    let n = part.data.iter().filter(|&&v| v > 0.0).count();
+                    assert!(n > 0, "{name} {split:?} #{i}: '{p}' not in view");
+                    let outside = (0..h).flat_map(|y| (0..w).map(move |x| (x, y))).filter(|&(x, y)| part.at(x, y) > 0.0 && !roi.contains(x, y)).count();
+                    assert_eq!(outside, 0, "{name} {split:?} #{i} seed {seed}: {outside} of {n} '{p}' pixels outside the workspace {roi:?}");
+                }
+                let ee: Vec<[f32; 2]> = obs.ee_points.iter().filter_map(|p| obs.camera.project(p)).map(|p| [p.u as f32, p.v as f32]).collect();
+                assert!(ee.iter().all(|p| !roi.contains(p[0] as u32, p[1] as u32)), "{name}: the gripper is inside the workspace at reset");
+            }
+        }
+    }
+}

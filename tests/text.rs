@@ -106,15 +106,16 @@ fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
     use afford2act::config::SceneConfig;
     use afford2act::config::task::Split;
     use afford2act::keypoints::learned::{AffordanceNet, LearnedAffordance};
-    use afford2act::keypoints::{Affordance, PipelineConfig, normalize_prompt, quantile_mask};
+    use afford2act::keypoints::{Pipeline, PipelineConfig, normalize_prompt};
     use afford2act::render::{Backend, Renderer};
     use afford2act::sim::view::SceneView;
     let net = AffordanceNet::load(&common::path(afford2act::keypoints::AFFORDANCE_MODEL)).expect("the shipped models/affordance.safetensors");
-    let mut aff = LearnedAffordance::new(net, encoder());
+    // The pipeline's masks (quantile threshold inside the task's workspace), as `eval` makes them.
+    let mut pipe = Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap();
+    pipe.affordance = Box::new(LearnedAffordance::new(net, encoder()));
     let mut r = Renderer::new(Backend::Auto).unwrap();
-    let c = PipelineConfig::default();
     // The issue's target is IoU ≥ 0.8 for every train paraphrase. The shipped net misses it on
-    // lift ('grasp' 0.58, 'pick_up' 0.63 against 'hold'; README, issue 5 open): those two are
+    // lift ('grasp' 0.63, 'pick_up' 0.67 against 'hold'; README, issue 5 open): those two are
     // held to what it reaches, so the test still catches a regression; all others to 0.8.
     let known_misses = [("lift", "grasp"), ("lift", "pick_up")];
     let mut failures = Vec::new();
@@ -125,11 +126,12 @@ fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
         let (world, _, _) = afford2act::task::episode::reset(t.as_ref(), &scene, &robot, Split::Seen, 0, 3).unwrap();
         let mut view = SceneView::new(&mut r, &world);
         let obs = afford2act::env::observe(&mut r, &mut view, &world, false).unwrap();
+        let roi = afford2act::eval::keypoints::workspace(t.as_ref(), &scene, &robot).unwrap().roi(&obs.camera, obs.frame.width, obs.frame.height);
         let canon = &t.config().prompts.canonical;
         for p in &t.config().prompts.train {
             let n = normalize_prompt(p);
             let label = canon.iter().find(|x| normalize_prompt(x) == n).or(canon.last()).unwrap();
-            let mut mask = |q: &str| quantile_mask(&aff.predict(&obs, q).unwrap(), c.quantile, c.floor, c.smooth);
+            let mut mask = |q: &str| pipe.masks(&obs, &[q.to_string()], roi).unwrap().1.remove(0);
             let (mp, ml) = (mask(p), mask(label));
             let iou = mp.iou(&ml);
             println!("{name}: '{p}' vs '{label}': mask IoU {iou:.3}");

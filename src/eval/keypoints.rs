@@ -14,7 +14,7 @@ use crate::config::task::Split;
 use crate::env::{Observation, observe};
 use crate::error::{Error, Result};
 use crate::keypoints::oracle::{OracleAffordance, OracleTracker};
-use crate::keypoints::{FirstFrame, Mask, Pipeline, PointTracker, Reference, Strategy, draw, normalize_prompt};
+use crate::keypoints::{FirstFrame, Mask, Pipeline, PointTracker, Reference, Strategy, Workspace, draw, normalize_prompt};
 use crate::render::{Backend, Renderer};
 use crate::sim::Robot;
 use crate::sim::view::SceneView;
@@ -30,12 +30,54 @@ fn first_obs(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, split: Sp
     observe(renderer, &mut view, &world, true)
 }
 
-/// The task's reference keypoints: the first frame of the first seen demonstration.
+/// Where the task's objects stand: the union of the boxes round every object the task's reset
+/// puts in the world (its instance and props; no clutter or scene variation), over every
+/// instance of every split and `WORKSPACE_SEEDS` placements each, grown by
+/// `WORKSPACE_MARGIN`. This is the physical set-up (where objects go on the table), measured
+/// from the task's own placement rather than declared, so a task file added later gets one too.
+pub fn workspace(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>) -> Result<Workspace> {
+    let mut plain = scene.clone();
+    plain.variation = Default::default();
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for split in Split::ALL {
+        for i in 0..task.config().objects.get(split).len() {
+            for seed in 0..WORKSPACE_SEEDS {
+                let (world, _, _) = episode::reset(task, &plain, robot, split, i, 1000 + seed)?;
+                for (id, spec) in world.objects() {
+                    let pose = world.object_pose(id);
+                    for part in 0..spec.parts.len() {
+                        let (c, h) = spec.part_box(part);
+                        for corner in 0..8 {
+                            let d = |k: usize| if corner >> k & 1 == 0 { -h[k] } else { h[k] };
+                            let p = pose * nalgebra::Point3::new(c.x + d(0), c.y + d(1), c.z + d(2));
+                            for k in 0..3 {
+                                (lo[k], hi[k]) = (lo[k].min(p[k]), hi[k].max(p[k]));
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    if !lo.iter().chain(&hi).all(|v| v.is_finite()) {
+        return Err(Error::invalid(&task.config().source, "objects", "the task's reset put no object with geometry in the world"));
+    }
+    Ok(Workspace { min: lo.map(|v| v - WORKSPACE_MARGIN), max: hi.map(|v| v + WORKSPACE_MARGIN) })
+}
+
+/// Placements sampled per instance for the workspace.
+pub const WORKSPACE_SEEDS: u64 = 4;
+/// Slack (m) round the sampled boxes: placements not sampled, objects that roll a little.
+pub const WORKSPACE_MARGIN: f64 = 0.03;
+
+/// The task's reference keypoints: the first frame of the first seen demonstration, with the
+/// task's workspace unless the pipeline is configured `full_frame`.
 pub fn reference(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, renderer: &mut Renderer) -> Result<(Reference, Observation)> {
     let obs = first_obs(task, scene, robot, Split::Seen, 0, REFERENCE_SEED, renderer)?;
     // The detector's and segmenter's vocabulary: the category of the demonstrations.
     let category = &task.config().objects.seen.first().ok_or_else(|| Error::invalid(&task.config().source, "objects.seen", "needs an instance"))?.family;
-    Ok((pipe.reference(&obs, &task.config().prompts.canonical, category)?, obs))
+    let ws = if pipe.config.full_frame { None } else { Some(workspace(task, scene, robot)?) };
+    Ok((pipe.reference(&obs, &task.config().prompts.canonical, category, ws)?, obs))
 }
 
 /// Draws the keypoints of one reset to `out` (PNG); returns the first-frame result.
@@ -103,6 +145,8 @@ pub struct KeypointReport {
     pub strategy: String,
     pub pipeline: String,
     pub k_object: usize,
+    /// The affordance stage looked at the whole frame instead of the task's workspace.
+    pub full_frame: bool,
     pub splits: Vec<SplitMetrics>,
 }
 
@@ -208,19 +252,25 @@ pub fn evaluate(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: 
             tracking_ms_per_step_median: median(&mut track_ms),
         });
     }
-    Ok(KeypointReport { task: task.config().name.clone(), strategy: pipe.config.strategy.name().into(), pipeline: pipe.label(), k_object: pipe.config.k_object, splits })
+    Ok(KeypointReport { task: task.config().name.clone(), strategy: pipe.config.strategy.name().into(), pipeline: pipe.label(), k_object: pipe.config.k_object, full_frame: pipe.config.full_frame, splits })
 }
 
 /// Writes `<dir>/<task>_<pipeline>.{json,md}`.
 pub fn write(dir: &Path, r: &KeypointReport) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let name = format!("{}_{}_{}", r.task, r.strategy.replace('+', "_"), r.pipeline.replace('+', "_"));
+    let name = format!("{}_{}_{}{}", r.task, r.strategy.replace('+', "_"), r.pipeline.replace('+', "_"), if r.full_frame { "_fullframe" } else { "" });
     let jp = dir.join(format!("{name}.json"));
     std::fs::write(&jp, serde_json::to_string_pretty(r).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))?;
     let m = crate::bench::machine();
     let mut md = format!(
-        "# Keypoints: `{}`, strategy `{}`, backends `{}` (K = {} object + 4 end-effector)\n\nMachine {} ({} cores). Affordance/features/tracker backends as named; `oracle` = ground truth (upper bound). Mask IoU only for `afford2act` (the affordance mask).\n\n",
-        r.task, r.strategy, r.pipeline, r.k_object, m.cpu, m.cores
+        "# Keypoints: `{}`, strategy `{}`, backends `{}` (K = {} object + 4 end-effector)\n\nMachine {} ({} cores). Affordance/features/tracker backends as named; `oracle` = ground truth (upper bound). Mask IoU only for `afford2act` (the affordance mask). The affordance stage looked {}.\n\n",
+        r.task,
+        r.strategy,
+        r.pipeline,
+        r.k_object,
+        m.cpu,
+        m.cores,
+        if r.full_frame { "at the whole frame (`--full-frame`)" } else { "inside the projection of the task's workspace" }
     );
     md += "| split | episodes | mask IoU | on affordance | same part | canonical err (median) | track err median px | p90 px | kept | steps | first frame ms | tracking ms/step |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";
     for s in &r.splits {

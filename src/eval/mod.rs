@@ -7,6 +7,7 @@ pub mod perception;
 pub mod plots;
 pub mod prompts;
 pub mod report;
+pub mod speed;
 pub mod suite;
 
 /// Wilson score interval for `k` successes in `n` trials at 95 % confidence.

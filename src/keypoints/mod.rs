@@ -11,6 +11,7 @@ pub mod learned;
 pub mod mask;
 pub mod oracle;
 pub mod redetect;
+pub mod roi;
 pub mod strategy;
 pub mod text;
 pub mod tracker;
@@ -23,18 +24,23 @@ use crate::env::Observation;
 use crate::error::{Error, Result};
 pub use anchors::{Anchor, FeatureMap, Match, match_anchors, select_anchors};
 pub use mask::{Heatmap, Mask, quantile_mask};
+pub use roi::{Roi, Workspace};
 pub use strategy::Strategy;
 pub use tracker::{LkParams, LucasKanade, PointTracker, TrackState};
 
-/// Prompt → affordance heatmap in [0, 1] on a frame.
+/// Prompt → affordance heatmap in [0, 1] on a frame, computed inside `roi` and 0 outside.
 pub trait Affordance: Send {
-    fn predict(&mut self, obs: &Observation, prompt: &str) -> Result<Heatmap>;
+    fn predict(&mut self, obs: &Observation, prompt: &str, roi: Roi) -> Result<Heatmap>;
+    /// One heatmap per prompt (a backend may run them as one batch).
+    fn predict_all(&mut self, obs: &Observation, prompts: &[String], roi: Roi) -> Result<Vec<Heatmap>> {
+        prompts.iter().map(|p| self.predict(obs, p, roi)).collect()
+    }
     fn name(&self) -> &'static str;
 }
 
-/// Frame → L2-normalised per-pixel descriptors.
+/// Frame → L2-normalised per-pixel descriptors, computed inside `roi` and zero outside.
 pub trait DenseFeatures: Send {
-    fn compute(&mut self, obs: &Observation) -> Result<FeatureMap>;
+    fn compute(&mut self, obs: &Observation, roi: Roi) -> Result<FeatureMap>;
     fn name(&self) -> &'static str;
 }
 
@@ -56,11 +62,15 @@ pub struct PipelineConfig {
     /// Weight of pixel position against the descriptor when clustering anchors.
     pub spatial: f32,
     pub strategy: Strategy,
+    /// Look for the affordance in the whole frame rather than the task's workspace (the
+    /// ablation of that prior; older policies, stored without it, have no workspace either).
+    #[serde(default)]
+    pub full_frame: bool,
 }
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 1, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act }
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 1, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false }
     }
 }
 
@@ -74,6 +84,9 @@ pub struct PerceptionSpec {
     pub tracker: String,
     pub config: PipelineConfig,
 }
+
+/// Context (pixels) the dense features get round the masks they are matched in.
+pub const FEATURE_MARGIN: u32 = 16;
 
 /// Where `train-perception` writes and `--perception learned` reads the affordance net.
 pub const AFFORDANCE_MODEL: &str = "models/affordance.safetensors";
@@ -128,6 +141,10 @@ pub struct Reference {
     /// For `detector+grid`, `pixel` holds box-normalised coordinates and descriptors are empty.
     pub anchors: Vec<Anchor>,
     pub backend: String,
+    /// Where the task's objects stand (base frame), bounding the affordance stage; absent in
+    /// references made before it existed, which look at the whole frame.
+    #[serde(default)]
+    pub workspace: Option<Workspace>,
 }
 
 /// The keypoints of one step: K object points then the end-effector points, in pixels.
@@ -205,16 +222,35 @@ impl Pipeline {
         format!("{}+{}+{}", self.affordance.name(), self.features.name(), self.tracker.name())
     }
 
-    /// Heatmap and mask per prompt.
-    pub fn masks(&mut self, obs: &Observation, prompts: &[String]) -> Result<(Vec<Heatmap>, Vec<Mask>)> {
-        let mut hs = Vec::new();
+    /// Heatmap and mask per prompt, looked for inside `roi` (the quantile is the region's).
+    pub fn masks(&mut self, obs: &Observation, prompts: &[String], roi: Roi) -> Result<(Vec<Heatmap>, Vec<Mask>)> {
+        let (w, h) = (obs.frame.width, obs.frame.height);
+        let hs = self.affordance.predict_all(obs, prompts, roi)?;
         let mut ms_ = Vec::new();
-        for p in prompts {
-            let h = self.affordance.predict(obs, p)?;
-            ms_.push(quantile_mask(&h, self.config.quantile, self.config.floor, self.config.smooth));
-            hs.push(h);
+        for hm in &hs {
+            let m = if roi.is_empty() {
+                Mask { width: w, height: h, data: vec![false; (w * h) as usize] }
+            } else {
+                let inside = Heatmap::new(roi.width(), roi.height(), roi.crop(w, &hm.data, 1))?;
+                let m = quantile_mask(&inside, self.config.quantile, self.config.floor, self.config.smooth);
+                Mask { width: w, height: h, data: roi.paste(w, h, &m.data, 1, false) }
+            };
+            ms_.push(m);
         }
         Ok((hs, ms_))
+    }
+
+    /// Where the affordance stage looks: the projection of the reference's workspace, or the
+    /// whole frame.
+    fn affordance_roi(obs: &Observation, workspace: Option<&Workspace>) -> Roi {
+        let (w, h) = (obs.frame.width, obs.frame.height);
+        workspace.map_or(Roi::full(w, h), |ws| ws.roi(&obs.camera, w, h))
+    }
+
+    /// Where the features are needed: round the masks they are matched in (the whole frame
+    /// for `dino-only`'s full mask).
+    fn feature_roi(masks: &[&Mask], w: u32, h: u32) -> Roi {
+        masks.iter().fold(Roi::EMPTY, |r, m| r.union(Roi::of_mask(m))).grown(FEATURE_MARGIN, w, h)
     }
 
     /// The label, e.g. `afford2act` or `detector+grid`, with the backends.
@@ -223,15 +259,17 @@ impl Pipeline {
     }
 
     /// Reference anchors from the reference frame (first frame of the first seen demo);
-    /// `category` is the target's family for the detector and segmenter strategies.
-    pub fn reference(&mut self, obs: &Observation, prompts: &[String], category: &str) -> Result<Reference> {
+    /// `category` is the target's family for the detector and segmenter strategies;
+    /// `workspace`, where the task's objects stand, bounds the affordance stage (None: the
+    /// whole frame).
+    pub fn reference(&mut self, obs: &Observation, prompts: &[String], category: &str, workspace: Option<Workspace>) -> Result<Reference> {
         if prompts.is_empty() {
             return Err(Error::Runtime("a task needs at least one prompt".into()));
         }
         let st = self.config.strategy;
         let (w, h) = (obs.frame.width, obs.frame.height);
         let groups: Vec<(String, Mask)> = match st {
-            Strategy::Afford2act | Strategy::HandPicked => prompts.iter().cloned().zip(self.masks(obs, prompts)?.1).collect(),
+            Strategy::Afford2act | Strategy::HandPicked => prompts.iter().cloned().zip(self.masks(obs, prompts, Self::affordance_roi(obs, workspace.as_ref()))?.1).collect(),
             Strategy::DinoOnly => vec![("image".into(), strategy::full(w, h))],
             Strategy::DetectorFeatures | Strategy::DetectorGrid => vec![(category.to_string(), strategy::detect(obs, category)?.0)],
             Strategy::SegmenterFeatures => vec![(category.to_string(), strategy::segment(obs, category)?)],
@@ -243,7 +281,7 @@ impl Pipeline {
             }
             strategy::grid(k).into_iter().map(|uv| Anchor { prompt: category.to_string(), pixel: uv, descriptor: Vec::new() }).collect()
         } else {
-            let f = self.features.compute(obs)?;
+            let f = self.features.compute(obs, Self::feature_roi(&groups.iter().map(|g| &g.1).collect::<Vec<_>>(), w, h))?;
             let mut anchors = Vec::new();
             for (i, (g, m)) in groups.iter().enumerate() {
                 anchors.extend(select_anchors(&f, m, g, share(k, groups.len(), i), self.config.spatial)?);
@@ -257,6 +295,7 @@ impl Pipeline {
             groups: groups.into_iter().map(|(g, _)| g).collect(),
             anchors,
             backend: format!("{}+{}", self.affordance.name(), self.features.name()),
+            workspace,
         })
     }
 
@@ -272,7 +311,7 @@ impl Pipeline {
         let (w, h) = (obs.frame.width, obs.frame.height);
         let t = Instant::now();
         let (heatmaps, masks): (Vec<Heatmap>, Vec<Mask>) = match reference.strategy {
-            Strategy::Afford2act => self.masks(obs, &reference.prompts)?,
+            Strategy::Afford2act => self.masks(obs, &reference.prompts, Self::affordance_roi(obs, reference.workspace.as_ref()))?,
             Strategy::HandPicked => (Vec::new(), reference.groups.iter().map(|_| strategy::full(w, h)).collect()),
             Strategy::DinoOnly => (Vec::new(), vec![strategy::full(w, h)]),
             Strategy::DetectorFeatures | Strategy::DetectorGrid => (Vec::new(), vec![strategy::detect(obs, &reference.category)?.0]),
@@ -282,6 +321,7 @@ impl Pipeline {
         let centre = Match { pixel: [w as f32 / 2.0, h as f32 / 2.0], confidence: 0.0 };
         let mut matches = Vec::new();
         self.groups.clear();
+        let mut features = None;
         if reference.strategy == Strategy::DetectorGrid {
             let t = Instant::now();
             let b = strategy::bbox(&masks[0]);
@@ -295,7 +335,7 @@ impl Pipeline {
             times.matching_ms = ms(t);
         } else {
             let t = Instant::now();
-            let f = self.features.compute(obs)?;
+            let f = self.features.compute(obs, Self::feature_roi(&masks.iter().collect::<Vec<_>>(), w, h))?;
             times.features_ms = ms(t);
             let t = Instant::now();
             for (i, (g, m)) in reference.groups.iter().zip(&masks).enumerate() {
@@ -308,10 +348,14 @@ impl Pipeline {
                 self.groups.extend(std::iter::repeat_n(i, group.len()));
             }
             times.matching_ms = ms(t);
+            features = Some(f);
         }
         let t = Instant::now();
         let pts: Vec<[f32; 2]> = matches.iter().map(|m| m.pixel).collect();
-        self.tracker.init(obs, &pts, &self.groups)?;
+        match &features {
+            Some(f) => self.tracker.init_with_features(obs, &pts, &self.groups, f, self.features.name())?,
+            None => self.tracker.init(obs, &pts, &self.groups)?,
+        }
         times.tracking_ms = ms(t);
         let state = TrackState { points: pts, visible: matches.iter().map(|m| m.confidence > 0.0).collect(), confidence: matches.iter().map(|m| m.confidence.clamp(0.0, 1.0)).collect() };
         let (keypoints, ee_ms) = with_ee(obs, state);
@@ -357,6 +401,44 @@ fn with_ee(obs: &Observation, s: TrackState) -> (Keypoints, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::render::{Camera, Frame, Intrinsics};
+
+    /// A heatmap with a bright blob at (4..8, 4..8) and a dimmer one at (20..24, 20..24),
+    /// whatever the region (a backend is trusted to zero the outside; this one does not).
+    struct TwoBlobs;
+    impl Affordance for TwoBlobs {
+        fn predict(&mut self, obs: &Observation, _: &str, _: Roi) -> Result<Heatmap> {
+            let w = obs.frame.width;
+            let data = (0..w * obs.frame.height)
+                .map(|i| {
+                    let (x, y) = (i % w, i / w);
+                    if (4..8).contains(&x) && (4..8).contains(&y) { 1.0 } else if (20..24).contains(&x) && (20..24).contains(&y) { 0.4 } else { 0.0 }
+                })
+                .collect();
+            Heatmap::new(w, obs.frame.height, data)
+        }
+        fn name(&self) -> &'static str {
+            "two-blobs"
+        }
+    }
+
+    #[test]
+    fn the_mask_is_looked_for_inside_the_region_only() {
+        let (w, h) = (32u32, 32u32);
+        let frame = Frame { width: w, height: h, rgb: vec![0; (3 * w * h) as usize], depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };
+        let camera = Camera { intrinsics: Intrinsics::from_vfov(w, h, 50.0), pose: crate::math::Iso::identity(), near: 0.05, far: 5.0 };
+        let obs = Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, ee_points: vec![], t: 0.0, truth: None };
+        let mut pipe = Pipeline::oracle(PipelineConfig { smooth: 0, ..Default::default() }, "lk").unwrap();
+        pipe.affordance = Box::new(TwoBlobs);
+        // Whole frame: the bright blob alone passes the 0.5 · peak floor.
+        let (_, m) = pipe.masks(&obs, &["x".into()], Roi::full(w, h)).unwrap();
+        assert_eq!((m[0].count(), m[0].at(5, 5), m[0].at(21, 21)), (16, true, false));
+        // In a region round the dim blob, the dim blob is the mask; the brighter one is ignored.
+        let (_, m) = pipe.masks(&obs, &["x".into()], Roi { x0: 16, y0: 16, x1: 32, y1: 32 }).unwrap();
+        assert_eq!((m[0].count(), m[0].at(5, 5), m[0].at(21, 21)), (16, false, true));
+        let (_, m) = pipe.masks(&obs, &["x".into()], Roi::EMPTY).unwrap();
+        assert_eq!(m[0].count(), 0);
+    }
 
     #[test]
     fn prompts_normalise_and_keypoints_split_across_prompts() {

@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 use crate::keypoints::anchors::FeatureMap;
 use crate::keypoints::mask::Heatmap;
 use crate::keypoints::tracker::{PointTracker, TrackState};
-use crate::keypoints::{Affordance, DenseFeatures, normalize_prompt};
+use crate::keypoints::{Affordance, DenseFeatures, Roi, normalize_prompt};
 
 fn truth(obs: &Observation) -> Result<&GroundTruth> {
     obs.truth.as_ref().ok_or_else(|| Error::Runtime("the oracle perception backend needs ground truth: render the observation with buffers".into()))
@@ -41,8 +41,9 @@ impl OracleAffordance {
 }
 
 impl Affordance for OracleAffordance {
-    fn predict(&mut self, obs: &Observation, prompt: &str) -> Result<Heatmap> {
-        Self::region(obs, prompt)
+    fn predict(&mut self, obs: &Observation, prompt: &str, roi: Roi) -> Result<Heatmap> {
+        let h = Self::region(obs, prompt)?;
+        Heatmap::new(h.width, h.height, roi.keep(h.width, h.height, &h.data, 1, 0.0))
     }
 
     fn name(&self) -> &'static str {
@@ -81,7 +82,7 @@ fn part_slot(name: &str) -> usize {
 }
 
 impl DenseFeatures for OracleFeatures {
-    fn compute(&mut self, obs: &Observation) -> Result<FeatureMap> {
+    fn compute(&mut self, obs: &Observation, roi: Roi) -> Result<FeatureMap> {
         let gt = truth(obs)?;
         let f = &obs.frame;
         if f.surface_coord.is_empty() {
@@ -91,6 +92,9 @@ impl DenseFeatures for OracleFeatures {
         let scale = (1.0 / (3 * self.freqs.len()) as f32).sqrt();
         let mut data = vec![0.0f32; f.surface_coord.len() * dim];
         for (i, d) in data.chunks_mut(dim).enumerate() {
+            if !roi.contains(i as u32 % f.width, i as u32 / f.width) {
+                continue;
+            }
             let Some(part) = gt.part(f.instance_id[i], f.part_id[i]) else { continue };
             // The part block carries as much weight as the coordinate block.
             d[part_slot(&part.part)] = 1.0;

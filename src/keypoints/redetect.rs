@@ -7,7 +7,7 @@
 use crate::env::Observation;
 use crate::error::Result;
 use crate::keypoints::tracker::{LucasKanade, PointTracker, TrackState};
-use crate::keypoints::{DenseFeatures, FeatureMap};
+use crate::keypoints::{DenseFeatures, FEATURE_MARGIN, FeatureMap, Roi};
 
 pub struct Redetecting {
     pub lk: LucasKanade,
@@ -44,8 +44,19 @@ fn search(f: &FeatureMap, d: &[f32], p: [f32; 2], radius: i32) -> Option<([f32; 
 
 impl PointTracker for Redetecting {
     fn init(&mut self, obs: &Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()> {
+        let (w, h) = (obs.frame.width, obs.frame.height);
+        let f = self.features.compute(obs, Roi::around(points, FEATURE_MARGIN, w, h))?;
+        let name = self.features.name();
+        self.init_with_features(obs, points, groups, &f, name)
+    }
+
+    /// Takes each point's descriptor from `f` when the same backend as this tracker's made it
+    /// (the pipeline's features round the masks the points were matched in: no second pass).
+    fn init_with_features(&mut self, obs: &Observation, points: &[[f32; 2]], groups: &[usize], f: &FeatureMap, backend: &str) -> Result<()> {
+        if backend != self.features.name() {
+            return self.init(obs, points, groups);
+        }
         self.lk.init(obs, points, groups)?;
-        let f = self.features.compute(obs)?;
         self.reference = points.iter().map(|p| f.at((p[0].max(0.0) as u32).min(f.width - 1), (p[1].max(0.0) as u32).min(f.height - 1)).to_vec()).collect();
         self.lost_for = vec![0; points.len()];
         Ok(())
@@ -57,7 +68,9 @@ impl PointTracker for Redetecting {
             self.lost_for[i] = if *v { 0 } else { self.lost_for[i] + 1 };
         }
         if self.lost_for.iter().any(|&n| n >= self.after) {
-            let f = self.features.compute(obs)?;
+            let lost: Vec<[f32; 2]> = st.points.iter().zip(&self.lost_for).filter(|(_, n)| **n >= self.after).map(|(p, _)| *p).collect();
+            let roi = Roi::around(&lost, self.radius as u32 + FEATURE_MARGIN, obs.frame.width, obs.frame.height);
+            let f = self.features.compute(obs, roi)?;
             for i in 0..st.points.len() {
                 if self.lost_for[i] < self.after {
                     continue;
@@ -90,7 +103,7 @@ mod tests {
     /// Descriptors that single out the one pure-red pixel of a frame.
     struct Beacon;
     impl DenseFeatures for Beacon {
-        fn compute(&mut self, obs: &Observation) -> Result<FeatureMap> {
+        fn compute(&mut self, obs: &Observation, _roi: Roi) -> Result<FeatureMap> {
             let data = obs.frame.rgb.chunks(3).flat_map(|c| if c == [255, 0, 0] { [1.0, 0.0] } else { [0.0, 1.0] }).collect();
             FeatureMap::new(obs.frame.width, obs.frame.height, 2, data)
         }

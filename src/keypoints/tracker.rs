@@ -121,6 +121,12 @@ pub struct TrackState {
 pub trait PointTracker: Send {
     /// Starts tracking `points` on `frame`; `groups[i]` names the rigid group of point i.
     fn init(&mut self, frame: &crate::env::Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()>;
+    /// `init` given the dense features the first frame already computed round the masks, and
+    /// the name of the backend that computed them, for a tracker that keeps each point's
+    /// descriptor.
+    fn init_with_features(&mut self, frame: &crate::env::Observation, points: &[[f32; 2]], groups: &[usize], _features: &crate::keypoints::FeatureMap, _backend: &str) -> Result<()> {
+        self.init(frame, points, groups)
+    }
     /// Follows the points into `frame`.
     fn track(&mut self, frame: &crate::env::Observation) -> Result<TrackState>;
     fn name(&self) -> &'static str;

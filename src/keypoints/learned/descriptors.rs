@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use super::{Crops, Render, STRIDE, UNet, err, image_tensor, standardise};
 use crate::env::Observation;
 use crate::error::{Error, Result};
-use crate::keypoints::{DenseFeatures, FeatureMap};
+use crate::keypoints::{DenseFeatures, FeatureMap, Roi};
 
 pub const DESC_DIM: usize = 16;
 
@@ -58,9 +58,10 @@ pub struct LearnedFeatures {
 }
 
 impl DenseFeatures for LearnedFeatures {
-    fn compute(&mut self, obs: &Observation) -> Result<FeatureMap> {
+    fn compute(&mut self, obs: &Observation, roi: Roi) -> Result<FeatureMap> {
         let f = &obs.frame;
-        self.net.compute(f.width, f.height, &f.rgb)
+        let data = super::on_region(f.width, f.height, &f.rgb, roi, DESC_DIM, 0.0, |w, h, rgb| Ok(self.net.compute(w, h, rgb)?.data))?;
+        FeatureMap::new(f.width, f.height, DESC_DIM, data)
     }
 
     fn name(&self) -> &'static str {

@@ -17,7 +17,7 @@ use candle_nn::{Conv2d, Conv2dConfig};
 use crate::env::Observation;
 use crate::error::{Error, Result};
 use crate::keypoints::text::{TextEncoder, prompt_sentence};
-use crate::keypoints::{Affordance, Heatmap};
+use crate::keypoints::{Affordance, Heatmap, Roi};
 use crate::nn::Params;
 
 pub use train::{Crops, Example, Render, TrainConfig, TrainRecord, train};
@@ -232,6 +232,18 @@ pub fn image_tensor(width: u32, height: u32, rgb: &[u8]) -> (Vec<f32>, usize, us
     (out, pw, ph)
 }
 
+/// Runs a fully convolutional net (`run(width, height, rgb)` → `per_pixel` values a pixel) on
+/// the region only: cropped to it, widened to the nets' stride so they see real pixels rather
+/// than padding, and pasted back into a full-frame map that is `fill` outside the region.
+pub(crate) fn on_region(width: u32, height: u32, rgb: &[u8], roi: Roi, per_pixel: usize, fill: f32, run: impl FnOnce(u32, u32, &[u8]) -> Result<Vec<f32>>) -> Result<Vec<f32>> {
+    if roi.is_empty() {
+        return Ok(vec![fill; (width * height) as usize * per_pixel]);
+    }
+    let a = roi.aligned(STRIDE as u32, width, height);
+    let out = run(a.width(), a.height(), &a.crop(width, rgb, 3))?;
+    Ok(roi.keep(width, height, &a.paste(width, height, &out, per_pixel, fill), per_pixel, fill))
+}
+
 /// The trained net as the pipeline's `Affordance`: prompts go through the template sentence
 /// and MiniLM (embeddings cached per prompt).
 pub struct LearnedAffordance {
@@ -260,11 +272,18 @@ impl LearnedAffordance {
 
     /// Per-pixel probabilities for an RGB image (any size) and a prompt embedding.
     pub fn probabilities(net: &AffordanceNet, width: u32, height: u32, rgb: &[u8], text: &[f32]) -> Result<Vec<f32>> {
+        Self::probabilities_batch(net, width, height, rgb, &[text.to_vec()])
+    }
+
+    /// Per-pixel probabilities for one image and several prompt embeddings, run as one batch;
+    /// the maps follow one another in the result.
+    pub fn probabilities_batch(net: &AffordanceNet, width: u32, height: u32, rgb: &[u8], texts: &[Vec<f32>]) -> Result<Vec<f32>> {
         let (img, pw, ph) = image_tensor(width, height, rgb);
         let dev = Device::Cpu;
+        let b = texts.len();
         let run = || -> candle_core::Result<Vec<f32>> {
-            let img = Tensor::from_vec(img, (1, 3, ph, pw), &dev)?;
-            let txt = Tensor::from_vec(text.to_vec(), (1, TEXT_DIM), &dev)?;
+            let img = Tensor::from_vec(img, (1, 3, ph, pw), &dev)?.repeat((b, 1, 1, 1))?;
+            let txt = Tensor::from_vec(texts.concat(), (b, TEXT_DIM), &dev)?;
             let p = candle_nn::ops::sigmoid(&net.forward(&img, &txt)?)?;
             p.narrow(2, 0, height as usize)?.narrow(3, 0, width as usize)?.flatten_all()?.to_vec1::<f32>()
         };
@@ -273,14 +292,51 @@ impl LearnedAffordance {
 }
 
 impl Affordance for LearnedAffordance {
-    fn predict(&mut self, obs: &Observation, prompt: &str) -> Result<Heatmap> {
-        let e = self.embedding(prompt)?;
-        let f = &obs.frame;
-        let p = Self::probabilities(&self.net, f.width, f.height, &f.rgb, &e)?;
-        Heatmap::new(f.width, f.height, p)
+    fn predict(&mut self, obs: &Observation, prompt: &str, roi: Roi) -> Result<Heatmap> {
+        Ok(self.predict_all(obs, &[prompt.to_string()], roi)?.remove(0))
+    }
+
+    /// Every prompt in one batch of the net: one image, one embedding per prompt.
+    fn predict_all(&mut self, obs: &Observation, prompts: &[String], roi: Roi) -> Result<Vec<Heatmap>> {
+        let texts = prompts.iter().map(|p| self.embedding(p)).collect::<Result<Vec<_>>>()?;
+        let (f, k) = (&obs.frame, texts.len());
+        let n = (f.width * f.height) as usize;
+        // The batch's maps interleaved as one map of k values a pixel, for `on_region`.
+        let maps = on_region(f.width, f.height, &f.rgb, roi, k, 0.0, |w, h, rgb| {
+            let p = Self::probabilities_batch(&self.net, w, h, rgb, &texts)?;
+            let (m, p) = ((w * h) as usize, &p);
+            Ok((0..m).flat_map(|i| (0..k).map(move |j| p[j * m + i])).collect())
+        })?;
+        (0..k).map(|j| Heatmap::new(f.width, f.height, (0..n).map(|i| maps[i * k + j]).collect())).collect()
     }
 
     fn name(&self) -> &'static str {
         "learned"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_net_on_a_region_sees_stride_aligned_real_pixels_and_fills_only_the_region() {
+        let (w, h) = (40u32, 30u32);
+        // Pixel (x, y) has red = x and green = y, so the net's input says where it was cut.
+        let rgb: Vec<u8> = (0..w * h).flat_map(|i| [(i % w) as u8, (i / w) as u8, 0]).collect();
+        let roi = Roi { x0: 30, y0: 3, x1: 35, y1: 9 };
+        let out = on_region(w, h, &rgb, roi, 2, -1.0, |cw, ch, crop| {
+            assert!(cw as usize % STRIDE == 0 && ch as usize % STRIDE == 0, "{cw}x{ch}");
+            assert_eq!(crop.len(), (3 * cw * ch) as usize);
+            Ok(crop.chunks(3).flat_map(|c| [c[0] as f32, c[1] as f32]).collect())
+        })
+        .unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let i = 2 * (y * w + x) as usize;
+                let want = if roi.contains(x, y) { [x as f32, y as f32] } else { [-1.0, -1.0] };
+                assert_eq!([out[i], out[i + 1]], want, "({x}, {y})");
+            }
+        }
     }
 }
