@@ -73,6 +73,9 @@ pub struct Observation {
     pub tcp: Iso,
     /// Commanded gripper closure in [0, 1].
     pub gripper: f64,
+    /// Where the fingers are, as a closure in [0, 1]: short of `gripper` when they stopped on
+    /// an object (a real gripper reports its position).
+    pub gripper_position: f64,
     /// The end-effector keypoints (base frame) from forward kinematics.
     pub ee_points: Vec<Point3<f64>>,
     /// Seconds since the episode began.
@@ -111,6 +114,7 @@ pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, tru
         q: world.q().to_vec(),
         tcp: world.tcp_pose(),
         gripper: world.gripper_command(),
+        gripper_position: robot.closure_of_travel(travel),
         ee_points: robot.ee_keypoints(world.q(), travel),
         t: world.time(),
         truth,

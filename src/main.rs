@@ -130,7 +130,8 @@ enum Command {
         /// learned stage, the other the oracle's).
         #[arg(long, default_value = "oracle")]
         perception: String,
-        /// Point tracker: `lk` (pyramidal Lucas–Kanade, image only) or `oracle` (exact).
+        /// Point tracker: `lk` (pyramidal Lucas–Kanade with the in-hand prior), `lk-nohand`
+        /// (without it) or `oracle` (exact).
         #[arg(long, default_value = "lk")]
         tracker: String,
         /// Keypoint-selection strategy: the paper's method or one of its E1 baselines.

@@ -129,7 +129,8 @@ pub struct SplitMetrics {
     pub on_affordance: f64,
     /// Median canonical-coordinate distance (of [0, 1]^3) between a match and its anchor.
     pub canonical_error_median: f64,
-    /// Tracker error against the exact tracks, pixels, over visible points of every step.
+    /// Tracker error against the exact tracks, pixels, over every step's points the frame
+    /// shows (ground-truth visibility), whether the tracker kept them or not.
     pub track_error_median_px: f64,
     pub track_error_p90_px: f64,
     /// Share of (point, step) pairs the tracker kept.
@@ -229,10 +230,9 @@ pub fn evaluate(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>, pipe: 
                         continue;
                     }
                     pairs += 1;
-                    if kp.visible[k] {
-                        kept += 1;
-                        errs.push((((kp.points[k][0] - gt[0]).powi(2) + (kp.points[k][1] - gt[1]).powi(2)) as f64).sqrt());
-                    }
+                    kept += kp.visible[k] as usize;
+                    // Every point the frame shows counts, kept or not: the policy gets them all.
+                    errs.push((((kp.points[k][0] - gt[0]).powi(2) + (kp.points[k][1] - gt[1]).powi(2)) as f64).sqrt());
                 }
             }
             bar.inc(1);

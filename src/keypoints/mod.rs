@@ -7,6 +7,7 @@
 
 pub mod anchors;
 pub mod draw;
+pub mod hand;
 pub mod learned;
 pub mod mask;
 pub mod oracle;
@@ -117,9 +118,9 @@ impl PerceptionSpec {
                     let net = learned::descriptors::DescriptorNet::load(&load(DESCRIPTOR_MODEL)?)?;
                     pipe.features = Box::new(learned::descriptors::LearnedFeatures { net });
                     // The learned tracker: Lucas–Kanade, re-detecting lost points by descriptor.
-                    if self.tracker == "lk" {
+                    if self.tracker.starts_with("lk") {
                         let net = learned::descriptors::DescriptorNet::load(&load(DESCRIPTOR_MODEL)?)?;
-                        pipe.tracker = Box::new(redetect::Redetecting::new(LucasKanade::new(LkParams::default()), Box::new(learned::descriptors::LearnedFeatures { net })));
+                        pipe.tracker = Box::new(redetect::Redetecting::new(LucasKanade::new(lk_params(&self.tracker)), Box::new(learned::descriptors::LearnedFeatures { net })));
                     }
                 }
             }
@@ -127,6 +128,11 @@ impl PerceptionSpec {
         }
         Ok(pipe)
     }
+}
+
+/// `lk` with the in-hand prior, `lk-nohand` without it (the ablation).
+fn lk_params(tracker: &str) -> LkParams {
+    LkParams { hand_radius: if tracker == "lk-nohand" { 0.0 } else { LkParams::default().hand_radius }, ..LkParams::default() }
 }
 
 /// The reference keypoints of a task, stored with the policy.
@@ -204,8 +210,8 @@ impl Pipeline {
     pub fn oracle(config: PipelineConfig, tracker: &str) -> Result<Self> {
         let t: Box<dyn PointTracker> = match tracker {
             "oracle" => Box::new(oracle::OracleTracker::default()),
-            "lk" => Box::new(LucasKanade::new(LkParams::default())),
-            other => return Err(Error::Runtime(format!("unknown tracker '{other}' (expected oracle or lk)"))),
+            "lk" | "lk-nohand" => Box::new(LucasKanade::new(lk_params(tracker))),
+            other => return Err(Error::Runtime(format!("unknown tracker '{other}' (expected oracle, lk or lk-nohand)"))),
         };
         Ok(Pipeline::new(config, Box::new(oracle::OracleAffordance), Box::new(oracle::OracleFeatures::default()), t))
     }
@@ -427,7 +433,7 @@ mod tests {
         let (w, h) = (32u32, 32u32);
         let frame = Frame { width: w, height: h, rgb: vec![0; (3 * w * h) as usize], depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };
         let camera = Camera { intrinsics: Intrinsics::from_vfov(w, h, 50.0), pose: crate::math::Iso::identity(), near: 0.05, far: 5.0 };
-        let obs = Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, ee_points: vec![], t: 0.0, truth: None };
+        let obs = Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, gripper_position: 0.0, ee_points: vec![], t: 0.0, truth: None };
         let mut pipe = Pipeline::oracle(PipelineConfig { smooth: 0, ..Default::default() }, "lk").unwrap();
         pipe.affordance = Box::new(TwoBlobs);
         // Whole frame: the bright blob alone passes the 0.5 · peak floor.

@@ -90,7 +90,7 @@ impl PointTracker for Redetecting {
     }
 
     fn name(&self) -> &'static str {
-        "lucas-kanade+redetect"
+        if self.lk.params.hand_radius > 0.0 { "lucas-kanade+redetect" } else { "lucas-kanade-nohand+redetect" }
     }
 }
 
@@ -115,7 +115,7 @@ mod tests {
     fn obs(rgb: Vec<u8>, w: u32, h: u32) -> Observation {
         let frame = Frame { width: w, height: h, rgb, depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };
         let camera = Camera { intrinsics: Intrinsics::from_vfov(w, h, 50.0), pose: crate::math::Iso::identity(), near: 0.05, far: 5.0 };
-        Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, ee_points: vec![], t: 0.0, truth: None }
+        Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, gripper_position: 0.0, ee_points: vec![], t: 0.0, truth: None }
     }
 
     #[test]

@@ -1,9 +1,10 @@
 //! Stage 4: following the keypoints over the episode. `LucasKanade` is the embedded tracker:
 //! pyramidal Lucas–Kanade on grey images with a forward–backward check, and a rigid-group
 //! prior that carries a lost point with its group's median motion (the gripper occludes
-//! points as it closes on them).
+//! points as it closes on them); groups the gripper holds move with the gripper (`hand.rs`).
 
 use crate::error::{Error, Result};
+use crate::keypoints::hand::Hand;
 
 /// A grey image in [0, 1], row-major.
 #[derive(Debug, Clone, PartialEq)]
@@ -140,11 +141,17 @@ pub struct LkParams {
     pub iterations: usize,
     /// A point whose backward track misses its start by more than this (px) is lost.
     pub fb_threshold: f32,
+    /// A group comes into the hand when, while the gripper holds something, one of its points
+    /// is within this distance (px) of a gripper keypoint; 0 turns the in-hand prior off.
+    pub hand_radius: f32,
+    /// In hand, a track farther than this (px) from where the hand puts the point followed the
+    /// background, and the hand's placement is kept.
+    pub hand_tolerance: f32,
 }
 
 impl Default for LkParams {
     fn default() -> Self {
-        LkParams { levels: 3, radius: 5, iterations: 12, fb_threshold: 1.0 }
+        LkParams { levels: 3, radius: 5, iterations: 12, fb_threshold: 1.0, hand_radius: 24.0, hand_tolerance: 1.0 }
     }
 }
 
@@ -216,39 +223,102 @@ fn lk_point(a: &[Level], b: &[Level], p: [f32; 2], guess: [f32; 2], prm: &LkPara
     out.iter().all(|v| v.is_finite()).then_some(out)
 }
 
-/// Pyramidal Lucas–Kanade with forward–backward checking and a rigid-group prior.
+/// Confidence of an in-hand point placed by the kinematics alone.
+pub const CARRIED_CONFIDENCE: f32 = 0.5;
+
+/// Pyramidal Lucas–Kanade with forward–backward checking, a rigid-group prior, and the
+/// in-hand prior (`hand.rs`) for groups the gripper holds.
 pub struct LucasKanade {
     pub params: LkParams,
     prev: Vec<Level>,
     state: TrackState,
     groups: Vec<usize>,
+    hand: Option<Hand>,
+    in_hand: Vec<bool>,
+    /// Each in-hand point's place in the TCP frame.
+    anchors: Vec<Option<nalgebra::Point3<f64>>>,
 }
 
 impl LucasKanade {
     pub fn new(params: LkParams) -> Self {
-        LucasKanade { params, prev: Vec::new(), state: TrackState { points: Vec::new(), visible: Vec::new(), confidence: Vec::new() }, groups: Vec::new() }
+        LucasKanade { params, prev: Vec::new(), state: TrackState { points: Vec::new(), visible: Vec::new(), confidence: Vec::new() }, groups: Vec::new(), hand: None, in_hand: Vec::new(), anchors: Vec::new() }
     }
 
-    /// One step on grey images (what `track` does after converting the frame).
+    /// One step on grey images (what `track` does after converting the frame), without the
+    /// gripper.
     pub fn step(&mut self, next: Gray) -> TrackState {
+        self.step_with(next, None)
+    }
+
+    /// Which groups the gripper holds now: a group joins when, while the gripper holds
+    /// something, one of its points is within `hand_radius` of an end-effector keypoint, and
+    /// stays in hand until the gripper is told to open (the fingers' reported position jitters
+    /// on a held object, so a moment at full closure does not end the grasp).
+    fn update_in_hand(&mut self, hand: &Hand) {
+        if hand.command < 0.5 || self.params.hand_radius <= 0.0 {
+            self.in_hand.iter_mut().for_each(|g| *g = false);
+            self.anchors.iter_mut().for_each(|a| *a = None);
+            return;
+        }
+        if hand.holds() {
+            for (p, &g) in self.state.points.iter().zip(&self.groups) {
+                if hand.distance(*p) <= self.params.hand_radius {
+                    self.in_hand[g] = true;
+                }
+            }
+        }
+        // Points join with where they were last seen, in the hand that took them.
+        let prev = self.hand.as_ref().unwrap_or(hand);
+        for i in 0..self.state.points.len() {
+            if self.in_hand[self.groups[i]] && self.anchors[i].is_none() {
+                self.anchors[i] = prev.anchor(self.state.points[i]);
+            }
+        }
+    }
+
+    /// One step with the gripper as this frame shows it (None: no in-hand prior).
+    pub fn step_with(&mut self, next: Gray, hand: Option<Hand>) -> TrackState {
         let nb = pyramid(next, self.params.levels);
         let (w, h) = (nb[0].img.width as f32, nb[0].img.height as f32);
+        if let Some(hd) = &hand {
+            self.update_in_hand(hd);
+        }
         let n = self.state.points.len();
         let mut pts = self.state.points.clone();
         let mut vis = vec![false; n];
         let mut conf = vec![0.0; n];
+        // Where the hand puts each point of a group in hand.
+        let carried: Vec<Option<[f32; 2]>> = (0..n).map(|i| hand.as_ref().zip(self.anchors[i].as_ref()).and_then(|(h, a)| h.place(a))).collect();
         for i in 0..n {
             let p = self.state.points[i];
-            let Some(fwd) = lk_point(&self.prev, &nb, p, p, &self.params) else { continue };
+            let guess = carried[i].unwrap_or(p);
+            let Some(fwd) = lk_point(&self.prev, &nb, p, guess, &self.params) else { continue };
             let Some(back) = lk_point(&nb, &self.prev, fwd, p, &self.params) else { continue };
             let fb = ((back[0] - p[0]).powi(2) + (back[1] - p[1]).powi(2)).sqrt();
             let inside = fwd[0] >= 0.0 && fwd[1] >= 0.0 && fwd[0] < w && fwd[1] < h;
-            if fb <= self.params.fb_threshold && inside {
+            // In hand, a track far from where the hand puts the point followed the background
+            // (a blade's window is mostly table), not the object.
+            let with_hand = carried[i].is_none_or(|c| (fwd[0] - c[0]).hypot(fwd[1] - c[1]) <= self.params.hand_tolerance);
+            if fb <= self.params.fb_threshold && inside && with_hand {
                 pts[i] = fwd;
                 vis[i] = true;
                 conf[i] = (1.0 - fb / self.params.fb_threshold).clamp(0.05, 1.0);
+                // Confirmed by the image: re-anchored there (a slow slip in the grasp).
+                if let (Some(h), true) = (&hand, self.anchors[i].is_some()) {
+                    self.anchors[i] = h.anchor(fwd);
+                }
             }
         }
+        // A point in hand the image did not confirm is where the kinematics put it: known, at a
+        // lower confidence than a confirmed track.
+        for i in 0..n {
+            if let (Some(c), false) = (carried[i], vis[i]) {
+                pts[i] = c;
+                vis[i] = true;
+                conf[i] = CARRIED_CONFIDENCE;
+            }
+        }
+        self.hand = hand;
         // Lost points move with the median motion of their group's tracked points.
         for i in (0..n).filter(|&i| !vis[i]) {
             let mut dx: Vec<f32> = Vec::new();
@@ -283,6 +353,9 @@ impl LucasKanade {
     pub fn start(&mut self, img: Gray, points: &[[f32; 2]], groups: &[usize]) {
         self.prev = pyramid(img, self.params.levels);
         self.groups = if groups.len() == points.len() { groups.to_vec() } else { vec![0; points.len()] };
+        self.in_hand = vec![false; self.groups.iter().max().map_or(0, |g| g + 1)];
+        self.anchors = vec![None; points.len()];
+        self.hand = None;
         self.state = TrackState { points: points.to_vec(), visible: vec![true; points.len()], confidence: vec![1.0; points.len()] };
     }
 }
@@ -290,6 +363,7 @@ impl LucasKanade {
 impl PointTracker for LucasKanade {
     fn init(&mut self, obs: &crate::env::Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()> {
         self.start(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?, points, groups);
+        self.hand = Some(Hand::of(obs));
         Ok(())
     }
 
@@ -297,11 +371,11 @@ impl PointTracker for LucasKanade {
         if self.prev.is_empty() {
             return Err(Error::Runtime("tracker used before init".into()));
         }
-        Ok(self.step(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?))
+        Ok(self.step_with(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?, Some(Hand::of(obs))))
     }
 
     fn name(&self) -> &'static str {
-        "lucas-kanade"
+        if self.params.hand_radius > 0.0 { "lucas-kanade" } else { "lucas-kanade-nohand" }
     }
 }
 
@@ -349,5 +423,40 @@ mod tests {
         let s = lk.step(next);
         assert!(!s.visible[0] && s.visible[1] && s.visible[2]);
         assert!((s.points[0][0] - 14.0).abs() < 0.2 && (s.points[0][1] - 13.0).abs() < 0.2, "{:?}", s.points[0]);
+    }
+
+    #[test]
+    fn a_point_in_hand_follows_the_hand_not_the_background_it_is_drawn_on() {
+        use crate::math::Iso;
+        use crate::render::{Camera, Intrinsics};
+        use nalgebra::{Translation3, UnitQuaternion};
+        // A textureless object in front of a still, textured table: the image shows only the
+        // table, so Lucas–Kanade alone keeps the point where it was.
+        let camera = Camera { intrinsics: Intrinsics::from_vfov(160, 160, 55.0), pose: Iso::identity(), near: 0.05, far: 5.0 };
+        let f = camera.intrinsics.fx as f32;
+        // The TCP 0.5 m in front of the camera moves 1 cm along x a step: f · 0.01 / 0.5 px.
+        let hand = |k: usize, command: f64, position: f64| {
+            let tcp = Iso::from_parts(Translation3::new(0.01 * k as f64, 0.0, 0.5), UnitQuaternion::identity());
+            let c = camera.project(&tcp.translation.vector.into()).unwrap();
+            Hand { tcp, camera, command, position, points: vec![[c.u as f32, c.v as f32]] }
+        };
+        let p0 = [hand(0, 0.0, 0.0).points[0][0] + 6.0, hand(0, 0.0, 0.0).points[0][1] + 4.0];
+        let run = |command: f64, position: f64| {
+            let mut lk = LucasKanade::new(LkParams::default());
+            lk.start(texture(160, 160, 0.0, 0.0), &[p0], &[0]);
+            lk.hand = Some(hand(0, command, position));
+            let mut s = None;
+            for k in 1..=5 {
+                s = Some(lk.step_with(texture(160, 160, 0.0, 0.0), Some(hand(k, command, position))));
+            }
+            s.unwrap()
+        };
+        let held = run(1.0, 0.6);
+        let step = f * 0.01 / 0.5;
+        assert!((held.points[0][0] - (p0[0] + 5.0 * step)).abs() < 0.05 && (held.points[0][1] - p0[1]).abs() < 0.05, "{:?} from {p0:?}", held.points[0]);
+        assert!(held.visible[0] && held.confidence[0] == CARRIED_CONFIDENCE);
+        // Closed on nothing (the fingers went all the way): no grasp, the point stays.
+        let empty = run(1.0, 1.0);
+        assert!((empty.points[0][0] - p0[0]).abs() < 0.05, "{:?}", empty.points[0]);
     }
 }

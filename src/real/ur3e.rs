@@ -308,13 +308,14 @@ impl Env for Ur3eEnv {
         if (frame.width, frame.height) != (k.width, k.height) {
             return Err(Error::Runtime(format!("camera {}: a {}x{} frame, but the calibration is for {}x{}", self.source.name(), frame.width, frame.height, k.width, k.height)));
         }
-        let closure = match &mut self.gripper {
-            Some(g) => g.get("POS")? as f64 / 255.0,
-            None => 0.0,
+        let reported = match &mut self.gripper {
+            Some(g) => Some(g.get("POS")? as f64 / 255.0),
+            None => None,
         };
+        let closure = reported.unwrap_or(0.0);
         let q = s.controller.q.to_vec();
         let ee_points = self.robot.ee_keypoints(&q, self.robot.finger_travel(closure));
-        Ok(Observation { frame, camera: self.camera, q, tcp: iso_from_rtde(&s.controller.tcp), gripper: self.grip_request as f64 / 255.0, ee_points, t: self.step as f64 * self.limits.dt, truth })
+        Ok(Observation { frame, camera: self.camera, q, tcp: iso_from_rtde(&s.controller.tcp), gripper: self.grip_request as f64 / 255.0, gripper_position: reported.unwrap_or(self.grip_request as f64 / 255.0), ee_points, t: self.step as f64 * self.limits.dt, truth })
     }
 
     fn step(&mut self, action: &Action) -> Result<()> {
