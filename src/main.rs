@@ -168,15 +168,18 @@ enum Command {
         #[arg(long, default_value = "results/keypoints")]
         out: PathBuf,
     },
-    /// Trains the learned affordance net on renders of seen instances (randomised scenes with
-    /// clutter) and writes models/affordance.{safetensors,json}.
+    /// Trains the learned affordance and descriptor nets on renders of seen instances
+    /// (randomised scenes with clutter) and writes models/{affordance,descriptors}.{safetensors,json}.
+    /// The defaults are the shipped affordance net's settings (the shipped descriptor net was
+    /// trained with --per-task 80; its JSON record says so).
     TrainPerception {
         #[arg(long, default_value = "scenes/all_factors.toml")]
         scene: PathBuf,
         /// Renders per task.
-        #[arg(long, default_value_t = 80)]
+        #[arg(long, default_value_t = 100)]
         per_task: usize,
-        #[arg(long, default_value_t = 2000)]
+        /// Affordance-net training steps.
+        #[arg(long, default_value_t = 4000)]
         steps: usize,
         #[arg(long, default_value_t = 12)]
         batch: usize,

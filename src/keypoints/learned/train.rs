@@ -57,7 +57,7 @@ pub struct TrainConfig {
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        TrainConfig { steps: 2000, batch: 12, crop: 64, lr: 3e-3, seed: 0, other_prompts: 0.3 }
+        TrainConfig { steps: 4000, batch: 12, crop: 64, lr: 3e-3, seed: 0, other_prompts: 0.3 }
     }
 }
 
