@@ -62,9 +62,10 @@ pub fn machine() -> Machine {
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The median (upper of the two middle values; NaN for none).
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
 /// Adds `n` objects of mixed shapes on a grid in front of the robot.

@@ -47,9 +47,8 @@ pub fn workspace(task: &dyn Task, scene: &SceneConfig, robot: &Arc<Robot>) -> Re
                     let pose = world.object_pose(id);
                     for part in 0..spec.parts.len() {
                         let (c, h) = spec.part_box(part);
-                        for corner in 0..8 {
-                            let d = |k: usize| if corner >> k & 1 == 0 { -h[k] } else { h[k] };
-                            let p = pose * nalgebra::Point3::new(c.x + d(0), c.y + d(1), c.z + d(2));
+                        for corner in crate::keypoints::roi::box_corners([c.x - h[0], c.y - h[1], c.z - h[2]], [c.x + h[0], c.y + h[1], c.z + h[2]]) {
+                            let p = pose * corner;
                             for k in 0..3 {
                                 (lo[k], hi[k]) = (lo[k].min(p[k]), hi[k].max(p[k]));
                             }

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::bench::Figure;
+use crate::bench::{Figure, median};
 use crate::config::SceneConfig;
 use crate::config::task::Split;
 use crate::env::observe;
@@ -18,11 +18,6 @@ use crate::render::{Backend, Renderer};
 use crate::sim::Robot;
 use crate::sim::view::SceneView;
 use crate::task::{self, episode};
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
 
 /// First-frame and tracking figures for one task's unseen split with the `perception`
 /// backends and the Lucas–Kanade tracker: `episodes` first frames, `steps` tracked expert

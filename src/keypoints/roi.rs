@@ -64,11 +64,7 @@ impl Roi {
 
     /// The bounding box of a mask's pixels (empty for an empty mask).
     pub fn of_mask(m: &Mask) -> Roi {
-        let mut r = Roi { x0: m.width, y0: m.height, x1: 0, y1: 0 };
-        for (x, y) in m.pixels() {
-            r = Roi { x0: r.x0.min(x), y0: r.y0.min(y), x1: r.x1.max(x + 1), y1: r.y1.max(y + 1) };
-        }
-        if r.is_empty() { Roi::EMPTY } else { r }
+        crate::keypoints::strategy::bbox(m).map_or(Roi::EMPTY, |[x0, y0, x1, y1]| Roi { x0, y0, x1, y1 })
     }
 
     /// Pixels within `radius` of any of `points` (off-image parts clipped).
@@ -134,14 +130,21 @@ pub struct Workspace {
     pub max: [f64; 3],
 }
 
+/// The 8 corners of the axis-aligned box `[lo, hi]`.
+pub fn box_corners(lo: [f64; 3], hi: [f64; 3]) -> [Point3<f64>; 8] {
+    std::array::from_fn(|i| {
+        let c = |axis: usize| if i >> axis & 1 == 0 { lo[axis] } else { hi[axis] };
+        Point3::new(c(0), c(1), c(2))
+    })
+}
+
 impl Workspace {
     /// The image rectangle holding the box's projection (the whole image when a corner lies
     /// behind the camera, where the projection is unbounded).
     pub fn roi(&self, camera: &Camera, width: u32, height: u32) -> Roi {
         let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for i in 0..8 {
-            let c = |axis: usize| if i >> axis & 1 == 0 { self.min[axis] } else { self.max[axis] };
-            let Some(p) = camera.project(&Point3::new(c(0), c(1), c(2))) else { return Roi::full(width, height) };
+        for corner in box_corners(self.min, self.max) {
+            let Some(p) = camera.project(&corner) else { return Roi::full(width, height) };
             (u0, v0, u1, v1) = (u0.min(p.u), v0.min(p.v), u1.max(p.u), v1.max(p.v));
         }
         let clip = |v: f64, n: u32| v.clamp(0.0, n as f64);

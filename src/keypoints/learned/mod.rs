@@ -241,7 +241,9 @@ pub(crate) fn on_region(width: u32, height: u32, rgb: &[u8], roi: Roi, per_pixel
     }
     let a = roi.aligned(STRIDE as u32, width, height);
     let out = run(a.width(), a.height(), &a.crop(width, rgb, 3))?;
-    Ok(roi.keep(width, height, &a.paste(width, height, &out, per_pixel, fill), per_pixel, fill))
+    // The region inside the widened crop, pasted once.
+    let inner = Roi { x0: roi.x0 - a.x0, y0: roi.y0 - a.y0, x1: roi.x1 - a.x0, y1: roi.y1 - a.y0 };
+    Ok(roi.paste(width, height, &inner.crop(a.width(), &out, per_pixel), per_pixel, fill))
 }
 
 /// The trained net as the pipeline's `Affordance`: prompts go through the template sentence
