@@ -262,6 +262,19 @@ struct Report<'a> {
     figures: &'a [Figure],
 }
 
+/// The figures as aligned text lines for the terminal (the files have the full table).
+pub fn summary(figures: &[Figure]) -> String {
+    let (nw, uw) = figures.iter().fold((0, 0), |(n, u), f| (n.max(f.name.len()), u.max(f.unit.len())));
+    let mut out = String::new();
+    for f in figures {
+        // Rates run to thousands, latencies to fractions of a millisecond.
+        let digits = if f.value.abs() >= 1000.0 { 0 } else if f.value.abs() >= 10.0 { 1 } else { 3 };
+        let target = f.target.map_or(String::new(), |t| format!(" (target {t}{})", f.meets_target.map_or("", |m| if m { ": met" } else { ": missed" })));
+        out += &format!("{:<nw$} {:>10.digits$} {:<uw$}{target}  {}\n", f.name, f.value, f.unit, f.detail);
+    }
+    out
+}
+
 /// Writes `<dir>/<suite>.json` and `<dir>/<suite>.md`.
 pub fn write(dir: &Path, suite: &str, figures: &[Figure]) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;

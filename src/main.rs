@@ -198,6 +198,10 @@ enum Command {
         /// Training steps of the descriptor net.
         #[arg(long, default_value_t = 1200)]
         descriptor_steps: usize,
+        /// Fine-tune the affordance net from these weights (e.g. models/affordance.safetensors)
+        /// instead of a fresh seeded initialisation; `--lr` is then usually lower.
+        #[arg(long)]
+        affordance_init: Option<PathBuf>,
     },
     /// Behaviour cloning: expert demonstrations → keypoint trajectories (the chosen perception
     /// backend on the rendered frames) → a gated keypoint policy, saved as <out>.{safetensors,json}.
@@ -528,14 +532,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
-        Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out, models, descriptor_steps } => {
+        Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out, models, descriptor_steps, affordance_init } => {
             let scene = SceneConfig::load(&scene)?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
             let tasks = task::TASKS.iter().map(|t| task::load(&PathBuf::from(format!("tasks/{t}.toml")))).collect::<Result<Vec<_>, _>>()?;
             let bar = progress((tasks.len() * per_task) as u64, "renders");
             let cfg = keypoints::learned::TrainConfig { steps, batch, crop, lr, seed, ..Default::default() };
             let dcfg = keypoints::learned::descriptors::DescriptorTrainConfig { steps: descriptor_steps, seed, ..Default::default() };
-            let records = afford2act::eval::perception::train_perception(&tasks, &scene, &robot, per_task, models, &cfg, &dcfg, &out, &bar)?;
+            let records = afford2act::eval::perception::train_perception(&tasks, &scene, &robot, per_task, models, &cfg, &dcfg, affordance_init.as_deref(), &out, &bar)?;
             bar.finish_and_clear();
             for r in &records {
                 let l: Vec<f32> = serde_json::from_value(r.train["losses"].clone()).unwrap_or_default();
@@ -637,47 +641,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             println!("\nwritten to {}", out.display());
         }
         Command::RtdeSim { robot, host, port, secondary_port, gripper_port, task, split, instance, seed, seconds } => {
-            use afford2act::real::{emulator::Emulator, gripper::GripperEmulator, rtde_pose, script::ServoParams, sim_robot};
-            // Either the full scene (lockstep) or the kinematic arm; the handles live until the end.
-            let mut keep: Vec<Box<dyn std::any::Any>> = Vec::new();
-            if let Some(task) = task {
-                let t = task::load(&task)?;
-                let scene = SceneConfig::load(&t.config().scene_path())?;
-                let robot = Arc::new(Robot::load(&scene.robot_path())?);
-                let n = t.config().objects.get(split).len();
-                let s = sim_robot::SimRobot::start(sim_robot::SimRobotConfig { task: t, scene, robot, split, index: instance % n.max(1), seed, host, rtde_port: port, secondary_port, gripper_port })?;
-                println!("rtde-sim: {} scene; RTDE on {}, control program on {}, gripper on {}", task.display(), s.rtde, s.secondary, s.gripper);
-                keep.push(Box::new(s));
-            } else {
-                let robot = Arc::new(Robot::load(&robot)?);
-                let emu = Emulator::start(&format!("{host}:{port}"))?;
-                let home: [f64; 6] = robot.home().try_into().map_err(|_| anyhow::anyhow!("rtde-sim needs a 6-joint arm"))?;
-                let tcp = rtde_pose(&robot.tcp(&home));
-                emu.set_state(|s| {
-                    s.q = home;
-                    s.target_q = home;
-                    s.tcp = tcp;
-                });
-                let max_speed = robot.config.limits.max_tcp_speed;
-                let sec = emu.serve_program(&format!("{host}:{secondary_port}"), ServoParams::default(), max_speed, Some(robot))?;
-                let g = GripperEmulator::start(&format!("{host}:{gripper_port}"))?;
-                println!("rtde-sim: RTDE on {}, control program on {sec}, gripper on {}", emu.addr(), g.addr());
-                keep.push(Box::new(g));
-                keep.push(Box::new(emu));
-            }
-            use std::io::Write as _;
-            std::io::stdout().flush()?;
-            let start = std::time::Instant::now();
-            while seconds.is_none_or(|s| start.elapsed().as_secs_f64() < s) {
-                std::thread::sleep(std::time::Duration::from_millis(50));
-            }
-            for k in &keep {
-                if let Some(emu) = k.downcast_ref::<Emulator>() {
-                    for e in emu.errors() {
-                        eprintln!("rtde-sim: {e}");
-                    }
-                }
-            }
+            use afford2act::real::rtde_sim;
+            rtde_sim::serve(&rtde_sim::RtdeSimOptions { robot, host, rtde_port: port, secondary_port, gripper_port, task, split, instance, seed, seconds })?;
         }
         Command::Calibration { scene, out } => {
             let scene = SceneConfig::load(&scene)?;
@@ -687,42 +652,20 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Deploy { checkpoint, robot, camera, calibration, dry_run, task, scene, split, instance, seed, steps, rtde_port, secondary_port, gripper_port, no_gripper, no_pace, out } => {
             use afford2act::real::{deploy, ur3e::Ur3eOptions};
             let ur = Ur3eOptions { host: robot, rtde_port, secondary_port, gripper_port, dry_run, pace: !no_pace, use_gripper: !no_gripper, ..Default::default() };
-            let cfg = deploy::DeployConfig { checkpoint: checkpoint.clone(), camera, calibration, task, scene, split, instance, seed, steps, ur };
+            let cfg = deploy::DeployConfig { checkpoint, camera, calibration, task, scene, split, instance, seed, steps, ur };
             let o = deploy::deploy(&cfg)?;
-            for c in &o.commands {
-                let t = c.target;
-                println!(
-                    "step {:>3}: target x {:+.4} y {:+.4} z {:+.4} m, r [{:+.4} {:+.4} {:+.4}] rad, gripper {:>3}{}{}{}",
-                    c.step, t[0], t[1], t[2], t[3], t[4], t[5], c.gripper, if c.speed_scaled { " (speed-scaled)" } else { "" }, if c.clipped { " (clipped to the workspace)" } else { "" }, if c.sent { "" } else { " [dry run: not sent]" }
-                );
-            }
-            let r = &o.record;
-            println!("{} steps, step time median {:.1} ms, p99 {:.1} ms, first frame {:.1} ms", r.steps, r.percentile(0.5), r.percentile(0.99), r.first_frame_ms);
-            if let Some(why) = &r.stopped {
-                println!("stopped: {why}");
-            }
-            if let Some(s) = &o.sim {
-                let marks: Vec<String> = o.subgoal_names.iter().zip(&s.reached).map(|(n, r)| format!("{n} {}", if *r { "Y" } else { "-" })).collect();
-                println!("emulated scene: success {} after {} steps ({})", s.success, s.steps, marks.join(", "));
-                if let Some(e) = &s.error {
-                    println!("emulated scene stopped: {e}");
-                }
-            }
-            std::fs::create_dir_all(&out)?;
-            let stem = checkpoint.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "policy".into());
-            let path = out.join(format!("{stem}{}.json", if dry_run { "_dry_run" } else { "" }));
-            std::fs::write(&path, serde_json::to_string_pretty(&o)? + "\n")?;
-            println!("written to {}", path.display());
+            print!("{}", o.summary());
+            println!("written to {}", o.write(&out)?.display());
         }
         Command::Bench { suite, scene, out, check, short } => {
+            struct Bars;
+            impl afford2act::eval::suite::SuiteProgress for Bars {
+                fn phase(&self, what: &str, len: u64) -> ProgressBar {
+                    progress(len, what)
+                }
+            }
             if let Some(s) = afford2act::eval::suite::Suite::by_name(&suite) {
                 let out = out.unwrap_or_else(|| PathBuf::from("results").join(&suite));
-                struct Bars;
-                impl afford2act::eval::suite::SuiteProgress for Bars {
-                    fn phase(&self, what: &str, len: u64) -> ProgressBar {
-                        progress(len, what)
-                    }
-                }
                 let table = afford2act::eval::suite::run_suite(&s, scene.as_deref(), &out, &Bars)?;
                 print!("{}", afford2act::eval::report::markdown(&table));
                 println!("\nwritten to {}", out.display());
@@ -738,90 +681,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             anyhow::ensure!(check.is_none(), "--check applies to the quick and paper suites");
             let out = out.unwrap_or_else(|| PathBuf::from("results/bench"));
             let scene = SceneConfig::load(&scene.unwrap_or_else(|| PathBuf::from("scenes/default.toml")))?;
-            if suite == "render" {
-                let frames = if short { 20 } else { 200 };
-                let mut figures = Vec::new();
-                for b in [Backend::Gl, Backend::Vulkan] {
-                    match bench::render_rate(&scene, b, frames) {
-                        Ok(f) => figures.extend(f),
-                        Err(e) => eprintln!("render bench on {b:?} skipped: {e}"),
-                    }
-                }
-                anyhow::ensure!(!figures.is_empty(), "no backend could render");
-                for f in &figures {
-                    println!("{:<24} {:>8.1} {:<9} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
-                }
-                bench::write(&out, &suite, &figures)?;
-                println!("written to {}", out.display());
-                return Ok(());
-            }
-            if suite == "rtde" {
-                let robot = Robot::load(&PathBuf::from("robots/ur3e.toml"))?;
-                let figures = afford2act::real::latency::rtde_latency(&robot, if short { 2.0 } else { 10.0 })?;
-                for f in &figures {
-                    println!("{:<34} {:>8.3} {:<3} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
-                }
-                bench::write(&out, &suite, &figures)?;
-                println!("written to {}", out.display());
-                return Ok(());
-            }
-            if suite == "policy" {
-                let figures = bench::policy_rate(&PathBuf::from("tasks/lift.toml"), if short { 10 } else { 40 })?;
-                for f in &figures {
-                    println!("{:<32} {:>8.2} {:<3} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
-                }
-                bench::write(&out, &suite, &figures)?;
-                println!("written to {}", out.display());
-                return Ok(());
-            }
-            if suite == "perception" {
-                let (n, steps) = if short { (3, 5) } else { (10, 20) };
-                let bar = progress(2 * task::TASKS.len() as u64, "tasks");
-                let mut figures = Vec::new();
-                for name in task::TASKS {
-                    let path = PathBuf::from(format!("tasks/{name}.toml"));
-                    figures.extend(afford2act::eval::speed::perception_rate(&path, "learned", false, n, steps)?);
-                    bar.inc(1);
-                    // The whole-frame figure, for how much the workspace saves.
-                    figures.extend(afford2act::eval::speed::perception_rate(&path, "learned", true, n.min(3), 0)?.into_iter().take(1));
-                    bar.inc(1);
-                }
-                bar.finish_and_clear();
-                for f in &figures {
-                    println!("{:<44} {:>8.2} {:<3} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
-                }
-                bench::write(&out, &suite, &figures)?;
-                println!("written to {}", out.display());
-                return Ok(());
-            }
-            if suite == "tasks" {
-                let n = if short { 2 } else { 10 };
-                let mut figures = Vec::new();
-                for name in task::TASKS {
-                    figures.extend(bench::task_rate(&PathBuf::from(format!("tasks/{name}.toml")), n, Backend::Auto)?);
-                }
-                for f in &figures {
-                    println!("{:<40} {:>8.2} {:<11} {}", f.name, f.value, f.unit, f.detail);
-                }
-                bench::write(&out, &suite, &figures)?;
-                println!("written to {}", out.display());
-                return Ok(());
-            }
-            anyhow::ensure!(suite == "sim", "unknown bench suite '{suite}' (available: quick, paper, sim, render, tasks, policy, perception, rtde)");
-            let robot = Robot::load(&scene.robot_path())?;
-            let (steps, solves, repeats) = if short { (500, 5_000, 1) } else { (4_000, 50_000, 5) };
-            let bar = ProgressBar::new(2).with_style(ProgressStyle::with_template("{msg:>24} [{bar:30}] {pos}/{len}")?);
-            bar.set_message("physics");
-            let physics = bench::physics_rate(&scene, 20, steps, repeats)?;
-            bar.inc(1);
-            bar.set_message("ik");
-            let ik = bench::ik_rate(&robot, solves, repeats)?;
-            bar.inc(1);
-            bar.finish_and_clear();
-            let figures = [physics, ik];
-            for f in &figures {
-                println!("{:<22} {:>12.0} {:<9} (target {:?}) {}", f.name, f.value, f.unit, f.target, f.detail);
-            }
+            let figures = afford2act::eval::speed::speed_suite(&suite, &scene, short, &Bars)?;
+            print!("{}", bench::summary(&figures));
             bench::write(&out, &suite, &figures)?;
             println!("written to {}", out.display());
         }

@@ -128,6 +128,18 @@ pub enum Models {
     Both,
 }
 
+/// What a fine-tuning run started from: the weights' path and, where a JSON record lies beside
+/// them, its training (`null` without one: weights from elsewhere).
+fn init_record(weights: &Path) -> Result<serde_json::Value> {
+    let jp = weights.with_extension("json");
+    let record = match std::fs::read_to_string(&jp) {
+        Ok(text) => serde_json::from_str::<serde_json::Value>(&text).map_err(|e| Error::invalid(&jp, "record", &e.to_string()))?,
+        Err(_) => serde_json::Value::Null,
+    };
+    let field = |k: &str| record.get(k).cloned().unwrap_or(serde_json::Value::Null);
+    Ok(serde_json::json!({ "weights": weights.display().to_string(), "git_commit": field("git_commit"), "renders_per_task": field("renders_per_task"), "train": field("train") }))
+}
+
 fn write_record(dir: &Path, stem: &str, record: &ModelRecord) -> Result<()> {
     let jp = dir.join(format!("{stem}.json"));
     std::fs::write(&jp, serde_json::to_string_pretty(record).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))
@@ -136,7 +148,17 @@ fn write_record(dir: &Path, stem: &str, record: &ModelRecord) -> Result<()> {
 /// Builds the set once and trains the chosen models on it, writing
 /// `<dir>/{affordance,descriptors}.{safetensors,json}`.
 #[allow(clippy::too_many_arguments)]
-pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
+///
+/// `affordance_init` continues training from saved affordance weights instead of a seeded
+/// initialisation (fine-tuning); its JSON record, where there is one beside it, is kept in the
+/// new record under `train.init`, so a chain of runs stays traceable.
+pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, affordance_init: Option<&Path>, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
+    // Loaded before any rendering, so a bad path fails at once (and before `dir` is written,
+    // which may be where it came from).
+    let init = match affordance_init {
+        Some(p) => Some((AffordanceNet::load(p)?, init_record(p)?)),
+        None => None,
+    };
     let text = TextEncoder::installed()?;
     let commit = crate::policy::checkpoint::git_commit();
     let t0 = std::time::Instant::now();
@@ -162,7 +184,10 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
     if matches!(which, Models::Affordance | Models::Both) {
         bar.set_length(bar.length().unwrap_or(0) + cfg.steps as u64);
         let t = std::time::Instant::now();
-        let net = AffordanceNet::init(cfg.seed)?;
+        let (net, from) = match init {
+            Some((net, from)) => (net, Some(from)),
+            None => (AffordanceNet::init(cfg.seed)?, None),
+        };
         let losses = train(&net, &set, cfg, &|step, l| {
             bar.set_message(format!("affordance net, loss {l:.3}"));
             bar.set_position((done + step) as u64);
@@ -170,7 +195,11 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
         done += cfg.steps;
         net.save(&dir.join("affordance.safetensors"))?;
         let rec = TrainRecord { config: *cfg, renders: set.renders.len(), prompts: set.prompts.len(), losses, seconds: t.elapsed().as_secs_f64() };
-        let r = base("affordance", format!("{unet}, FiLM from the MiniLM prompt embedding after every encoder stage, 1 logit per pixel"), net.parameters(), serde_json::to_value(rec).map_err(|e| Error::Runtime(e.to_string()))?);
+        let mut train = serde_json::to_value(rec).map_err(|e| Error::Runtime(e.to_string()))?;
+        if let (Some(from), Some(obj)) = (from, train.as_object_mut()) {
+            obj.insert("init".into(), from);
+        }
+        let r = base("affordance", format!("{unet}, FiLM from the MiniLM prompt embedding after every encoder stage, 1 logit per pixel"), net.parameters(), train);
         write_record(dir, "affordance", &r)?;
         out.push(r);
     }
@@ -189,4 +218,28 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
         out.push(r);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_fine_tuning_run_keeps_its_starting_points_record_and_a_corrupt_one_is_named() {
+        let dir = std::env::temp_dir().join(format!("afford2act-init-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let weights = dir.join("affordance.safetensors");
+        // Weights without a record: traceable by path only.
+        let bare = init_record(&weights).unwrap();
+        assert_eq!(bare["weights"], weights.display().to_string());
+        assert!(bare["train"].is_null() && bare["git_commit"].is_null());
+        std::fs::write(dir.join("affordance.json"), r#"{"git_commit": "abc123", "renders_per_task": 100, "train": {"config": {"steps": 4000}}}"#).unwrap();
+        let rec = init_record(&weights).unwrap();
+        assert_eq!(rec["git_commit"], "abc123");
+        assert_eq!(rec["train"]["config"]["steps"], 4000);
+        std::fs::write(dir.join("affordance.json"), "{ not json").unwrap();
+        let e = init_record(&weights).unwrap_err().to_string();
+        assert!(e.contains("affordance.json"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

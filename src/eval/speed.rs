@@ -7,12 +7,13 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::bench::{Figure, median};
+use crate::bench::{self, Figure, median};
 use crate::config::SceneConfig;
 use crate::config::task::Split;
 use crate::env::observe;
 use crate::error::{Error, Result};
 use crate::eval::experts::EVAL_SEED_BASE;
+use crate::eval::suite::SuiteProgress;
 use crate::keypoints::{PerceptionSpec, PipelineConfig};
 use crate::render::{Backend, Renderer};
 use crate::sim::Robot;
@@ -75,4 +76,67 @@ pub fn perception_rate(task_path: &Path, perception: &str, full_frame: bool, epi
         ),
         Figure::at_most(&format!("{name}_tracking_ms_per_step"), median(track), "ms", Some(1.0), format!("median over {} expert steps, {} points, one core", episodes * steps, reference.anchors.len() + 4)),
     ])
+}
+
+/// The speed suites of `bench` (every suite but the closed-loop `quick` and `paper`).
+pub const SPEED_SUITES: [&str; 6] = ["sim", "render", "tasks", "policy", "perception", "rtde"];
+
+/// Runs speed suite `suite` (one of `SPEED_SUITES`) on `scene`; `short` takes fewer
+/// iterations (CI smoke runs; noisier figures).
+pub fn speed_suite(suite: &str, scene: &SceneConfig, short: bool, progress: &dyn SuiteProgress) -> Result<Vec<Figure>> {
+    let tasks = || task::TASKS.iter().map(|name| std::path::PathBuf::from(format!("tasks/{name}.toml")));
+    Ok(match suite {
+        "render" => {
+            let frames = if short { 20 } else { 200 };
+            let mut figures = Vec::new();
+            for b in [Backend::Gl, Backend::Vulkan] {
+                match bench::render_rate(scene, b, frames) {
+                    Ok(f) => figures.extend(f),
+                    Err(e) => eprintln!("render bench on {b:?} skipped: {e}"),
+                }
+            }
+            if figures.is_empty() {
+                return Err(Error::Runtime("render bench: no backend could render".into()));
+            }
+            figures
+        }
+        "rtde" => {
+            let robot = Robot::load(&scene.robot_path())?;
+            crate::real::latency::rtde_latency(&robot, if short { 2.0 } else { 10.0 })?
+        }
+        "policy" => bench::policy_rate(Path::new("tasks/lift.toml"), if short { 10 } else { 40 })?,
+        "perception" => {
+            let (n, steps) = if short { (3, 5) } else { (10, 20) };
+            let bar = progress.phase("tasks", 2 * task::TASKS.len() as u64);
+            let mut figures = Vec::new();
+            for path in tasks() {
+                figures.extend(perception_rate(&path, "learned", false, n, steps)?);
+                bar.inc(1);
+                // The whole-frame figure, for how much the workspace saves.
+                figures.extend(perception_rate(&path, "learned", true, n.min(3), 0)?.into_iter().take(1));
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+            figures
+        }
+        "tasks" => {
+            let n = if short { 2 } else { 10 };
+            let mut figures = Vec::new();
+            for path in tasks() {
+                figures.extend(bench::task_rate(&path, n, Backend::Auto)?);
+            }
+            figures
+        }
+        "sim" => {
+            let robot = Robot::load(&scene.robot_path())?;
+            let (steps, solves, repeats) = if short { (500, 5_000, 1) } else { (4_000, 50_000, 5) };
+            let bar = progress.phase("physics, ik", 2);
+            let physics = bench::physics_rate(scene, 20, steps, repeats)?;
+            bar.inc(1);
+            let ik = bench::ik_rate(&robot, solves, repeats)?;
+            bar.finish_and_clear();
+            vec![physics, ik]
+        }
+        other => return Err(Error::Runtime(format!("unknown bench suite '{other}' (available: quick, paper, {})", SPEED_SUITES.join(", ")))),
+    })
 }

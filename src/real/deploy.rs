@@ -86,6 +86,44 @@ pub struct DeployOutcome {
     pub subgoal_names: Vec<String>,
 }
 
+impl DeployOutcome {
+    /// One line per command sent (or withheld in a dry run), then the step times, why it
+    /// stopped, and the emulated scene's verdict.
+    pub fn summary(&self) -> String {
+        let mut out = String::new();
+        for c in &self.commands {
+            let t = c.target;
+            let notes = [(c.speed_scaled, " (speed-scaled)"), (c.clipped, " (clipped to the workspace)"), (!c.sent, " [dry run: not sent]")];
+            let notes: String = notes.iter().filter(|(on, _)| *on).map(|(_, n)| *n).collect();
+            out += &format!("step {:>3}: target x {:+.4} y {:+.4} z {:+.4} m, r [{:+.4} {:+.4} {:+.4}] rad, gripper {:>3}{notes}\n", c.step, t[0], t[1], t[2], t[3], t[4], t[5], c.gripper);
+        }
+        let r = &self.record;
+        out += &format!("{} steps, step time median {:.1} ms, p99 {:.1} ms, first frame {:.1} ms\n", r.steps, r.percentile(0.5), r.percentile(0.99), r.first_frame_ms);
+        if let Some(why) = &r.stopped {
+            out += &format!("stopped: {why}\n");
+        }
+        if let Some(s) = &self.sim {
+            let marks: Vec<String> = self.subgoal_names.iter().zip(&s.reached).map(|(n, r)| format!("{n} {}", if *r { "Y" } else { "-" })).collect();
+            out += &format!("emulated scene: success {} after {} steps ({})\n", s.success, s.steps, marks.join(", "));
+            if let Some(e) = &s.error {
+                out += &format!("emulated scene stopped: {e}\n");
+            }
+        }
+        out
+    }
+
+    /// Writes the outcome as `<dir>/<checkpoint stem>[_dry_run].json` and returns the path.
+    pub fn write(&self, dir: &std::path::Path) -> crate::error::Result<std::path::PathBuf> {
+        use crate::error::Error;
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        let stem = std::path::Path::new(&self.checkpoint).file_stem().map_or_else(|| "policy".into(), |s| s.to_string_lossy().into_owned());
+        let path = dir.join(format!("{stem}{}.json", if self.dry_run { "_dry_run" } else { "" }));
+        let json = serde_json::to_string_pretty(self).map_err(|e| Error::Runtime(e.to_string()))?;
+        std::fs::write(&path, json + "\n").map_err(|e| Error::io(&path, e))?;
+        Ok(path)
+    }
+}
+
 #[cfg(target_os = "linux")]
 fn v4l2_source(dev: &str, cam: &crate::render::Camera) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
     Ok(Box::new(crate::real::v4l2::V4l2Source::open(std::path::Path::new(dev), cam.intrinsics.width, cam.intrinsics.height)?))

@@ -9,6 +9,7 @@ pub mod emulator;
 pub mod gripper;
 pub mod latency;
 pub mod rtde;
+pub mod rtde_sim;
 pub mod safety;
 pub mod script;
 pub mod sim_robot;
