@@ -143,8 +143,9 @@ enum Command {
         /// Mask quantile q.
         #[arg(long, default_value_t = 0.9)]
         quantile: f32,
-        /// Box-blur radius before thresholding (0: none; thin parts such as blades suffer).
-        #[arg(long, default_value_t = 1)]
+        /// Box-blur radius before thresholding (0, the default: none; thin parts such as
+        /// blades do not survive a blur at this resolution).
+        #[arg(long, default_value_t = 0)]
         smooth: usize,
         /// Look for the affordance in the whole frame, not in the task's workspace.
         #[arg(long)]
@@ -202,6 +203,12 @@ enum Command {
         /// instead of a fresh seeded initialisation; `--lr` is then usually lower.
         #[arg(long)]
         affordance_init: Option<PathBuf>,
+        /// Fine-tune the descriptor net from these weights.
+        #[arg(long)]
+        descriptor_init: Option<PathBuf>,
+        /// Descriptor-net learning rate.
+        #[arg(long, default_value_t = 3e-3)]
+        descriptor_lr: f64,
     },
     /// Behaviour cloning: expert demonstrations → keypoint trajectories (the chosen perception
     /// backend on the rendered frames) → a gated keypoint policy, saved as <out>.{safetensors,json}.
@@ -532,14 +539,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 );
             }
         }
-        Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out, models, descriptor_steps, affordance_init } => {
+        Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out, models, descriptor_steps, affordance_init, descriptor_init, descriptor_lr } => {
             let scene = SceneConfig::load(&scene)?;
             let robot = Arc::new(Robot::load(&scene.robot_path())?);
             let tasks = task::TASKS.iter().map(|t| task::load(&PathBuf::from(format!("tasks/{t}.toml")))).collect::<Result<Vec<_>, _>>()?;
             let bar = progress((tasks.len() * per_task) as u64, "renders");
             let cfg = keypoints::learned::TrainConfig { steps, batch, crop, lr, seed, ..Default::default() };
-            let dcfg = keypoints::learned::descriptors::DescriptorTrainConfig { steps: descriptor_steps, seed, ..Default::default() };
-            let records = afford2act::eval::perception::train_perception(&tasks, &scene, &robot, per_task, models, &cfg, &dcfg, affordance_init.as_deref(), &out, &bar)?;
+            let dcfg = keypoints::learned::descriptors::DescriptorTrainConfig { steps: descriptor_steps, seed, lr: descriptor_lr, ..Default::default() };
+            let init = afford2act::eval::perception::Init { affordance: affordance_init, descriptors: descriptor_init };
+            let records = afford2act::eval::perception::train_perception(&tasks, &scene, &robot, per_task, models, &cfg, &dcfg, &init, &out, &bar)?;
             bar.finish_and_clear();
             for r in &records {
                 let l: Vec<f32> = serde_json::from_value(r.train["losses"].clone()).unwrap_or_default();

@@ -114,10 +114,7 @@ fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
     let mut pipe = Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap();
     pipe.affordance = Box::new(LearnedAffordance::new(net, encoder()));
     let mut r = Renderer::new(Backend::Auto).unwrap();
-    // The issue's target is IoU ≥ 0.8 for every train paraphrase. The shipped net misses it on
-    // lift's 'pick_up' (0.79 against 'hold'; README, issue 5 open): that one is held to 0.7, so
-    // the test still catches a regression; all others to 0.8.
-    let known_misses = [("lift", "pick_up")];
+    // The issue's target: IoU ≥ 0.8 for every train paraphrase.
     let mut failures = Vec::new();
     for name in afford2act::task::TASKS {
         let t = afford2act::task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
@@ -135,9 +132,8 @@ fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
             let (mp, ml) = (mask(p), mask(label));
             let iou = mp.iou(&ml);
             println!("{name}: '{p}' vs '{label}': mask IoU {iou:.3}");
-            let floor = if known_misses.contains(&(name, p.as_str())) { 0.7 } else { 0.8 };
-            if iou < floor {
-                failures.push(format!("{name}: '{p}' vs '{label}' {iou:.3} < {floor}"));
+            if iou < 0.8 {
+                failures.push(format!("{name}: '{p}' vs '{label}' {iou:.3} < 0.8"));
             }
         }
     }

@@ -128,6 +128,13 @@ pub enum Models {
     Both,
 }
 
+/// Saved weights to fine-tune from, per model (None: a fresh seeded initialisation).
+#[derive(Debug, Clone, Default)]
+pub struct Init {
+    pub affordance: Option<std::path::PathBuf>,
+    pub descriptors: Option<std::path::PathBuf>,
+}
+
 /// What a fine-tuning run started from: the weights' path and, where a JSON record lies beside
 /// them, its training (`null` without one: weights from elsewhere).
 fn init_record(weights: &Path) -> Result<serde_json::Value> {
@@ -149,14 +156,18 @@ fn write_record(dir: &Path, stem: &str, record: &ModelRecord) -> Result<()> {
 /// `<dir>/{affordance,descriptors}.{safetensors,json}`.
 #[allow(clippy::too_many_arguments)]
 ///
-/// `affordance_init` continues training from saved affordance weights instead of a seeded
-/// initialisation (fine-tuning); its JSON record, where there is one beside it, is kept in the
-/// new record under `train.init`, so a chain of runs stays traceable.
-pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, affordance_init: Option<&Path>, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
+/// `init` continues training from saved weights instead of a seeded initialisation
+/// (fine-tuning); their JSON record, where there is one beside them, is kept in the new record
+/// under `train.init`, so a chain of runs stays traceable.
+pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, init: &Init, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
     // Loaded before any rendering, so a bad path fails at once (and before `dir` is written,
-    // which may be where it came from).
-    let init = match affordance_init {
+    // which may be where they came from).
+    let init_aff = match &init.affordance {
         Some(p) => Some((AffordanceNet::load(p)?, init_record(p)?)),
+        None => None,
+    };
+    let init_desc = match &init.descriptors {
+        Some(p) => Some((DescriptorNet::load(p)?, init_record(p)?)),
         None => None,
     };
     let text = TextEncoder::installed()?;
@@ -184,7 +195,7 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
     if matches!(which, Models::Affordance | Models::Both) {
         bar.set_length(bar.length().unwrap_or(0) + cfg.steps as u64);
         let t = std::time::Instant::now();
-        let (net, from) = match init {
+        let (net, from) = match init_aff {
             Some((net, from)) => (net, Some(from)),
             None => (AffordanceNet::init(cfg.seed)?, None),
         };
@@ -196,8 +207,8 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
         net.save(&dir.join("affordance.safetensors"))?;
         let rec = TrainRecord { config: *cfg, renders: set.renders.len(), prompts: set.prompts.len(), losses, seconds: t.elapsed().as_secs_f64() };
         let mut train = serde_json::to_value(rec).map_err(|e| Error::Runtime(e.to_string()))?;
-        if let (Some(from), Some(obj)) = (from, train.as_object_mut()) {
-            obj.insert("init".into(), from);
+        if let Some(from) = from {
+            train["init"] = from;
         }
         let r = base("affordance", format!("{unet}, FiLM from the MiniLM prompt embedding after every encoder stage, 1 logit per pixel"), net.parameters(), train);
         write_record(dir, "affordance", &r)?;
@@ -206,13 +217,19 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
     if matches!(which, Models::Descriptors | Models::Both) {
         bar.set_length(bar.length().unwrap_or(0) + dcfg.steps as u64);
         let t = std::time::Instant::now();
-        let net = DescriptorNet::init(dcfg.seed)?;
+        let (net, from) = match init_desc {
+            Some((net, from)) => (net, Some(from)),
+            None => (DescriptorNet::init(dcfg.seed)?, None),
+        };
         let losses = crate::keypoints::learned::descriptors::train(&net, &set, dcfg, &|step, l| {
             bar.set_message(format!("descriptor net, loss {l:.3}"));
             bar.set_position((done + step) as u64);
         })?;
         net.save(&dir.join("descriptors.safetensors"))?;
-        let train = serde_json::json!({ "config": dcfg, "renders": set.renders.len(), "losses": losses, "seconds": t.elapsed().as_secs_f64() });
+        let mut train = serde_json::json!({ "config": dcfg, "renders": set.renders.len(), "losses": losses, "seconds": t.elapsed().as_secs_f64() });
+        if let Some(from) = from {
+            train["init"] = from;
+        }
         let r = base("descriptors", format!("{unet}, {} channels per pixel, L2-normalised; InfoNCE on ground-truth correspondences", crate::keypoints::learned::descriptors::DESC_DIM), net.parameters(), train);
         write_record(dir, "descriptors", &r)?;
         out.push(r);

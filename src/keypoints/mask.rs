@@ -30,8 +30,9 @@ impl Heatmap {
         self.data[(y * self.width + x) as usize]
     }
 
-    /// Separable box blur of radius `r` (clamped at the borders): the "mild smoothing" that
-    /// removes single-pixel speckle before thresholding.
+    /// Separable box blur of radius `r` (clamped at the borders): the paper's "mild
+    /// smoothing" against single-pixel speckle, off by default (`PipelineConfig::smooth`:
+    /// at this resolution it erodes thin parts more than speckle costs).
     pub fn blurred(&self, r: usize) -> Heatmap {
         if r == 0 {
             return self.clone();

@@ -56,7 +56,10 @@ pub struct PipelineConfig {
     pub quantile: f32,
     /// The threshold is at least this share of the heatmap's peak.
     pub floor: f32,
-    /// Box-blur radius (pixels) applied before thresholding.
+    /// Box-blur radius (pixels) applied before thresholding. Off by default: at 224 px a
+    /// knife's blade or a mug's handle is 1–5 px wide, and even a 3 × 3 blur (or median)
+    /// erodes it below the threshold (cut's unseen mask IoU 0.71 without, 0.54 with radius 1,
+    /// 0.58 with a 3 × 3 median; the oracle's own masks 1.00 against 0.58).
     pub smooth: usize,
     /// Object keypoints, split across the task's prompts (the first prompts get the remainder).
     pub k_object: usize,
@@ -71,7 +74,7 @@ pub struct PipelineConfig {
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 1, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false }
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false }
     }
 }
 
