@@ -162,13 +162,14 @@ fn write_record(dir: &Path, stem: &str, record: &ModelRecord) -> Result<()> {
 pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, init: &Init, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
     // Loaded before any rendering, so a bad path fails at once (and before `dir` is written,
     // which may be where they came from).
-    let init_aff = match &init.affordance {
-        Some(p) => Some((AffordanceNet::load(p)?, init_record(p)?)),
-        None => None,
+    // Only for the models this run trains.
+    let init_aff = match (&init.affordance, matches!(which, Models::Affordance | Models::Both)) {
+        (Some(p), true) => Some((AffordanceNet::load(p)?, init_record(p)?)),
+        _ => None,
     };
-    let init_desc = match &init.descriptors {
-        Some(p) => Some((DescriptorNet::load(p)?, init_record(p)?)),
-        None => None,
+    let init_desc = match (&init.descriptors, matches!(which, Models::Descriptors | Models::Both)) {
+        (Some(p), true) => Some((DescriptorNet::load(p)?, init_record(p)?)),
+        _ => None,
     };
     let text = TextEncoder::installed()?;
     let commit = crate::policy::checkpoint::git_commit();
