@@ -8,7 +8,17 @@ use std::path::{Path, PathBuf};
 use rerun::{Color, ColorModel, Image, LineStrips2D, LineStrips3D, Points2D, RecordingStream, Scalars};
 
 use crate::error::{Error, Result};
-use crate::eval::closed_loop::StepView;
+use crate::policy::KeypointAgent;
+use crate::types::{Decision, Observation};
+
+/// What a recorder sees each step.
+pub struct StepView<'a> {
+    pub step: usize,
+    pub obs: &'a Observation,
+    pub decision: &'a Decision,
+    pub agent: &'a KeypointAgent,
+    pub tcp: [f64; 3],
+}
 
 pub struct Recording {
     rec: RecordingStream,
@@ -41,7 +51,7 @@ impl Recording {
         rec.set_time_sequence("step", v.step as i64);
         let f = &v.obs.frame;
         rec.log("camera/image", &Image::from_rgb24(f.rgb.clone(), [f.width, f.height])).map_err(self.err())?;
-        if let Some(first) = &v.agent.first {
+        if let Some(first) = v.agent.first_frame() {
             for (i, (h, m)) in first.heatmaps.iter().zip(&first.masks).enumerate() {
                 let heat: Vec<u8> = h.data.iter().map(|&x| (x.clamp(0.0, 1.0) * 255.0) as u8).collect();
                 rec.log(format!("affordance/{i}/heatmap"), &Image::from_color_model_and_bytes(heat, [h.width, h.height], ColorModel::L, rerun::ChannelDatatype::U8)).map_err(self.err())?;
@@ -49,7 +59,7 @@ impl Recording {
                 rec.log(format!("affordance/{i}/mask"), &Image::from_color_model_and_bytes(mask, [m.width, m.height], ColorModel::L, rerun::ChannelDatatype::U8)).map_err(self.err())?;
             }
         }
-        if let Some(kp) = &v.agent.keypoints {
+        if let Some(kp) = v.agent.keypoints() {
             let colours: Vec<Color> = (0..kp.points.len())
                 .map(|i| match (i < kp.n_object, kp.visible[i]) {
                     (_, false) => Color::from_rgb(128, 128, 128),
@@ -59,21 +69,21 @@ impl Recording {
                 .collect();
             let labels: Vec<String> = (0..kp.points.len()).map(|i| i.to_string()).collect();
             rec.log("camera/image/keypoints", &Points2D::new(kp.points.clone()).with_radii([1.5f32]).with_colors(colours).with_labels(labels)).map_err(self.err())?;
-            if !v.agent.gate.is_empty() {
-                let n = v.agent.gate.len() as f32;
-                let rings: Vec<Vec<[f32; 2]>> = kp.points.iter().zip(&v.agent.gate).map(|(p, &w)| ring(*p, 2.0 + 4.0 * n * w)).collect();
+            if !v.decision.gate.is_empty() {
+                let n = v.decision.gate.len() as f32;
+                let rings: Vec<Vec<[f32; 2]>> = kp.points.iter().zip(&v.decision.gate).map(|(p, &w)| ring(*p, 2.0 + 4.0 * n * w)).collect();
                 rec.log("camera/image/gate", &LineStrips2D::new(rings).with_colors([Color::from_rgb(230, 60, 60)])).map_err(self.err())?;
             }
         }
         self.ee_path.push(v.tcp.map(|x| x as f32));
         rec.log("world/ee_path", &LineStrips3D::new([self.ee_path.clone()])).map_err(self.err())?;
-        let a = &v.agent.action;
+        let a = &v.decision.action;
         for (k, name) in ["dx", "dy", "dz", "rx", "ry", "rz"].iter().enumerate() {
             rec.log(format!("action/{name}"), &Scalars::new([a.ee_delta[k] as f64])).map_err(self.err())?;
         }
         rec.log("action/gripper", &Scalars::new([a.gripper as f64])).map_err(self.err())?;
-        if !v.agent.gate.is_empty() {
-            rec.log("policy/k_eff", &Scalars::new([v.agent.k_eff() as f64])).map_err(self.err())?;
+        if !v.decision.gate.is_empty() {
+            rec.log("policy/k_eff", &Scalars::new([v.decision.k_eff() as f64])).map_err(self.err())?;
         }
         Ok(())
     }

@@ -7,12 +7,12 @@ use std::sync::Arc;
 
 use afford2act::config::SceneConfig;
 use afford2act::config::task::Split;
-use afford2act::eval::closed_loop;
+use afford2act::jobs::deploy::{DeployConfig, deploy, run};
+use afford2act::jobs::eval::Recorder;
 use afford2act::math::{apply_delta, clamp_norm};
 use afford2act::policy::{Checkpoint, KeypointAgent};
-use afford2act::env::{Action, Env, Observation};
-use afford2act::policy::{Agent, AgentStep};
-use afford2act::real::deploy::{DeployConfig, deploy, run};
+use afford2act::task::SimEnv;
+use afford2act::types::{Action, Agent, Decision, Needs, Observation, Privileged, RolloutOptions, rollout};
 use afford2act::real::sim_robot::{SimRobot, SimRobotConfig};
 use afford2act::real::ur3e::{Ur3eEnv, Ur3eOptions};
 use afford2act::render::{Backend, Renderer};
@@ -48,13 +48,15 @@ fn eval(seed: u64, instance: usize) -> (bool, usize, Vec<[f64; 3]>) {
     let lim = robot.config.limits.clone();
     let dt = 1.0 / robot.config.control.rate_hz;
     let mut targets = Vec::new();
-    let (rec, _) = closed_loop::episode(&task, &scene, &robot, &mut agent, "gated", Split::Seen, instance, seed, &mut r, Some(&mut |v| {
-        let d = v.agent.action.ee_delta.map(|x| x as f64);
+    let mut env = SimEnv::new(task, &scene, robot.clone(), Some(&mut r));
+    let mut hook = Recorder(|v: &afford2act::viz::StepView| {
+        let d = v.decision.action.ee_delta.map(|x| x as f64);
         let t = apply_delta(&v.obs.tcp, clamp_norm(Vector3::new(d[0], d[1], d[2]), lim.max_tcp_speed * dt), clamp_norm(Vector3::new(d[3], d[4], d[5]), lim.max_tcp_rot_speed * dt));
         targets.push(std::array::from_fn(|k| t.translation.vector[k].clamp(lim.workspace_min[k], lim.workspace_max[k])));
         Ok(())
-    }))
-    .unwrap();
+    });
+    let rec = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, instance, seed).variant("gated"), &mut hook).unwrap().record;
+    drop(hook);
     (rec.success, rec.steps, targets)
 }
 
@@ -102,13 +104,13 @@ impl Agent for BadAgent {
     fn reset(&mut self) {
         self.n = 0;
     }
-    fn needs_truth(&self) -> bool {
-        false
+    fn needs(&self) -> Needs {
+        Needs { frames: true, ..Needs::default() }
     }
-    fn act(&mut self, _: &Observation) -> afford2act::Result<AgentStep> {
+    fn act(&mut self, _: &Observation, _: Option<&mut dyn Privileged>) -> afford2act::Result<Decision> {
         self.n += 1;
         let action = if self.n > self.at { self.bad } else { Action { ee_delta: [0.0, 0.0, -0.001, 0.0, 0.0, 0.0], gripper: 0.0 } };
-        Ok(AgentStep { action, gate: vec![], keypoints: None, first: None, perception_ms: 0.0, policy_ms: 0.0 })
+        Ok(Decision::new(action))
     }
 }
 
@@ -139,14 +141,14 @@ fn nan_and_out_of_box_actions_are_not_sent() {
             run(&mut agent, &mut env, 20, &|| false, &mut |_, _| {})
         } else {
             agent.at = 1000;
-            env.step(&Action { ee_delta: [0.0; 6], gripper: 0.0 }).unwrap();
+            env.send(&Action { ee_delta: [0.0; 6], gripper: 0.0 }).unwrap();
             let z = env.state().unwrap().controller.tcp[2];
             let lim = &Robot::load(&common::path("robots/ur3e.toml")).unwrap().config.limits;
             // Move straight down to just above the floor of the box, then push through it.
             let mut k = 0;
             while env.state().unwrap().controller.tcp[2] > lim.workspace_min[2] + 0.005 && k < 200 {
                 let dz = (lim.workspace_min[2] + 0.004 - env.state().unwrap().controller.tcp[2]).max(-0.02) as f32;
-                if env.step(&Action { ee_delta: [0.0, 0.0, dz, 0.0, 0.0, 0.0], gripper: 0.0 }).is_err() {
+                if env.send(&Action { ee_delta: [0.0, 0.0, dz, 0.0, 0.0, 0.0], gripper: 0.0 }).is_err() {
                     break;
                 }
                 k += 1;
@@ -191,7 +193,7 @@ fn a_stalled_agent_is_stopped_by_the_watchdog() {
     let source = Box::new(afford2act::real::camera::ReplaySource::open(&dir).unwrap());
     let ur = Ur3eOptions { rtde_port: emu.addr().port(), secondary_port: sec.port(), gripper_port: grip.addr().port(), ..Default::default() };
     let mut env = Ur3eEnv::connect(robot, camera, source, ur).unwrap();
-    env.step(&Action { ee_delta: [0.0, 0.0, -0.001, 0.0, 0.0, 0.0], gripper: 0.0 }).unwrap();
+    env.send(&Action { ee_delta: [0.0, 0.0, -0.001, 0.0, 0.0, 0.0], gripper: 0.0 }).unwrap();
     assert!(env.observe(false).is_ok());
     // No command for 300 ms (the control period is 100 ms): the heartbeat stops counting,
     // the program's watchdog stops the arm, and the next observation says so.

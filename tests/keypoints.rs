@@ -7,8 +7,8 @@ use std::sync::Arc;
 
 use afford2act::config::SceneConfig;
 use afford2act::config::task::Split;
-use afford2act::env::observe;
-use afford2act::eval::keypoints as kpeval;
+use afford2act::sim::view::observe;
+use afford2act::jobs::keypoints as kpeval;
 use afford2act::keypoints::oracle::OracleAffordance;
 use afford2act::keypoints::{Pipeline, PipelineConfig, Strategy};
 use afford2act::render::Renderer;
@@ -23,7 +23,7 @@ fn setup(name: &str) -> (Arc<dyn Task>, SceneConfig, Arc<Robot>) {
     (t, scene, robot)
 }
 
-fn part_at(obs: &afford2act::env::Observation, p: [f32; 2]) -> (String, [f32; 3]) {
+fn part_at(obs: &afford2act::types::Observation, p: [f32; 2]) -> (String, [f32; 3]) {
     let f = &obs.frame;
     let i = f.index(p[0] as u32, p[1] as u32);
     let t = obs.truth.as_ref().unwrap().part(f.instance_id[i], f.part_id[i]).expect("a keypoint on an object part");
@@ -35,13 +35,13 @@ fn oracle_correspondence_is_exact_on_a_reposed_instance_and_keeps_parts_across_i
     let (t, scene, robot) = setup("stir");
     let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
     let mut pipe = Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap();
-    let (reference, ref_obs) = kpeval::reference(t.as_ref(), &scene, &robot, &mut pipe, &mut r).unwrap();
+    let (reference, ref_obs) = kpeval::reference(&t, &scene, &robot, &mut pipe, &mut r).unwrap();
     assert_eq!(reference.anchors.len(), 15);
     let anchors: Vec<(String, [f32; 3])> = reference.anchors.iter().map(|a| part_at(&ref_obs, a.pixel)).collect();
     // Stir has two prompts: the spoon's handle (hold) and its scoop (stir) — 8 + 7 anchors.
     assert_eq!(anchors.iter().filter(|(p, _)| p == "handle").count(), 8);
     for (split, seed, max_err) in [(Split::Seen, 17u64, 0.1f32), (Split::Unseen, 5, 0.2)] {
-        let (world, _, _) = episode::reset(t.as_ref(), &scene, &robot, split, 0, seed).unwrap();
+        let (world, _, _) = episode::reset(&t, &scene, &robot, split, 0, seed).unwrap();
         let mut view = SceneView::new(&mut r, &world);
         let obs = observe(&mut r, &mut view, &world, true).unwrap();
         let first = pipe.start(&obs, &reference).unwrap();
@@ -79,7 +79,7 @@ fn lucas_kanade_follows_the_exact_tracks_through_an_expert_episode() {
     let (t, scene, robot) = setup("kick");
     let mut pipe = Pipeline::oracle(PipelineConfig::default(), "lk").unwrap();
     let bar = indicatif::ProgressBar::hidden();
-    let r = kpeval::evaluate(t.as_ref(), &scene, &robot, &mut pipe, 1, 40, 100_000, &bar).unwrap();
+    let r = kpeval::evaluate(&t, &scene, &robot, &mut pipe, 1, 40, 100_000, &bar).unwrap();
     for s in &r.splits {
         assert!(s.mask_iou_mean > 0.8, "{:?}", s);
         assert!(s.track_error_median_px < 1.5, "{:?}", s);
@@ -92,7 +92,7 @@ fn lucas_kanade_follows_the_exact_tracks_through_an_expert_episode() {
 fn a_prompt_no_part_carries_is_a_clear_error() {
     let (t, scene, robot) = setup("lift");
     let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
-    let (world, _, _) = episode::reset(t.as_ref(), &scene, &robot, Split::Seen, 0, 1).unwrap();
+    let (world, _, _) = episode::reset(&t, &scene, &robot, Split::Seen, 0, 1).unwrap();
     let mut view = SceneView::new(&mut r, &world);
     let obs = observe(&mut r, &mut view, &world, true).unwrap();
     let e = OracleAffordance::region(&obs, "fly_with").unwrap_err().to_string();
@@ -126,7 +126,7 @@ fn e1_baselines_reproduce_the_papers_failures_on_novel_categories() {
     let bar = indicatif::ProgressBar::hidden();
     let run = |st: Strategy| {
         let mut pipe = Pipeline::oracle(PipelineConfig { strategy: st, ..Default::default() }, "oracle").unwrap();
-        let r = kpeval::evaluate(t.as_ref(), &scene, &robot, &mut pipe, 2, 0, 100_000, &bar).unwrap();
+        let r = kpeval::evaluate(&t, &scene, &robot, &mut pipe, 2, 0, 100_000, &bar).unwrap();
         assert_eq!(r.strategy, st.name());
         r.splits
     };
@@ -150,11 +150,11 @@ fn the_task_workspace_holds_every_instances_affordance_parts_and_cuts_the_robot_
     let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
     for name in task::TASKS {
         let (t, scene, robot) = setup(name);
-        let ws = kpeval::workspace(t.as_ref(), &scene, &robot).unwrap();
+        let ws = kpeval::workspace(&t, &scene, &robot).unwrap();
         for split in Split::ALL {
             for i in 0..t.config().objects.get(split).len() {
                 let seed = 31 * i as u64 + 7;
-                let (world, _, _) = episode::reset(t.as_ref(), &scene, &robot, split, i, seed).unwrap();
+                let (world, _, _) = episode::reset(&t, &scene, &robot, split, i, seed).unwrap();
                 let mut view = SceneView::new(&mut r, &world);
                 let obs = observe(&mut r, &mut view, &world, true).unwrap();
                 let (w, h) = (obs.frame.width, obs.frame.height);

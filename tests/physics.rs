@@ -118,7 +118,7 @@ fn same_seed_gives_bit_identical_poses_after_1000_steps() {
 fn nan_action_is_refused_and_nothing_moves() {
     let mut w = world();
     let before = w.q_target().to_vec();
-    let bad = afford2act::env::Action { ee_delta: [0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0], gripper: 0.0 };
+    let bad = afford2act::types::Action { ee_delta: [0.0, f32::NAN, 0.0, 0.0, 0.0, 0.0], gripper: 0.0 };
     let err = w.control_step(&bad).unwrap_err().to_string();
     assert!(err.contains("ee_delta[1]"), "{err}");
     assert_eq!(w.q_target(), &before[..]);

@@ -8,15 +8,15 @@ use std::sync::{Arc, OnceLock};
 
 use afford2act::config::SceneConfig;
 use afford2act::config::task::Split;
-use afford2act::env::Observation;
-use afford2act::eval::closed_loop::{self, EpisodeRecord};
-use afford2act::eval::suite;
+use afford2act::jobs::train as suite;
+use afford2act::jobs::{Setup, eval};
 use afford2act::keypoints::{PerceptionSpec, PipelineConfig};
 use afford2act::policy::train::TrainConfig;
-use afford2act::policy::{Agent, AgentStep, Checkpoint, KeypointAgent, KeypointPolicy, PolicyConfig, k_eff};
+use afford2act::policy::{Checkpoint, KeypointAgent, KeypointPolicy, PolicyConfig, k_eff};
 use afford2act::render::{Backend, Renderer};
 use afford2act::sim::Robot;
 use afford2act::task::{self, Task};
+use afford2act::types::{Agent, Decision, EpisodeRecord, Needs, Observation, Privileged, RolloutOptions, rollout};
 use candle_core::{Device, Tensor};
 use indicatif::ProgressBar;
 
@@ -95,20 +95,22 @@ fn loss_falls_and_the_policy_lifts_the_mug_in_closed_loop() {
     let last: f32 = losses[losses.len() - 3..].iter().sum::<f32>() / 3.0;
     assert!(last < 0.5 * first, "training loss {first} -> {last}");
     let (t, scene, robot) = setup();
-    let res = suite::evaluate_policy(&t, &scene, &robot, ckpt, "gated", &[Split::Seen], 4, &ProgressBar::hidden()).unwrap();
-    let ok = res.iter().filter(|r| r.0.success).count();
+    let s = Setup { task: t, scene, robot };
+    let res = eval::evaluate_policy(&s, ckpt, "gated", &[Split::Seen], 4, &ProgressBar::hidden()).unwrap();
+    let ok = res.iter().filter(|r| r.record.success).count();
     // Real physics, a small run: most seen episodes lift and hold the mug; an untrained
     // policy lifts none (checked below).
-    assert!(ok >= 2, "{ok}/4 lift episodes succeeded: {:?}", res.iter().map(|r| (&r.0.subgoals, r.0.steps)).collect::<Vec<_>>());
+    assert!(ok >= 2, "{ok}/4 lift episodes succeeded: {:?}", res.iter().map(|r| (&r.record.subgoals, r.record.steps)).collect::<Vec<_>>());
     let untrained = Arc::new(Checkpoint { meta: ckpt.meta.clone(), policy: KeypointPolicy::init(ckpt.meta.policy.clone(), 99).unwrap() });
-    let res = suite::evaluate_policy(&t, &scene, &robot, &untrained, "untrained", &[Split::Seen], 2, &ProgressBar::hidden()).unwrap();
-    assert!(res.iter().all(|r| !r.0.success));
+    let res = eval::evaluate_policy(&s, &untrained, "untrained", &[Split::Seen], 2, &ProgressBar::hidden()).unwrap();
+    assert!(res.iter().all(|r| !r.record.success));
 }
 
 fn records(threads: usize) -> Vec<EpisodeRecord> {
-    let (t, scene, robot) = setup();
+    let (task, scene, robot) = setup();
+    let s = Setup { task, scene, robot };
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-    pool.install(|| suite::evaluate_policy(&t, &scene, &robot, &trained().0, "gated", &[Split::Unseen], 2, &ProgressBar::hidden()).unwrap()).into_iter().map(|r| r.0).collect()
+    pool.install(|| eval::evaluate_policy(&s, &trained().0, "gated", &[Split::Unseen], 2, &ProgressBar::hidden()).unwrap()).into_iter().map(|r| r.record).collect()
 }
 
 #[test]
@@ -164,11 +166,11 @@ impl Agent for NanAgent {
     fn reset(&mut self) {
         self.0.reset()
     }
-    fn needs_truth(&self) -> bool {
-        self.0.needs_truth()
+    fn needs(&self) -> Needs {
+        self.0.needs()
     }
-    fn act(&mut self, obs: &Observation) -> afford2act::Result<AgentStep> {
-        let mut s = self.0.act(obs)?;
+    fn act(&mut self, obs: &Observation, p: Option<&mut dyn Privileged>) -> afford2act::Result<Decision> {
+        let mut s = self.0.act(obs, p)?;
         if obs.t > 1.0 {
             s.action.ee_delta[2] = f32::NAN;
         }
@@ -181,7 +183,8 @@ fn a_nan_action_fails_the_episode_without_a_crash() {
     let (t, scene, robot) = setup();
     let mut agent = NanAgent(KeypointAgent::new(trained().0.clone()).unwrap());
     let mut renderer = Renderer::new(Backend::Auto).unwrap();
-    let (r, _) = closed_loop::episode(&t, &scene, &robot, &mut agent, "nan", Split::Seen, 0, 7, &mut renderer, None).unwrap();
+    let mut env = afford2act::task::SimEnv::new(t, &scene, robot, Some(&mut renderer));
+    let r = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, 0, 7).variant("nan"), &mut ()).unwrap().record;
     assert!(!r.success);
     let e = r.error.expect("error recorded");
     assert!(e.contains("ee_delta[2]") && e.contains("NaN"), "{e}");
@@ -197,13 +200,15 @@ fn a_recorded_episode_is_a_rerun_file_with_every_step() {
     let mut agent = KeypointAgent::new(trained().0.clone()).unwrap();
     let mut renderer = Renderer::new(Backend::Auto).unwrap();
     let mut logged = 0;
-    let (r, _) = closed_loop::episode(&t, &scene, &robot, &mut agent, "gated", Split::Seen, 1, 11, &mut renderer, Some(&mut |v| {
+    let mut env = afford2act::task::SimEnv::new(t, &scene, robot, Some(&mut renderer));
+    let mut hook = eval::Recorder(|v: &afford2act::viz::StepView| {
         assert_eq!(v.step, logged);
-        assert_eq!(v.agent.first.is_some(), logged == 0);
+        assert_eq!(v.agent.first_frame().is_some(), logged == 0);
         logged += 1;
         rec.log_step(v)
-    }))
-    .unwrap();
+    });
+    let r = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, 1, 11).variant("gated"), &mut hook).unwrap().record;
+    drop(hook);
     rec.finish().unwrap();
     assert_eq!(logged, r.steps);
     let bytes = std::fs::read(&path).unwrap();

@@ -2,19 +2,9 @@
 
 mod common;
 
-use std::sync::Arc;
-
-use afford2act::config::SceneConfig;
 use afford2act::config::task::Split;
-use afford2act::sim::Robot;
-use afford2act::task::{self, Task, episode};
-
-fn setup(name: &str) -> (Arc<dyn Task>, SceneConfig, Arc<Robot>) {
-    let t = task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
-    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
-    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
-    (t, scene, robot)
-}
+use afford2act::task::{self, ExpertAgent, episode};
+use common::{episode_with, expert_episode, idle_episode, setup};
 
 /// Runs the expert on 10 seeds per split and asserts at least `floor` successes on each.
 fn expert_rate(name: &str, floor: usize) {
@@ -24,7 +14,7 @@ fn expert_rate(name: &str, floor: usize) {
         let mut ok = 0;
         let mut report = Vec::new();
         for seed in 0..10u64 {
-            let r = episode::run_episode(t.as_ref(), &scene, &robot, split, seed as usize % n_inst, 1000 + seed, false, &mut episode::expert_agent).unwrap();
+            let r = expert_episode(&t, &scene, &robot, split, seed as usize % n_inst, 1000 + seed);
             // On expert episodes the sub-goals turn Y in the listed order, and success implies all.
             if r.success {
                 let steps: Vec<usize> = r.first_step.iter().flatten().copied().collect();
@@ -71,23 +61,23 @@ fn cut_expert_succeeds_on_every_split() {
 #[test]
 fn glued_food_holds_until_the_blade_presses_the_seam() {
     let (t, scene, robot) = setup("cut");
-    let (mut world, mut st, _) = episode::reset(t.as_ref(), &scene, &robot, Split::Seen, 0, 3).unwrap();
-    let (a, b) = (st.prop("food_a"), st.prop("food_b"));
+    let (mut world, mut ep, _) = episode::reset(&t, &scene, &robot, Split::Seen, 0, 3).unwrap();
+    let (a, b) = (ep.state().prop("food_a"), ep.state().prop("food_b"));
     // Knocking one half sideways drags the other along while they are glued.
     let pa = world.object_pose(a);
     world.set_object_pose(a, &afford2act::math::Iso::from_parts((pa.translation.vector + nalgebra::Vector3::new(0.0, 0.0, 0.05)).into(), pa.rotation));
     world.step_for(0.05);
     let gap = (world.object_pose(a).translation.vector - world.object_pose(b).translation.vector).norm();
     assert!(gap < 0.01, "glued halves came apart by {gap} m");
-    t.after_step(&mut world, &mut st);
-    assert!(!t.evaluate(&world, &mut st)[4], "no blade, no cut");
+    ep.after_step(&mut world);
+    assert!(!ep.evaluate(&world).unwrap()[4], "no blade, no cut");
 }
 
 #[test]
 fn idle_agent_scores_no_subgoal() {
     for name in task::TASKS {
         let (t, scene, robot) = setup(name);
-        let r = episode::run_episode(t.as_ref(), &scene, &robot, Split::Seen, 0, 5, false, &mut episode::idle_agent).unwrap();
+        let r = idle_episode(&t, &scene, &robot, Split::Seen, 0, 5);
         assert!(r.subgoals.iter().all(|&s| !s), "{name}: {:?}", r.subgoals);
         assert!(!r.success);
         assert_eq!(r.steps, t.config().horizon);
@@ -98,10 +88,10 @@ fn idle_agent_scores_no_subgoal() {
 fn same_seed_gives_the_same_episode() {
     for name in task::TASKS {
         let (t, scene, robot) = setup(name);
-        let run = || episode::run_episode(t.as_ref(), &scene, &robot, Split::Unseen, 1, 77, true, &mut episode::expert_agent).unwrap();
+        let run = || episode_with(&t, &scene, &robot, &mut ExpertAgent::new(), Split::Unseen, 1, 77);
         let (a, b) = (run(), run());
-        assert_eq!(a.first_step, b.first_step);
-        assert_eq!(serde_json::to_string(&a.records).unwrap(), serde_json::to_string(&b.records).unwrap());
+        assert_eq!(a.0.first_step, b.0.first_step);
+        assert_eq!(serde_json::to_string(&a.1).unwrap(), serde_json::to_string(&b.1).unwrap());
     }
 }
 
@@ -169,4 +159,19 @@ fn malformed_task_files_name_file_and_field() {
         let err = task::load(&p).err().expect("a ball is no bowl").to_string();
         assert!(err.contains("props.bowl") && err.contains("not an open vessel") && err.contains("task.toml"), "{name}: {err}");
     }
+}
+
+#[test]
+fn agents_get_what_they_need_or_a_clear_error() {
+    use afford2act::task::SimEnv;
+    use afford2act::types::{Needs, RolloutOptions, rollout};
+    let (t, scene, robot) = setup("lift");
+    // Frames without a renderer: refused at reset, naming the task.
+    let mut env = SimEnv::new(t.clone(), &scene, robot.clone(), None);
+    let mut watcher = ExpertAgent::observing(Needs { frames: true, ..Needs::default() });
+    let e = rollout(&mut env, &mut watcher, &RolloutOptions::new(Split::Seen, 0, 1), &mut ()).unwrap_err().to_string();
+    assert!(e.contains("lift") && e.contains("renderer"), "{e}");
+    // An instance the split does not have: the task file and the field.
+    let e = rollout(&mut env, &mut ExpertAgent::new(), &RolloutOptions::new(Split::Seen, 99, 1), &mut ()).unwrap_err().to_string();
+    assert!(e.contains("lift.toml") && e.contains("objects.seen"), "{e}");
 }

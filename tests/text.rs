@@ -120,10 +120,10 @@ fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
         let t = afford2act::task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
         let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
         let robot = std::sync::Arc::new(afford2act::sim::Robot::load(&scene.robot_path()).unwrap());
-        let (world, _, _) = afford2act::task::episode::reset(t.as_ref(), &scene, &robot, Split::Seen, 0, 3).unwrap();
+        let (world, _, _) = afford2act::task::episode::reset(&t, &scene, &robot, Split::Seen, 0, 3).unwrap();
         let mut view = SceneView::new(&mut r, &world);
-        let obs = afford2act::env::observe(&mut r, &mut view, &world, false).unwrap();
-        let roi = afford2act::eval::keypoints::workspace(t.as_ref(), &scene, &robot).unwrap().roi(&obs.camera, obs.frame.width, obs.frame.height);
+        let obs = afford2act::sim::view::observe(&mut r, &mut view, &world, false).unwrap();
+        let roi = afford2act::jobs::keypoints::workspace(&t, &scene, &robot).unwrap().roi(&obs.camera, obs.frame.width, obs.frame.height);
         let canon = &t.config().prompts.canonical;
         for p in &t.config().prompts.train {
             let n = normalize_prompt(p);

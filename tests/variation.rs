@@ -52,7 +52,8 @@ fn clutter_never_overlaps_or_touches_task_objects_at_reset() {
     let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());
     let k = s.variation.clutter.clone().unwrap();
     for seed in 0..10 {
-        let (world, st, _) = episode::reset(t.as_ref(), &s, &robot, Split::Seen, 0, seed).unwrap();
+        let (world, ep, _) = episode::reset(&t, &s, &robot, Split::Seen, 0, seed).unwrap();
+        let st = ep.state();
         let n = world.objects().count() - 1;
         assert!(n >= 1 && n <= k.count[1], "seed {seed}: {n} clutter objects");
         let main = world.object_pose(st.main).translation.vector;
@@ -75,8 +76,8 @@ fn clutter_keeps_out_of_the_sweeping_hands_strip() {
     let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());
     let mut placed = 0;
     for seed in 0..40 {
-        let (world, st, _) = episode::reset(t.as_ref(), &s, &robot, Split::Unseen, 1, seed).unwrap();
-        let discs = t.keep_out(&world, &st);
+        let (world, ep, _) = episode::reset(&t, &s, &robot, Split::Unseen, 1, seed).unwrap();
+        let discs = ep.keep_out(&world);
         assert!(discs.len() > 5, "the hand's strip is a chain of discs");
         for (id, spec) in world.objects().filter(|(_, sp)| sp.name.starts_with("clutter_")) {
             placed += 1;
@@ -124,7 +125,7 @@ fn experts_succeed_under_every_factor() {
         };
         let t = task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
         let ok = (0..10u64)
-            .filter(|&seed| episode::run_episode(t.as_ref(), &s, &robot, Split::Seen, seed as usize % 3, 2000 + seed, false, &mut episode::expert_agent).unwrap().success)
+            .filter(|&seed| common::expert_episode(&t, &s, &robot, Split::Seen, seed as usize % 3, 2000 + seed).success)
             .count();
         assert!(ok >= floor, "{name} under all factors: {ok}/10 < {floor}");
     }

@@ -1,5 +1,5 @@
-//! Serde types of the robot, scene and (later) task files, with validation that names the
-//! file and the field. Only reads files; building worlds from them is `sim`'s job.
+//! Serde types of the robot, scene and task files, with validation that names the file and
+//! the field. Only reads files; building worlds from them is `sim`'s job.
 
 pub mod robot;
 pub mod scene;
@@ -14,6 +14,13 @@ use crate::error::{Error, Result, read_text};
 
 pub use robot::RobotConfig;
 pub use scene::SceneConfig;
+
+/// The object families a task or scene file may name. The list is the files' vocabulary, so it
+/// lives with their parser; `sim::objects::families::build` makes each of them (tested there).
+pub const FAMILIES: &[&str] = &[
+    "mug", "teapot", "pitcher", "bowl", "ball", "can", "goal_zone", "knife", "cleaver", "brush", "broom", "spoon", "spatula", "ladle",
+    "particle", "debris", "food",
+];
 
 /// Parses a TOML file into `T`. Unknown keys are rejected by the types themselves
 /// (`deny_unknown_fields`), and toml's message already names the key and line.

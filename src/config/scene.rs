@@ -8,7 +8,8 @@ use serde::{Deserialize, Serialize};
 use super::{Check, load_toml, resolve};
 use crate::error::{Error, Result};
 use crate::config::variation::VariationConfig;
-use crate::render::{Camera, Intrinsics, Light, Material, look_at};
+use crate::types::appearance::{Light, MAX_LIGHTS, Material};
+use crate::types::camera::{Camera, Intrinsics, look_at};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -248,7 +249,7 @@ impl SceneConfig {
                 return Err(Error::invalid(p, "variation.lighting.presets", format!("needs at least 3 presets, got {}", l.presets.len())));
             }
             for (i, pr) in l.presets.iter().enumerate() {
-                if pr.lights.is_empty() || pr.lights.len() > crate::render::scene::MAX_LIGHTS {
+                if pr.lights.is_empty() || pr.lights.len() > MAX_LIGHTS {
                     return Err(Error::invalid(p, format!("variation.lighting.presets[{i}].lights"), "needs 1 to 4 lights"));
                 }
             }
@@ -265,7 +266,7 @@ impl SceneConfig {
             if k.count[0] > k.count[1] || k.count[1] > 30 {
                 return Err(Error::invalid(p, "variation.clutter.count", "needs [low, high] with low <= high <= 30"));
             }
-            if let Some(f) = k.families.iter().find(|f| !crate::sim::objects::families::FAMILIES.contains(&f.as_str())) {
+            if let Some(f) = k.families.iter().find(|f| !super::FAMILIES.contains(&f.as_str())) {
                 return Err(Error::invalid(p, "variation.clutter.families", format!("unknown object family '{f}'")));
             }
             if k.families.is_empty() {
@@ -327,8 +328,8 @@ impl SceneConfig {
         if view.norm() < 1e-6 || view.normalize().cross(&nalgebra::Vector3::from(cam.up)).norm() < 1e-3 {
             return Err(Error::invalid(p, "camera.target", "must differ from camera.eye and not lie along camera.up"));
         }
-        if self.lighting.lights.len() > crate::render::scene::MAX_LIGHTS {
-            return Err(Error::invalid(p, "lighting.lights", format!("at most {} lights", crate::render::scene::MAX_LIGHTS)));
+        if self.lighting.lights.len() > MAX_LIGHTS {
+            return Err(Error::invalid(p, "lighting.lights", format!("at most {} lights", MAX_LIGHTS)));
         }
         for (i, l) in self.lighting.lights.iter().enumerate() {
             let d = l.direction.map(|x| x as f64);

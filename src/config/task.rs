@@ -8,26 +8,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{Check, load_toml, resolve};
 use crate::error::{Error, Result};
-use crate::sim::objects::families;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum Split {
-    Seen,
-    Unseen,
-    Novel,
-}
-
-impl Split {
-    pub const ALL: [Split; 3] = [Split::Seen, Split::Unseen, Split::Novel];
-    pub fn name(&self) -> &'static str {
-        match self {
-            Split::Seen => "seen",
-            Split::Unseen => "unseen",
-            Split::Novel => "novel",
-        }
-    }
-}
+pub use crate::types::Split;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -165,11 +147,11 @@ impl TaskConfig {
                 return Err(Error::invalid(p, format!("objects.{}", split.name()), format!("needs at least {min} instances, got {}", list.len())));
             }
             for (i, inst) in list.iter().enumerate() {
-                if !families::FAMILIES.contains(&inst.family.as_str()) {
+                if !super::FAMILIES.contains(&inst.family.as_str()) {
                     return Err(Error::invalid(
                         p,
                         format!("objects.{}[{i}].family", split.name()),
-                        format!("unknown object family '{}' (known: {})", inst.family, families::FAMILIES.join(", ")),
+                        format!("unknown object family '{}' (known: {})", inst.family, super::FAMILIES.join(", ")),
                     ));
                 }
             }
@@ -181,7 +163,7 @@ impl TaskConfig {
             }
         }
         for (k, inst) in &self.props {
-            if !families::FAMILIES.contains(&inst.family.as_str()) {
+            if !super::FAMILIES.contains(&inst.family.as_str()) {
                 return Err(Error::invalid(p, format!("props.{k}.family"), format!("unknown object family '{}'", inst.family)));
             }
         }

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::task::Split;
 use crate::error::{Error, Result};
-use crate::task::EpisodeResult;
+use crate::task::StepRecord;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeMeta {
@@ -39,23 +39,24 @@ fn f32_bytes(v: impl IntoIterator<Item = f64>) -> Vec<u8> {
     v.into_iter().flat_map(|x| (x as f32).to_le_bytes()).collect()
 }
 
-/// Writes `<dir>/episode_<seed>.safetensors` and `.json`; returns the safetensors path.
-pub fn write_episode(dir: &Path, r: &EpisodeResult, meta: &EpisodeMeta) -> Result<PathBuf> {
+/// Writes `<dir>/episode_<seed>.safetensors` (the steps) and `.json` (`meta`); returns the
+/// safetensors path.
+pub fn write_episode(dir: &Path, steps: &[StepRecord], meta: &EpisodeMeta) -> Result<PathBuf> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let t = r.records.len();
+    let t = steps.len();
     if t == 0 {
-        return Err(Error::Runtime(format!("episode seed {} has no recorded steps", r.seed)));
+        return Err(Error::Runtime(format!("episode seed {} has no recorded steps", meta.seed)));
     }
-    let dof = r.records[0].q.len();
-    let n_obj = r.records[0].objects.len();
-    let n_sub = r.subgoal_names.len();
-    let action = f32_bytes(r.records.iter().flat_map(|s| s.action.ee_delta.iter().map(|&x| x as f64).chain([s.action.gripper as f64])));
-    let q = f32_bytes(r.records.iter().flat_map(|s| s.q.iter().copied()));
-    let tcp = f32_bytes(r.records.iter().flat_map(|s| s.tcp));
-    let gripper = f32_bytes(r.records.iter().map(|s| s.gripper));
-    let opening = f32_bytes(r.records.iter().map(|s| s.opening));
-    let objects = f32_bytes(r.records.iter().flat_map(|s| s.objects.iter().flatten().copied()));
-    let subgoals: Vec<u8> = r.records.iter().flat_map(|s| s.subgoals.iter().map(|&b| b as u8)).collect();
+    let dof = steps[0].q.len();
+    let n_obj = steps[0].objects.len();
+    let n_sub = meta.subgoal_names.len();
+    let action = f32_bytes(steps.iter().flat_map(|s| s.action.ee_delta.iter().map(|&x| x as f64).chain([s.action.gripper as f64])));
+    let q = f32_bytes(steps.iter().flat_map(|s| s.q.iter().copied()));
+    let tcp = f32_bytes(steps.iter().flat_map(|s| s.tcp));
+    let gripper = f32_bytes(steps.iter().map(|s| s.gripper));
+    let opening = f32_bytes(steps.iter().map(|s| s.opening));
+    let objects = f32_bytes(steps.iter().flat_map(|s| s.objects.iter().flatten().copied()));
+    let subgoals: Vec<u8> = steps.iter().flat_map(|s| s.subgoals.iter().map(|&b| b as u8)).collect();
     fn view(dtype: Dtype, shape: Vec<usize>, data: &[u8]) -> Result<TensorView<'_>> {
         TensorView::new(dtype, shape, data).map_err(|e| Error::Runtime(format!("safetensors: {e}")))
     }
@@ -69,7 +70,7 @@ pub fn write_episode(dir: &Path, r: &EpisodeResult, meta: &EpisodeMeta) -> Resul
         ("tcp", view(Dtype::F32, vec![t, 7], &tcp)?),
     ];
     let bytes = safetensors::serialize(tensors, None).map_err(|e| Error::Runtime(format!("safetensors: {e}")))?;
-    let stem = dir.join(format!("episode_{:06}", r.seed));
+    let stem = dir.join(format!("episode_{:06}", meta.seed));
     let st = stem.with_extension("safetensors");
     std::fs::write(&st, bytes).map_err(|e| Error::io(&st, e))?;
     let js = stem.with_extension("json");

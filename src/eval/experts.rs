@@ -1,19 +1,14 @@
-//! Scripted-expert success per split, in parallel and deterministic (results are keyed by seed
-//! and sorted, so the thread count changes nothing), written to `results/experts/`.
+//! The scripted experts' table: success per split with its Wilson interval and per-sub-goal
+//! rates (aggregated by `report::rows`, like every table), written to `results/experts/`.
 
 use std::path::Path;
-use std::sync::Arc;
 
-use indicatif::ProgressBar;
-use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::config::SceneConfig;
 use crate::config::task::Split;
 use crate::error::{Error, Result};
-use crate::eval::wilson;
-use crate::sim::Robot;
-use crate::task::{Task, episode};
+use crate::eval::report;
+use crate::types::EpisodeRecord;
 
 /// Expert evaluation seeds start here, disjoint from demonstration seeds (0, 1, …).
 pub const EVAL_SEED_BASE: u64 = 100_000;
@@ -37,40 +32,25 @@ pub struct ExpertReport {
     pub splits: Vec<SplitRate>,
 }
 
-pub fn evaluate(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, n: usize, bar: &ProgressBar) -> Result<ExpertReport> {
-    let mut splits = Vec::new();
-    for split in Split::ALL {
-        let k = task.config().objects.get(split).len();
-        let mut results = (0..n)
-            .into_par_iter()
-            .map(|i| {
-                let seed = EVAL_SEED_BASE + i as u64;
-                let r = episode::run_episode(task.as_ref(), scene, robot, split, i % k, seed, false, &mut episode::expert_agent);
-                bar.inc(1);
-                r
+impl ExpertReport {
+    /// The report of one task's expert episodes (any order; seeds sort the failures).
+    pub fn from_records(task: &str, subgoals: &[&str], records: &[EpisodeRecord]) -> Self {
+        let splits = report::rows(records)
+            .into_iter()
+            .map(|r| {
+                let mut failed: Vec<u64> = records.iter().filter(|e| e.split == r.split && !e.success).map(|e| e.seed).collect();
+                failed.sort_unstable();
+                SplitRate { split: r.split, episodes: r.episodes, successes: r.successes, rate: r.rate, ci95: r.ci95, subgoal_rates: r.subgoal_rates, failed_seeds: failed }
             })
-            .collect::<Result<Vec<_>>>()?;
-        results.sort_by_key(|r| r.seed);
-        let successes = results.iter().filter(|r| r.success).count();
-        let n_sub = task.subgoals().len();
-        let subgoal_rates = (0..n_sub).map(|j| results.iter().filter(|r| r.subgoals[j]).count() as f64 / n as f64).collect();
-        splits.push(SplitRate {
-            split,
-            episodes: n,
-            successes,
-            rate: successes as f64 / n as f64,
-            ci95: wilson(successes, n),
-            subgoal_rates,
-            failed_seeds: results.iter().filter(|r| !r.success).map(|r| r.seed).collect(),
-        });
+            .collect();
+        ExpertReport { task: task.into(), subgoals: subgoals.iter().map(|s| s.to_string()).collect(), splits }
     }
-    Ok(ExpertReport { task: task.config().name.clone(), subgoals: task.subgoals().iter().map(|s| s.to_string()).collect(), splits })
 }
 
 /// Writes `<dir>/<name>.json` and `<dir>/<name>.md`.
 pub fn write(dir: &Path, name: &str, report: &ExpertReport) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let m = crate::bench::machine();
+    let m = crate::eval::provenance::machine();
     let jp = dir.join(format!("{name}.json"));
     std::fs::write(&jp, serde_json::to_string_pretty(report).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))?;
     let mut md = format!("# Scripted expert: `{}`\n\nSeeds from {EVAL_SEED_BASE}; machine {} ({} cores).\n\n", report.task, m.cpu, m.cores);

@@ -1,14 +1,13 @@
-//! Metrics and reports. (The closed-loop policy evaluation joins this module with the policy.)
+//! Metrics and reports only: Wilson intervals, the episode tables every job writes (`report`,
+//! `plots`), the experts', keypoints' and prompts' tables, and provenance. Nothing here runs
+//! an episode or trains; the jobs do and hand their records in.
 
-pub mod closed_loop;
 pub mod experts;
 pub mod keypoints;
-pub mod perception;
 pub mod plots;
 pub mod prompts;
+pub mod provenance;
 pub mod report;
-pub mod speed;
-pub mod suite;
 
 /// Wilson score interval for `k` successes in `n` trials at 95 % confidence.
 pub fn wilson(k: usize, n: usize) -> (f64, f64) {

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::task::Split;
 use crate::error::{Error, Result};
-use crate::eval::closed_loop::{EpisodeRecord, StepTimes};
+use crate::types::{EpisodeRecord, Rollout};
 use crate::eval::wilson;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -146,7 +146,7 @@ pub fn write(dir: &Path, t: &Table) -> Result<()> {
 
 /// Writes the records and timings of a run as `episodes.jsonl` and `timings.jsonl` (replacing
 /// earlier files).
-pub fn write_records(dir: &Path, results: &[(EpisodeRecord, StepTimes)]) -> Result<()> {
+pub fn write_records(dir: &Path, results: &[Rollout]) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     for name in ["episodes.jsonl", "timings.jsonl"] {
         let p = dir.join(name);
@@ -157,9 +157,9 @@ pub fn write_records(dir: &Path, results: &[(EpisodeRecord, StepTimes)]) -> Resu
     append_records(dir, results)
 }
 
-pub fn append_records(dir: &Path, results: &[(EpisodeRecord, StepTimes)]) -> Result<()> {
-    let recs: Vec<&EpisodeRecord> = results.iter().map(|r| &r.0).collect();
-    let times: Vec<&StepTimes> = results.iter().map(|r| &r.1).collect();
+pub fn append_records(dir: &Path, results: &[Rollout]) -> Result<()> {
+    let recs: Vec<&EpisodeRecord> = results.iter().map(|r| &r.record).collect();
+    let times: Vec<_> = results.iter().map(|r| &r.times).collect();
     append_jsonl(&dir.join("episodes.jsonl"), &recs)?;
     append_jsonl(&dir.join("timings.jsonl"), &times)
 }

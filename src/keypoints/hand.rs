@@ -14,7 +14,7 @@
 use nalgebra::Point3;
 
 use crate::math::Iso;
-use crate::render::Camera;
+use crate::types::Camera;
 
 /// Fingers this far short of a closing command have stopped on an object (a Robotiq reports
 /// the same as "object detected").
@@ -33,7 +33,7 @@ pub struct Hand {
 }
 
 impl Hand {
-    pub fn of(obs: &crate::env::Observation) -> Hand {
+    pub fn of(obs: &crate::types::Observation) -> Hand {
         let points = obs.ee_points.iter().filter_map(|p| obs.camera.project(p)).map(|q| [q.u as f32, q.v as f32]).collect();
         Hand { tcp: obs.tcp, camera: obs.camera, command: obs.gripper, position: obs.gripper_position, points }
     }
@@ -65,7 +65,7 @@ impl Hand {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::Intrinsics;
+    use crate::types::Intrinsics;
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
     fn hand(tcp: Iso, command: f64, position: f64) -> Hand {

@@ -12,6 +12,7 @@ pub mod learned;
 pub mod mask;
 pub mod oracle;
 pub mod redetect;
+pub mod registry;
 pub mod roi;
 pub mod strategy;
 pub mod text;
@@ -21,7 +22,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::Observation;
+use crate::types::Observation;
 use crate::error::{Error, Result};
 pub use anchors::{Anchor, FeatureMap, Match, match_anchors, select_anchors};
 pub use mask::{Heatmap, Mask, quantile_mask};
@@ -92,50 +93,23 @@ pub struct PerceptionSpec {
 /// Context (pixels) the dense features get round the masks they are matched in.
 pub const FEATURE_MARGIN: u32 = 16;
 
-/// Where `train-perception` writes and `--perception learned` reads the affordance net.
-pub const AFFORDANCE_MODEL: &str = "models/affordance.safetensors";
-/// Where `train-perception` writes and `--perception learned` reads the descriptor net.
-pub const DESCRIPTOR_MODEL: &str = "models/descriptors.safetensors";
+pub use registry::{AFFORDANCE_MODEL, DESCRIPTOR_MODEL};
 
 impl PerceptionSpec {
+    /// The pipeline with the backends the spec names (`registry`).
     pub fn build(&self) -> Result<Pipeline> {
-        let mut pipe = Pipeline::oracle(self.config, &self.tracker)?;
-        match self.perception.as_str() {
-            "oracle" => {}
-            // The learned affordance net and descriptor net (embedded CPU models in `models/`);
-            // `learned-affordance` and `learned-features` swap in one of them alone (stage
-            // ablations: the other stays the oracle's, and the label says so).
-            "learned" | "learned-affordance" | "learned-features" => {
-                let load = |p: &str| -> Result<std::path::PathBuf> {
-                    let path = std::path::PathBuf::from(p);
-                    if !path.exists() {
-                        return Err(Error::Runtime(format!("{}: no learned perception model; train them with `afford2act train-perception`", path.display())));
-                    }
-                    Ok(path)
-                };
-                if self.perception != "learned-features" {
-                    let net = learned::AffordanceNet::load(&load(AFFORDANCE_MODEL)?)?;
-                    pipe.affordance = Box::new(learned::LearnedAffordance::new(net, text::TextEncoder::installed()?));
-                }
-                if self.perception != "learned-affordance" {
-                    let net = learned::descriptors::DescriptorNet::load(&load(DESCRIPTOR_MODEL)?)?;
-                    pipe.features = Box::new(learned::descriptors::LearnedFeatures { net });
-                    // The learned tracker: Lucas–Kanade, re-detecting lost points by descriptor.
-                    if self.tracker.starts_with("lk") {
-                        let net = learned::descriptors::DescriptorNet::load(&load(DESCRIPTOR_MODEL)?)?;
-                        pipe.tracker = Box::new(redetect::Redetecting::new(LucasKanade::new(lk_params(&self.tracker)), Box::new(learned::descriptors::LearnedFeatures { net })));
-                    }
-                }
-            }
-            other => return Err(Error::Runtime(format!("perception '{other}': expected oracle, learned, learned-affordance or learned-features"))),
-        }
-        Ok(pipe)
+        let (affordance, features, tracker) = registry::backends(&self.perception, &self.tracker)?;
+        Ok(Pipeline::new(self.config, affordance, features, tracker))
     }
-}
 
-/// `lk` with the in-hand prior, `lk-nohand` without it (the ablation).
-fn lk_params(tracker: &str) -> LkParams {
-    LkParams { hand_radius: if tracker == "lk-nohand" { 0.0 } else { LkParams::default().hand_radius }, ..LkParams::default() }
+    /// Whether these backends read the simulator's ground truth anywhere (oracle stages, or
+    /// the embedded detector and segmenter): such a policy cannot run on a real camera.
+    pub fn reads_truth(&self) -> bool {
+        let stages = registry::PERCEPTION.iter().find(|(n, _, _)| *n == self.perception);
+        let oracle_stage = stages.is_none_or(|(_, a, f)| *a == "oracle" || *f == "oracle");
+        let ground_truth_strategy = matches!(self.config.strategy, Strategy::DetectorFeatures | Strategy::DetectorGrid | Strategy::SegmenterFeatures);
+        oracle_stage || self.tracker == "oracle" || ground_truth_strategy
+    }
 }
 
 /// The reference keypoints of a task, stored with the policy.
@@ -211,12 +185,7 @@ impl Pipeline {
     /// The embedded ground-truth pipeline: oracle affordance and features, and `tracker`
     /// (`oracle` or `lk`).
     pub fn oracle(config: PipelineConfig, tracker: &str) -> Result<Self> {
-        let t: Box<dyn PointTracker> = match tracker {
-            "oracle" => Box::new(oracle::OracleTracker::default()),
-            "lk" | "lk-nohand" => Box::new(LucasKanade::new(lk_params(tracker))),
-            other => return Err(Error::Runtime(format!("unknown tracker '{other}' (expected oracle, lk or lk-nohand)"))),
-        };
-        Ok(Pipeline::new(config, Box::new(oracle::OracleAffordance), Box::new(oracle::OracleFeatures::default()), t))
+        PerceptionSpec { perception: "oracle".into(), tracker: tracker.into(), config }.build()
     }
 
     /// Whether a later (tracking) step reads ground truth: only the exact-track oracle does.
@@ -410,7 +379,7 @@ fn with_ee(obs: &Observation, s: TrackState) -> (Keypoints, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::{Camera, Frame, Intrinsics};
+    use crate::types::{Camera, Frame, Intrinsics};
 
     /// A heatmap with a bright blob at (4..8, 4..8) and a dimmer one at (20..24, 20..24),
     /// whatever the region (a backend is trusted to zero the outside; this one does not).

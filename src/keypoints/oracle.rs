@@ -5,7 +5,7 @@
 
 use nalgebra::Point3;
 
-use crate::env::{GroundTruth, Observation};
+use crate::types::{GroundTruth, Observation};
 use crate::error::{Error, Result};
 use crate::keypoints::anchors::FeatureMap;
 use crate::keypoints::mask::Heatmap;

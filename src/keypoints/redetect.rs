@@ -4,7 +4,7 @@
 //! a match (cosine ≥ `min_cos`) makes it a tracked point again at that pixel. The dense
 //! features are computed only on steps where some point needs it.
 
-use crate::env::Observation;
+use crate::types::Observation;
 use crate::error::Result;
 use crate::keypoints::tracker::{LucasKanade, PointTracker, TrackState};
 use crate::keypoints::{DenseFeatures, FEATURE_MARGIN, FeatureMap, Roi};
@@ -98,7 +98,7 @@ impl PointTracker for Redetecting {
 mod tests {
     use super::*;
     use crate::keypoints::tracker::LkParams;
-    use crate::render::{Camera, Frame, Intrinsics};
+    use crate::types::{Camera, Frame, Intrinsics};
 
     /// Descriptors that single out the one pure-red pixel of a frame.
     struct Beacon;

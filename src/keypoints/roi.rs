@@ -8,7 +8,7 @@ use nalgebra::Point3;
 use serde::{Deserialize, Serialize};
 
 use crate::keypoints::mask::Mask;
-use crate::render::Camera;
+use crate::types::Camera;
 
 /// A pixel rectangle `[x0, x1) × [y0, y1)`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -156,7 +156,7 @@ impl Workspace {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::render::Intrinsics;
+    use crate::types::Intrinsics;
 
     #[test]
     fn crop_and_paste_round_trip_and_alignment_stays_inside() {

@@ -17,7 +17,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::env::Observation;
+use crate::types::Observation;
 use crate::error::{Error, Result};
 use crate::keypoints::mask::Mask;
 

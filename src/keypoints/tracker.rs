@@ -121,15 +121,15 @@ pub struct TrackState {
 /// The tracking interface every backend implements.
 pub trait PointTracker: Send {
     /// Starts tracking `points` on `frame`; `groups[i]` names the rigid group of point i.
-    fn init(&mut self, frame: &crate::env::Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()>;
+    fn init(&mut self, frame: &crate::types::Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()>;
     /// `init` given the dense features the first frame already computed round the masks, and
     /// the name of the backend that computed them, for a tracker that keeps each point's
     /// descriptor.
-    fn init_with_features(&mut self, frame: &crate::env::Observation, points: &[[f32; 2]], groups: &[usize], _features: &crate::keypoints::FeatureMap, _backend: &str) -> Result<()> {
+    fn init_with_features(&mut self, frame: &crate::types::Observation, points: &[[f32; 2]], groups: &[usize], _features: &crate::keypoints::FeatureMap, _backend: &str) -> Result<()> {
         self.init(frame, points, groups)
     }
     /// Follows the points into `frame`.
-    fn track(&mut self, frame: &crate::env::Observation) -> Result<TrackState>;
+    fn track(&mut self, frame: &crate::types::Observation) -> Result<TrackState>;
     fn name(&self) -> &'static str;
 }
 
@@ -361,13 +361,13 @@ impl LucasKanade {
 }
 
 impl PointTracker for LucasKanade {
-    fn init(&mut self, obs: &crate::env::Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()> {
+    fn init(&mut self, obs: &crate::types::Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()> {
         self.start(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?, points, groups);
         self.hand = Some(Hand::of(obs));
         Ok(())
     }
 
-    fn track(&mut self, obs: &crate::env::Observation) -> Result<TrackState> {
+    fn track(&mut self, obs: &crate::types::Observation) -> Result<TrackState> {
         if self.prev.is_empty() {
             return Err(Error::Runtime("tracker used before init".into()));
         }
@@ -428,7 +428,7 @@ mod tests {
     #[test]
     fn a_point_in_hand_follows_the_hand_not_the_background_it_is_drawn_on() {
         use crate::math::Iso;
-        use crate::render::{Camera, Intrinsics};
+        use crate::types::{Camera, Intrinsics};
         use nalgebra::{Translation3, UnitQuaternion};
         // A textureless object in front of a still, textured table: the image shows only the
         // table, so Lucas–Kanade alone keeps the point where it was.

@@ -8,63 +8,52 @@ use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 
-use crate::env::{Action, Observation};
 use crate::error::Result;
 use crate::keypoints::{FirstFrame, Keypoints, Pipeline};
 use crate::nn::err;
 use crate::policy::features::{KeypointFrame, token_features};
-use crate::policy::{Checkpoint, PolicyConfig, k_eff};
-
-/// One control step of an agent, with what the reports and recordings show.
-#[derive(Debug, Clone)]
-pub struct AgentStep {
-    pub action: Action,
-    /// Gate weights ŵ over the keypoint tokens (empty for agents without a gate).
-    pub gate: Vec<f32>,
-    pub keypoints: Option<Keypoints>,
-    /// The first step's heatmaps, masks and matches.
-    pub first: Option<FirstFrame>,
-    pub perception_ms: f64,
-    pub policy_ms: f64,
-}
-
-impl AgentStep {
-    pub fn k_eff(&self) -> f32 {
-        k_eff(&self.gate)
-    }
-}
-
-pub trait Agent: Send {
-    /// Forget the episode (the next observation is a first frame).
-    fn reset(&mut self);
-    /// Whether the next observation must carry ground truth (oracle backends).
-    fn needs_truth(&self) -> bool;
-    fn act(&mut self, obs: &Observation) -> Result<AgentStep>;
-}
+use crate::policy::{Checkpoint, PolicyConfig};
+use crate::types::{Action, Agent, Decision, Needs, Observation, Privileged};
 
 pub struct KeypointAgent {
     pub checkpoint: Arc<Checkpoint>,
     pub pipeline: Pipeline,
     history: Vec<KeypointFrame>,
+    keypoints: Option<Keypoints>,
+    first: Option<FirstFrame>,
 }
 
 impl KeypointAgent {
     pub fn new(checkpoint: Arc<Checkpoint>) -> Result<Self> {
         let pipeline = checkpoint.meta.perception.build()?;
-        Ok(KeypointAgent { checkpoint, pipeline, history: Vec::new() })
+        Ok(KeypointAgent { checkpoint, pipeline, history: Vec::new(), keypoints: None, first: None })
+    }
+
+    /// The keypoints of the last decision (for recordings).
+    pub fn keypoints(&self) -> Option<&Keypoints> {
+        self.keypoints.as_ref()
+    }
+
+    /// The first frame's heatmaps, masks and matches, on the decision that made them.
+    pub fn first_frame(&self) -> Option<&FirstFrame> {
+        self.first.as_ref()
     }
 }
 
 impl Agent for KeypointAgent {
+    fn needs(&self) -> Needs {
+        // The first frame always renders ground truth (the oracle backends and the embedded
+        // detector and segmenter read it there); tracking only for the exact-track oracle.
+        Needs { frames: true, truth_first: true, truth_tracking: self.pipeline.tracking_needs_truth(), privileged: false }
+    }
+
     fn reset(&mut self) {
         self.history.clear();
+        self.keypoints = None;
+        self.first = None;
     }
 
-    fn needs_truth(&self) -> bool {
-        self.history.is_empty() || self.pipeline.tracking_needs_truth()
-    }
-
-    fn act(&mut self, obs: &Observation) -> Result<AgentStep> {
+    fn act(&mut self, obs: &Observation, _: Option<&mut dyn Privileged>) -> Result<Decision> {
         let t = Instant::now();
         let (kp, first) = if self.history.is_empty() {
             let f = self.pipeline.start(obs, &self.checkpoint.meta.reference)?;
@@ -92,6 +81,8 @@ impl Agent for KeypointAgent {
         };
         let (delta, gripper, gate) = run().map_err(err("policy"))?;
         let action = Action { ee_delta: norm.denorm_action(&delta), gripper };
-        Ok(AgentStep { action, gate, keypoints: Some(kp), first, perception_ms, policy_ms: t.elapsed().as_secs_f64() * 1e3 })
+        self.keypoints = Some(kp);
+        self.first = first;
+        Ok(Decision { action, gate, perception_ms, policy_ms: t.elapsed().as_secs_f64() * 1e3 })
     }
 }

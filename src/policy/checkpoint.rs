@@ -18,6 +18,10 @@ pub const FORMAT: u32 = 1;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointMeta {
     pub format: u32,
+    /// Which agent runs this checkpoint (`policy::AGENTS`); files from before the field are
+    /// keypoint policies.
+    #[serde(default = "keypoint_agent")]
+    pub agent: String,
     pub task: String,
     pub policy: PolicyConfig,
     pub normalizer: Normalizer,
@@ -26,6 +30,10 @@ pub struct CheckpointMeta {
     pub train: TrainConfig,
     pub summary: TrainSummary,
     pub git_commit: String,
+}
+
+fn keypoint_agent() -> String {
+    "keypoint".into()
 }
 
 pub struct Checkpoint {

@@ -8,6 +8,26 @@ pub mod features;
 pub mod model;
 pub mod train;
 
-pub use agent::{Agent, AgentStep, KeypointAgent};
+pub use agent::KeypointAgent;
 pub use checkpoint::Checkpoint;
 pub use model::{KeypointPolicy, PolicyConfig, k_eff};
+
+use std::sync::Arc;
+
+use crate::error::{Error, Result};
+use crate::types::Agent;
+
+type MakeAgent = fn(Arc<Checkpoint>) -> Result<Box<dyn Agent>>;
+
+/// The agents a checkpoint can name (`CheckpointMeta::agent`). A new baseline (an image
+/// policy) is its file and one line here.
+pub const AGENTS: &[(&str, MakeAgent)] = &[("keypoint", |c| Ok(Box::new(KeypointAgent::new(c)?)))];
+
+/// The agent that runs `ckpt`.
+pub fn agent(ckpt: Arc<Checkpoint>) -> Result<Box<dyn Agent>> {
+    let make = AGENTS.iter().find(|(n, _)| *n == ckpt.meta.agent).map(|(_, f)| *f).ok_or_else(|| {
+        let known: Vec<&str> = AGENTS.iter().map(|(n, _)| *n).collect();
+        Error::Runtime(format!("checkpoint of task '{}': unknown agent '{}' (known: {})", ckpt.meta.task, ckpt.meta.agent, known.join(", ")))
+    })?;
+    make(ckpt)
+}

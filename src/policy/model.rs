@@ -164,8 +164,4 @@ impl KeypointPolicy {
     }
 }
 
-/// The effective number of keypoints the gate attends to: `1 / Σ ŵ_i²` (K when uniform).
-pub fn k_eff(w: &[f32]) -> f32 {
-    let s: f32 = w.iter().map(|x| x * x).sum();
-    if s > 0.0 { 1.0 / s } else { 0.0 }
-}
+pub use crate::types::k_eff;

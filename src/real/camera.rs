@@ -12,10 +12,10 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Check, load_toml};
-use crate::env::GroundTruth;
+use crate::types::GroundTruth;
 use crate::error::{Error, Result};
 use crate::math::Iso;
-use crate::render::{Camera, Frame, Intrinsics};
+use crate::types::{Camera, Frame, Intrinsics};
 
 pub trait FrameSource: Send {
     /// The next frame; `truth` asks for ground truth, which only a simulated camera has.
@@ -163,7 +163,7 @@ mod tests {
 
     #[test]
     fn calibration_round_trips_and_bad_fields_are_named() {
-        let cam = Camera { intrinsics: Intrinsics::from_vfov(224, 224, 50.0), pose: crate::render::look_at(nalgebra::Point3::new(0.6, -0.9, 0.7), nalgebra::Point3::new(0.0, -0.3, 0.05), nalgebra::Vector3::z()), near: 0.05, far: 5.0 };
+        let cam = Camera { intrinsics: Intrinsics::from_vfov(224, 224, 50.0), pose: crate::types::look_at(nalgebra::Point3::new(0.6, -0.9, 0.7), nalgebra::Point3::new(0.0, -0.3, 0.05), nalgebra::Vector3::z()), near: 0.05, far: 5.0 };
         let dir = std::env::temp_dir().join(format!("a2a_calib_{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let p = dir.join("cam.toml");

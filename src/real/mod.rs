@@ -1,15 +1,15 @@
-//! The real UR3e over RTDE (issue 7, in progress): the wire format (`rtde`), the controller's
-//! variable tables (`vars`), a client (`client`), an emulated controller (`emulator`) that
-//! speaks the protocol on loopback, the control program and its watchdog (`script`), the
-//! safety checks every command passes (`safety`) and the gripper socket (`gripper`).
+//! The real UR3e over RTDE: the wire format (`rtde`), the controller's variable tables
+//! (`vars`), a client (`client`), an emulated controller (`emulator`) that speaks the protocol
+//! on loopback, the control program and its watchdog (`script`), the safety checks every
+//! command passes (`safety`), the gripper socket (`gripper`), camera frame sources (`camera`,
+//! `v4l2`), the UR3e as an `Env` (`ur3e`) and the emulated robot with the simulated scene
+//! behind it (`sim_robot`). The `deploy` and `rtde-sim` verbs are in `jobs/`.
 
 pub mod camera;
 pub mod client;
 pub mod emulator;
 pub mod gripper;
-pub mod latency;
 pub mod rtde;
-pub mod rtde_sim;
 pub mod safety;
 pub mod script;
 pub mod sim_robot;
@@ -17,7 +17,6 @@ pub mod ur3e;
 #[cfg(target_os = "linux")]
 pub mod v4l2;
 pub mod vars;
-pub mod deploy;
 
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 

@@ -8,7 +8,7 @@
 use nalgebra::Vector3;
 
 use crate::config::RobotConfig;
-use crate::env::Action;
+use crate::types::Action;
 use crate::math::{Iso, apply_delta, clamp_norm};
 
 #[derive(Debug, Clone, PartialEq)]

@@ -1,6 +1,6 @@
 //! The emulated robot with the whole simulated scene behind it: an RTDE emulator, the
 //! secondary interface that accepts our control program, and the gripper socket, all driven
-//! by a task episode in the simulator (`env::SimEnv`). It runs in lockstep: each time the
+//! by a task episode in the simulator (`task::SimEnv`). It runs in lockstep: each time the
 //! agent's step register advances, the scene takes that step's target pose and gripper
 //! request and advances one control period, then the new state goes out on RTDE and the
 //! step is echoed. Its camera (`SimCamera`) renders that scene, so
@@ -16,7 +16,8 @@ use std::time::Duration;
 
 use crate::config::SceneConfig;
 use crate::config::task::Split;
-use crate::env::{Action, Env, GroundTruth, SimEnv};
+use crate::task::SimEnv;
+use crate::types::{Action, Env, GroundTruth, Needs, ResetOptions};
 use crate::error::{Error, Result};
 use crate::math::pose_error;
 use crate::real::camera::FrameSource;
@@ -68,7 +69,7 @@ pub struct SimRobot {
 }
 
 fn publish(emu: &Handle, robot: &Robot, env: &SimEnv, grip: &GripperEmulator) {
-    let w = &env.world;
+    let w = env.world();
     let q: [f64; 6] = std::array::from_fn(|k| w.q().get(k).copied().unwrap_or(0.0));
     let qd: [f64; 6] = std::array::from_fn(|k| w.qd().get(k).copied().unwrap_or(0.0));
     let tcp = crate::real::rtde_pose(&w.tcp_pose());
@@ -129,15 +130,17 @@ fn controller(cfg: SimRobotConfig, emu: Handle, grip: Arc<GripperEmulator>, repo
         Ok(r) => r,
         Err(e) => return drop(ready.send(Err(e))),
     };
-    let mut env = match SimEnv::new(cfg.task.clone(), &cfg.scene, &cfg.robot, cfg.split, cfg.index, cfg.seed, &mut renderer) {
-        Ok(e) => e,
-        Err(e) => return drop(ready.send(Err(e))),
-    };
+    let mut env = SimEnv::new(cfg.task.clone(), &cfg.scene, cfg.robot.clone(), Some(&mut renderer));
+    // Frames are rendered when the camera asks, with the ground truth it asks for.
+    let options = ResetOptions { split: cfg.split, instance: cfg.index, needs: Needs { frames: true, ..Needs::default() } };
+    if let Err(e) = env.reset(cfg.seed, &options) {
+        return drop(ready.send(Err(e)));
+    }
     publish(&emu, &cfg.robot, &env, &grip);
     emu.set_output(script::APPLIED_REGISTER, Value::Int32(0));
     let set_report = |env: &SimEnv, error: Option<String>| {
         let mut r = report.lock().unwrap_or_else(|p| p.into_inner());
-        *r = SimReport { steps: env.steps, reached: env.rubric.reached(), success: env.rubric.complete(), error };
+        *r = SimReport { steps: env.steps(), reached: env.rubric().reached(), success: env.rubric().complete(), error };
     };
     set_report(&env, None);
     let _ = ready.send(Ok(()));
@@ -162,9 +165,9 @@ fn controller(cfg: SimRobotConfig, emu: Handle, grip: Arc<GripperEmulator>, repo
             break;
         }
         let target: [f64; 6] = std::array::from_fn(|k| register_f64(&emu, script::TARGET_REGISTERS[k]));
-        let (dp, dr) = pose_error(&env.world.tcp_pose(), &crate::real::iso_from_rtde(&target));
+        let (dp, dr) = pose_error(&env.world().tcp_pose(), &crate::real::iso_from_rtde(&target));
         let action = Action { ee_delta: [dp.x, dp.y, dp.z, dr.x, dr.y, dr.z].map(|v| v as f32), gripper: grip.request() as f32 / 255.0 };
-        if let Err(e) = env.step(&action) {
+        if let Err(e) = env.advance(&action) {
             set_report(&env, Some(e.to_string()));
             emu.set_output(script::STATE_REGISTER, Value::Int32(2));
             break;

@@ -14,7 +14,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use crate::env::{Action, Env, Observation};
+use crate::types::{Action, Env, EpisodeId, Info, Needs, Observation, ResetOptions, Step};
 use crate::error::{Error, Result};
 use crate::real::camera::FrameSource;
 use crate::real::client::{Client, Sample, Streaming};
@@ -24,7 +24,7 @@ use crate::real::rtde::{Recipe, Value};
 use crate::real::safety::{Limits, check};
 use crate::real::script::{self, ServoParams};
 use crate::real::{iso_from_rtde, rtde_pose};
-use crate::render::Camera;
+use crate::types::Camera;
 use crate::sim::Robot;
 
 #[derive(Debug, Clone)]
@@ -161,6 +161,8 @@ pub struct Ur3eEnv {
     step: i32,
     last_step: Instant,
     opts: Ur3eOptions,
+    /// What the agent asked to be observed (from `reset`).
+    needs: Needs,
     pub log: Vec<CommandLog>,
 }
 
@@ -196,6 +198,7 @@ impl Ur3eEnv {
             step: 0,
             last_step: Instant::now(),
             opts,
+            needs: Needs::default(),
             log: Vec::new(),
         };
         let first = env.wait_state(|_| true, timeout)?;
@@ -294,8 +297,9 @@ impl Drop for Ur3eEnv {
     }
 }
 
-impl Env for Ur3eEnv {
-    fn observe(&mut self, truth: bool) -> Result<Observation> {
+impl Ur3eEnv {
+    /// The robot's state and a camera frame (ground truth only from a simulated camera).
+    pub fn observe(&mut self, truth: bool) -> Result<Observation> {
         let s = self.state()?;
         if let Some(f) = s.fault() {
             return Err(Error::Runtime(format!("robot at {}: {f}", self.opts.host)));
@@ -318,7 +322,9 @@ impl Env for Ur3eEnv {
         Ok(Observation { frame, camera: self.camera, q, tcp: iso_from_rtde(&s.controller.tcp), gripper: self.grip_request as f64 / 255.0, gripper_position: reported.unwrap_or(self.grip_request as f64 / 255.0), ee_points, t: self.step as f64 * self.limits.dt, truth })
     }
 
-    fn step(&mut self, action: &Action) -> Result<()> {
+    /// Checks `action` against the safety limits and sends it; waits until the controller
+    /// took it (or, in a dry run, only logs it).
+    pub fn send(&mut self, action: &Action) -> Result<()> {
         let s = self.state()?;
         let checked = match check(&self.limits, &iso_from_rtde(&s.controller.tcp), action) {
             Ok(c) => c,
@@ -356,5 +362,28 @@ impl Env for Ur3eEnv {
         }
         self.last_step = Instant::now();
         Ok(())
+    }
+}
+
+/// The real robot in Gymnasium's shape: `reset` starts from wherever the arm stands (seed and
+/// instance are the scene's business, not the robot's) and nothing terminates an episode but
+/// its step limit, a refusal or a fault.
+impl Env for Ur3eEnv {
+    fn reset(&mut self, _seed: u64, options: &ResetOptions) -> Result<Step> {
+        self.needs = options.needs;
+        let observation = self.observe(options.needs.truth_first)?;
+        Ok(Step { observation, terminated: false, truncated: false, info: Info { step: self.step as usize, ..Info::default() } })
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step> {
+        let t = Instant::now();
+        self.send(action)?;
+        let wire_ms = t.elapsed().as_secs_f64() * 1e3;
+        let observation = self.observe(self.needs.truth_tracking)?;
+        Ok(Step { observation, terminated: false, truncated: false, info: Info { step: self.step as usize, physics_ms: wire_ms, ..Info::default() } })
+    }
+
+    fn episode(&self) -> EpisodeId {
+        EpisodeId { task: String::new(), split: None, instance: format!("UR3e at {}", self.opts.host), seed: 0 }
     }
 }

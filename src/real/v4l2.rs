@@ -8,10 +8,10 @@ use linuxvideo::format::{PixFormat, PixelFormat};
 use linuxvideo::stream::ReadStream;
 use linuxvideo::{BufType, Device};
 
-use crate::env::GroundTruth;
+use crate::types::GroundTruth;
 use crate::error::{Error, Result};
 use crate::real::camera::FrameSource;
-use crate::render::Frame;
+use crate::types::Frame;
 
 pub struct V4l2Source {
     path: PathBuf,

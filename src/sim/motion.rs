@@ -3,7 +3,7 @@
 
 use nalgebra::Vector3;
 
-use crate::env::Action;
+use crate::types::Action;
 use crate::error::Result;
 use crate::math::{Iso, pose_error};
 use crate::sim::world::World;

@@ -4,12 +4,14 @@
 
 use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
+use crate::error::Result;
 use crate::math::Iso;
 use crate::render::{DrawItem, Material, Mesh, MeshId, RenderScene, Renderer};
 use crate::sim::objects::prim_mesh;
 use crate::sim::variation::Distractor;
 use crate::sim::urdf::{Geom, LinkModel};
 use crate::sim::world::World;
+use crate::types::{Frame, GroundTruth, Observation, PartTruth};
 
 /// Instance ids in rendered frames. Objects get `FIRST_OBJECT + index` in scene order.
 pub const ROBOT_INSTANCE: u16 = 1;
@@ -133,4 +135,52 @@ impl SceneView {
         }
         RenderScene { items, lights: self.lights.clone(), ambient: self.ambient, background: self.sky }
     }
+}
+
+/// The robot's own state as an observation, with `frame` (and `truth`) as given.
+fn observation(world: &World, frame: Frame, truth: Option<GroundTruth>) -> Observation {
+    let robot = world.robot();
+    let travel = world.finger_travel().first().copied().unwrap_or(0.0);
+    Observation {
+        frame,
+        camera: world.scene().camera.camera(),
+        q: world.q().to_vec(),
+        tcp: world.tcp_pose(),
+        gripper: world.gripper_command(),
+        gripper_position: robot.closure_of_travel(travel),
+        ee_points: robot.ee_keypoints(world.q(), travel),
+        t: world.time(),
+        truth,
+    }
+}
+
+/// The observation without a camera frame (agents that need none: scripted experts).
+pub fn unrendered(world: &World) -> Observation {
+    observation(world, Frame::empty(), None)
+}
+
+/// Renders the world's camera and assembles the observation; `truth` also renders the
+/// ground-truth buffers and fills `Observation::truth`.
+pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, truth: bool) -> Result<Observation> {
+    view.sync_objects(renderer, world);
+    let camera = world.scene().camera.camera();
+    let frame = renderer.render(&view.render_scene(world), &camera, truth)?;
+    let truth = truth.then(|| GroundTruth {
+        parts: world
+            .objects()
+            .flat_map(|(id, spec)| {
+                let pose = world.object_pose(id);
+                spec.parts.iter().enumerate().map(move |(k, p)| PartTruth {
+                    instance_id: FIRST_OBJECT + id.0 as u16,
+                    part_id: k as u16 + 1,
+                    object: spec.name.clone(),
+                    family: spec.family.clone(),
+                    part: p.name.clone(),
+                    affordances: p.affordances.clone(),
+                    pose,
+                })
+            })
+            .collect(),
+    });
+    Ok(observation(world, frame, truth))
 }

@@ -14,7 +14,7 @@ use nalgebra::Vector3;
 use rapier3d::prelude::*;
 
 use crate::config::scene::{ObjectConfig, SceneConfig};
-use crate::env::Action;
+use crate::types::Action;
 use crate::error::{Error, Result};
 use crate::math::{Iso, apply_delta, clamp_norm, from_rapier, iso_from_xyz_rpy, to_rapier};
 use crate::sim::kinematics::{IkParams, IkSolution};

@@ -21,18 +21,19 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::ImpulseJointHandle;
 
 use crate::config::task::TaskConfig;
-use crate::env::Action;
+use crate::types::Action;
 use crate::error::Result;
 use crate::sim::objects::ObjectSpec;
 use crate::sim::{ObjectId, World};
 use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing, tool_grasp_point};
-use crate::task::{Task, TaskState, prop, required_part, sample_xy};
+use crate::task::{TaskSpec, TaskState, prop, required_part, sample_xy};
 
 pub struct Cut {
     cfg: TaskConfig,
 }
 
-struct Expert {
+/// The scripted expert's per-episode state.
+pub struct Expert {
     tool: ToolGrasp,
     blade_part: usize,
     /// Blade centre and half extents (object frame); the edge is its bottom.
@@ -65,7 +66,9 @@ impl Cut {
     }
 }
 
-impl Task for Cut {
+impl TaskSpec for Cut {
+    type Expert = Expert;
+
     fn config(&self) -> &TaskConfig {
         &self.cfg
     }
@@ -74,7 +77,7 @@ impl Task for Cut {
         &["grasp", "lift", "above_food", "contact", "cut"]
     }
 
-    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<(TaskState, Expert)> {
         let i = &self.cfg.init;
         let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = rng.random_range(i.yaw[0]..=i.yaw[1]);
@@ -99,11 +102,12 @@ impl Task for Cut {
         world.step_for(0.25);
         let style = Style::sample(&self.cfg.expert, rng);
         let com_z = world.object_com(knife).z;
-        Ok(TaskState {
+        Ok((TaskState {
             main: knife,
             props: vec![("food_a".into(), ha), ("food_b".into(), hb)],
             initial: vec![world.object_pose(knife)],
-            expert: Box::new(Expert {
+            timers: vec![com_z],
+        }, Expert {
                 tool: ToolGrasp::new(style, grasp_local, hold_part),
                 blade_part,
                 blade_local,
@@ -114,13 +118,39 @@ impl Task for Cut {
                 glue: Some(glue),
                 stroke: 0.0,
                 hover: None,
-            }),
-            timers: vec![com_z],
-        })
+            }))
     }
 
-    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
-        let ex: &mut Expert = st.expert.downcast_mut().expect("cut expert state");
+    fn expert(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Result<Action> {
+        Ok(self.act(world, st, ex, rng))
+    }
+
+    fn after_step(&self, world: &mut World, st: &mut TaskState, ex: &mut Expert) {
+        let (in_seam, force) = self.seam_force(world, st, ex);
+        // The bond gives way to a blade pressed into the seam hard enough.
+        if in_seam && force >= self.cfg.rubric("cut_force") {
+            if let Some(j) = ex.glue.take() {
+                world.unglue(j);
+            }
+        }
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Result<Vec<bool>> {
+        Ok(self.conditions(world, st, ex))
+    }
+}
+
+impl Cut {
+    /// Whether the blade's plane is in the seam over the food, and its contact force on it.
+    fn seam_force(&self, world: &World, st: &TaskState, ex: &Expert) -> (bool, f64) {
+        let (offset, over, _) = self.blade_vs_seam(world, st, ex);
+        let force = ex.halves.iter().map(|&h| world.contact_force(st.main, ex.blade_part, h)).sum();
+        (offset.abs() <= self.cfg.rubric("seam_tolerance") && over, force)
+    }
+}
+
+impl Cut {
+    fn act(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Action {
         let obj = world.object_pose(st.main);
         if let Some(a) = ex.tool.pick(world, &obj, rng) {
             return a;
@@ -152,34 +182,12 @@ impl Task for Cut {
         a
     }
 
-    fn after_step(&self, world: &mut World, st: &mut TaskState) {
-        let (in_seam, force) = self.seam_force(world, st);
-        let ex: &mut Expert = st.expert.downcast_mut().expect("cut expert state");
-        // The bond gives way to a blade pressed into the seam hard enough.
-        if in_seam && force >= self.cfg.rubric("cut_force") {
-            if let Some(j) = ex.glue.take() {
-                world.unglue(j);
-            }
-        }
-    }
-
-    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
-        let ex: &Expert = st.expert.downcast_ref().expect("cut expert state");
+    fn conditions(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Vec<bool> {
         let grasp = grasped(world, st.main, ex.tool.hold_part);
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
         let (_, over, edge) = self.blade_vs_seam(world, st, ex);
-        let (in_seam, force) = self.seam_force(world, st);
+        let (in_seam, force) = self.seam_force(world, st, ex);
         let above = in_seam && over && edge.z > ex.food_top;
         vec![grasp, lift, above, force > 0.0, ex.glue.is_none()]
-    }
-}
-
-impl Cut {
-    /// Whether the blade's plane is in the seam over the food, and its contact force on it.
-    fn seam_force(&self, world: &World, st: &TaskState) -> (bool, f64) {
-        let ex: &Expert = st.expert.downcast_ref().expect("cut expert state");
-        let (offset, over, _) = self.blade_vs_seam(world, st, ex);
-        let force = ex.halves.iter().map(|&h| world.contact_force(st.main, ex.blade_part, h)).sum();
-        (offset.abs() <= self.cfg.rubric("seam_tolerance") && over, force)
     }
 }

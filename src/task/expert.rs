@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
 use crate::config::task::ExpertConfig;
-use crate::env::Action;
+use crate::types::Action;
 use crate::math::{Iso, pose_error};
 use crate::sim::World;
 

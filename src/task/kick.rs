@@ -18,13 +18,13 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::TaskConfig;
-use crate::env::Action;
+use crate::types::Action;
 use crate::error::Result;
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim};
 use crate::sim::World;
 use crate::task::expert::{Style, grasp_rotation, toward};
-use crate::task::{Task, TaskState, prop, sample_xy};
+use crate::task::{TaskSpec, TaskState, prop, sample_xy};
 
 /// How far behind the strike point the gripper comes down (m).
 const STAGING: f64 = 0.0;
@@ -33,7 +33,8 @@ pub struct Kick {
     cfg: TaskConfig,
 }
 
-struct Expert {
+/// The scripted expert's per-episode state.
+pub struct Expert {
     style: Style,
     phase: u8,
     /// Ball radius (from the collision geometry's height).
@@ -77,7 +78,9 @@ impl Kick {
     }
 }
 
-impl Task for Kick {
+impl TaskSpec for Kick {
+    type Expert = Expert;
+
     fn config(&self) -> &TaskConfig {
         &self.cfg
     }
@@ -86,7 +89,7 @@ impl Task for Kick {
         &["reach_behind", "contact", "goal"]
     }
 
-    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<(TaskState, Expert)> {
         let i = &self.cfg.init;
         let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = rng.random_range(i.yaw[0]..=i.yaw[1]);
@@ -100,18 +103,26 @@ impl Task for Kick {
         let goal = world.add_resting(goal_spec, x + d * direction.x, y + d * direction.y, phi, 0.0)?;
         world.step_for(0.25);
         let style = Style::sample(&self.cfg.expert, rng);
-        Ok(TaskState {
+        Ok((TaskState {
             main: ball,
             props: vec![("goal".into(), goal)],
             initial: vec![world.object_pose(ball)],
-            expert: Box::new(Expert { style, phase: 0, radius, zone_half, direction }),
             timers: vec![],
-        })
+        }, Expert { style, phase: 0, radius, zone_half, direction }))
     }
 
-    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
+    fn expert(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Result<Action> {
+        Ok(self.act(world, st, ex, rng))
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Result<Vec<bool>> {
+        Ok(self.conditions(world, st, ex))
+    }
+}
+
+impl Kick {
+    fn act(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Action {
         let goal = world.object_pose(st.prop("goal")).translation.vector;
-        let ex: &mut Expert = st.expert.downcast_mut().expect("kick expert state");
         let ball = world.object_pose(st.main).translation.vector;
         let (behind, u) = self.behind(ball, ex, goal);
         let low = ex.radius + 0.005;
@@ -156,8 +167,7 @@ impl Task for Kick {
         }
     }
 
-    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
-        let ex: &Expert = st.expert.downcast_ref().expect("kick expert state");
+    fn conditions(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Vec<bool> {
         let goal_pose = world.object_pose(st.prop("goal"));
         let ball = world.object_pose(st.main).translation.vector;
         let (behind, _) = self.behind(st.initial[0].translation.vector, ex, goal_pose.translation.vector);

@@ -19,19 +19,20 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::TaskConfig;
-use crate::env::Action;
+use crate::types::Action;
 use crate::error::Result;
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, Prim};
 use crate::sim::World;
 use crate::task::expert::{Style, grasp_phases, grasp_rotation, grasped, toward};
-use crate::task::{Task, TaskState, required_part, sample_xy};
+use crate::task::{TaskSpec, TaskState, required_part, sample_xy};
 
 pub struct Lift {
     cfg: TaskConfig,
 }
 
-struct Expert {
+/// The scripted expert's per-episode state.
+pub struct Expert {
     style: Style,
     phase: u8,
     wait: usize,
@@ -88,7 +89,9 @@ impl Lift {
     }
 }
 
-impl Task for Lift {
+impl TaskSpec for Lift {
+    type Expert = Expert;
+
     fn config(&self) -> &TaskConfig {
         &self.cfg
     }
@@ -97,7 +100,7 @@ impl Task for Lift {
         &["reach", "grasp", "lift", "held"]
     }
 
-    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<(TaskState, Expert)> {
         let i = &self.cfg.init;
         let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
@@ -108,17 +111,25 @@ impl Task for Lift {
         world.step_for(0.25);
         let com_z = world.object_com(id).z;
         let style = Style::sample(&self.cfg.expert, rng);
-        Ok(TaskState {
+        Ok((TaskState {
             main: id,
             props: vec![],
             initial: vec![world.object_pose(id)],
-            expert: Box::new(Expert { style, phase: 0, wait: 0, grasp_local, pregrasp, hold_part, lift_target: None }),
             timers: vec![0.0, com_z],
-        })
+        }, Expert { style, phase: 0, wait: 0, grasp_local, pregrasp, hold_part, lift_target: None }))
     }
 
-    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
-        let ex: &mut Expert = st.expert.downcast_mut().expect("lift expert state");
+    fn expert(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Result<Action> {
+        Ok(self.act(world, st, ex, rng))
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Result<Vec<bool>> {
+        Ok(self.conditions(world, st, ex))
+    }
+}
+
+impl Lift {
+    fn act(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Action {
         let obj = world.object_pose(st.main);
         let grasp = obj * ex.grasp_local;
         let rot = grasp_rotation(world, obj.rotation * Vector3::y());
@@ -139,8 +150,7 @@ impl Task for Lift {
         }
     }
 
-    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
-        let ex: &Expert = st.expert.downcast_ref().expect("lift expert state");
+    fn conditions(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Vec<bool> {
         let obj = world.object_pose(st.main);
         let reach = (world.tcp_pose().translation.vector - (obj * ex.grasp_local).coords).norm() <= self.cfg.rubric("reach_dist");
         // A grasp is a closing gripper with both pads on the handle (pads brushing the handle on

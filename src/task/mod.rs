@@ -4,6 +4,7 @@
 //! `Action`s.
 
 pub mod cut;
+pub mod env;
 pub mod episode;
 pub mod expert;
 pub mod kick;
@@ -12,30 +13,28 @@ pub mod pour;
 pub mod stir;
 pub mod sweep;
 
-use std::any::Any;
 use std::path::Path;
 use std::sync::Arc;
 
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::{Split, TaskConfig};
-use crate::env::Action;
 use crate::error::{Error, Result};
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, families};
 use crate::sim::{ObjectId, World};
+use crate::types::Action;
 
-pub use episode::{EpisodeResult, StepRecord, run_episode};
+pub use env::{ExpertAgent, IdleAgent, SimEnv};
+pub use episode::StepRecord;
 
-/// What a task keeps between steps of one episode.
+/// What a task keeps between steps of one episode (besides its expert's own state).
 pub struct TaskState {
     /// The object the task is about (mug, ball, knife, …).
     pub main: ObjectId,
     /// Props by role name (goal zone, bowl, food, …).
     pub props: Vec<(String, ObjectId)>,
     pub initial: Vec<Iso>,
-    /// The expert's own per-episode state.
-    pub expert: Box<dyn Any + Send>,
     /// Task-side memory for time-extended sub-goals (e.g. seconds held so far).
     pub timers: Vec<f64>,
 }
@@ -46,42 +45,111 @@ impl TaskState {
     }
 }
 
-pub trait Task: Send + Sync {
+/// One task's implementation (one file each): its scripted expert's per-episode state is the
+/// typed `Expert`, created by `reset` and handed back to every later call.
+pub trait TaskSpec: Send + Sync + 'static {
+    type Expert: Send + 'static;
     fn config(&self) -> &TaskConfig;
     /// Rubric sub-goals in order; the last is success.
     fn subgoals(&self) -> &'static [&'static str];
     /// Places the task's objects (the world already holds the robot at home).
-    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState>;
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<(TaskState, Self::Expert)>;
     /// The scripted expert's next action (privileged state allowed).
-    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action;
+    fn expert(&self, world: &World, st: &mut TaskState, ex: &mut Self::Expert, rng: &mut ChaCha8Rng) -> Result<Action>;
     /// Discs `[x, y, radius]` of table the task needs clear beyond its objects' own footprints
     /// (where the arm will work), kept free of clutter at reset.
-    fn keep_out(&self, _world: &World, _st: &TaskState) -> Vec<[f64; 3]> {
+    fn keep_out(&self, _world: &World, _st: &TaskState, _ex: &Self::Expert) -> Vec<[f64; 3]> {
         Vec::new()
     }
     /// Task-specific physics after each control step (e.g. a bond that breaks under a blade).
-    fn after_step(&self, _world: &mut World, _st: &mut TaskState) {}
+    fn after_step(&self, _world: &mut World, _st: &mut TaskState, _ex: &mut Self::Expert) {}
     /// This step's sub-goal conditions (the rubric latches them).
-    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool>;
+    fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Self::Expert) -> Result<Vec<bool>>;
 }
 
+/// A task as the rest of the crate holds it (`Arc<dyn Task>`, from `load`).
+pub trait Task: Send + Sync {
+    fn config(&self) -> &TaskConfig;
+    fn subgoals(&self) -> &'static [&'static str];
+    /// Places the task's objects and starts an episode of it.
+    fn start(self: Arc<Self>, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<Box<dyn TaskEpisode>>;
+}
+
+/// One running episode of a task: its state and its expert's, typed inside.
+pub trait TaskEpisode: Send {
+    fn state(&self) -> &TaskState;
+    fn expert(&mut self, world: &World, rng: &mut ChaCha8Rng) -> Result<Action>;
+    fn keep_out(&self, world: &World) -> Vec<[f64; 3]>;
+    fn after_step(&mut self, world: &mut World);
+    fn evaluate(&mut self, world: &World) -> Result<Vec<bool>>;
+}
+
+struct Running<T: TaskSpec> {
+    task: Arc<T>,
+    st: TaskState,
+    ex: T::Expert,
+}
+
+impl<T: TaskSpec> TaskEpisode for Running<T> {
+    fn state(&self) -> &TaskState {
+        &self.st
+    }
+    fn expert(&mut self, world: &World, rng: &mut ChaCha8Rng) -> Result<Action> {
+        self.task.expert(world, &mut self.st, &mut self.ex, rng)
+    }
+    fn keep_out(&self, world: &World) -> Vec<[f64; 3]> {
+        self.task.keep_out(world, &self.st, &self.ex)
+    }
+    fn after_step(&mut self, world: &mut World) {
+        self.task.after_step(world, &mut self.st, &mut self.ex)
+    }
+    fn evaluate(&mut self, world: &World) -> Result<Vec<bool>> {
+        self.task.evaluate(world, &mut self.st, &self.ex)
+    }
+}
+
+impl<T: TaskSpec> Task for T {
+    fn config(&self) -> &TaskConfig {
+        TaskSpec::config(self)
+    }
+    fn subgoals(&self) -> &'static [&'static str] {
+        TaskSpec::subgoals(self)
+    }
+    fn start(self: Arc<Self>, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<Box<dyn TaskEpisode>> {
+        let (st, ex) = self.reset(world, main, rng)?;
+        Ok(Box::new(Running { task: self, st, ex }))
+    }
+}
+
+/// The task registry: a task file's `name` → its implementation. A new task is its file in
+/// `tasks/`, its module here and one line in this list.
+const REGISTRY: &[(&str, fn(TaskConfig) -> Result<Arc<dyn Task>>)] = &[
+    ("lift", |c| Ok(Arc::new(lift::Lift::new(c)?))),
+    ("kick", |c| Ok(Arc::new(kick::Kick::new(c)?))),
+    ("pour", |c| Ok(Arc::new(pour::Pour::new(c)?))),
+    ("stir", |c| Ok(Arc::new(stir::Stir::new(c)?))),
+    ("sweep", |c| Ok(Arc::new(sweep::Sweep::new(c)?))),
+    ("cut", |c| Ok(Arc::new(cut::Cut::new(c)?))),
+];
+
+/// The shipped tasks, in the order tables list them.
 pub const TASKS: &[&str] = &["lift", "kick", "pour", "stir", "sweep", "cut"];
 
 /// Loads a task file and builds its task by `name`.
 pub fn load(path: &Path) -> Result<Arc<dyn Task>> {
     let cfg = TaskConfig::load(path)?;
-    let task: Arc<dyn Task> = match cfg.name.as_str() {
-        "lift" => Arc::new(lift::Lift::new(cfg)?),
-        "kick" => Arc::new(kick::Kick::new(cfg)?),
-        "pour" => Arc::new(pour::Pour::new(cfg)?),
-        "stir" => Arc::new(stir::Stir::new(cfg)?),
-        "sweep" => Arc::new(sweep::Sweep::new(cfg)?),
-        "cut" => Arc::new(cut::Cut::new(cfg)?),
-        other => {
-            return Err(Error::invalid(path, "name", format!("unknown task '{other}' (implemented: {})", TASKS.join(", "))));
+    match REGISTRY.iter().find(|(n, _)| *n == cfg.name) {
+        Some((_, make)) => make(cfg),
+        None => {
+            let known: Vec<&str> = REGISTRY.iter().map(|(n, _)| *n).collect();
+            Err(Error::invalid(path, "name", format!("unknown task '{}' (implemented: {})", cfg.name, known.join(", "))))
         }
-    };
-    Ok(task)
+    }
+}
+
+/// `tasks/<name>.toml` of every shipped task.
+pub fn shipped_paths() -> Vec<std::path::PathBuf> {
+    TASKS.iter().map(|t| std::path::PathBuf::from(format!("tasks/{t}.toml"))).collect()
 }
 
 /// The object spec of instance `index` of `split`.

@@ -19,20 +19,21 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::TaskConfig;
-use crate::env::Action;
+use crate::types::Action;
 use crate::error::{Error, Result};
 use crate::math::Iso;
 use crate::sim::objects::{ObjectSpec, families};
 use crate::sim::{ObjectId, World};
 use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing};
 use crate::task::lift::grasp_for;
-use crate::task::{Task, TaskState, required_part, sample_xy, vessel_prop, vessel_size};
+use crate::task::{TaskSpec, TaskState, required_part, sample_xy, vessel_prop, vessel_size};
 
 pub struct Pour {
     cfg: TaskConfig,
 }
 
-struct Expert {
+/// The scripted expert's per-episode state.
+pub struct Expert {
     tool: ToolGrasp,
     /// Lip of the vessel (object frame): the rim point opposite the handle.
     lip: Point3<f64>,
@@ -63,7 +64,9 @@ impl Pour {
     }
 }
 
-impl Task for Pour {
+impl TaskSpec for Pour {
+    type Expert = Expert;
+
     fn config(&self) -> &TaskConfig {
         &self.cfg
     }
@@ -72,7 +75,7 @@ impl Task for Pour {
         &["grasp", "lift", "over_bowl", "tilted", "poured"]
     }
 
-    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<(TaskState, Expert)> {
         let i = &self.cfg.init;
         let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
@@ -106,11 +109,12 @@ impl Task for Pour {
         world.step_for(0.5);
         let style = Style::sample(&self.cfg.expert, rng);
         let com_z = world.object_com(vessel).z;
-        Ok(TaskState {
+        Ok((TaskState {
             main: vessel,
             props: vec![("bowl".into(), bowl)],
             initial: vec![world.object_pose(vessel)],
-            expert: Box::new(Expert {
+            timers: vec![com_z],
+        }, Expert {
                 tool: ToolGrasp::new(style, grasp_local, hold_part),
                 lip: Point3::new(-inner, 0.0, height),
                 height,
@@ -119,14 +123,21 @@ impl Task for Pour {
                 beads,
                 bowl_radius,
                 bowl_height,
-            }),
-            timers: vec![com_z],
-        })
+            }))
     }
 
-    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
+    fn expert(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Result<Action> {
+        Ok(self.act(world, st, ex, rng))
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Result<Vec<bool>> {
+        Ok(self.conditions(world, st, ex))
+    }
+}
+
+impl Pour {
+    fn act(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Action {
         let bowl = world.object_pose(st.prop("bowl")).translation.vector;
-        let ex: &mut Expert = st.expert.downcast_mut().expect("pour expert state");
         let obj = world.object_pose(st.main);
         let up: Vector3<f64> = Vector3::z();
         if let Some(a) = ex.tool.pick(world, &obj, rng) {
@@ -170,9 +181,8 @@ impl Task for Pour {
         a
     }
 
-    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
+    fn conditions(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Vec<bool> {
         let bowl = st.prop("bowl");
-        let ex: &Expert = st.expert.downcast_ref().expect("pour expert state");
         let obj = world.object_pose(st.main);
         let grasp = grasped(world, st.main, ex.tool.hold_part);
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");

@@ -20,19 +20,20 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::TaskConfig;
-use crate::env::Action;
+use crate::types::Action;
 use crate::error::Result;
 use crate::math::Iso;
 use crate::sim::objects::ObjectSpec;
 use crate::sim::World;
 use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing, tool_grasp_point};
-use crate::task::{Task, TaskState, required_part, sample_xy, vessel_prop};
+use crate::task::{TaskSpec, TaskState, required_part, sample_xy, vessel_prop};
 
 pub struct Stir {
     cfg: TaskConfig,
 }
 
-struct Expert {
+/// The scripted expert's per-episode state.
+pub struct Expert {
     tool: ToolGrasp,
     head_local: Point3<f64>,
     bowl_radius: f64,
@@ -54,7 +55,9 @@ impl Stir {
     }
 }
 
-impl Task for Stir {
+impl TaskSpec for Stir {
+    type Expert = Expert;
+
     fn config(&self) -> &TaskConfig {
         &self.cfg
     }
@@ -63,7 +66,7 @@ impl Task for Stir {
         &["grasp", "lift", "in_bowl", "revolution"]
     }
 
-    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<(TaskState, Expert)> {
         let i = &self.cfg.init;
         let (x, y) = sample_xy(&self.cfg, rng);
         let yaw = self.cfg.param("nominal_yaw") + rng.random_range(i.yaw[0]..=i.yaw[1]);
@@ -81,19 +84,27 @@ impl Task for Stir {
         world.step_for(0.25);
         let style = Style::sample(&self.cfg.expert, rng);
         let com_z = world.object_com(tool).z;
-        Ok(TaskState {
+        Ok((TaskState {
             main: tool,
             props: vec![("bowl".into(), bowl)],
             initial: vec![world.object_pose(tool)],
-            expert: Box::new(Expert { tool: ToolGrasp::new(style, grasp_local, hold_part), head_local, bowl_radius, bowl_height, head_radius, stir_z, circle: 0.0 }),
             // Lifted-from height; the head's last angle round the bowl; turns accumulated.
             timers: vec![com_z, f64::NAN, 0.0],
-        })
+        }, Expert { tool: ToolGrasp::new(style, grasp_local, hold_part), head_local, bowl_radius, bowl_height, head_radius, stir_z, circle: 0.0 }))
     }
 
-    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
+    fn expert(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Result<Action> {
+        Ok(self.act(world, st, ex, rng))
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Result<Vec<bool>> {
+        Ok(self.conditions(world, st, ex))
+    }
+}
+
+impl Stir {
+    fn act(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Action {
         let bowl = world.object_pose(st.prop("bowl")).translation.vector;
-        let ex: &mut Expert = st.expert.downcast_mut().expect("stir expert state");
         let obj = world.object_pose(st.main);
         let up: Vector3<f64> = Vector3::z();
         if let Some(a) = ex.tool.pick(world, &obj, rng) {
@@ -131,9 +142,8 @@ impl Task for Stir {
         a
     }
 
-    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
+    fn conditions(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Vec<bool> {
         let bowl = world.object_pose(st.prop("bowl")).translation.vector;
-        let ex: &Expert = st.expert.downcast_ref().expect("stir expert state");
         let obj = world.object_pose(st.main);
         let grasp = grasped(world, st.main, ex.tool.hold_part);
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");

@@ -20,18 +20,19 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::TaskConfig;
-use crate::env::Action;
+use crate::types::Action;
 use crate::error::Result;
 use crate::sim::objects::{ObjectSpec, Prim, families};
 use crate::sim::{ObjectId, World};
 use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing, tool_grasp_point};
-use crate::task::{Task, TaskState, prop, required_part, sample_xy};
+use crate::task::{TaskSpec, TaskState, prop, required_part, sample_xy};
 
 pub struct Sweep {
     cfg: TaskConfig,
 }
 
-struct Expert {
+/// The scripted expert's per-episode state.
+pub struct Expert {
     tool: ToolGrasp,
     head_local: Point3<f64>,
     head_half: [f64; 3],
@@ -109,7 +110,9 @@ impl Sweep {
     }
 }
 
-impl Task for Sweep {
+impl TaskSpec for Sweep {
+    type Expert = Expert;
+
     fn config(&self) -> &TaskConfig {
         &self.cfg
     }
@@ -118,7 +121,7 @@ impl Task for Sweep {
         &["grasp", "bristles_down", "debris_moved", "swept"]
     }
 
-    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<TaskState> {
+    fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<(TaskState, Expert)> {
         let i = &self.cfg.init;
         let (px, py) = sample_xy(&self.cfg, rng);
         let pile = Vector3::new(px, py, 0.0);
@@ -169,11 +172,12 @@ impl Task for Sweep {
         world.step_for(0.25);
         let crumb_start = crumbs.iter().map(|&c| world.object_pose(c).translation.vector).collect();
         let style = Style::sample(&self.cfg.expert, rng);
-        Ok(TaskState {
+        Ok((TaskState {
             main: brush,
             props: vec![("zone".into(), zone)],
             initial: vec![world.object_pose(brush)],
-            expert: Box::new(Expert {
+            timers: vec![],
+        }, Expert {
                 tool: ToolGrasp::new(style, grasp_local, hold_part),
                 head_local,
                 head_half,
@@ -185,14 +189,46 @@ impl Task for Sweep {
                 stroke: None,
                 strokes: 0,
                 lost: 0,
-            }),
-            timers: vec![],
-        })
+            }))
     }
 
-    fn expert(&self, world: &World, st: &mut TaskState, rng: &mut ChaCha8Rng) -> Action {
+    fn expert(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Result<Action> {
+        Ok(self.act(world, st, ex, rng))
+    }
+
+    /// The corridor the hand follows: the grasp sits beside the head (the handle trails), so
+    /// while the bristles travel from behind the pile to the zone the hand sweeps a parallel
+    /// strip that the brush's and the zone's own footprints do not cover.
+    fn keep_out(&self, world: &World, st: &TaskState, ex: &Expert) -> Vec<[f64; 3]> {
+        let zone = world.object_pose(st.prop("zone")).translation.vector;
+        let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), (-ex.dir.y).atan2(-ex.dir.x));
+        let offset = heading * (ex.tool.grasp_local - ex.head_local);
+        let start = ex.pile - ex.dir * (self.cfg.param("pile_radius") + 0.05);
+        let end = Vector3::new(zone.x, zone.y, 0.0);
+        let grasp = (world.object_pose(st.main) * ex.tool.grasp_local).coords;
+        let grasp = Vector3::new(grasp.x, grasp.y, 0.0);
+        // From the pick-up to the first stroke's start, then along the stroke.
+        let segments = [(grasp, start + offset), (start + offset, end + offset)];
+        segments
+            .iter()
+            .flat_map(|&(a, b)| {
+                let n = ((b - a).norm() / 0.04).ceil().max(1.0) as usize;
+                (0..=n).map(move |i| {
+                    let p = a + (b - a) * (i as f64 / n as f64);
+                    [p.x, p.y, 0.06]
+                })
+            })
+            .collect()
+    }
+
+    fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Result<Vec<bool>> {
+        Ok(self.conditions(world, st, ex))
+    }
+}
+
+impl Sweep {
+    fn act(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Action {
         let zone = world.object_pose(st.prop("zone"));
-        let ex: &mut Expert = st.expert.downcast_mut().expect("sweep expert state");
         let obj = world.object_pose(st.main);
         if let Some(a) = ex.tool.pick(world, &obj, rng) {
             return a;
@@ -237,35 +273,8 @@ impl Task for Sweep {
         a
     }
 
-    /// The corridor the hand follows: the grasp sits beside the head (the handle trails), so
-    /// while the bristles travel from behind the pile to the zone the hand sweeps a parallel
-    /// strip that the brush's and the zone's own footprints do not cover.
-    fn keep_out(&self, world: &World, st: &TaskState) -> Vec<[f64; 3]> {
-        let ex: &Expert = st.expert.downcast_ref().expect("sweep expert state");
-        let zone = world.object_pose(st.prop("zone")).translation.vector;
-        let heading = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), (-ex.dir.y).atan2(-ex.dir.x));
-        let offset = heading * (ex.tool.grasp_local - ex.head_local);
-        let start = ex.pile - ex.dir * (self.cfg.param("pile_radius") + 0.05);
-        let end = Vector3::new(zone.x, zone.y, 0.0);
-        let grasp = (world.object_pose(st.main) * ex.tool.grasp_local).coords;
-        let grasp = Vector3::new(grasp.x, grasp.y, 0.0);
-        // From the pick-up to the first stroke's start, then along the stroke.
-        let segments = [(grasp, start + offset), (start + offset, end + offset)];
-        segments
-            .iter()
-            .flat_map(|&(a, b)| {
-                let n = ((b - a).norm() / 0.04).ceil().max(1.0) as usize;
-                (0..=n).map(move |i| {
-                    let p = a + (b - a) * (i as f64 / n as f64);
-                    [p.x, p.y, 0.06]
-                })
-            })
-            .collect()
-    }
-
-    fn evaluate(&self, world: &World, st: &mut TaskState) -> Vec<bool> {
+    fn conditions(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Vec<bool> {
         let zone = world.object_pose(st.prop("zone"));
-        let ex: &Expert = st.expert.downcast_ref().expect("sweep expert state");
         let obj = world.object_pose(st.main);
         let grasp = grasped(world, st.main, ex.tool.hold_part);
         let head = obj * ex.head_local;

@@ -12,3 +12,36 @@ pub fn path(rel: &str) -> PathBuf {
 pub fn exists(p: &Path) -> bool {
     p.exists()
 }
+
+use std::sync::Arc;
+
+use afford2act::config::SceneConfig;
+use afford2act::config::task::Split;
+use afford2act::sim::Robot;
+use afford2act::task::episode::RecordSteps;
+use afford2act::task::{ExpertAgent, IdleAgent, SimEnv, StepRecord, Task};
+use afford2act::types::{Agent, EpisodeRecord, RolloutOptions, rollout};
+
+/// A shipped task with its scene and robot.
+pub fn setup(name: &str) -> (Arc<dyn Task>, SceneConfig, Arc<Robot>) {
+    let t = afford2act::task::load(&path(&format!("tasks/{name}.toml"))).unwrap();
+    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
+    (t, scene, robot)
+}
+
+/// One episode of a frame-less agent (the expert, the idle agent) and its per-step states.
+pub fn episode_with<A: Agent>(t: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, agent: &mut A, split: Split, index: usize, seed: u64) -> (EpisodeRecord, Vec<StepRecord>) {
+    let mut env = SimEnv::new(t.clone(), scene, robot.clone(), None);
+    let mut steps = RecordSteps::default();
+    let r = rollout(&mut env, agent, &RolloutOptions::new(split, index, seed), &mut steps).unwrap();
+    (r.record, steps.steps)
+}
+
+pub fn expert_episode(t: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, split: Split, index: usize, seed: u64) -> EpisodeRecord {
+    episode_with(t, scene, robot, &mut ExpertAgent::new(), split, index, seed).0
+}
+
+pub fn idle_episode(t: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, split: Split, index: usize, seed: u64) -> EpisodeRecord {
+    episode_with(t, scene, robot, &mut IdleAgent, split, index, seed).0
+}

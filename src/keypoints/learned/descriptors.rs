@@ -13,7 +13,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::{Crops, Render, STRIDE, UNet, err, image_tensor, standardise};
-use crate::env::Observation;
+use crate::types::Observation;
 use crate::error::{Error, Result};
 use crate::keypoints::{DenseFeatures, FeatureMap, Roi};
 

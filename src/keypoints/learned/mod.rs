@@ -14,7 +14,7 @@ use std::path::Path;
 use candle_core::{Device, Module, Tensor, Var};
 use candle_nn::{Conv2d, Conv2dConfig};
 
-use crate::env::Observation;
+use crate::types::Observation;
 use crate::error::{Error, Result};
 use crate::keypoints::text::{TextEncoder, prompt_sentence};
 use crate::keypoints::{Affordance, Heatmap, Roi};

@@ -11,10 +11,9 @@ use rand_chacha::ChaCha8Rng;
 use super::{BodyKind, Geom, ObjectSpec, Part, Prim};
 use crate::math::Iso;
 
-pub const FAMILIES: &[&str] = &[
-    "mug", "teapot", "pitcher", "bowl", "ball", "can", "goal_zone", "knife", "cleaver", "brush", "broom", "spoon", "spatula", "ladle",
-    "particle", "debris", "food",
-];
+/// The family names files may use (`config` validates against this list; `build` covers
+/// each of them, tested).
+pub use crate::config::FAMILIES;
 
 fn at(x: f64, y: f64, z: f64) -> Iso {
     Iso::translation(x, y, z)

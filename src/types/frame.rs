@@ -20,6 +20,11 @@ pub struct Frame {
 }
 
 impl Frame {
+    /// A 0 × 0 frame: what an observation holds when nothing was rendered.
+    pub fn empty() -> Self {
+        Frame { width: 0, height: 0, rgb: Vec::new(), depth: Vec::new(), instance_id: Vec::new(), part_id: Vec::new(), surface_coord: Vec::new() }
+    }
+
     pub fn index(&self, x: u32, y: u32) -> usize {
         (y * self.width + x) as usize
     }

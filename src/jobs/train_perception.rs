@@ -10,7 +10,6 @@ use serde::Serialize;
 
 use crate::config::SceneConfig;
 use crate::config::task::Split;
-use crate::env::observe;
 use crate::error::{Error, Result};
 use crate::keypoints::learned::descriptors::{DescriptorNet, DescriptorTrainConfig};
 use crate::keypoints::learned::{AffordanceNet, Crops, Example, Render, TrainConfig, TrainRecord, train};
@@ -19,7 +18,7 @@ use crate::keypoints::oracle::OracleAffordance;
 use crate::keypoints::text::{TextEncoder, prompt_sentence};
 use crate::render::{Backend, Renderer};
 use crate::sim::Robot;
-use crate::sim::view::SceneView;
+use crate::sim::view::{SceneView, observe};
 use crate::task::{Task, episode};
 
 /// Seeds of training renders start here: disjoint from demos (0…) and evaluation (100000…).
@@ -60,7 +59,7 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
     for (ti, t) in tasks.iter().enumerate() {
         let n = t.config().objects.get(Split::Seen).len();
         for e in 0..per_task {
-            let (world, state, _) = episode::reset(t.as_ref(), scene, robot, Split::Seen, e % n, TRAIN_SEED_BASE + e as u64)?;
+            let (world, ep, _) = episode::reset(t, scene, robot, Split::Seen, e % n, TRAIN_SEED_BASE + e as u64)?;
             let mut view = SceneView::new(&mut r, &world);
             let obs = observe(&mut r, &mut view, &world, true)?;
             let f = &obs.frame;
@@ -84,7 +83,7 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
             };
             let objects = centroids(f.instance_id.iter().enumerate().filter(|(_, v)| **v >= 16).map(|(i, v)| (i, *v as u32)).collect());
             let negatives = centroids(f.instance_id.iter().zip(&f.part_id).enumerate().filter(|(_, (v, _))| **v == 1).map(|(i, (_, p))| (i, *p as u32)).collect());
-            let main = crate::sim::view::FIRST_OBJECT + state.main.0 as u16;
+            let main = crate::sim::view::FIRST_OBJECT + ep.state().main.0 as u16;
             let gt = obs.truth.as_ref().ok_or_else(|| Error::Runtime("training renders need ground truth".into()))?;
             let mut surface = Vec::new();
             for (i, (&id, &pid)) in f.instance_id.iter().zip(&f.part_id).enumerate() {
@@ -236,6 +235,31 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
         out.push(r);
     }
     Ok(out)
+}
+
+/// `train-perception`: the learned nets on renders of every shipped task's seen instances in
+/// `scene`, written to `out` with their training records.
+#[allow(clippy::too_many_arguments)]
+pub fn run(scene: &Path, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, init: &Init, out: &Path) -> Result<()> {
+    let scene = SceneConfig::load(scene)?;
+    let robot = Arc::new(Robot::load(&scene.robot_path())?);
+    let tasks = crate::task::shipped_paths().iter().map(|p| crate::task::load(p)).collect::<Result<Vec<_>>>()?;
+    let bar = crate::jobs::bar((tasks.len() * per_task) as u64, "renders");
+    let records = train_perception(&tasks, &scene, &robot, per_task, which, cfg, dcfg, init, out, &bar)?;
+    bar.finish_and_clear();
+    for r in &records {
+        let l: Vec<f32> = serde_json::from_value(r.train["losses"].clone()).unwrap_or_default();
+        println!(
+            "{} net: {} parameters, loss {:.3} -> {:.3}, {:.0} s training; written to {}",
+            r.model,
+            r.parameters,
+            l.first().unwrap_or(&f32::NAN),
+            l.last().unwrap_or(&f32::NAN),
+            r.train["seconds"].as_f64().unwrap_or(0.0),
+            out.join(format!("{}.safetensors", r.model)).display()
+        );
+    }
+    Ok(())
 }
 
 #[cfg(test)]

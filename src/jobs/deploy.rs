@@ -1,14 +1,15 @@
-//! `deploy`: the policy on the robot, one episode. The loop is the simulator's (observe →
-//! act → step) on any `Env`; it stops at the step limit, when `done` says so (the emulated
-//! scene's rubric), at the first refused or failed step (the robot holds, then stops), or on a
-//! robot fault. What happened is returned even when the episode ended on an error.
+//! `deploy`: the policy on the robot, one episode, through the same `rollout` as evaluation on
+//! any `Env`; it stops at the step limit, when `done` says so (the emulated scene's rubric), at
+//! the first refused or failed step (the robot holds, then stops), or on a robot fault. What
+//! happened is returned even when the episode ended on an error.
 
 use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::env::Env;
-use crate::policy::Agent;
+use crate::config::task::Split;
+use crate::error::Result;
+use crate::types::{Action, Agent, Decision, Env, Hooks, OnError, RolloutOptions, Step, rollout};
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct DeployRecord {
@@ -31,30 +32,48 @@ impl DeployRecord {
     }
 }
 
-/// Runs `agent` on `env` for at most `max_steps` steps; `on_step(step, action)` sees each
-/// action before it is sent.
-pub fn run(agent: &mut dyn Agent, env: &mut dyn Env, max_steps: usize, done: &dyn Fn() -> bool, on_step: &mut dyn FnMut(usize, &crate::env::Action)) -> DeployRecord {
-    agent.reset();
-    let mut rec = DeployRecord::default();
-    while rec.steps < max_steps && !done() {
-        let t = Instant::now();
-        let outcome = (|| {
-            let obs = env.observe(agent.needs_truth())?;
-            let s = agent.act(&obs)?;
-            if rec.steps == 0 {
-                rec.first_frame_ms = s.perception_ms;
-            }
-            on_step(rec.steps, &s.action);
-            env.step(&s.action)
-        })();
-        if let Err(e) = outcome {
-            rec.stopped = Some(format!("step {}: {e}", rec.steps));
-            break;
-        }
-        rec.step_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        rec.steps += 1;
+/// Times each step (decision through the next observation) and stops the episode when the
+/// emulated scene says it is done.
+struct Deploying<'a> {
+    mark: Instant,
+    step_ms: Vec<f64>,
+    done: &'a dyn Fn() -> bool,
+    on_step: &'a mut dyn FnMut(usize, &Action),
+}
+
+impl<E: ?Sized, A: ?Sized> Hooks<E, A> for Deploying<'_> {
+    fn reset(&mut self, _: &E, _: &Step) -> Result<()> {
+        self.mark = Instant::now();
+        Ok(())
     }
-    rec
+
+    fn decided(&mut self, _: &E, _: &A, step: usize, _: &crate::types::Observation, d: &Decision) -> Result<()> {
+        (self.on_step)(step, &d.action);
+        Ok(())
+    }
+
+    fn stepped(&mut self, _: &E, _: &Step, _: &Decision) -> Result<()> {
+        self.step_ms.push(self.mark.elapsed().as_secs_f64() * 1e3);
+        self.mark = Instant::now();
+        Ok(())
+    }
+
+    fn stop(&mut self, _: &E) -> bool {
+        (self.done)()
+    }
+}
+
+/// Runs `agent` on `env` (the shared `rollout`) for at most `max_steps` steps; `on_step(step,
+/// action)` sees each action before it is sent. A refusal, a fault or a lost connection ends
+/// the episode with its reason.
+pub fn run(agent: &mut dyn Agent, env: &mut dyn Env, max_steps: usize, done: &dyn Fn() -> bool, on_step: &mut dyn FnMut(usize, &Action)) -> DeployRecord {
+    let mut hooks = Deploying { mark: Instant::now(), step_ms: Vec::new(), done, on_step };
+    let opts = RolloutOptions { max_steps: Some(max_steps), on_error: OnError::EndEpisode, ..RolloutOptions::new(Split::Seen, 0, 0).variant("deploy") };
+    match rollout(env, agent, &opts, &mut hooks) {
+        Ok(r) => DeployRecord { steps: r.record.steps, stopped: r.record.error, step_ms: hooks.step_ms, first_frame_ms: r.times.first_frame_ms },
+        // Only a hook can fail here, and these hooks do not.
+        Err(e) => DeployRecord { steps: hooks.step_ms.len(), stopped: Some(e.to_string()), step_ms: hooks.step_ms, first_frame_ms: 0.0 },
+    }
 }
 
 /// Everything `afford2act deploy` needs.
@@ -125,12 +144,12 @@ impl DeployOutcome {
 }
 
 #[cfg(target_os = "linux")]
-fn v4l2_source(dev: &str, cam: &crate::render::Camera) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
+fn v4l2_source(dev: &str, cam: &crate::types::Camera) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
     Ok(Box::new(crate::real::v4l2::V4l2Source::open(std::path::Path::new(dev), cam.intrinsics.width, cam.intrinsics.height)?))
 }
 
 #[cfg(not(target_os = "linux"))]
-fn v4l2_source(dev: &str, _: &crate::render::Camera) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
+fn v4l2_source(dev: &str, _: &crate::types::Camera) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
     Err(crate::error::Error::Runtime(format!("--camera v4l2:{dev}: V4L2 exists on Linux only")))
 }
 
@@ -141,7 +160,7 @@ pub fn deploy(cfg: &DeployConfig) -> crate::error::Result<DeployOutcome> {
     use crate::error::Error;
     use std::sync::Arc;
     let ckpt = Arc::new(crate::policy::Checkpoint::load(&cfg.checkpoint)?);
-    let mut agent = crate::policy::KeypointAgent::new(ckpt.clone())?;
+    let mut agent = crate::policy::agent(ckpt.clone())?;
     let task_path = cfg.task.clone().unwrap_or_else(|| std::path::PathBuf::from(format!("tasks/{}.toml", ckpt.meta.task)));
     let task = crate::task::load(&task_path)?;
     if task.config().name != ckpt.meta.task {
@@ -150,7 +169,7 @@ pub fn deploy(cfg: &DeployConfig) -> crate::error::Result<DeployOutcome> {
     let scene = crate::config::SceneConfig::load(&cfg.scene.clone().unwrap_or_else(|| task.config().scene_path()))?;
     let robot = Arc::new(crate::sim::Robot::load(&scene.robot_path())?);
     let mut ur = cfg.ur.clone();
-    let (sim, source, camera): (Option<crate::real::sim_robot::SimRobot>, Box<dyn crate::real::camera::FrameSource>, crate::render::Camera) = if cfg.camera == "sim" {
+    let (sim, source, camera): (Option<crate::real::sim_robot::SimRobot>, Box<dyn crate::real::camera::FrameSource>, crate::types::Camera) = if cfg.camera == "sim" {
         let n = task.config().objects.get(cfg.split).len();
         let index = cfg.instance.unwrap_or(0) % n.max(1);
         let s = crate::real::sim_robot::SimRobot::start(crate::real::sim_robot::SimRobotConfig {
@@ -183,7 +202,7 @@ pub fn deploy(cfg: &DeployConfig) -> crate::error::Result<DeployOutcome> {
     } else {
         return Err(Error::Runtime(format!("--camera {}: expected sim, replay:<dir> or v4l2:<device>", cfg.camera)));
     };
-    if agent.needs_truth() && sim.is_none() {
+    if ckpt.meta.perception.reads_truth() && sim.is_none() {
         return Err(Error::Runtime(format!("{}: its perception backend ({}) reads simulator ground truth; on a real camera use a learned-perception policy", cfg.checkpoint.display(), ckpt.meta.perception.perception)));
     }
     let mut env = crate::real::ur3e::Ur3eEnv::connect(robot.clone(), camera, source, ur.clone())?;
@@ -203,4 +222,12 @@ pub fn deploy(cfg: &DeployConfig) -> crate::error::Result<DeployOutcome> {
         sim: sim.as_ref().map(|s| s.report()),
         subgoal_names: task.subgoals().iter().map(|s| s.to_string()).collect(),
     })
+}
+
+/// `deploy`: one episode, its commands printed and the outcome written to `out`.
+pub fn run_job(cfg: &DeployConfig, out: &std::path::Path) -> crate::error::Result<()> {
+    let o = deploy(cfg)?;
+    print!("{}", o.summary());
+    println!("written to {}", o.write(out)?.display());
+    Ok(())
 }

@@ -1,72 +1,19 @@
-//! Speed benchmarks of the simulator, written to `results/bench/` with the machine they ran on.
-//! (Criterion-style statistics are overkill here: each figure is a throughput over thousands of
-//! iterations, repeated and reported as the median of the repeats.)
+//! Speed figures of the simulator, the renderer, the tasks' experts and the policy.
 
 use std::path::Path;
 use std::time::Instant;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
 
 use crate::config::SceneConfig;
 use crate::config::scene::{ObjectConfig, ShapeConfig};
-use crate::error::{Error, Result};
+use crate::error::Result;
+use crate::jobs::bench::{Figure, median};
 use crate::math::apply_delta;
 use crate::render::{Backend, Renderer};
 use crate::sim::view::SceneView;
 use crate::sim::{IkParams, Robot, World};
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Figure {
-    pub name: String,
-    pub value: f64,
-    pub unit: String,
-    /// The target the issue sets (same unit), if any.
-    pub target: Option<f64>,
-    pub meets_target: Option<bool>,
-    pub detail: String,
-}
-
-impl Figure {
-    fn new(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
-        Figure {
-            name: name.into(),
-            value,
-            unit: unit.into(),
-            target,
-            meets_target: target.map(|t| value >= t),
-            detail,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Serialize)]
-pub struct Machine {
-    pub cpu: String,
-    pub cores: usize,
-    pub os: String,
-    pub profile: String,
-}
-
-pub fn machine() -> Machine {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
-        .unwrap_or_else(|| "unknown".into());
-    Machine {
-        cpu,
-        cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
-        os: std::env::consts::OS.into(),
-        profile: if cfg!(debug_assertions) { "debug".into() } else { "release".into() },
-    }
-}
-
-/// The median (upper of the two middle values; NaN for none).
-pub(crate) fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
-}
 
 /// Adds `n` objects of mixed shapes on a grid in front of the robot.
 pub fn add_clutter(world: &mut World, n: usize, surface_z: f64) -> Result<()> {
@@ -206,43 +153,23 @@ pub fn render_rate(scene: &SceneConfig, backend: Backend, frames: usize) -> Resu
 /// rendered (RGB) after every control step, as a policy would see it.
 pub fn task_rate(task_path: &Path, episodes: usize, backend: Backend) -> Result<Vec<Figure>> {
     use crate::config::task::Split;
-    use crate::task::{self as tasks, episode};
-    let t = tasks::load(task_path)?;
-    let scene = SceneConfig::load(&t.config().scene_path())?;
-    let robot = std::sync::Arc::new(Robot::load(&scene.robot_path())?);
-    let name = t.config().name.clone();
-    let k = t.config().objects.get(Split::Seen).len();
-    let start = Instant::now();
-    let mut steps = 0;
-    for i in 0..episodes {
-        steps += episode::run_episode(t.as_ref(), &scene, &robot, Split::Seen, i % k, i as u64, false, &mut episode::expert_agent)?.steps;
-    }
-    let plain = start.elapsed().as_secs_f64();
-    let mut renderer = Renderer::new(backend)?;
-    let start = Instant::now();
-    let mut rsteps = 0;
-    for i in 0..episodes {
-        let (mut world, mut st, mut rng) = episode::reset(t.as_ref(), &scene, &robot, Split::Seen, i % k, i as u64)?;
-        let mark = renderer.mesh_count();
-        let view = SceneView::new(&mut renderer, &world);
-        let cam = world.scene().camera.camera();
-        let mut latched = vec![false; t.subgoals().len()];
-        for _ in 0..t.config().horizon {
-            renderer.render(&view.render_scene(&world), &cam, false)?;
-            let a = t.expert(&world, &mut st, &mut rng);
-            world.control_step(&a)?;
-            t.after_step(&mut world, &mut st);
-            rsteps += 1;
-            for (l, c) in latched.iter_mut().zip(t.evaluate(&world, &mut st)) {
-                *l |= c;
-            }
-            if latched.iter().all(|&c| c) {
-                break;
-            }
+    use crate::task::ExpertAgent;
+    use crate::types::{Needs, RolloutOptions, rollout};
+    let s = crate::jobs::Setup::load(task_path, None)?;
+    let name = s.name().to_string();
+    let k = s.task.config().objects.get(Split::Seen).len().max(1);
+    let run = |renderer: Option<&mut Renderer>, needs: Needs| -> Result<(f64, usize)> {
+        let start = Instant::now();
+        let mut env = s.env(renderer);
+        let mut steps = 0;
+        for i in 0..episodes {
+            steps += rollout(&mut env, &mut ExpertAgent::observing(needs), &RolloutOptions::new(Split::Seen, i % k, i as u64), &mut ())?.record.steps;
         }
-        renderer.truncate_meshes(mark);
-    }
-    let rendered = start.elapsed().as_secs_f64();
+        Ok((start.elapsed().as_secs_f64(), steps))
+    };
+    let (plain, steps) = run(None, Needs::default())?;
+    let mut renderer = Renderer::new(backend)?;
+    let (rendered, rsteps) = run(Some(&mut renderer), Needs { frames: true, ..Needs::default() })?;
     Ok(vec![
         Figure::new(&format!("{name}_expert_episodes_per_s"), episodes as f64 / plain, "episodes/s", None, format!("{episodes} seen episodes, {steps} control steps, physics only, one core")),
         Figure::new(
@@ -255,60 +182,10 @@ pub fn task_rate(task_path: &Path, episodes: usize, backend: Backend) -> Result<
     ])
 }
 
-#[derive(Serialize)]
-struct Report<'a> {
-    suite: &'a str,
-    machine: Machine,
-    figures: &'a [Figure],
-}
-
-/// The figures as aligned text lines for the terminal (the files have the full table).
-pub fn summary(figures: &[Figure]) -> String {
-    let (nw, uw) = figures.iter().fold((0, 0), |(n, u), f| (n.max(f.name.len()), u.max(f.unit.len())));
-    let mut out = String::new();
-    for f in figures {
-        // Rates run to thousands, latencies to fractions of a millisecond.
-        let digits = if f.value.abs() >= 1000.0 { 0 } else if f.value.abs() >= 10.0 { 1 } else { 3 };
-        let target = f.target.map_or(String::new(), |t| format!(" (target {t}{})", f.meets_target.map_or("", |m| if m { ": met" } else { ": missed" })));
-        out += &format!("{:<nw$} {:>10.digits$} {:<uw$}{target}  {}\n", f.name, f.value, f.unit, f.detail);
-    }
-    out
-}
-
-/// Writes `<dir>/<suite>.json` and `<dir>/<suite>.md`.
-pub fn write(dir: &Path, suite: &str, figures: &[Figure]) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let m = machine();
-    let json = serde_json::to_string_pretty(&Report { suite, machine: m.clone(), figures }).map_err(|e| Error::Runtime(e.to_string()))?;
-    let jp = dir.join(format!("{suite}.json"));
-    std::fs::write(&jp, json + "\n").map_err(|e| Error::io(&jp, e))?;
-    let mut md = format!("# Benchmark `{suite}`\n\nMachine: {} ({} cores), {}, {} build.\n\n", m.cpu, m.cores, m.os, m.profile);
-    md += "| figure | value | unit | target | meets | detail |\n|---|---:|---|---:|---|---|\n";
-    for f in figures {
-        let target = f.target.map_or("-".into(), |t| format!("{t}"));
-        let meets = f.meets_target.map_or("-", |b| if b { "yes" } else { "no" });
-        md += &format!("| {} | {:.1} | {} | {} | {} | {} |\n", f.name, f.value, f.unit, target, meets, f.detail);
-    }
-    let mp = dir.join(format!("{suite}.md"));
-    std::fs::write(&mp, md).map_err(|e| Error::io(&mp, e))?;
-    Ok(())
-}
-
-impl Figure {
-    /// A figure where lower is better (a time): it meets `target` when `value ≤ target`.
-    pub fn at_least(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
-        Figure::new(name, value, unit, target, detail)
-    }
-
-    pub fn at_most(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
-        Figure { meets_target: target.map(|t| value <= t), ..Figure::new(name, value, unit, target, detail) }
-    }
-}
-
 /// Policy figures: demonstration collection, training one policy from `demos` demos with the
 /// default settings (target ≤ 60 s on 2 cores), and one policy step (B = 1).
 pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
-    use crate::eval::suite;
+    use crate::jobs::train as suite;
     use crate::policy::{PolicyConfig, train::TrainConfig};
     let t = crate::task::load(task_path)?;
     let scene = SceneConfig::load(&t.config().scene_path())?;
@@ -332,7 +209,7 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
         ckpt.policy.forward(&x, &g).map_err(crate::nn::err("bench"))?;
     }
     let step_ms = start.elapsed().as_secs_f64() * 1e3 / n as f64;
-    let cores = machine().cores;
+    let cores = crate::eval::provenance::machine().cores;
     Ok(vec![
         Figure::at_most(&format!("{name}_demo_collection_s"), collect, "s", None, format!("{demos} expert demos ({} succeeded, {steps} steps) rendered with the oracle+LK pipeline on every frame, {cores} cores", data.len())),
         Figure::at_most(

@@ -1,5 +1,5 @@
-//! The newcomer's demo until the benchmark exists: a scripted pick-and-hold of every object in
-//! a scene, on the real physics, reporting what happened.
+//! `demo`: a scripted pick-and-hold of every object in a scene (no task, no policy), on the
+//! real physics, reporting what happened: the quickest check that the simulator grasps.
 
 use std::path::Path;
 use std::time::Instant;
@@ -93,4 +93,32 @@ pub fn pick_demo(scene: &SceneConfig, seed: u64, frames: Option<&Path>) -> Resul
         wall_seconds: start.elapsed().as_secs_f64(),
         frames: written,
     })
+}
+
+/// `demo`: runs `pick_demo` and prints it (and writes it as JSON to `json`).
+pub fn run(scene: &Path, seed: u64, json: Option<&Path>, frames: Option<&Path>) -> Result<()> {
+    let scene = SceneConfig::load(scene)?;
+    let report = pick_demo(&scene, seed, frames)?;
+    for p in &report.picks {
+        println!(
+            "{:<12} at ({:+.3}, {:+.3}): reached {}, grasped {}, lifted {:.3} m, held after 2 s: {}",
+            p.object, p.start_xy[0], p.start_xy[1], p.reached, p.grasped, p.lift_m, p.held_after_2s
+        );
+    }
+    println!(
+        "simulated {:.1} s ({} physics steps at {:.0} Hz) in {:.2} s wall",
+        report.sim_seconds,
+        report.physics_steps,
+        report.physics_steps as f64 / report.sim_seconds.max(1e-9),
+        report.wall_seconds
+    );
+    for f in &report.frames {
+        println!("camera frame: {f}");
+    }
+    if let Some(path) = json {
+        let text = serde_json::to_string_pretty(&report).map_err(|e| crate::Error::Runtime(e.to_string()))?;
+        std::fs::write(path, text + "\n").map_err(|e| crate::Error::io(path, e))?;
+        println!("report: {}", path.display());
+    }
+    Ok(())
 }

@@ -5,8 +5,8 @@
 
 use std::time::{Duration, Instant};
 
-use crate::bench::Figure;
-use crate::env::Action;
+use crate::jobs::bench::Figure;
+use crate::types::Action;
 use crate::error::Result;
 use crate::real::client::Client;
 use crate::real::emulator::Emulator;

@@ -1,0 +1,218 @@
+//! `bench`: every benchmark suite in one list. `quick` and `paper` are the closed-loop policy
+//! benchmark (tables and plots in `<out>`, default `results/<suite>`); the others are speed
+//! suites whose figures go to `<out>/<suite>.{json,md}` (default `results/bench/`) with the
+//! machine they ran on. (Criterion-style statistics are overkill here: each figure is a
+//! throughput over thousands of iterations, repeated and reported as the median.)
+
+pub mod perception;
+pub mod policy;
+pub mod rtde;
+pub mod speed;
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::config::SceneConfig;
+use crate::error::{Error, Result};
+use crate::jobs::{Progress, Setup};
+use crate::render::Backend;
+use crate::sim::Robot;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Figure {
+    pub name: String,
+    pub value: f64,
+    pub unit: String,
+    /// The target the issue sets (same unit), if any.
+    pub target: Option<f64>,
+    pub meets_target: Option<bool>,
+    pub detail: String,
+}
+
+impl Figure {
+    pub fn new(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
+        Figure {
+            name: name.into(),
+            value,
+            unit: unit.into(),
+            target,
+            meets_target: target.map(|t| value >= t),
+            detail,
+        }
+    }
+}
+
+/// The median (upper of the two middle values; NaN for none).
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+
+#[derive(Serialize)]
+struct Report<'a> {
+    suite: &'a str,
+    machine: crate::eval::provenance::Machine,
+    figures: &'a [Figure],
+}
+
+/// The figures as aligned text lines for the terminal (the files have the full table).
+pub fn summary(figures: &[Figure]) -> String {
+    let (nw, uw) = figures.iter().fold((0, 0), |(n, u), f| (n.max(f.name.len()), u.max(f.unit.len())));
+    let mut out = String::new();
+    for f in figures {
+        // Rates run to thousands, latencies to fractions of a millisecond.
+        let digits = if f.value.abs() >= 1000.0 { 0 } else if f.value.abs() >= 10.0 { 1 } else { 3 };
+        let target = f.target.map_or(String::new(), |t| format!(" (target {t}{})", f.meets_target.map_or("", |m| if m { ": met" } else { ": missed" })));
+        out += &format!("{:<nw$} {:>10.digits$} {:<uw$}{target}  {}\n", f.name, f.value, f.unit, f.detail);
+    }
+    out
+}
+
+/// Writes `<dir>/<suite>.json` and `<dir>/<suite>.md`.
+pub fn write(dir: &Path, suite: &str, figures: &[Figure]) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let m = crate::eval::provenance::machine();
+    let json = serde_json::to_string_pretty(&Report { suite, machine: m.clone(), figures }).map_err(|e| Error::Runtime(e.to_string()))?;
+    let jp = dir.join(format!("{suite}.json"));
+    std::fs::write(&jp, json + "\n").map_err(|e| Error::io(&jp, e))?;
+    let mut md = format!("# Benchmark `{suite}`\n\nMachine: {} ({} cores), {}, {} build.\n\n", m.cpu, m.cores, m.os, m.profile);
+    md += "| figure | value | unit | target | meets | detail |\n|---|---:|---|---:|---|---|\n";
+    for f in figures {
+        let target = f.target.map_or("-".into(), |t| format!("{t}"));
+        let meets = f.meets_target.map_or("-", |b| if b { "yes" } else { "no" });
+        md += &format!("| {} | {:.1} | {} | {} | {} | {} |\n", f.name, f.value, f.unit, target, meets, f.detail);
+    }
+    let mp = dir.join(format!("{suite}.md"));
+    std::fs::write(&mp, md).map_err(|e| Error::io(&mp, e))?;
+    Ok(())
+}
+
+impl Figure {
+    /// A figure where higher is better (a rate): it meets `target` when `value ≥ target`.
+    pub fn at_least(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
+        Figure::new(name, value, unit, target, detail)
+    }
+
+    /// A figure where lower is better (a time): it meets `target` when `value ≤ target`.
+    pub fn at_most(name: &str, value: f64, unit: &str, target: Option<f64>, detail: String) -> Self {
+        Figure { meets_target: target.map(|t| value <= t), ..Figure::new(name, value, unit, target, detail) }
+    }
+}
+
+
+/// A speed suite: the scene (default `scenes/default.toml`), `short` for fewer iterations.
+type SpeedSuite = fn(&SceneConfig, bool, &dyn Progress) -> Result<Vec<Figure>>;
+
+pub enum Suite {
+    /// The closed-loop policy benchmark.
+    Policy(fn() -> policy::Suite),
+    Speed(SpeedSuite),
+}
+
+/// Every suite `bench --suite` runs. A new one is a function and a line here.
+pub const SUITES: &[(&str, Suite)] = &[
+    ("quick", Suite::Policy(policy::Suite::quick)),
+    ("paper", Suite::Policy(policy::Suite::paper)),
+    ("sim", Suite::Speed(sim)),
+    ("render", Suite::Speed(render)),
+    ("tasks", Suite::Speed(tasks)),
+    ("policy", Suite::Speed(policy_speed)),
+    ("perception", Suite::Speed(perception::suite)),
+    ("rtde", Suite::Speed(rtde_suite)),
+];
+
+fn sim(scene: &SceneConfig, short: bool, progress: &dyn Progress) -> Result<Vec<Figure>> {
+    let robot = Robot::load(&scene.robot_path())?;
+    let (steps, solves, repeats) = if short { (500, 5_000, 1) } else { (4_000, 50_000, 5) };
+    let bar = progress.phase("physics, ik", 2);
+    let physics = speed::physics_rate(scene, 20, steps, repeats)?;
+    bar.inc(1);
+    let ik = speed::ik_rate(&robot, solves, repeats)?;
+    bar.finish_and_clear();
+    Ok(vec![physics, ik])
+}
+
+fn render(scene: &SceneConfig, short: bool, _: &dyn Progress) -> Result<Vec<Figure>> {
+    let frames = if short { 20 } else { 200 };
+    let mut figures = Vec::new();
+    for b in [Backend::Gl, Backend::Vulkan] {
+        match speed::render_rate(scene, b, frames) {
+            Ok(f) => figures.extend(f),
+            Err(e) => eprintln!("render bench on {b:?} skipped: {e}"),
+        }
+    }
+    if figures.is_empty() {
+        return Err(Error::Runtime("render bench: no backend could render".into()));
+    }
+    Ok(figures)
+}
+
+fn tasks(_: &SceneConfig, short: bool, _: &dyn Progress) -> Result<Vec<Figure>> {
+    let n = if short { 2 } else { 10 };
+    let mut figures = Vec::new();
+    for path in crate::task::shipped_paths() {
+        figures.extend(speed::task_rate(&path, n, Backend::Auto)?);
+    }
+    Ok(figures)
+}
+
+fn policy_speed(_: &SceneConfig, short: bool, _: &dyn Progress) -> Result<Vec<Figure>> {
+    speed::policy_rate(Path::new("tasks/lift.toml"), if short { 10 } else { 40 })
+}
+
+fn rtde_suite(scene: &SceneConfig, short: bool, _: &dyn Progress) -> Result<Vec<Figure>> {
+    let robot = Robot::load(&scene.robot_path())?;
+    rtde::rtde_latency(&robot, if short { 2.0 } else { 10.0 })
+}
+
+pub struct BenchArgs {
+    pub suite: String,
+    pub scene: Option<PathBuf>,
+    pub out: Option<PathBuf>,
+    pub check: Option<PathBuf>,
+    pub short: bool,
+}
+
+/// `bench --suite <name>`.
+pub fn run(a: &BenchArgs, progress: &dyn Progress) -> Result<()> {
+    let suite = SUITES.iter().find(|(n, _)| *n == a.suite).map(|(_, s)| s).ok_or_else(|| {
+        let known: Vec<&str> = SUITES.iter().map(|(n, _)| *n).collect();
+        Error::Runtime(format!("unknown bench suite '{}' (available: {})", a.suite, known.join(", ")))
+    })?;
+    match suite {
+        Suite::Policy(make) => {
+            let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results").join(&a.suite));
+            let table = policy::run_suite(&make(), a.scene.as_deref(), &out, progress)?;
+            print!("{}", crate::eval::report::markdown(&table));
+            println!("\nwritten to {}", out.display());
+            if let Some(reference) = &a.check {
+                let text = crate::error::read_text(reference)?;
+                let rt: crate::eval::report::Table = serde_json::from_str(&text).map_err(|e| Error::Parse { path: reference.clone(), message: e.to_string() })?;
+                let bad = crate::eval::report::regressions(&table, &rt);
+                if !bad.is_empty() {
+                    return Err(Error::Runtime(format!("regression against {}:\n{}", reference.display(), bad.join("\n"))));
+                }
+                println!("no regression against {} ({} rows)", reference.display(), rt.rows.len());
+            }
+        }
+        Suite::Speed(f) => {
+            if a.check.is_some() {
+                return Err(Error::Runtime("--check applies to the quick and paper suites".into()));
+            }
+            let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results/bench"));
+            let scene = crate::jobs::scene_or_default(a.scene.as_deref())?;
+            let figures = f(&scene, a.short, progress)?;
+            print!("{}", summary(&figures));
+            write(&out, &a.suite, &figures)?;
+            println!("written to {}", out.display());
+        }
+    }
+    Ok(())
+}
+
+/// A task's setup for a suite (its own scene).
+pub(crate) fn setup(task: &Path) -> Result<Setup> {
+    Setup::load(task, None)
+}

@@ -1,0 +1,118 @@
+//! `eval`: closed-loop episodes of a trained policy. The agent acts in the simulator from the
+//! camera and robot state alone, the task's rubric scores it. Episodes run in parallel, each
+//! from its own seed, with one renderer and agent per worker, and come back in (split, seed)
+//! order, so the table is the same at any thread count.
+//!
+//! An episode record holds only what the seed determines (byte-for-byte reproducible); the
+//! step-time breakdown, which the machine determines, is kept beside it.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use indicatif::ProgressBar;
+
+use crate::config::task::Split;
+use crate::error::{Error, Result};
+use crate::eval::report;
+use crate::jobs::Setup;
+use crate::policy::{Checkpoint, KeypointAgent};
+use crate::render::{Backend, Renderer};
+use crate::task::SimEnv;
+use crate::types::{Agent, Decision, Hooks, Observation, Rollout, RolloutOptions, rollout};
+use crate::viz::StepView;
+
+/// Policy evaluation seeds: disjoint from demonstrations (0, 1, …) and from the experts' own
+/// evaluation seeds.
+pub const POLICY_SEED_BASE: u64 = 200_000;
+
+/// `n` episodes per split on seeds `POLICY_SEED_BASE + i` (instances in turn), with one
+/// renderer and agent per worker thread (`make_agent` builds them).
+pub fn evaluate<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sync), variant: &str, splits: &[Split], n: usize, bar: &ProgressBar) -> Result<Vec<Rollout>> {
+    let cfg = s.task.config();
+    for &split in splits {
+        if cfg.objects.get(split).is_empty() {
+            return Err(Error::invalid(&cfg.source, format!("objects.{}", split.name()), "has no instances to evaluate on"));
+        }
+    }
+    let jobs: Vec<(Split, usize)> = splits.iter().flat_map(|&split| (0..n).map(move |i| (split, i))).collect();
+    let init = || Renderer::new(Backend::Auto).and_then(|r| Ok((r, make_agent()?)));
+    let episode = |(renderer, agent): &mut (Renderer, A), (split, i): (Split, usize)| {
+        let mut env = s.env(Some(renderer));
+        let k = cfg.objects.get(split).len();
+        rollout(&mut env, agent, &RolloutOptions::new(split, i % k, POLICY_SEED_BASE + i as u64).variant(variant), &mut ())
+    };
+    crate::par::map_ordered(jobs, init, episode, bar)
+}
+
+/// Closed-loop episodes of a checkpoint: `n` per split.
+pub fn evaluate_policy(s: &Setup, ckpt: &Arc<Checkpoint>, variant: &str, splits: &[Split], n: usize, bar: &ProgressBar) -> Result<Vec<Rollout>> {
+    evaluate(s, &|| crate::policy::agent(ckpt.clone()), variant, splits, n, bar)
+}
+
+/// A hook that hands every step of a keypoint agent's episode to `f`.
+pub struct Recorder<F>(pub F);
+
+impl<F: FnMut(&StepView) -> Result<()>> Hooks<SimEnv<'_>, KeypointAgent> for Recorder<F> {
+    fn decided(&mut self, env: &SimEnv<'_>, agent: &KeypointAgent, step: usize, obs: &Observation, decision: &Decision) -> Result<()> {
+        let p = env.world().tcp_pose().translation.vector;
+        (self.0)(&StepView { step, obs, decision, agent, tcp: [p.x, p.y, p.z] })
+    }
+}
+
+pub struct EvalArgs {
+    pub checkpoint: PathBuf,
+    pub task: PathBuf,
+    pub scene: Option<PathBuf>,
+    pub episodes: usize,
+    pub splits: Vec<Split>,
+    pub out: PathBuf,
+    pub record: Option<PathBuf>,
+}
+
+/// `eval`: the table, plots and records of `episodes` per split in `out`; with `record`, a
+/// rerun recording of the first episode of the first split.
+pub fn run(a: &EvalArgs) -> Result<()> {
+    let started = std::time::Instant::now();
+    let s = Setup::load(&a.task, a.scene.as_deref())?;
+    let ckpt = Arc::new(Checkpoint::load(&a.checkpoint)?);
+    if ckpt.meta.task != s.task.config().name {
+        return Err(Error::Runtime(format!("{}: trained for task '{}', not '{}'", a.checkpoint.display(), ckpt.meta.task, s.name())));
+    }
+    let bar = crate::jobs::bar((a.episodes * a.splits.len()) as u64, "episodes");
+    let variant = if ckpt.meta.policy.gating { "gated" } else { "no-gating" };
+    let res = evaluate_policy(&s, &ckpt, variant, &a.splits, a.episodes, &bar)?;
+    bar.finish_and_clear();
+    report::write_records(&a.out, &res)?;
+    if let (Some(path), Some(&split)) = (&a.record, a.splits.first()) {
+        record(&s, &ckpt, variant, split, path)?;
+    }
+    let m = crate::eval::provenance::machine();
+    let records: Vec<_> = res.into_iter().map(|r| r.record).collect();
+    let table = report::Table {
+        suite: format!("eval {}", a.checkpoint.display()),
+        machine: format!("{} ({} cores, {})", m.cpu, m.cores, m.profile),
+        perception: format!("{} (oracle = ground truth)", ckpt.meta.reference.backend),
+        wall_seconds: started.elapsed().as_secs_f64(),
+        notes: vec![format!("checkpoint {} (task {}, commit {})", a.checkpoint.display(), ckpt.meta.task, ckpt.meta.git_commit)],
+        rows: report::rows(&records),
+    };
+    report::write(&a.out, &table)?;
+    print!("{}", report::markdown(&table));
+    println!("\nwritten to {}", a.out.display());
+    Ok(())
+}
+
+/// A rerun recording of the episode on `POLICY_SEED_BASE`, instance 0 of `split`.
+pub fn record(s: &Setup, ckpt: &Arc<Checkpoint>, variant: &str, split: Split, path: &Path) -> Result<Rollout> {
+    let mut rec = crate::viz::Recording::create(path)?;
+    let mut agent = KeypointAgent::new(ckpt.clone())?;
+    let mut renderer = Renderer::new(Backend::Auto)?;
+    let seed = POLICY_SEED_BASE;
+    let r = {
+        let mut env = s.env(Some(&mut renderer));
+        rollout(&mut env, &mut agent, &RolloutOptions::new(split, 0, seed).variant(variant), &mut Recorder(|v: &StepView| rec.log_step(v)))?
+    };
+    rec.finish()?;
+    println!("recorded {} episode seed {seed} ({} steps, success {}) to {}", split.name(), r.record.steps, r.record.success, path.display());
+    Ok(r)
+}

@@ -1,0 +1,130 @@
+//! `train`: expert demonstrations (live, or recorded files replayed) → keypoint trajectories
+//! from the policy's own perception → behaviour cloning → a checkpoint.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use indicatif::ProgressBar;
+
+use crate::config::SceneConfig;
+use crate::data::trajectories;
+use crate::error::Result;
+use crate::keypoints::{PerceptionSpec, Reference};
+use crate::policy::checkpoint::{CheckpointMeta, FORMAT, git_commit};
+use crate::policy::train::{self, Demo, TrainConfig};
+use crate::policy::{Checkpoint, KeypointPolicy, PolicyConfig};
+use crate::render::{Backend, Renderer};
+use crate::sim::Robot;
+use crate::task::Task;
+
+/// The task's reference keypoints (first frame of seen demo 0) with `perception`.
+fn task_reference(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec) -> Result<Reference> {
+    let mut renderer = Renderer::new(Backend::Auto)?;
+    let mut pipe = perception.build()?;
+    Ok(crate::jobs::keypoints::reference(task, scene, robot, &mut pipe, &mut renderer)?.0)
+}
+
+/// The task's reference keypoints (first frame of seen demo 0) and `demos` expert
+/// demonstrations (seeds 0…) as keypoint trajectories from `perception` on the rendered frames.
+pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, demos: usize, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
+    let reference = task_reference(task, scene, robot, perception)?;
+    let all = trajectories::collect(task, scene, robot, perception, &reference, demos, 0, bar)?;
+    if all.is_empty() {
+        return Err(crate::Error::Runtime(format!("{}: none of the {demos} expert demonstrations succeeded", task.config().name)));
+    }
+    Ok((reference, all))
+}
+
+/// The reference keypoints and the keypoint trajectories of recorded demonstrations in `dir`
+/// (replayed from their seeds and actions, see `trajectories::from_files`).
+pub fn recorded_demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, dir: &Path, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
+    let reference = task_reference(task, scene, robot, perception)?;
+    let all = trajectories::from_files(task, scene, robot, perception, &reference, dir, bar)?;
+    if all.is_empty() {
+        return Err(crate::Error::Runtime(format!("{}: no successful demonstrations to train on", dir.display())));
+    }
+    Ok((reference, all))
+}
+
+/// Trains a policy on keypoint demonstrations. `progress(step, loss)` reports training.
+pub fn fit(task: &dyn Task, reference: &Reference, demos: &[Demo], perception: &PerceptionSpec, policy: PolicyConfig, tc: &TrainConfig, progress: &dyn Fn(usize, f32)) -> Result<Checkpoint> {
+    let policy = PolicyConfig { k_object: reference.anchors.len(), ..policy };
+    let (tr, val) = train::split_demos(demos, tc.val_fraction);
+    let normalizer = train::fit_normalizer(&policy, tr)?;
+    let model = KeypointPolicy::init(policy.clone(), tc.seed)?;
+    let summary = train::train(&model, &normalizer, tr, val, tc, progress)?;
+    let meta = CheckpointMeta {
+        format: FORMAT,
+        agent: "keypoint".into(),
+        task: task.config().name.clone(),
+        policy,
+        normalizer,
+        reference: reference.clone(),
+        perception: perception.clone(),
+        train: tc.clone(),
+        summary,
+        git_commit: git_commit(),
+    };
+    Ok(Checkpoint { meta, policy: model })
+}
+
+/// `demonstrations` then `fit`.
+#[allow(clippy::too_many_arguments)]
+pub fn train_policy(
+    task: &Arc<dyn Task>,
+    scene: &SceneConfig,
+    robot: &Arc<Robot>,
+    perception: &PerceptionSpec,
+    policy: PolicyConfig,
+    tc: &TrainConfig,
+    demos: usize,
+    demo_bar: &ProgressBar,
+    progress: &dyn Fn(usize, f32),
+) -> Result<Checkpoint> {
+    let (reference, all) = demonstrations(task, scene, robot, perception, demos, demo_bar)?;
+    fit(task.as_ref(), &reference, &all, perception, policy, tc, progress)
+}
+
+pub struct TrainArgs {
+    pub task: PathBuf,
+    pub scene: Option<PathBuf>,
+    pub demos: usize,
+    pub demos_dir: Option<PathBuf>,
+    pub perception: PerceptionSpec,
+    pub policy: PolicyConfig,
+    pub train: TrainConfig,
+    pub out: PathBuf,
+}
+
+/// `train`: demonstrations, then `fit`, then the checkpoint at `out`.
+pub fn run(a: &TrainArgs) -> Result<()> {
+    let s = crate::jobs::Setup::load(&a.task, a.scene.as_deref())?;
+    let dbar = crate::jobs::bar(a.demos as u64, "demonstrations");
+    let (reference, data) = match &a.demos_dir {
+        Some(dir) => recorded_demonstrations(&s.task, &s.scene, &s.robot, &a.perception, dir, &dbar)?,
+        None => demonstrations(&s.task, &s.scene, &s.robot, &a.perception, a.demos, &dbar)?,
+    };
+    dbar.finish_and_clear();
+    let tbar = crate::jobs::bar(a.train.steps as u64, "training");
+    let ckpt = fit(s.task.as_ref(), &reference, &data, &a.perception, a.policy.clone(), &a.train, &|step, l| {
+        tbar.set_position(step as u64 + 1);
+        tbar.set_message(format!("training (loss {l:.4})"));
+    })?;
+    tbar.finish_and_clear();
+    ckpt.save(&a.out)?;
+    let m = &ckpt.meta.summary;
+    println!(
+        "{}: {} train + {} validation demos, {} samples, {} parameters, {:.1} s; loss {:.4} -> {:.4}{}; written to {}",
+        s.name(),
+        m.train_demos,
+        m.val_demos,
+        m.samples,
+        m.parameters,
+        m.seconds,
+        m.losses.first().map_or(f32::NAN, |l| l.1),
+        m.losses.last().map_or(f32::NAN, |l| l.1),
+        m.val_losses.last().map_or(String::new(), |v| format!(", validation {:.4}", v.1)),
+        a.out.with_extension("safetensors").display()
+    );
+    Ok(())
+}

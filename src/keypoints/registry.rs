@@ -1,0 +1,83 @@
+//! The perception backends by name: what `--perception` and `--tracker` choose. A new backend
+//! is its file (an `Affordance`, `DenseFeatures` or `PointTracker`) and one line here.
+
+use std::path::PathBuf;
+
+use crate::error::{Error, Result};
+use crate::keypoints::tracker::{LkParams, LucasKanade, PointTracker};
+use crate::keypoints::{Affordance, DenseFeatures, learned, oracle, redetect, text};
+
+/// Where `train-perception` writes and `--perception learned` reads the affordance net.
+pub const AFFORDANCE_MODEL: &str = "models/affordance.safetensors";
+/// Where `train-perception` writes and `--perception learned` reads the descriptor net.
+pub const DESCRIPTOR_MODEL: &str = "models/descriptors.safetensors";
+
+type MakeAffordance = fn() -> Result<Box<dyn Affordance>>;
+type MakeFeatures = fn() -> Result<Box<dyn DenseFeatures>>;
+/// A tracker, given the features backend's name (a learned tracker re-detects by descriptor).
+type MakeTracker = fn(features: &str) -> Result<Box<dyn PointTracker>>;
+
+/// Affordance backends: prompt + frame → heatmap.
+pub const AFFORDANCES: &[(&str, MakeAffordance)] = &[
+    ("oracle", || Ok(Box::new(oracle::OracleAffordance))),
+    ("learned", || Ok(Box::new(learned::LearnedAffordance::new(learned::AffordanceNet::load(&model(AFFORDANCE_MODEL)?)?, text::TextEncoder::installed()?)))),
+];
+
+/// Dense feature backends: frame → per-pixel descriptors.
+pub const FEATURES: &[(&str, MakeFeatures)] = &[
+    ("oracle", || Ok(Box::new(oracle::OracleFeatures::default()))),
+    ("learned", || Ok(Box::new(learned::descriptors::LearnedFeatures { net: learned::descriptors::DescriptorNet::load(&model(DESCRIPTOR_MODEL)?)? }))),
+];
+
+/// Point trackers.
+pub const TRACKERS: &[(&str, MakeTracker)] = &[
+    ("oracle", |_| Ok(Box::new(oracle::OracleTracker::default()))),
+    ("lk", |features| lucas_kanade(features, LkParams::default())),
+    // The ablation of the in-hand prior.
+    ("lk-nohand", |features| lucas_kanade(features, LkParams { hand_radius: 0.0, ..LkParams::default() })),
+];
+
+/// `--perception` names: which affordance and which feature backend each runs. The
+/// `learned-*` rows swap in one learned stage alone (stage ablations; the label says so).
+pub const PERCEPTION: &[(&str, &str, &str)] = &[
+    ("oracle", "oracle", "oracle"),
+    ("learned", "learned", "learned"),
+    ("learned-affordance", "learned", "oracle"),
+    ("learned-features", "oracle", "learned"),
+];
+
+fn model(p: &str) -> Result<PathBuf> {
+    let path = PathBuf::from(p);
+    if !path.exists() {
+        return Err(Error::Runtime(format!("{}: no learned perception model; train them with `afford2act train-perception`", path.display())));
+    }
+    Ok(path)
+}
+
+/// Lucas–Kanade on the frames; with learned features it re-detects lost points by descriptor.
+fn lucas_kanade(features: &str, params: LkParams) -> Result<Box<dyn PointTracker>> {
+    let lk = LucasKanade::new(params);
+    if features == "learned" {
+        let f = (lookup(FEATURES, "features", features)?)()?;
+        return Ok(Box::new(redetect::Redetecting::new(lk, f)));
+    }
+    Ok(Box::new(lk))
+}
+
+fn names<T>(list: &[(&str, T)]) -> String {
+    list.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
+}
+
+fn lookup<T: Copy>(list: &[(&str, T)], what: &str, name: &str) -> Result<T> {
+    list.iter().find(|(n, _)| *n == name).map(|(_, f)| *f).ok_or_else(|| Error::Runtime(format!("unknown {what} '{name}' (expected {})", names(list))))
+}
+
+/// The backends `perception` and `tracker` name.
+pub fn backends(perception: &str, tracker: &str) -> Result<(Box<dyn Affordance>, Box<dyn DenseFeatures>, Box<dyn PointTracker>)> {
+    let &(_, aff, feat) = PERCEPTION.iter().find(|(n, _, _)| *n == perception).ok_or_else(|| {
+        let known: Vec<&str> = PERCEPTION.iter().map(|(n, _, _)| *n).collect();
+        Error::Runtime(format!("perception '{perception}': expected {}", known.join(", ")))
+    })?;
+    let make_tracker = lookup(TRACKERS, "tracker", tracker)?;
+    Ok(((lookup(AFFORDANCES, "affordance", aff)?)()?, (lookup(FEATURES, "features", feat)?)()?, make_tracker(feat)?))
+}

@@ -1,0 +1,225 @@
+//! The simulator behind `Env`: a task episode in a rapier world, observed through the
+//! renderer, its rubric latched after every step. And the two agents that read the
+//! simulator's privileged state through `Env::privileged`: the scripted expert and, for
+//! rubric checks, an agent that never moves.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use rand_chacha::ChaCha8Rng;
+
+use crate::config::SceneConfig;
+use crate::config::task::Split;
+use crate::error::{Error, Result};
+use crate::render::Renderer;
+use crate::sim::view::{self, SceneView};
+use crate::sim::{Robot, World};
+use crate::task::{Task, TaskEpisode, episode};
+use crate::types::{Action, Agent, Decision, Env, EpisodeId, Info, Needs, Observation, Privileged, ResetOptions, Rubric, Step};
+
+/// One running episode.
+struct Running {
+    world: World,
+    task: Box<dyn TaskEpisode>,
+    rng: ChaCha8Rng,
+    rubric: Rubric,
+    steps: usize,
+    split: Split,
+    seed: u64,
+    needs: Needs,
+    view: Option<SceneView>,
+    /// The renderer's mesh count before this episode uploaded its own (none: nothing uploaded).
+    meshes: Option<usize>,
+}
+
+impl Privileged for Running {
+    fn expert_action(&mut self) -> Result<Action> {
+        self.task.expert(&self.world, &mut self.rng)
+    }
+}
+
+/// A task in the simulator as an `Env`. One renderer serves many episodes: each episode's
+/// meshes leave it when the next episode starts or the environment is dropped. Without a
+/// renderer the environment serves agents that need no frames (scripted experts).
+pub struct SimEnv<'a> {
+    task: Arc<dyn Task>,
+    scene: &'a SceneConfig,
+    robot: Arc<Robot>,
+    renderer: Option<&'a mut Renderer>,
+    ep: Option<Running>,
+}
+
+impl<'a> SimEnv<'a> {
+    pub fn new(task: Arc<dyn Task>, scene: &'a SceneConfig, robot: Arc<Robot>, renderer: Option<&'a mut Renderer>) -> Self {
+        SimEnv { task, scene, robot, renderer, ep: None }
+    }
+
+    pub fn task(&self) -> &Arc<dyn Task> {
+        &self.task
+    }
+
+    fn running(&self) -> &Running {
+        self.ep.as_ref().expect("SimEnv: reset before use")
+    }
+
+    /// The episode's world (privileged: scoring, demonstrations and the emulated robot).
+    /// Panics before the first `reset`.
+    pub fn world(&self) -> &World {
+        &self.running().world
+    }
+
+    pub fn rubric(&self) -> &Rubric {
+        &self.running().rubric
+    }
+
+    /// Control steps taken in this episode.
+    pub fn steps(&self) -> usize {
+        self.running().steps
+    }
+
+    /// This step's sub-goal conditions, not latched (what `render --task` prints).
+    pub fn conditions(&mut self) -> Result<Vec<bool>> {
+        let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: no episode (reset first)".into()))?;
+        ep.task.evaluate(&ep.world)
+    }
+
+    /// Renders the current frame (and ground truth with `truth`); an error without a renderer.
+    pub fn observe(&mut self, truth: bool) -> Result<Observation> {
+        let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: no episode (reset first)".into()))?;
+        match (self.renderer.as_deref_mut(), ep.view.as_mut()) {
+            (Some(r), Some(v)) => view::observe(r, v, &ep.world, truth),
+            _ => Err(Error::Runtime("SimEnv: frames were not asked for (Needs::frames) or there is no renderer".into())),
+        }
+    }
+
+    /// One control period: the action through IK and physics, the task's own physics, the
+    /// rubric latched; no observation (the emulated robot renders only when its camera asks).
+    pub fn advance(&mut self, action: &Action) -> Result<()> {
+        let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: step before reset".into()))?;
+        ep.world.control_step(action)?;
+        ep.task.after_step(&mut ep.world);
+        ep.steps += 1;
+        let conds = ep.task.evaluate(&ep.world)?;
+        ep.rubric.latch(&conds, ep.steps);
+        Ok(())
+    }
+
+    fn end_episode(&mut self) {
+        if let (Some(Running { meshes: Some(m), .. }), Some(r)) = (self.ep.take(), self.renderer.as_deref_mut()) {
+            r.truncate_meshes(m);
+        }
+    }
+
+    fn current(&mut self, truth: bool) -> Result<Step> {
+        let t = Instant::now();
+        let frames = self.running().needs.frames;
+        let observation = if frames { self.observe(truth)? } else { view::unrendered(self.world()) };
+        let render_ms = if frames { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
+        let ep = self.running();
+        Ok(Step {
+            observation,
+            terminated: ep.rubric.complete(),
+            truncated: ep.steps >= self.task.config().horizon,
+            info: Info { step: ep.steps, rubric: ep.rubric.clone(), render_ms, physics_ms: 0.0 },
+        })
+    }
+}
+
+impl Env for SimEnv<'_> {
+    /// Resets the task for instance `options.instance` of `options.split` with `seed` (see
+    /// `episode::reset`).
+    fn reset(&mut self, seed: u64, options: &ResetOptions) -> Result<Step> {
+        self.end_episode();
+        let (world, mut task, rng) = episode::reset(&self.task, self.scene, &self.robot, options.split, options.instance, seed)?;
+        let mut rubric = Rubric::new(self.task.subgoals());
+        rubric.latch(&task.evaluate(&world)?, 0);
+        let needs = options.needs;
+        let (view, meshes) = match (needs.frames, self.renderer.as_deref_mut()) {
+            (false, _) => (None, None),
+            (true, Some(r)) => {
+                let meshes = r.mesh_count();
+                (Some(SceneView::new(r, &world)), Some(meshes))
+            }
+            (true, None) => return Err(Error::Runtime(format!("{}: the agent needs camera frames, but this environment has no renderer", self.task.config().name))),
+        };
+        self.ep = Some(Running { world, task, rng, rubric, steps: 0, split: options.split, seed, needs, view, meshes });
+        self.current(needs.truth_first)
+    }
+
+    fn step(&mut self, action: &Action) -> Result<Step> {
+        let t = Instant::now();
+        self.advance(action)?;
+        let physics_ms = t.elapsed().as_secs_f64() * 1e3;
+        let truth = self.running().needs.truth_tracking;
+        let mut s = self.current(truth)?;
+        s.info.physics_ms = physics_ms;
+        Ok(s)
+    }
+
+    fn episode(&self) -> EpisodeId {
+        match &self.ep {
+            Some(ep) => EpisodeId {
+                task: self.task.config().name.clone(),
+                split: Some(ep.split),
+                instance: ep.world.object_spec(ep.task.state().main).name.clone(),
+                seed: ep.seed,
+            },
+            None => EpisodeId { task: self.task.config().name.clone(), ..Default::default() },
+        }
+    }
+
+    fn privileged(&mut self) -> Option<&mut dyn Privileged> {
+        self.ep.as_mut().map(|e| e as &mut dyn Privileged)
+    }
+}
+
+impl Drop for SimEnv<'_> {
+    fn drop(&mut self) {
+        self.end_episode();
+    }
+}
+
+/// The task's scripted expert: acts on privileged state. It needs no frames; `observing`
+/// renders them anyway, for jobs that watch the expert's episodes (keypoint metrics, speed).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct ExpertAgent {
+    observe: Needs,
+}
+
+impl ExpertAgent {
+    pub fn new() -> Self {
+        ExpertAgent::default()
+    }
+
+    pub fn observing(observe: Needs) -> Self {
+        ExpertAgent { observe }
+    }
+}
+
+impl Agent for ExpertAgent {
+    fn needs(&self) -> Needs {
+        Needs { privileged: true, ..self.observe }
+    }
+
+    fn reset(&mut self) {}
+
+    fn act(&mut self, _: &Observation, privileged: Option<&mut dyn Privileged>) -> Result<Decision> {
+        let p = privileged.ok_or_else(|| Error::Runtime("the scripted expert needs the simulator's privileged state; this environment has none".into()))?;
+        Ok(Decision::new(p.expert_action()?))
+    }
+}
+
+/// An agent that never moves (for rubric sanity checks).
+pub struct IdleAgent;
+
+impl Agent for IdleAgent {
+    fn needs(&self) -> Needs {
+        Needs::default()
+    }
+
+    fn reset(&mut self) {}
+
+    fn act(&mut self, _: &Observation, _: Option<&mut dyn Privileged>) -> Result<Decision> {
+        Ok(Decision::new(Action::default()))
+    }
+}
