@@ -28,7 +28,7 @@ pub mod jobs;
 pub mod keypoints;
 pub mod math;
 pub mod nn;
-pub mod par;
+pub(crate) mod par;
 pub mod policy;
 pub mod real;
 pub mod render;

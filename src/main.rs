@@ -342,6 +342,12 @@ enum Command {
         #[arg(long, default_value = "results/deploy")]
         out: PathBuf,
     },
+    /// Remakes a results folder's tables and plots from its episode records (episodes.jsonl),
+    /// keeping its table.json header; adds the paired comparisons to older tables.
+    Report {
+        #[arg(long)]
+        dir: PathBuf,
+    },
     /// Benchmarks. `quick` and `paper`: the closed-loop policy benchmark (demonstrations,
     /// training, evaluation; tables and plots in <out>, default results/<suite>). `sim`,
     /// `render`, `tasks`, `policy`, `perception` (the learned keypoint pipeline's first frame
@@ -415,6 +421,7 @@ fn run(cli: Cli) -> afford2act::Result<()> {
             let ur = Ur3eOptions { host: robot, rtde_port, secondary_port, gripper_port, dry_run, pace: !no_pace, use_gripper: !no_gripper, ..Default::default() };
             jobs::deploy::run_job(&jobs::deploy::DeployConfig { checkpoint, camera, calibration, task, scene, split, instance, seed, steps, ur }, &out)
         }
+        Command::Report { dir } => jobs::report::run(&dir),
         Command::Bench { suite, scene, out, check, short } => jobs::bench::run(&jobs::bench::BenchArgs { suite, scene, out, check, short }, &jobs::Bars),
     }
 }

@@ -103,6 +103,21 @@ fn affordance_net_checkpoints_fail_clearly_and_training_lowers_the_loss() {
 
 #[test]
 fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
+    paraphrases_give_the_canonical_prompts_mask("train");
+}
+
+/// The held-out paraphrases: never seen by the affordance net's training. It fails today (the
+/// net learned its training phrases, not the language: README "Keypoints", issue 16), so it is
+/// run on demand (`cargo test --test text -- --ignored`) until the net generalises.
+#[test]
+#[ignore = "held-out paraphrases miss IoU 0.8 with the shipped net (8 of 12); results/keypoints/eval_paraphrases.md"]
+fn eval_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
+    paraphrases_give_the_canonical_prompts_mask("eval");
+}
+
+/// Every paraphrase of `which` (`train` or `eval`) against its canonical prompt: the shipped
+/// net's masks inside the task's workspace, IoU ≥ 0.8 (the issue's target).
+fn paraphrases_give_the_canonical_prompts_mask(which: &str) {
     use afford2act::config::SceneConfig;
     use afford2act::config::task::Split;
     use afford2act::keypoints::learned::{AffordanceNet, LearnedAffordance};
@@ -125,7 +140,8 @@ fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
         let obs = afford2act::sim::view::observe(&mut r, &mut view, &world, false).unwrap();
         let roi = afford2act::jobs::keypoints::workspace(&t, &scene, &robot).unwrap().roi(&obs.camera, obs.frame.width, obs.frame.height);
         let canon = &t.config().prompts.canonical;
-        for p in &t.config().prompts.train {
+        let list = if which == "train" { &t.config().prompts.train } else { &t.config().prompts.eval };
+        for p in list {
             let n = normalize_prompt(p);
             let label = canon.iter().find(|x| normalize_prompt(x) == n).or(canon.last()).unwrap();
             let mut mask = |q: &str| pipe.masks(&obs, &[q.to_string()], roi).unwrap().1.remove(0);

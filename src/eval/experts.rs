@@ -7,11 +7,9 @@ use serde::Serialize;
 
 use crate::config::task::Split;
 use crate::error::{Error, Result};
+use crate::eval::protocol::SeedRange;
 use crate::eval::report;
 use crate::types::EpisodeRecord;
-
-/// Expert evaluation seeds start here, disjoint from demonstration seeds (0, 1, …).
-pub const EVAL_SEED_BASE: u64 = 100_000;
 
 #[derive(Debug, Clone, Serialize)]
 pub struct SplitRate {
@@ -28,13 +26,16 @@ pub struct SplitRate {
 #[derive(Debug, Clone, Serialize)]
 pub struct ExpertReport {
     pub task: String,
+    /// The seed range the episodes ran on (`eval::protocol`).
+    pub seeds: String,
     pub subgoals: Vec<String>,
     pub splits: Vec<SplitRate>,
+    pub provenance: crate::eval::provenance::Provenance,
 }
 
 impl ExpertReport {
     /// The report of one task's expert episodes (any order; seeds sort the failures).
-    pub fn from_records(task: &str, subgoals: &[&str], records: &[EpisodeRecord]) -> Self {
+    pub fn from_records(task: &str, subgoals: &[&str], seeds: &SeedRange, records: &[EpisodeRecord]) -> Self {
         let splits = report::rows(records)
             .into_iter()
             .map(|r| {
@@ -43,17 +44,16 @@ impl ExpertReport {
                 SplitRate { split: r.split, episodes: r.episodes, successes: r.successes, rate: r.rate, ci95: r.ci95, subgoal_rates: r.subgoal_rates, failed_seeds: failed }
             })
             .collect();
-        ExpertReport { task: task.into(), subgoals: subgoals.iter().map(|s| s.to_string()).collect(), splits }
+        ExpertReport { task: task.into(), seeds: seeds.label(), subgoals: subgoals.iter().map(|s| s.to_string()).collect(), splits, provenance: crate::eval::provenance::current(None) }
     }
 }
 
 /// Writes `<dir>/<name>.json` and `<dir>/<name>.md`.
 pub fn write(dir: &Path, name: &str, report: &ExpertReport) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
-    let m = crate::eval::provenance::machine();
     let jp = dir.join(format!("{name}.json"));
     std::fs::write(&jp, serde_json::to_string_pretty(report).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))?;
-    let mut md = format!("# Scripted expert: `{}`\n\nSeeds from {EVAL_SEED_BASE}; machine {} ({} cores).\n\n", report.task, m.cpu, m.cores);
+    let mut md = format!("# Scripted expert: `{}`\n\nEpisodes on the {}; {}.\n\n", report.task, report.seeds, report.provenance.line());
     md += &format!("| split | success | rate | 95% CI | {} |\n|---|---:|---:|---|{}\n", report.subgoals.join(" | "), "---:|".repeat(report.subgoals.len()));
     for s in &report.splits {
         let sub: Vec<String> = s.subgoal_rates.iter().map(|r| format!("{:.0}%", 100.0 * r)).collect();

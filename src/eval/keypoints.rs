@@ -39,7 +39,10 @@ pub struct KeypointReport {
     pub k_object: usize,
     /// The affordance stage looked at the whole frame instead of the task's workspace.
     pub full_frame: bool,
+    /// The seed range of the episodes (`eval::protocol`).
+    pub seeds: String,
     pub splits: Vec<SplitMetrics>,
+    pub provenance: crate::eval::provenance::Provenance,
 }
 
 pub(crate) fn median(v: &mut [f64]) -> f64 {
@@ -64,15 +67,14 @@ pub fn write(dir: &Path, r: &KeypointReport) -> Result<()> {
     let name = format!("{}_{}_{}{}", r.task, r.strategy.replace('+', "_"), r.pipeline.replace('+', "_"), if r.full_frame { "_fullframe" } else { "" });
     let jp = dir.join(format!("{name}.json"));
     std::fs::write(&jp, serde_json::to_string_pretty(r).map_err(|e| Error::Runtime(e.to_string()))? + "\n").map_err(|e| Error::io(&jp, e))?;
-    let m = crate::eval::provenance::machine();
     let mut md = format!(
-        "# Keypoints: `{}`, strategy `{}`, backends `{}` (K = {} object + 4 end-effector)\n\nMachine {} ({} cores). Affordance/features/tracker backends as named; `oracle` = ground truth (upper bound). Mask IoU only for `afford2act` (the affordance mask). The affordance stage looked {}.\n\n",
+        "# Keypoints: `{}`, strategy `{}`, backends `{}` (K = {} object + 4 end-effector)\n\nEpisodes on the {}; {}. Affordance/features/tracker backends as named; `oracle` = ground truth (upper bound). Mask IoU only for `afford2act` (the affordance mask). The affordance stage looked {}.\n\n",
         r.task,
         r.strategy,
         r.pipeline,
         r.k_object,
-        m.cpu,
-        m.cores,
+        r.seeds,
+        r.provenance.line(),
         if r.full_frame { "at the whole frame (`--full-frame`)" } else { "inside the projection of the task's workspace" }
     );
     md += "| split | episodes | mask IoU | on affordance | same part | canonical err (median) | track err median px | p90 px | kept | steps | first frame ms | tracking ms/step |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n";

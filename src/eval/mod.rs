@@ -5,9 +5,11 @@
 pub mod experts;
 pub mod keypoints;
 pub mod plots;
+pub mod protocol;
 pub mod prompts;
 pub mod provenance;
 pub mod report;
+pub mod stats;
 
 /// Wilson score interval for `k` successes in `n` trials at 95 % confidence.
 pub fn wilson(k: usize, n: usize) -> (f64, f64) {

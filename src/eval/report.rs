@@ -11,6 +11,9 @@ use serde::{Deserialize, Serialize};
 use crate::config::task::Split;
 use crate::error::{Error, Result};
 use crate::types::{EpisodeRecord, Rollout};
+use crate::eval::protocol::{TEST_POLICY, TRAIN_DEMOS};
+use crate::eval::provenance::Provenance;
+use crate::eval::stats::Paired;
 use crate::eval::wilson;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -38,6 +41,35 @@ pub struct Table {
     /// Extra facts per task (demonstrations, training time, K), as `task: text`.
     pub notes: Vec<String>,
     pub rows: Vec<Row>,
+    /// Every variant against the first on the same seeds and instances (McNemar exact per
+    /// cell and pooled per task, Holm-corrected across the table).
+    #[serde(default)]
+    pub comparisons: Vec<Paired>,
+    /// The seed ranges the table's episodes came from (`eval::protocol`).
+    #[serde(default)]
+    pub seeds: Vec<String>,
+    /// Which commit, CPU, SIMD set, renderer and crate versions made the table (absent from
+    /// tables made before it was recorded).
+    #[serde(default)]
+    pub provenance: Option<Provenance>,
+}
+
+impl Table {
+    /// The table of `records`: rows, paired comparisons and this run's provenance.
+    pub fn of(suite: String, perception: String, wall_seconds: f64, notes: Vec<String>, records: &[EpisodeRecord]) -> Table {
+        let m = crate::eval::provenance::machine();
+        Table {
+            suite,
+            machine: format!("{} ({} cores, {})", m.cpu, m.cores, m.profile),
+            perception,
+            wall_seconds,
+            notes,
+            rows: rows(records),
+            comparisons: crate::eval::stats::against_first(records),
+            seeds: vec![format!("demonstrations on {}", TRAIN_DEMOS.label()), format!("episodes on {}", TEST_POLICY.label())],
+            provenance: Some(crate::eval::provenance::rendering()),
+        }
+    }
 }
 
 /// Aggregates records into rows, in the order tasks and variants first appear, splits in
@@ -84,6 +116,12 @@ fn pct(v: f64) -> String {
 
 pub fn markdown(t: &Table) -> String {
     let mut md = format!("# Benchmark `{}`\n\nMachine: {}. Perception: {}. Wall time: {:.0} s.\n\n", t.suite, t.machine, t.perception, t.wall_seconds);
+    if !t.seeds.is_empty() {
+        let _ = writeln!(md, "Seeds: {}.\n", t.seeds.join("; "));
+    }
+    if let Some(p) = &t.provenance {
+        let _ = writeln!(md, "Provenance: {}.\n", p.line());
+    }
     for n in &t.notes {
         let _ = writeln!(md, "- {n}");
     }
@@ -94,6 +132,26 @@ pub fn markdown(t: &Table) -> String {
             "| {} | {} | {} | {} | {} | {} | [{}, {}] | {:.1} | {} |",
             r.task, r.variant, r.split.name(), r.episodes, r.successes, pct(r.rate), pct(r.ci95.0), pct(r.ci95.1), r.k_eff_mean, r.errors
         );
+    }
+    if !t.comparisons.is_empty() {
+        md += "\n## Paired comparisons (same seeds and instances; McNemar exact, Holm-corrected across the table)\n\n| task | split | variants | pairs | successes | only first / only second | p | p (Holm) |\n|---|---|---|---:|---:|---:|---:|---:|\n";
+        for c in &t.comparisons {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} vs {} | {} | {} vs {} | {} / {} | {:.3} | {:.3} |",
+                c.task,
+                c.split.map_or("pooled", |s| s.name()),
+                c.a,
+                c.b,
+                c.pairs,
+                c.a_successes,
+                c.b_successes,
+                c.only_a,
+                c.only_b,
+                c.p,
+                c.p_holm
+            );
+        }
     }
     md += "\n## Sub-goal rubric (share of episodes reaching each sub-goal)\n";
     let mut last = String::new();
@@ -164,21 +222,85 @@ pub fn append_records(dir: &Path, results: &[Rollout]) -> Result<()> {
     append_jsonl(&dir.join("timings.jsonl"), &times)
 }
 
-/// A regression check: every row of `current` whose (task, policy, split) is in `reference`
-/// must not fall below the reference's 95 % interval. Returns the failures, one line each.
-pub fn regressions(current: &Table, reference: &Table) -> Vec<String> {
-    let mut out = Vec::new();
+/// What the regression gate found: failures (significant drops) and notes (changes that are
+/// not failures).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Gate {
+    pub failures: Vec<String>,
+    pub notes: Vec<String>,
+}
+
+/// The regression gate. Current and reference episodes share seeds and instances, so each
+/// (task, policy) is compared pair by pair: success and every rubric sub-goal, per split and
+/// pooled over the splits, by a one-sided McNemar exact test for a drop, Holm-corrected across
+/// the whole gate. A drop with adjusted p < `alpha` fails; a cell the reference has and this
+/// run lacks fails. Records that differ at all are reported, and called out when the run is
+/// on the reference's platform (same CPU, SIMD set and renderer), where they should match bit
+/// for bit.
+pub fn regressions(current: &Table, reference: &Table, cur: &[EpisodeRecord], refs: &[EpisodeRecord], alpha: f64) -> Gate {
+    let mut gate = Gate::default();
     for r in &reference.rows {
-        match current.rows.iter().find(|c| c.task == r.task && c.variant == r.variant && c.split == r.split) {
-            None => out.push(format!("{} / {} / {}: missing from this run", r.task, r.variant, r.split.name())),
-            Some(c) if c.rate < r.ci95.0 - 1e-9 => out.push(format!(
-                "{} / {} / {}: success {} is below the reference's interval [{}, {}] (reference {}/{})",
-                r.task, r.variant, r.split.name(), pct(c.rate), pct(r.ci95.0), pct(r.ci95.1), r.successes, r.episodes
-            )),
-            _ => {}
+        if !current.rows.iter().any(|c| c.task == r.task && c.variant == r.variant && c.split == r.split) {
+            gate.failures.push(format!("{} / {} / {}: missing from this run", r.task, r.variant, r.split.name()));
         }
     }
-    out
+    // (label, worse, better): worse = reached in the reference's episode, not in this run's.
+    let mut tests: Vec<(String, usize, usize)> = Vec::new();
+    let mut changed = 0;
+    let mut keys: Vec<(&str, &str)> = Vec::new();
+    for r in refs {
+        if !keys.contains(&(r.task.as_str(), r.variant.as_str())) {
+            keys.push((&r.task, &r.variant));
+        }
+    }
+    for (task, variant) in keys {
+        let pairs: Vec<(&EpisodeRecord, &EpisodeRecord)> = refs
+            .iter()
+            .filter(|r| r.task == task && r.variant == variant)
+            .filter_map(|r| cur.iter().find(|c| c.task == r.task && c.variant == r.variant && c.split == r.split && c.seed == r.seed && c.instance == r.instance).map(|c| (r, c)))
+            .collect();
+        changed += pairs.iter().filter(|(r, c)| r != c).count();
+        let names = pairs.first().map(|p| p.0.subgoal_names.clone()).unwrap_or_default();
+        let outcomes: Vec<(String, Box<dyn Fn(&EpisodeRecord) -> bool>)> = std::iter::once(("success".to_string(), Box::new(|e: &EpisodeRecord| e.success) as Box<dyn Fn(&EpisodeRecord) -> bool>))
+            .chain(names.iter().enumerate().map(|(j, n)| (n.clone(), Box::new(move |e: &EpisodeRecord| e.subgoals.get(j) == Some(&true)) as Box<dyn Fn(&EpisodeRecord) -> bool>)))
+            .collect();
+        for split in Split::ALL.into_iter().map(Some).chain([None]) {
+            let cell: Vec<_> = pairs.iter().filter(|(r, _)| split.is_none_or(|s| r.split == s)).collect();
+            if cell.is_empty() {
+                continue;
+            }
+            for (what, reached) in &outcomes {
+                let worse = cell.iter().filter(|(r, c)| reached(r) && !reached(c)).count();
+                let better = cell.iter().filter(|(r, c)| !reached(r) && reached(c)).count();
+                tests.push((format!("{task} / {variant} / {} / {what}", split.map_or("pooled", |s| s.name())), worse, better));
+            }
+        }
+    }
+    let p: Vec<f64> = tests.iter().map(|t| crate::eval::stats::mcnemar_one_sided(t.1, t.2)).collect();
+    for ((label, worse, better), (p, q)) in tests.iter().zip(p.iter().zip(crate::eval::stats::holm(&p))) {
+        if q < alpha {
+            gate.failures.push(format!("{label}: reached in {worse} reference episodes this run missed, the reverse in {better} (McNemar one-sided p = {p:.4}, Holm {q:.4} < {alpha})"));
+        }
+    }
+    let same = match (&current.provenance, &reference.provenance) {
+        (Some(a), Some(b)) => a.same_platform(b),
+        _ => false,
+    };
+    if changed > 0 {
+        let platform = if same { "on the reference's platform, where they should be identical: something changed the episodes" } else { "on another platform (CPU, SIMD set or renderer), where training may round differently" };
+        gate.notes.push(format!("{changed} of {} episode records differ from the reference's, {platform}", refs.len()));
+    }
+    gate
+}
+
+/// Reads `episodes.jsonl` (one record a line); an error names the file and the line.
+pub fn read_records(path: &Path) -> Result<Vec<EpisodeRecord>> {
+    let text = crate::error::read_text(path)?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| serde_json::from_str(l).map_err(|e| Error::Parse { path: path.to_path_buf(), message: format!("line {}: {e}", i + 1) }))
+        .collect()
 }
 
 #[cfg(test)]
@@ -205,11 +327,11 @@ mod tests {
     }
 
     fn table(records: &[EpisodeRecord]) -> Table {
-        Table { suite: "t".into(), machine: "m".into(), perception: "p".into(), wall_seconds: 1.0, notes: vec![], rows: rows(records) }
+        Table { suite: "t".into(), machine: "m".into(), perception: "p".into(), wall_seconds: 1.0, notes: vec![], rows: rows(records), comparisons: vec![], seeds: vec![], provenance: None }
     }
 
     #[test]
-    fn rows_count_successes_and_subgoals_and_regressions_use_the_interval() {
+    fn rows_count_successes_and_subgoals_and_the_gate_tests_paired_drops() {
         let mut r: Vec<EpisodeRecord> = (0..10).map(|i| rec("lift", Split::Seen, i, [true, i < 8])).collect();
         r.extend((0..4).map(|i| rec("lift", Split::Novel, i, [i < 2, false])));
         let t = table(&r);
@@ -220,14 +342,23 @@ mod tests {
         assert!((seen.ci95.0 - 0.4902).abs() < 1e-4);
         assert_eq!(t.rows[1].subgoal_rates, vec![0.5, 0.0]);
         assert!(csv(&t).lines().nth(1).unwrap().starts_with("lift,gated,seen,10,8,0.8000"));
-        // 5/10 is inside [49 %, 94 %]: fine; 4/10 is below it; a missing row fails too.
-        let five: Vec<EpisodeRecord> = (0..10).map(|i| rec("lift", Split::Seen, i, [true, i < 5])).collect();
-        let mut cur = table(&five);
-        cur.rows.push(t.rows[1].clone());
-        assert!(regressions(&cur, &t).is_empty());
-        let four: Vec<EpisodeRecord> = (0..10).map(|i| rec("lift", Split::Seen, i, [true, i < 4])).collect();
-        let bad = regressions(&table(&four), &t);
-        assert_eq!(bad.len(), 2, "{bad:?}");
-        assert!(bad[0].contains("below") && bad[1].contains("missing"));
+        // The gate pairs episodes by seed: the same records pass with no note.
+        let g = regressions(&t, &t, &r, &r, 0.05);
+        assert_eq!(g, Gate::default());
+        // Three of eight seen successes lost: a drop, but not a significant one at n = 10.
+        let mut three = r.clone();
+        for e in three.iter_mut().filter(|e| e.split == Split::Seen && (5..8).contains(&e.seed)) {
+            (e.success, e.subgoals) = (false, vec![true, false]);
+        }
+        let g = regressions(&table(&three), &t, &three, &r, 0.05);
+        assert!(g.failures.is_empty(), "{:?}", g.failures);
+        assert!(g.notes[0].starts_with("3 of 14 episode records differ") && g.notes[0].contains("another platform"), "{:?}", g.notes);
+        // Every seen success lost, and the novel cell missing: both fail.
+        let none: Vec<EpisodeRecord> = (0..10).map(|i| rec("lift", Split::Seen, i, [true, false])).collect();
+        let g = regressions(&table(&none), &t, &none, &r, 0.05);
+        assert_eq!(g.failures.len(), 5, "{:?}", g.failures);
+        assert!(g.failures[0].contains("novel: missing"));
+        assert!(g.failures.iter().any(|f| f.starts_with("lift / gated / seen / success:") && f.contains("8 reference episodes")), "{:?}", g.failures);
+        assert!(!g.failures.iter().any(|f| f.contains("/ reach:")), "reach never dropped");
     }
 }

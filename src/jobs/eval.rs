@@ -21,9 +21,8 @@ use crate::task::SimEnv;
 use crate::types::{Agent, Decision, Hooks, Observation, Rollout, RolloutOptions, rollout};
 use crate::viz::StepView;
 
-/// Policy evaluation seeds: disjoint from demonstrations (0, 1, …) and from the experts' own
-/// evaluation seeds.
-pub const POLICY_SEED_BASE: u64 = 200_000;
+/// Policy evaluation seeds: the test range (`protocol::TEST_POLICY`).
+pub const POLICY_SEED_BASE: u64 = crate::eval::protocol::TEST_POLICY.start;
 
 /// `n` episodes per split on seeds `POLICY_SEED_BASE + i` (instances in turn), with one
 /// renderer and agent per worker thread (`make_agent` builds them).
@@ -86,16 +85,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     if let (Some(path), Some(&split)) = (&a.record, a.splits.first()) {
         record(&s, &ckpt, variant, split, path)?;
     }
-    let m = crate::eval::provenance::machine();
     let records: Vec<_> = res.into_iter().map(|r| r.record).collect();
-    let table = report::Table {
-        suite: format!("eval {}", a.checkpoint.display()),
-        machine: format!("{} ({} cores, {})", m.cpu, m.cores, m.profile),
-        perception: format!("{} (oracle = ground truth)", ckpt.meta.reference.backend),
-        wall_seconds: started.elapsed().as_secs_f64(),
-        notes: vec![format!("checkpoint {} (task {}, commit {})", a.checkpoint.display(), ckpt.meta.task, ckpt.meta.git_commit)],
-        rows: report::rows(&records),
-    };
+    let notes = vec![format!("checkpoint {} (task {}, commit {})", a.checkpoint.display(), ckpt.meta.task, ckpt.meta.git_commit)];
+    let perception = format!("{} (oracle = ground truth)", ckpt.meta.reference.backend);
+    let table = report::Table::of(format!("eval {}", a.checkpoint.display()), perception, started.elapsed().as_secs_f64(), notes, &records);
     report::write(&a.out, &table)?;
     print!("{}", report::markdown(&table));
     println!("\nwritten to {}", a.out.display());

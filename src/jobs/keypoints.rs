@@ -244,7 +244,20 @@ pub fn evaluate(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, p
             tracking_ms_per_step_median: median(&mut t.track_ms),
         });
     }
-    Ok(KeypointReport { task: task.config().name.clone(), strategy: pipe.config.strategy.name().into(), pipeline: pipe.label(), k_object: pipe.config.k_object, full_frame: pipe.config.full_frame, splits })
+    let seeds = match crate::eval::protocol::ALL.iter().find(|r| r.contains(seed0)) {
+        Some(r) => format!("{} from {seed0}", r.label()),
+        None => format!("seeds from {seed0}"),
+    };
+    Ok(KeypointReport {
+        task: task.config().name.clone(),
+        strategy: pipe.config.strategy.name().into(),
+        pipeline: pipe.label(),
+        k_object: pipe.config.k_object,
+        full_frame: pipe.config.full_frame,
+        seeds,
+        splits,
+        provenance: crate::eval::provenance::current(Some(renderer.adapter_and_driver())),
+    })
 }
 
 pub struct KeypointsArgs {
@@ -267,7 +280,7 @@ pub fn run(a: KeypointsArgs) -> Result<()> {
     let mut pipe = a.spec.build()?;
     if a.eval {
         let bar = crate::jobs::bar(3 * a.episodes as u64, "keypoint episodes");
-        let report = evaluate(&s.task, &s.scene, &s.robot, &mut pipe, a.episodes, a.steps, crate::eval::experts::EVAL_SEED_BASE, &bar)?;
+        let report = evaluate(&s.task, &s.scene, &s.robot, &mut pipe, a.episodes, a.steps, crate::eval::protocol::EXPERT_DEVELOPMENT.start, &bar)?;
         bar.finish_and_clear();
         println!("{}, strategy {}, with {} (oracle = ground truth)", report.task, report.strategy, report.pipeline);
         for r in &report.splits {

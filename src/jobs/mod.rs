@@ -11,6 +11,7 @@ pub mod experts;
 pub mod keypoints;
 pub mod prompts;
 pub mod render;
+pub mod report;
 pub mod robot;
 pub mod rtde_sim;
 pub mod train;

@@ -21,8 +21,6 @@ use crate::sim::Robot;
 use crate::sim::view::{SceneView, observe};
 use crate::task::{Task, episode};
 
-/// Seeds of training renders start here: disjoint from demos (0…) and evaluation (100000…).
-pub const TRAIN_SEED_BASE: u64 = 500_000;
 
 /// The affordance a paraphrase stands for in its task (as `eval::prompts` labels them).
 fn label(task: &dyn Task, p: &str) -> String {
@@ -59,7 +57,7 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
     for (ti, t) in tasks.iter().enumerate() {
         let n = t.config().objects.get(Split::Seen).len();
         for e in 0..per_task {
-            let (world, ep, _) = episode::reset(t, scene, robot, Split::Seen, e % n, TRAIN_SEED_BASE + e as u64)?;
+            let (world, ep, _) = episode::reset(t, scene, robot, Split::Seen, e % n, crate::eval::protocol::TRAIN_PERCEPTION.seed(e))?;
             let mut view = SceneView::new(&mut r, &world);
             let obs = observe(&mut r, &mut view, &world, true)?;
             let f = &obs.frame;

@@ -251,6 +251,11 @@ impl Renderer {
         format!("{} ({:?}, {:?})", self.info.name, self.info.backend, self.info.device_type)
     }
 
+    /// Adapter, backend and driver (what a results file's provenance records).
+    pub fn adapter_and_driver(&self) -> String {
+        format!("{}, driver {} {}", self.adapter(), self.info.driver, self.info.driver_info).trim_end().to_string()
+    }
+
     pub fn add_mesh(&mut self, mesh: &Mesh) -> MeshId {
         let vertices = self.device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("vertices"),

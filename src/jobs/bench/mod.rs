@@ -54,6 +54,7 @@ pub(crate) fn median(mut v: Vec<f64>) -> f64 {
 struct Report<'a> {
     suite: &'a str,
     machine: crate::eval::provenance::Machine,
+    provenance: crate::eval::provenance::Provenance,
     figures: &'a [Figure],
 }
 
@@ -74,7 +75,7 @@ pub fn summary(figures: &[Figure]) -> String {
 pub fn write(dir: &Path, suite: &str, figures: &[Figure]) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let m = crate::eval::provenance::machine();
-    let json = serde_json::to_string_pretty(&Report { suite, machine: m.clone(), figures }).map_err(|e| Error::Runtime(e.to_string()))?;
+    let json = serde_json::to_string_pretty(&Report { suite, machine: m.clone(), provenance: crate::eval::provenance::rendering(), figures }).map_err(|e| Error::Runtime(e.to_string()))?;
     let jp = dir.join(format!("{suite}.json"));
     std::fs::write(&jp, json + "\n").map_err(|e| Error::io(&jp, e))?;
     let mut md = format!("# Benchmark `{suite}`\n\nMachine: {} ({} cores), {}, {} build.\n\n", m.cpu, m.cores, m.os, m.profile);
@@ -115,6 +116,7 @@ pub enum Suite {
 pub const SUITES: &[(&str, Suite)] = &[
     ("quick", Suite::Policy(policy::Suite::quick)),
     ("paper", Suite::Policy(policy::Suite::paper)),
+    ("gate", Suite::Policy(policy::Suite::gate)),
     ("sim", Suite::Speed(sim)),
     ("render", Suite::Speed(render)),
     ("tasks", Suite::Speed(tasks)),
@@ -188,13 +190,7 @@ pub fn run(a: &BenchArgs, progress: &dyn Progress) -> Result<()> {
             print!("{}", crate::eval::report::markdown(&table));
             println!("\nwritten to {}", out.display());
             if let Some(reference) = &a.check {
-                let text = crate::error::read_text(reference)?;
-                let rt: crate::eval::report::Table = serde_json::from_str(&text).map_err(|e| Error::Parse { path: reference.clone(), message: e.to_string() })?;
-                let bad = crate::eval::report::regressions(&table, &rt);
-                if !bad.is_empty() {
-                    return Err(Error::Runtime(format!("regression against {}:\n{}", reference.display(), bad.join("\n"))));
-                }
-                println!("no regression against {} ({} rows)", reference.display(), rt.rows.len());
+                check(&table, &out, reference)?;
             }
         }
         Suite::Speed(f) => {
@@ -209,6 +205,24 @@ pub fn run(a: &BenchArgs, progress: &dyn Progress) -> Result<()> {
             println!("written to {}", out.display());
         }
     }
+    Ok(())
+}
+
+/// The regression gate: this run's table and records (`out`) against a reference table and
+/// the `episodes.jsonl` beside it.
+fn check(table: &crate::eval::report::Table, out: &Path, reference: &Path) -> Result<()> {
+    use crate::eval::report;
+    let rt: report::Table = serde_json::from_str(&crate::error::read_text(reference)?).map_err(|e| Error::Parse { path: reference.to_path_buf(), message: e.to_string() })?;
+    let refs = report::read_records(&reference.with_file_name("episodes.jsonl"))?;
+    let cur = report::read_records(&out.join("episodes.jsonl"))?;
+    let gate = report::regressions(table, &rt, &cur, &refs, 0.05);
+    for n in &gate.notes {
+        println!("note: {n}");
+    }
+    if !gate.failures.is_empty() {
+        return Err(Error::Runtime(format!("regression against {}:\n{}", reference.display(), gate.failures.join("\n"))));
+    }
+    println!("no significant drop against {} ({} rows, {} paired episodes; McNemar one-sided, Holm, alpha 0.05)", reference.display(), rt.rows.len(), refs.len());
     Ok(())
 }
 

@@ -9,7 +9,7 @@ use std::time::Instant;
 use crate::config::SceneConfig;
 use crate::config::task::Split;
 use crate::error::{Error, Result};
-use crate::eval::experts::EVAL_SEED_BASE;
+use crate::eval::protocol::EXPERT_DEVELOPMENT;
 use crate::jobs::Progress;
 use crate::jobs::bench::{Figure, median};
 use crate::keypoints::{PerceptionSpec, Pipeline, PipelineConfig, Reference};
@@ -66,7 +66,7 @@ pub fn perception_rate(task_path: &Path, perception: &str, full_frame: bool, epi
     {
         let mut env = s.env(Some(&mut renderer));
         for e in 0..episodes {
-            let opts = RolloutOptions { max_steps: Some(steps), past_termination: true, ..RolloutOptions::new(Split::Unseen, e % n, EVAL_SEED_BASE + e as u64) };
+            let opts = RolloutOptions { max_steps: Some(steps), past_termination: true, ..RolloutOptions::new(Split::Unseen, e % n, EXPERT_DEVELOPMENT.seed(e)) };
             rollout(&mut env, &mut ExpertAgent::observing(needs), &opts, &mut timing)?;
         }
     }

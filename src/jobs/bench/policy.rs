@@ -32,7 +32,7 @@ pub struct Suite {
 
 impl Suite {
     /// Two quick tasks, a few demonstrations, short training, a few episodes per split: the
-    /// README's first command and the CI regression gate.
+    /// README's first command.
     pub fn quick() -> Self {
         Suite {
             name: "quick".into(),
@@ -61,12 +61,10 @@ impl Suite {
         }
     }
 
-    pub fn by_name(name: &str) -> Option<Self> {
-        match name {
-            "quick" => Some(Suite::quick()),
-            "paper" => Some(Suite::paper()),
-            _ => None,
-        }
+    /// The CI regression gate: every task, the quick suite's training, 10 episodes per split
+    /// (a paired test can see a drop there; at 6 it barely can).
+    pub fn gate() -> Self {
+        Suite { name: "gate".into(), tasks: crate::task::shipped_paths(), episodes: 10, ..Suite::quick() }
     }
 }
 
@@ -109,15 +107,8 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             records.extend(res.into_iter().map(|r| r.record));
         }
     }
-    let m = crate::eval::provenance::machine();
-    let table = Table {
-        suite: suite.name.clone(),
-        machine: format!("{} ({} cores, {})", m.cpu, m.cores, m.profile),
-        perception: format!("affordance and features `{}`, tracker `{}` (oracle = ground truth, an upper bound)", suite.perception.perception, suite.perception.tracker),
-        wall_seconds: start.elapsed().as_secs_f64(),
-        notes,
-        rows: report::rows(&records),
-    };
+    let perception = format!("affordance and features `{}`, tracker `{}` (oracle = ground truth, an upper bound)", suite.perception.perception, suite.perception.tracker);
+    let table = Table::of(suite.name.clone(), perception, start.elapsed().as_secs_f64(), notes, &records);
     report::write(out, &table)?;
     Ok(table)
 }
