@@ -93,11 +93,24 @@ pub fn crate_versions() -> BTreeMap<String, String> {
     out
 }
 
+/// The checkout's commit, marked `+uncommitted` when the sources differ from it (the numbers
+/// then come from code no commit holds).
+fn commit() -> String {
+    let head = crate::policy::checkpoint::git_commit();
+    let dirty = std::process::Command::new("git")
+        .args(["status", "--porcelain", "--untracked-files=no", "--", "src", "Cargo.toml", "Cargo.lock"])
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .is_some_and(|o| !o.stdout.is_empty());
+    if dirty { format!("{head}+uncommitted") } else { head }
+}
+
 /// This run's provenance; `adapter` is the renderer's description (`Renderer::adapter`).
 pub fn current(adapter: Option<String>) -> Provenance {
     let m = machine();
     Provenance {
-        commit: crate::policy::checkpoint::git_commit(),
+        commit: commit(),
         cpu: m.cpu,
         cores: m.cores,
         simd: simd_features(),
