@@ -67,7 +67,7 @@ impl Agent for Labeller<'_> {
 /// Runs the expert on seen instance `index` with `seed`, the pipeline on every frame; `None`
 /// when the expert failed (failed demonstrations are not imitated).
 #[allow(clippy::too_many_arguments)]
-pub fn demo(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, reference: &Reference, index: usize, seed: u64, renderer: &mut Renderer) -> Result<Option<Demo>> {
+fn demo(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, reference: &Reference, index: usize, seed: u64, renderer: &mut Renderer) -> Result<Option<Demo>> {
     let mut env = SimEnv::new(task.clone(), scene, robot.clone(), Some(renderer));
     let mut agent = Labeller { pipe, reference, source: Source::Expert, frames: Vec::new(), actions: Vec::new() };
     let r = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, index, seed), &mut ())?;

@@ -180,7 +180,7 @@ fn write_file(path: &Path, text: &str) -> Result<()> {
 
 /// Appends records as JSON lines (one file per suite run; written as episodes finish, so an
 /// interrupted run keeps what it had).
-pub fn append_jsonl<T: Serialize>(path: &Path, items: &[T]) -> Result<()> {
+pub(crate) fn append_jsonl<T: Serialize>(path: &Path, items: &[T]) -> Result<()> {
     use std::io::Write;
     let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(|e| Error::io(path, e))?;
     for it in items {

@@ -54,10 +54,6 @@ impl<'a> SimEnv<'a> {
         SimEnv { task, scene, robot, renderer, ep: None }
     }
 
-    pub fn task(&self) -> &Arc<dyn Task> {
-        &self.task
-    }
-
     fn running(&self) -> &Running {
         self.ep.as_ref().expect("SimEnv: reset before use")
     }

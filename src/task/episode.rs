@@ -30,7 +30,7 @@ pub struct StepRecord {
     pub subgoals: Vec<bool>,
 }
 
-pub fn pose7(p: &Iso) -> [f64; 7] {
+pub(crate) fn pose7(p: &Iso) -> [f64; 7] {
     let t = p.translation.vector;
     let q = p.rotation.coords;
     [t.x, t.y, t.z, q.x, q.y, q.z, q.w]

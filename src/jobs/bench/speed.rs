@@ -16,7 +16,7 @@ use crate::sim::view::SceneView;
 use crate::sim::{IkParams, Robot, World};
 
 /// Adds `n` objects of mixed shapes on a grid in front of the robot.
-pub fn add_clutter(world: &mut World, n: usize, surface_z: f64) -> Result<()> {
+fn add_clutter(world: &mut World, n: usize, surface_z: f64) -> Result<()> {
     for i in 0..n {
         let (row, col) = ((i / 5) as f64, (i % 5) as f64);
         let shape = match i % 3 {
