@@ -78,6 +78,20 @@ pub struct Paired {
 /// The paired cells of `b` against `a` in `records`: per task and split, then pooled per task;
 /// episodes pair up by (task, split, seed, instance). Holm-adjusted across all of them.
 pub fn compare(records: &[EpisodeRecord], a: &str, b: &str) -> Vec<Paired> {
+    with_holm(cells(records, a, b))
+}
+
+/// Sets every cell's `p_holm`: Holm over `cells` as one family.
+fn with_holm(mut cells: Vec<Paired>) -> Vec<Paired> {
+    let adjusted = holm(&cells.iter().map(|c| c.p).collect::<Vec<_>>());
+    for (c, p) in cells.iter_mut().zip(adjusted) {
+        c.p_holm = p;
+    }
+    cells
+}
+
+/// `compare`'s cells before any adjustment.
+fn cells(records: &[EpisodeRecord], a: &str, b: &str) -> Vec<Paired> {
     let mut tasks: Vec<&str> = Vec::new();
     for r in records.iter().filter(|r| r.variant == a) {
         if !tasks.contains(&r.task.as_str()) {
@@ -118,10 +132,6 @@ pub fn compare(records: &[EpisodeRecord], a: &str, b: &str) -> Vec<Paired> {
             });
         }
     }
-    let adjusted = holm(&out.iter().map(|c| c.p).collect::<Vec<_>>());
-    for (c, p) in out.iter_mut().zip(adjusted) {
-        c.p_holm = p;
-    }
     out
 }
 
@@ -134,13 +144,8 @@ pub fn against_first(records: &[EpisodeRecord]) -> Vec<Paired> {
         }
     }
     let Some((first, rest)) = variants.split_first() else { return Vec::new() };
-    let mut all: Vec<Paired> = rest.iter().flat_map(|b| compare(records, first, b)).collect();
     // One Holm family for the whole table.
-    let adjusted = holm(&all.iter().map(|c| c.p).collect::<Vec<_>>());
-    for (c, p) in all.iter_mut().zip(adjusted) {
-        c.p_holm = p;
-    }
-    all
+    with_holm(rest.iter().flat_map(|b| cells(records, first, b)).collect())
 }
 
 #[cfg(test)]

@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::config::SceneConfig;
 use crate::error::{Error, Result};
-use crate::jobs::{Progress, Setup};
+use crate::jobs::Progress;
 use crate::render::Backend;
 use crate::sim::Robot;
 
@@ -224,9 +224,4 @@ fn check(table: &crate::eval::report::Table, out: &Path, reference: &Path) -> Re
     }
     println!("no significant drop against {} ({} rows, {} paired episodes; McNemar one-sided, Holm, alpha 0.05)", reference.display(), rt.rows.len(), refs.len());
     Ok(())
-}
-
-/// A task's setup for a suite (its own scene).
-pub(crate) fn setup(task: &Path) -> Result<Setup> {
-    Setup::load(task, None)
 }

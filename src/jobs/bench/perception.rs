@@ -50,7 +50,7 @@ impl<A: ?Sized> Hooks<SimEnv<'_>, A> for Timing<'_> {
 /// backends and the Lucas–Kanade tracker: `episodes` first frames, `steps` tracked expert
 /// steps after each. With `full_frame` the affordance stage looks at the whole image.
 pub fn perception_rate(task_path: &Path, perception: &str, full_frame: bool, episodes: usize, steps: usize) -> Result<Vec<Figure>> {
-    let s = crate::jobs::bench::setup(task_path)?;
+    let s = crate::jobs::Setup::load(task_path, None)?;
     let t = &s.task;
     let spec = PerceptionSpec { perception: perception.into(), tracker: "lk".into(), config: PipelineConfig { full_frame, ..Default::default() } };
     let mut pipe = spec.build()?;
