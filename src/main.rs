@@ -100,6 +100,10 @@ enum Command {
         n: usize,
         #[arg(long, default_value = "results/experts")]
         out: PathBuf,
+        /// Run on the expert-development seeds (for tuning an expert) instead of the test
+        /// seeds the committed tables report.
+        #[arg(long)]
+        development: bool,
     },
     /// The keypoint pipeline on a task: draws one reset's keypoints to --out, or with --eval
     /// measures masks, correspondence, tracking and timings → results/keypoints/.
@@ -151,6 +155,10 @@ enum Command {
         steps: usize,
         #[arg(long, default_value = "results/keypoints")]
         results: PathBuf,
+        /// Measure on the validation seeds (where keypoint settings are chosen) instead of
+        /// the test seeds the committed tables report.
+        #[arg(long)]
+        validation: bool,
     },
     /// Embeds every task prompt with the MiniLM text encoder and measures whether paraphrases
     /// land nearest their own affordance, raw and in the template sentence.
@@ -392,10 +400,10 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         Command::Demos { task, scene, split, n, out, seed, keep_failures } => {
             jobs::demos::run(&jobs::demos::DemosArgs { task: &task, scene: scene.as_deref(), split, n, out: &out, seed, keep_failures })
         }
-        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, quantile, smooth, full_frame, eval, episodes, steps, results } => {
+        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, quantile, smooth, full_frame, eval, episodes, steps, results, validation } => {
             let config = keypoints::PipelineConfig { k_object: k, quantile, smooth, strategy, full_frame, ..Default::default() };
             let spec = keypoints::PerceptionSpec { perception, tracker, config };
-            jobs::keypoints::run(jobs::keypoints::KeypointsArgs { task, scene, split, seed, instance, out, spec, eval, episodes, steps, results })
+            jobs::keypoints::run(jobs::keypoints::KeypointsArgs { task, scene, split, seed, instance, out, spec, eval, episodes, steps, results, validation })
         }
         Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out, models, descriptor_steps, affordance_init, descriptor_init, descriptor_lr } => {
             let cfg = keypoints::learned::TrainConfig { steps, batch, crop, lr, seed, ..Default::default() };
@@ -404,7 +412,7 @@ fn run(cli: Cli) -> afford2act::Result<()> {
             jobs::train_perception::run(&scene, per_task, models, &cfg, &dcfg, &init, &out)
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
-        Command::Experts { task, scene, n, out } => jobs::experts::run(&task, scene.as_deref(), n, &out),
+        Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
         Command::Train { task, scene, demos, demos_dir, steps, batch, seed, k, no_gating, history, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, ..Default::default() } };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, ..Default::default() };

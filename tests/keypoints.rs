@@ -121,15 +121,16 @@ fn keypoints_command_draws_the_picture() {
 }
 
 #[test]
-fn e1_baselines_reproduce_the_papers_failures_on_novel_categories() {
-    let (t, scene, robot) = setup("lift");
+fn e1_baselines_fail_on_classes_outside_their_vocabulary() {
     let bar = indicatif::ProgressBar::hidden();
-    let run = |st: Strategy| {
+    let run_on = |name: &str, st: Strategy| {
+        let (t, scene, robot) = setup(name);
         let mut pipe = Pipeline::oracle(PipelineConfig { strategy: st, ..Default::default() }, "oracle").unwrap();
         let r = kpeval::evaluate(&t, &scene, &robot, &mut pipe, 2, 0, 100_000, &bar).unwrap();
         assert_eq!(r.strategy, st.name());
         r.splits
     };
+    let run = |st: Strategy| run_on("lift", st);
     let ours = run(Strategy::Afford2act);
     let det = run(Strategy::DetectorFeatures);
     let seg = run(Strategy::SegmenterFeatures);
@@ -138,11 +139,16 @@ fn e1_baselines_reproduce_the_papers_failures_on_novel_categories() {
         assert!(ours[k].on_affordance > 0.95 && ours[k].same_part > 0.95, "{:?}", ours[k]);
         assert!(dino[k].on_affordance < 0.5, "features over the whole image spread off the handle: {:?}", dino[k]);
     }
-    // A detector or segmenter asked for "mug" finds a mug (seen, unseen) but not a teapot.
+    // A detector or segmenter asked for a cup finds a mug (seen, unseen) but neither the
+    // teapot (no COCO class) nor the pitcher (a vase to it).
     for r in [&det, &seg] {
         assert!(r[0].same_part > 0.5 && r[1].same_part > 0.5, "{:?}", r);
         assert_eq!(r[2].same_part, 0.0, "novel: {:?}", r[2]);
     }
+    // The vocabulary is of classes, not the seen family's name: asked for a knife, the
+    // segmenter finds cut's never-seen cleaver and puts keypoints on its parts.
+    let cut = run_on("cut", Strategy::SegmenterFeatures);
+    assert!(cut[2].same_part > 0.0, "novel cleaver: {:?}", cut[2]);
 }
 
 #[test]

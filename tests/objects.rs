@@ -13,8 +13,8 @@ use afford2act::sim::{Robot, World};
 
 /// The affordance each family must carry on some part.
 const EXPECTED: &[(&str, &str)] = &[
-    ("mug", "hold"), ("mug", "pour"), ("teapot", "hold"), ("teapot", "pour"), ("pitcher", "hold"), ("bowl", "stir"),
-    ("ball", "kick"), ("can", "kick"), ("goal_zone", "goal"), ("knife", "cut_with"), ("knife", "hold"), ("cleaver", "cut_with"),
+    ("mug", "hold"), ("mug", "pour"), ("teapot", "hold"), ("teapot", "pour"), ("pitcher", "hold"), ("jug", "hold"), ("jug", "pour"), ("bowl", "stir"),
+    ("ball", "kick"), ("can", "kick"), ("goal", "goal"), ("goal_zone", "goal"), ("knife", "cut_with"), ("knife", "hold"), ("cleaver", "cut_with"),
     ("brush", "sweep"), ("broom", "sweep"), ("spoon", "stir"), ("spatula", "stir"), ("ladle", "stir"),
 ];
 

@@ -15,11 +15,13 @@ fn expert_rate(name: &str, floor: usize) {
         let mut report = Vec::new();
         for seed in 0..10u64 {
             let r = expert_episode(&t, &scene, &robot, split, seed as usize % n_inst, 1000 + seed);
-            // On expert episodes the sub-goals turn Y in the listed order, and success implies all.
+            // Success is every link of the ordered chain (diagnostics aside), first reached in
+            // the listed order.
+            let chain: Vec<Option<usize>> = r.subgoal_names.iter().zip(&r.first_step).filter(|(n, _)| !r.diagnostics.contains(n)).map(|(_, f)| *f).collect();
+            assert_eq!(r.success, chain.iter().all(|f| f.is_some()), "{name} {split:?} seed {seed}: {:?}", r.first_step);
             if r.success {
-                let steps: Vec<usize> = r.first_step.iter().flatten().copied().collect();
+                let steps: Vec<usize> = chain.iter().flatten().copied().collect();
                 assert!(steps.windows(2).all(|w| w[0] <= w[1]), "{name} {split:?} seed {seed}: out of order {:?}", r.first_step);
-                assert!(r.subgoals.iter().all(|&s| s));
                 ok += 1;
             }
             report.push(format!("{}:{:?}", r.instance, r.first_step));
@@ -71,6 +73,36 @@ fn glued_food_holds_until_the_blade_presses_the_seam() {
     assert!(gap < 0.01, "glued halves came apart by {gap} m");
     ep.after_step(&mut world);
     assert!(!ep.evaluate(&world).unwrap()[4], "no blade, no cut");
+}
+
+#[test]
+fn a_ball_put_in_the_goal_is_no_kick() {
+    // The outcome holds (ball at rest in the zone) but nothing touched the ball: the ordered
+    // chain scores neither sub-goal, and the diagnostic waypoint plays no part.
+    let (t, scene, robot) = setup("kick");
+    let (mut world, mut ep, _) = episode::reset(&t, &scene, &robot, Split::Seen, 0, 4).unwrap();
+    let (ball, goal) = (ep.state().main, ep.state().prop("goal"));
+    let g = world.object_pose(goal).translation.vector;
+    let b = world.object_pose(ball);
+    world.set_object_pose(ball, &afford2act::math::Iso::from_parts(nalgebra::Translation3::new(g.x, g.y, b.translation.z), b.rotation));
+    world.step_for(1.0);
+    let conds = ep.evaluate(&world).unwrap();
+    assert_eq!(&conds[..2], &[false, true], "contact no, ball at rest in the zone yes");
+    let mut rubric = afford2act::types::Rubric::with_diagnostics(t.subgoals(), t.diagnostics());
+    rubric.latch(&conds, 1);
+    assert!(!rubric.complete() && rubric.reached().iter().all(|r| !r), "{:?}", rubric.reached());
+}
+
+#[test]
+fn a_rolling_ball_is_not_yet_in_the_goal() {
+    let (t, scene, robot) = setup("kick");
+    let (mut world, mut ep, _) = episode::reset(&t, &scene, &robot, Split::Seen, 0, 4).unwrap();
+    let (ball, goal) = (ep.state().main, ep.state().prop("goal"));
+    let g = world.object_pose(goal).translation.vector;
+    let b = world.object_pose(ball);
+    world.set_object_pose(ball, &afford2act::math::Iso::from_parts(nalgebra::Translation3::new(g.x, g.y, b.translation.z), b.rotation));
+    world.set_object_velocity(ball, nalgebra::Vector3::new(0.0, 0.2, 0.0));
+    assert!(!ep.evaluate(&world).unwrap()[1], "inside the zone but rolling at 0.2 m/s");
 }
 
 #[test]

@@ -115,14 +115,10 @@ fn distractor_is_in_view_and_moves() {
 fn experts_succeed_under_every_factor() {
     let s = scene("all_factors");
     let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());
-    // The same floors as tests/tasks.rs: 9/10, except the pour and sweep experts that are not
-    // at the bar yet.
+    // The same bar as tests/tasks.rs: the experts reach >= 95 % on every split (README), so
+    // 9 of 10 on these seeds.
     for name in task::TASKS {
-        let floor = match *name {
-            "pour" => 7,
-            "sweep" => 5,
-            _ => 9,
-        };
+        let floor = 9;
         let t = task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
         let ok = (0..10u64)
             .filter(|&seed| common::expert_episode(&t, &s, &robot, Split::Seen, seed as usize % 3, 2000 + seed).success)

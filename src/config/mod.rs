@@ -18,7 +18,7 @@ pub use scene::SceneConfig;
 /// The object families a task or scene file may name. The list is the files' vocabulary, so it
 /// lives with their parser; `sim::objects::families::build` makes each of them (tested there).
 pub const FAMILIES: &[&str] = &[
-    "mug", "teapot", "pitcher", "bowl", "ball", "can", "goal_zone", "knife", "cleaver", "brush", "broom", "spoon", "spatula", "ladle",
+    "mug", "teapot", "pitcher", "jug", "bowl", "ball", "can", "goal", "goal_zone", "knife", "cleaver", "brush", "broom", "spoon", "spatula", "ladle",
     "particle", "debris", "food",
 ];
 

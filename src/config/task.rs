@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use super::{Check, load_toml, resolve};
 use crate::error::{Error, Result};
 
-pub use crate::types::Split;
+pub use crate::types::{Novelty, Split};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -27,6 +27,21 @@ pub struct Prompts {
 pub struct Instance {
     pub family: String,
     pub seed: u64,
+    /// Novel instances only: what they are new to (`"policy"` or `"never_seen"`, required
+    /// there; `task::hygiene` checks the claim against every training set).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub novelty: Option<Novelty>,
+}
+
+impl Instance {
+    /// The same object (family and shape seed), whatever the labels.
+    pub fn same(&self, other: &Instance) -> bool {
+        self.family == other.family && self.seed == other.seed
+    }
+
+    pub fn name(&self) -> String {
+        format!("{}#{}", self.family, self.seed)
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -154,11 +169,20 @@ impl TaskConfig {
                         format!("unknown object family '{}' (known: {})", inst.family, super::FAMILIES.join(", ")),
                     ));
                 }
+                match (split, inst.novelty) {
+                    (Split::Novel, None) => {
+                        return Err(Error::invalid(p, format!("objects.novel[{i}].novelty"), "missing: say what the instance is new to, \"policy\" (this task's demonstrations) or \"never_seen\" (every training set, perception included)"));
+                    }
+                    (Split::Seen | Split::Unseen, Some(_)) => {
+                        return Err(Error::invalid(p, format!("objects.{}[{i}].novelty", split.name()), "only novel instances carry a novelty"));
+                    }
+                    _ => {}
+                }
             }
         }
         let all: Vec<&Instance> = Split::ALL.iter().flat_map(|s| self.objects.get(*s)).collect();
         for (i, a) in all.iter().enumerate() {
-            if all[..i].contains(a) {
+            if all[..i].iter().any(|b| b.same(a)) {
                 return Err(Error::invalid(p, "objects", format!("instance {}#{} appears in more than one split", a.family, a.seed)));
             }
         }

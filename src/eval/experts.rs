@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde::Serialize;
 
-use crate::config::task::Split;
+use crate::config::task::{Novelty, Split};
 use crate::error::{Error, Result};
 use crate::eval::protocol::SeedRange;
 use crate::eval::report;
@@ -14,6 +14,9 @@ use crate::types::EpisodeRecord;
 #[derive(Debug, Clone, Serialize)]
 pub struct SplitRate {
     pub split: Split,
+    /// The novel split's never-seen instances alone (a row beside the whole split's).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub novelty: Option<Novelty>,
     pub episodes: usize,
     pub successes: usize,
     pub rate: f64,
@@ -21,6 +24,12 @@ pub struct SplitRate {
     /// Fraction of episodes reaching each sub-goal.
     pub subgoal_rates: Vec<f64>,
     pub failed_seeds: Vec<u64>,
+}
+
+impl SplitRate {
+    pub fn label(&self) -> String {
+        self.novelty.map_or(self.split.name().to_string(), |n| format!("{} ({})", self.split.name(), n.name()))
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -39,9 +48,9 @@ impl ExpertReport {
         let splits = report::rows(records)
             .into_iter()
             .map(|r| {
-                let mut failed: Vec<u64> = records.iter().filter(|e| e.split == r.split && !e.success).map(|e| e.seed).collect();
+                let mut failed: Vec<u64> = records.iter().filter(|e| e.split == r.split && r.novelty.is_none_or(|n| e.novelty == Some(n)) && !e.success).map(|e| e.seed).collect();
                 failed.sort_unstable();
-                SplitRate { split: r.split, episodes: r.episodes, successes: r.successes, rate: r.rate, ci95: r.ci95, subgoal_rates: r.subgoal_rates, failed_seeds: failed }
+                SplitRate { split: r.split, novelty: r.novelty, episodes: r.episodes, successes: r.successes, rate: r.rate, ci95: r.ci95, subgoal_rates: r.subgoal_rates, failed_seeds: failed }
             })
             .collect();
         ExpertReport { task: task.into(), seeds: seeds.label(), subgoals: subgoals.iter().map(|s| s.to_string()).collect(), splits, provenance: crate::eval::provenance::current(None) }
@@ -59,7 +68,7 @@ pub fn write(dir: &Path, name: &str, report: &ExpertReport) -> Result<()> {
         let sub: Vec<String> = s.subgoal_rates.iter().map(|r| format!("{:.0}%", 100.0 * r)).collect();
         md += &format!(
             "| {} | {}/{} | {:.0}% | [{:.0}%, {:.0}%] | {} |\n",
-            s.split.name(), s.successes, s.episodes, 100.0 * s.rate, 100.0 * s.ci95.0, 100.0 * s.ci95.1, sub.join(" | ")
+            s.label(), s.successes, s.episodes, 100.0 * s.rate, 100.0 * s.ci95.0, 100.0 * s.ci95.1, sub.join(" | ")
         );
     }
     let mp = dir.join(format!("{name}.md"));

@@ -13,7 +13,7 @@ fn perr<E: std::error::Error + Send + Sync>(path: &Path) -> impl Fn(DrawingAreaE
 }
 
 fn label(r: &Row) -> String {
-    if r.variant == "gated" { format!("{} {}", r.task, r.split.name()) } else { format!("{} {} ({})", r.task, r.split.name(), r.variant) }
+    if r.variant == "gated" { format!("{} {}", r.task, r.label()) } else { format!("{} {} ({})", r.task, r.label(), r.variant) }
 }
 
 fn split_colour(r: &Row) -> RGBColor {

@@ -41,12 +41,15 @@ pub const TEST_POLICY: SeedRange = SeedRange { name: "test", purpose: "closed-lo
 /// Scripted-expert tables. The experts were tuned until seeds 100000–100039 passed, so their
 /// success is reported on a range they have never run on.
 pub const TEST_EXPERTS: SeedRange = SeedRange { name: "test", purpose: "scripted-expert tables", start: 400_000, end: 500_000 };
-/// The expert's development seeds (what the experts were tuned on); kept for the keypoint
-/// tables, which still report here until their choices are re-made on `VALIDATION`.
-pub const EXPERT_DEVELOPMENT: SeedRange = SeedRange { name: "development", purpose: "expert tuning; keypoint tables (to be moved)", start: 100_000, end: 200_000 };
+/// Keypoint tables (masks, correspondence, tracking, the E1 strategies); their settings are
+/// compared with `keypoints --eval --validation`.
+pub const TEST_KEYPOINTS: SeedRange = SeedRange { name: "test", purpose: "keypoint tables", start: 600_000, end: 700_000 };
+/// The experts' development seeds (what they were tuned on; `experts --development`), and the
+/// perception speed bench's episodes (timings, no choice).
+pub const EXPERT_DEVELOPMENT: SeedRange = SeedRange { name: "development", purpose: "expert tuning; perception timings", start: 100_000, end: 200_000 };
 
 /// Every range, for reports and the disjointness test.
-pub const ALL: [SeedRange; 6] = [TRAIN_DEMOS, EXPERT_DEVELOPMENT, TEST_POLICY, VALIDATION, TEST_EXPERTS, TRAIN_PERCEPTION];
+pub const ALL: [SeedRange; 7] = [TRAIN_DEMOS, EXPERT_DEVELOPMENT, TEST_POLICY, VALIDATION, TEST_EXPERTS, TRAIN_PERCEPTION, TEST_KEYPOINTS];
 
 #[cfg(test)]
 mod tests {

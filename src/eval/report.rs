@@ -8,7 +8,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::task::Split;
+use crate::config::task::{Novelty, Split};
 use crate::error::{Error, Result};
 use crate::types::{EpisodeRecord, Rollout};
 use crate::eval::protocol::{TEST_POLICY, TRAIN_DEMOS};
@@ -21,12 +21,18 @@ pub struct Row {
     pub task: String,
     pub variant: String,
     pub split: Split,
+    /// A row of the novel split's never-seen instances only (beside the whole split's row).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub novelty: Option<Novelty>,
     pub episodes: usize,
     pub successes: usize,
     pub rate: f64,
     pub ci95: (f64, f64),
     pub subgoal_names: Vec<String>,
     pub subgoal_rates: Vec<f64>,
+    /// Which sub-goals are diagnostics (outside the ordered chain and success).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub diagnostics: Vec<String>,
     pub k_eff_mean: f64,
     /// Episodes that ended on an error (e.g. a NaN action).
     pub errors: usize,
@@ -72,8 +78,24 @@ impl Table {
     }
 }
 
+impl Row {
+    /// The split, and for the never-seen row its novelty: `novel (never-seen)`.
+    pub fn label(&self) -> String {
+        match self.novelty {
+            Some(n) => format!("{} ({})", self.split.name(), n.name()),
+            None => self.split.name().to_string(),
+        }
+    }
+
+    /// The same cell of another table.
+    pub fn same_cell(&self, o: &Row) -> bool {
+        self.task == o.task && self.variant == o.variant && self.split == o.split && self.novelty == o.novelty
+    }
+}
+
 /// Aggregates records into rows, in the order tasks and variants first appear, splits in
-/// seen / unseen / novel order.
+/// seen / unseen / novel order; after the novel row, one of its never-seen instances alone
+/// (where it has any).
 pub fn rows(records: &[EpisodeRecord]) -> Vec<Row> {
     let mut keys: Vec<(String, String)> = Vec::new();
     for r in records {
@@ -84,8 +106,20 @@ pub fn rows(records: &[EpisodeRecord]) -> Vec<Row> {
     }
     let mut out = Vec::new();
     for (task, variant) in keys {
-        for split in Split::ALL {
-            let eps: Vec<&EpisodeRecord> = records.iter().filter(|r| r.task == task && r.variant == variant && r.split == split).collect();
+        let cell = |split: Split, novelty: Option<Novelty>| -> Vec<&EpisodeRecord> {
+            records.iter().filter(|r| r.task == task && r.variant == variant && r.split == split && novelty.is_none_or(|n| r.novelty == Some(n))).collect()
+        };
+        // A novel split of never-seen instances only is one row, labelled so; a mixed one has
+        // a second row of its never-seen instances.
+        let novel = cell(Split::Novel, None);
+        let all_never = !novel.is_empty() && novel.iter().all(|r| r.novelty == Some(Novelty::NeverSeen));
+        let mixed = !all_never && novel.iter().any(|r| r.novelty == Some(Novelty::NeverSeen));
+        let mut cells = vec![(Split::Seen, None), (Split::Unseen, None), (Split::Novel, all_never.then_some(Novelty::NeverSeen))];
+        if mixed {
+            cells.push((Split::Novel, Some(Novelty::NeverSeen)));
+        }
+        for (split, novelty) in cells {
+            let eps = cell(split, novelty);
             if eps.is_empty() {
                 continue;
             }
@@ -96,12 +130,14 @@ pub fn rows(records: &[EpisodeRecord]) -> Vec<Row> {
                 task: task.clone(),
                 variant: variant.clone(),
                 split,
+                novelty,
                 episodes: n,
                 successes: k,
                 rate: k as f64 / n as f64,
                 ci95: wilson(k, n),
                 subgoal_rates: (0..names.len()).map(|j| eps.iter().filter(|r| r.subgoals.get(j) == Some(&true)).count() as f64 / n as f64).collect(),
                 subgoal_names: names,
+                diagnostics: eps[0].diagnostics.clone(),
                 k_eff_mean: eps.iter().map(|r| r.k_eff_mean as f64).sum::<f64>() / n as f64,
                 errors: eps.iter().filter(|r| r.error.is_some()).count(),
             });
@@ -130,7 +166,7 @@ pub fn markdown(t: &Table) -> String {
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} | {} | {} | [{}, {}] | {:.1} | {} |",
-            r.task, r.variant, r.split.name(), r.episodes, r.successes, pct(r.rate), pct(r.ci95.0), pct(r.ci95.1), r.k_eff_mean, r.errors
+            r.task, r.variant, r.label(), r.episodes, r.successes, pct(r.rate), pct(r.ci95.0), pct(r.ci95.1), r.k_eff_mean, r.errors
         );
     }
     if !t.comparisons.is_empty() {
@@ -153,14 +189,15 @@ pub fn markdown(t: &Table) -> String {
             );
         }
     }
-    md += "\n## Sub-goal rubric (share of episodes reaching each sub-goal)\n";
+    md += "\n## Sub-goal rubric (share of episodes reaching each sub-goal, in order: one counts only after every earlier one; † a diagnostic, outside the chain and success)\n";
     let mut last = String::new();
     for r in &t.rows {
         if r.task != last {
-            let _ = write!(md, "\n### {}\n\n| policy | split | {} |\n|---|---|{}\n", r.task, r.subgoal_names.join(" | "), "---:|".repeat(r.subgoal_names.len()));
+            let names: Vec<String> = r.subgoal_names.iter().map(|n| if r.diagnostics.contains(n) { format!("{n} †") } else { n.clone() }).collect();
+            let _ = write!(md, "\n### {}\n\n| policy | split | {} |\n|---|---|{}\n", r.task, names.join(" | "), "---:|".repeat(r.subgoal_names.len()));
             last = r.task.clone();
         }
-        let _ = writeln!(md, "| {} | {} | {} |", r.variant, r.split.name(), r.subgoal_rates.iter().map(|&v| pct(v)).collect::<Vec<_>>().join(" | "));
+        let _ = writeln!(md, "| {} | {} | {} |", r.variant, r.label(), r.subgoal_rates.iter().map(|&v| pct(v)).collect::<Vec<_>>().join(" | "));
     }
     md
 }
@@ -169,7 +206,7 @@ pub fn csv(t: &Table) -> String {
     let mut s = String::from("task,policy,split,episodes,successes,rate,ci95_low,ci95_high,k_eff_mean,errors,subgoals\n");
     for r in &t.rows {
         let sub: Vec<String> = r.subgoal_names.iter().zip(&r.subgoal_rates).map(|(n, v)| format!("{n}={v:.3}")).collect();
-        let _ = writeln!(s, "{},{},{},{},{},{:.4},{:.4},{:.4},{:.3},{},{}", r.task, r.variant, r.split.name(), r.episodes, r.successes, r.rate, r.ci95.0, r.ci95.1, r.k_eff_mean, r.errors, sub.join(";"));
+        let _ = writeln!(s, "{},{},{},{},{},{:.4},{:.4},{:.4},{:.3},{},{}", r.task, r.variant, r.label(), r.episodes, r.successes, r.rate, r.ci95.0, r.ci95.1, r.k_eff_mean, r.errors, sub.join(";"));
     }
     s
 }
@@ -240,8 +277,8 @@ pub struct Gate {
 pub fn regressions(current: &Table, reference: &Table, cur: &[EpisodeRecord], refs: &[EpisodeRecord], alpha: f64) -> Gate {
     let mut gate = Gate::default();
     for r in &reference.rows {
-        if !current.rows.iter().any(|c| c.task == r.task && c.variant == r.variant && c.split == r.split) {
-            gate.failures.push(format!("{} / {} / {}: missing from this run", r.task, r.variant, r.split.name()));
+        if !current.rows.iter().any(|c| c.same_cell(r)) {
+            gate.failures.push(format!("{} / {} / {}: missing from this run", r.task, r.variant, r.label()));
         }
     }
     // (label, worse, better): worse = reached in the reference's episode, not in this run's.
@@ -313,9 +350,11 @@ mod tests {
             variant: "gated".into(),
             split,
             instance: "x".into(),
+            novelty: None,
             seed,
             success: sub.iter().all(|&s| s),
             subgoal_names: vec!["reach".into(), "done".into()],
+            diagnostics: vec![],
             subgoals: sub.to_vec(),
             first_step: sub.iter().map(|&s| s.then_some(1)).collect(),
             steps: 10,
@@ -328,6 +367,26 @@ mod tests {
 
     fn table(records: &[EpisodeRecord]) -> Table {
         Table { suite: "t".into(), machine: "m".into(), perception: "p".into(), wall_seconds: 1.0, notes: vec![], rows: rows(records), comparisons: vec![], seeds: vec![], provenance: None }
+    }
+
+    #[test]
+    fn never_seen_instances_get_their_own_row() {
+        let novel = |seed: u64, n: Option<Novelty>| EpisodeRecord { novelty: n, ..rec("pour", Split::Novel, seed, [true, seed % 2 == 0]) };
+        // Mixed: the whole split, then its never-seen instances alone.
+        let r: Vec<EpisodeRecord> = (0..6).map(|i| novel(i, if i < 4 { Some(Novelty::Policy) } else { Some(Novelty::NeverSeen) })).collect();
+        let t = table(&r);
+        let labels: Vec<(String, usize, usize)> = t.rows.iter().map(|r| (r.label(), r.episodes, r.successes)).collect();
+        assert_eq!(labels, vec![("novel".to_string(), 6, 3), ("novel (never-seen)".to_string(), 2, 1)]);
+        assert!(markdown(&t).contains("| pour | gated | novel (never-seen) | 2 | 1 |"));
+        // Only never-seen instances: one row, labelled so.
+        let r: Vec<EpisodeRecord> = (0..4).map(|i| novel(i, Some(Novelty::NeverSeen))).collect();
+        let t = table(&r);
+        assert_eq!(t.rows.iter().map(|r| r.label()).collect::<Vec<_>>(), vec!["novel (never-seen)"]);
+        // A reference whose never-seen row this run lacks fails the gate.
+        let mixed: Vec<EpisodeRecord> = (0..6).map(|i| novel(i, if i < 4 { Some(Novelty::Policy) } else { Some(Novelty::NeverSeen) })).collect();
+        let policy_only: Vec<EpisodeRecord> = (0..4).map(|i| novel(i, Some(Novelty::Policy))).collect();
+        let g = regressions(&table(&policy_only), &table(&mixed), &policy_only, &mixed, 0.05);
+        assert!(g.failures.iter().any(|f| f.contains("novel (never-seen): missing")), "{:?}", g.failures);
     }
 
     #[test]

@@ -32,16 +32,17 @@ pub fn episodes(s: &Setup, seeds: &SeedRange, n: usize, bar: &ProgressBar) -> Re
 }
 
 pub fn evaluate(s: &Setup, seeds: &SeedRange, n: usize, bar: &ProgressBar) -> Result<ExpertReport> {
-    Ok(ExpertReport::from_records(s.name(), s.task.subgoals(), seeds, &episodes(s, seeds, n, bar)?))
+    Ok(ExpertReport::from_records(s.name(), &s.task.subgoals().iter().chain(s.task.diagnostics()).copied().collect::<Vec<_>>(), seeds, &episodes(s, seeds, n, bar)?))
 }
 
-pub fn run(task: &Path, scene: Option<&Path>, n: usize, out: &Path) -> Result<()> {
+pub fn run(task: &Path, scene: Option<&Path>, n: usize, development: bool, out: &Path) -> Result<()> {
     let s = Setup::load(task, scene)?;
     let bar = crate::jobs::bar(3 * n as u64, "expert episodes");
-    let report = evaluate(&s, &TEST_EXPERTS, n, &bar)?;
+    let seeds = if development { &crate::eval::protocol::EXPERT_DEVELOPMENT } else { &TEST_EXPERTS };
+    let report = evaluate(&s, seeds, n, &bar)?;
     bar.finish_and_clear();
     for r in &report.splits {
-        println!("{:<7} {:>3}/{:<3} {:>5.1}%  95% CI [{:.0}%, {:.0}%]", r.split.name(), r.successes, r.episodes, 100.0 * r.rate, 100.0 * r.ci95.0, 100.0 * r.ci95.1);
+        println!("{:<20} {:>3}/{:<3} {:>5.1}%  95% CI [{:.0}%, {:.0}%]", r.label(), r.successes, r.episodes, 100.0 * r.rate, 100.0 * r.ci95.0, 100.0 * r.ci95.1);
     }
     let name = if s.scene.name == "default" { report.task.clone() } else { format!("{}_{}", report.task, s.scene.name) };
     write(out, &name, &report)?;

@@ -10,6 +10,7 @@ use indicatif::ProgressBar;
 
 use crate::config::SceneConfig;
 use crate::config::task::Split;
+use crate::eval::protocol::{TEST_KEYPOINTS, VALIDATION};
 use crate::error::{Error, Result};
 use crate::eval::keypoints::{KeypointReport, SplitMetrics, median, pct};
 use crate::jobs::Setup;
@@ -33,14 +34,16 @@ fn first_obs(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, spli
 
 /// Where the task's objects stand: the union of the boxes round every object the task's reset
 /// puts in the world (its instance and props; no clutter or scene variation), over every
-/// instance of every split and `WORKSPACE_SEEDS` placements each, grown by
+/// seen instance and `WORKSPACE_SEEDS` placements each (training seeds), grown by
 /// `WORKSPACE_MARGIN`. This is the physical set-up (where objects go on the table), measured
 /// from the task's own placement rather than declared, so a task file added later gets one too.
 pub fn workspace(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>) -> Result<Workspace> {
     let mut plain = scene.clone();
     plain.variation = Default::default();
     let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-    for split in Split::ALL {
+    // Seen instances only: the workspace may not be fitted on the instances the tables test.
+    let split = Split::Seen;
+    {
         for i in 0..task.config().objects.get(split).len() {
             for seed in 0..WORKSPACE_SEEDS {
                 let (world, _, _) = episode::reset(task, &plain, robot, split, i, 1000 + seed)?;
@@ -272,6 +275,8 @@ pub struct KeypointsArgs {
     pub episodes: usize,
     pub steps: usize,
     pub results: PathBuf,
+    /// Validation seeds instead of test seeds.
+    pub validation: bool,
 }
 
 /// `keypoints`: the picture of one reset, or with `eval` the metrics table.
@@ -280,7 +285,7 @@ pub fn run(a: KeypointsArgs) -> Result<()> {
     let mut pipe = a.spec.build()?;
     if a.eval {
         let bar = crate::jobs::bar(3 * a.episodes as u64, "keypoint episodes");
-        let report = evaluate(&s.task, &s.scene, &s.robot, &mut pipe, a.episodes, a.steps, crate::eval::protocol::EXPERT_DEVELOPMENT.start, &bar)?;
+        let report = evaluate(&s.task, &s.scene, &s.robot, &mut pipe, a.episodes, a.steps, if a.validation { VALIDATION.start } else { TEST_KEYPOINTS.start }, &bar)?;
         bar.finish_and_clear();
         println!("{}, strategy {}, with {} (oracle = ground truth)", report.task, report.strategy, report.pipeline);
         for r in &report.splits {

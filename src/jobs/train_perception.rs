@@ -31,7 +31,9 @@ fn label(task: &dyn Task, p: &str) -> String {
 
 /// `per_task` renders per task of its seen instances in `scene`, each with the ground-truth
 /// region of every task's affordance label, and every task's `train` paraphrases embedded.
-pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, text: &TextEncoder, bar: &ProgressBar) -> Result<(Vec<String>, Crops)> {
+/// Also returns every object family in the renders (task objects and clutter), which the split
+/// check (`task::hygiene`) reads back from the models' records.
+pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, text: &TextEncoder, bar: &ProgressBar) -> Result<(Vec<String>, Crops, Vec<String>)> {
     let mut labels: Vec<String> = Vec::new();
     for t in tasks {
         for c in &t.config().prompts.canonical {
@@ -54,10 +56,12 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
     let mut r = Renderer::new(Backend::Auto)?;
     let mut renders = Vec::new();
     let mut part_names: Vec<String> = Vec::new();
+    let mut families = std::collections::BTreeSet::new();
     for (ti, t) in tasks.iter().enumerate() {
         let n = t.config().objects.get(Split::Seen).len();
         for e in 0..per_task {
             let (world, ep, _) = episode::reset(t, scene, robot, Split::Seen, e % n, crate::eval::protocol::TRAIN_PERCEPTION.seed(e))?;
+            families.extend(world.objects().map(|(_, s)| s.family.clone()));
             let mut view = SceneView::new(&mut r, &world);
             let obs = observe(&mut r, &mut view, &world, true)?;
             let f = &obs.frame;
@@ -99,7 +103,7 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
             bar.inc(1);
         }
     }
-    Ok((labels, Crops { renders, prompts }))
+    Ok((labels, Crops { renders, prompts }, families.into_iter().collect()))
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -112,6 +116,8 @@ pub struct ModelRecord {
     pub tasks: Vec<String>,
     pub labels: Vec<String>,
     pub renders_per_task: usize,
+    /// Every object family in the training renders (the split check's perception side).
+    pub families: Vec<String>,
     pub render_seconds: f64,
     pub train: serde_json::Value,
     pub git_commit: String,
@@ -168,20 +174,27 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
         (Some(p), true) => Some((DescriptorNet::load(p)?, init_record(p)?)),
         _ => None,
     };
+    // The renders about to be made are every task's seen instances and props in `scene` with
+    // its clutter: nothing a task calls unseen or never-seen may be among them.
+    let configs: Vec<&crate::config::task::TaskConfig> = tasks.iter().map(|t| t.config()).collect();
+    for t in &configs {
+        crate::task::hygiene::check(t, &crate::task::hygiene::TrainingSets { tasks: &configs, scenes: &[scene], perception: &[] })?;
+    }
     let text = TextEncoder::installed()?;
     let commit = crate::policy::checkpoint::git_commit();
     let t0 = std::time::Instant::now();
-    let (labels, set) = dataset(tasks, scene, robot, per_task, &text, bar)?;
+    let (labels, set, families) = dataset(tasks, scene, robot, per_task, &text, bar)?;
     let render_s = t0.elapsed().as_secs_f64();
     let base = |model: &str, architecture: String, parameters: usize, train: serde_json::Value| ModelRecord {
         model: model.into(),
         architecture,
         parameters,
-        trained_on: "ground truth (affordance part masks of every task's train paraphrases; canonical part coordinates) on renders of seen instances (and clutter families); never unseen or novel instances".into(),
+        trained_on: "ground truth (affordance part masks of every task's train paraphrases; canonical part coordinates) on renders of seen instances and the scene's clutter (families listed in `families`); never unseen or novel instances".into(),
         scene: scene.name.clone(),
         tasks: tasks.iter().map(|t| t.config().name.clone()).collect(),
         labels: labels.clone(),
         renders_per_task: per_task,
+        families: families.clone(),
         render_seconds: render_s,
         train,
         git_commit: commit.clone(),

@@ -11,9 +11,11 @@
 //! | `segmenter+features` | instance mask of the object | its mask | cosine, in mask |
 //! | `hand-picked` | the functional parts (as a person clicks them) | whole image | cosine (P3PO) |
 //!
-//! The embedded detector and segmenter are ground truth filtered by a category vocabulary: they
-//! find only objects of the named family (the task's seen category), so a teapot is not found
-//! by a detector asked for "mug" — the failure the paper reports for them on novel categories.
+//! The embedded detector and segmenter emulate fixed-vocabulary models (a COCO-like class
+//! list, `VOCABULARY`): asked for the task object's class, they find every object of that class
+//! in view, wherever it is (a knife in the clutter as well as the task's cleaver), and nothing
+//! of a class they do not know (a teapot, a broom) — the failure the paper reports for them on
+//! novel categories. The boxes and masks are exact: only the vocabulary limits them.
 
 use serde::{Deserialize, Serialize};
 
@@ -62,12 +64,37 @@ pub fn full(width: u32, height: u32) -> Mask {
     Mask { width, height, data: vec![true; (width * height) as usize] }
 }
 
-/// The embedded segmenter: pixels of every object whose family is `category` (ground truth
-/// filtered by the vocabulary; empty when no such object is in view).
+/// The emulated detector's classes: object family → the COCO class such a detector reports
+/// for it. Families absent here are outside its vocabulary (COCO has no teapot, spatula,
+/// broom or goal).
+pub const VOCABULARY: &[(&str, &str)] = &[
+    ("mug", "cup"),
+    ("pitcher", "vase"),
+    ("jug", "vase"),
+    ("bowl", "bowl"),
+    ("ball", "sports ball"),
+    ("can", "bottle"),
+    ("knife", "knife"),
+    ("cleaver", "knife"),
+    ("spoon", "spoon"),
+    ("ladle", "spoon"),
+    ("brush", "toothbrush"),
+    ("food", "cake"),
+];
+
+/// The class the detector reports for `family`, if it knows one.
+pub fn class_of(family: &str) -> Option<&'static str> {
+    VOCABULARY.iter().find(|(f, _)| *f == family).map(|(_, c)| *c)
+}
+
+/// The embedded segmenter asked for the class of `category` (the task object's family): pixels
+/// of every object of that class (empty when none is in view). A family outside the
+/// vocabulary has no class to ask for: an error.
 pub fn segment(obs: &Observation, category: &str) -> Result<Mask> {
     let gt = obs.truth.as_ref().ok_or_else(|| Error::Runtime("the embedded detector/segmenter reads ground truth: render with buffers".into()))?;
+    let class = class_of(category).ok_or_else(|| Error::Runtime(format!("the detector's vocabulary has no class for '{category}'")))?;
     let f = &obs.frame;
-    let data = f.instance_id.iter().zip(&f.part_id).map(|(&i, &p)| gt.part(i, p).is_some_and(|t| t.family == category)).collect();
+    let data = f.instance_id.iter().zip(&f.part_id).map(|(&i, &p)| gt.part(i, p).is_some_and(|t| class_of(&t.family) == Some(class))).collect();
     Ok(Mask { width: f.width, height: f.height, data })
 }
 
@@ -110,6 +137,16 @@ pub fn grid(k: usize) -> Vec<[f32; 2]> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_vocabulary_knows_classes_not_families() {
+        // A cleaver is a knife to a COCO detector, a teapot nothing it knows.
+        assert_eq!(class_of("cleaver"), class_of("knife"));
+        assert_eq!(class_of("ladle"), Some("spoon"));
+        assert_eq!(class_of("teapot"), None);
+        assert_eq!(class_of("broom"), None);
+        assert_ne!(class_of("mug"), class_of("pitcher"));
+    }
 
     #[test]
     fn grid_and_box() {

@@ -384,6 +384,6 @@ impl Env for Ur3eEnv {
     }
 
     fn episode(&self) -> EpisodeId {
-        EpisodeId { task: String::new(), split: None, instance: format!("UR3e at {}", self.opts.host), seed: 0 }
+        EpisodeId { task: String::new(), split: None, instance: format!("UR3e at {}", self.opts.host), novelty: None, seed: 0 }
     }
 }

@@ -72,6 +72,10 @@ fn footprint(spec: &ObjectSpec) -> f64 {
         .fold(0.0, f64::max)
 }
 
+/// The shape seeds clutter instances are drawn from (far from any task file's instances;
+/// `task::hygiene` refuses an unseen or novel instance in this range of a clutter family).
+pub const CLUTTER_SEEDS: std::ops::Range<u64> = 50_000..60_000;
+
 /// Places the scene's clutter around the objects already in the world, none overlapping
 /// another or closer than the knob's clearance to an existing object or a `keep_out` disc
 /// (`[x, y, radius]`: table the task's arm will work over). Positions that cannot be found in
@@ -91,7 +95,7 @@ pub fn place_clutter(world: &mut World, scene: &SceneConfig, episode_seed: u64, 
     let mut ids = Vec::new();
     for i in 0..n {
         let family = &k.families[r.random_range(0..k.families.len())];
-        let mut spec = families::build(family, 50_000 + r.random_range(0..10_000u64)).expect("families validated at load");
+        let mut spec = families::build(family, CLUTTER_SEEDS.start + r.random_range(0..CLUTTER_SEEDS.end - CLUTTER_SEEDS.start)).expect("families validated at load");
         spec.name = format!("clutter_{i}_{}", spec.name);
         let rad = footprint(&spec);
         for _ in 0..200 {

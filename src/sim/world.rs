@@ -529,6 +529,11 @@ impl World {
         Vector3::new(v.x as f64, v.y as f64, v.z as f64)
     }
 
+    /// Sets an object's linear velocity (m/s), e.g. to start it rolling.
+    pub fn set_object_velocity(&mut self, id: ObjectId, v: Vector3<f64>) {
+        self.pw.bodies[self.objects[id.0].body].set_linvel(Vector::new(v.x as _, v.y as _, v.z as _), true);
+    }
+
     /// Sets new joint targets for the servo, clamped to the joint limits.
     pub fn set_joint_targets(&mut self, q: &[f64]) -> Result<()> {
         if q.len() != self.q.len() || q.iter().any(|x| !x.is_finite()) {

@@ -11,7 +11,9 @@
 //! **Success conditions.** `grasp` (gripper closing, both pads on the `hold` part) → `lift`
 //! (centre of mass up ≥ `rubric.lift_height`) → `above_food` (the blade's edge over the food,
 //! its plane within `rubric.seam_tolerance` of the seam) → `contact` (the blade touches the
-//! food) → `cut` (the halves separated) = success.
+//! food) → `cut` (the bond broken by the held blade, and the halves' seam faces at least
+//! `rubric.apart` apart, the knife still held) = success. The scripted expert pushes the cut
+//! half aside with the flat of the blade.
 
 use std::sync::Arc;
 
@@ -46,12 +48,16 @@ pub struct Expert {
     stroke: f64,
     /// Where the blade is lifted to first (fixed when the lift starts).
     hover: Option<Point3<f64>>,
+    /// Whether the knife was held when the bond broke (a dropped knife cuts nothing).
+    broken_held: bool,
+    /// Where the blade pushes the cut half to (fixed when the bond breaks).
+    push: Option<Point3<f64>>,
 }
 
 
 impl Cut {
     pub fn new(cfg: TaskConfig) -> Result<Self> {
-        cfg.require_keys(&["lift_height", "seam_tolerance", "cut_force"], &["knife_offset"])?;
+        cfg.require_keys(&["lift_height", "seam_tolerance", "cut_force", "apart"], &["knife_offset"])?;
         prop(&cfg, "food")?;
         Ok(Cut { cfg })
     }
@@ -118,6 +124,8 @@ impl TaskSpec for Cut {
                 glue: Some(glue),
                 stroke: 0.0,
                 hover: None,
+                broken_held: false,
+                push: None,
             }))
     }
 
@@ -125,11 +133,21 @@ impl TaskSpec for Cut {
         Ok(self.act(world, st, ex, rng))
     }
 
+    /// The strip along the seam where the held knife comes down (its handle and the hand
+    /// reach along the seam on either side of the food), kept clear of clutter.
+    fn keep_out(&self, world: &World, _st: &TaskState, ex: &Expert) -> Vec<[f64; 3]> {
+        let seam = world.object_pose(ex.halves[0]);
+        let along = seam.rotation * Vector3::y();
+        let c = seam.translation.vector;
+        [-0.18, -0.12, -0.06, 0.06, 0.12, 0.18].iter().map(|d| [c.x + d * along.x, c.y + d * along.y, 0.03]).collect()
+    }
+
     fn after_step(&self, world: &mut World, st: &mut TaskState, ex: &mut Expert) {
         let (in_seam, force) = self.seam_force(world, st, ex);
         // The bond gives way to a blade pressed into the seam hard enough.
         if in_seam && force >= self.cfg.rubric("cut_force") {
             if let Some(j) = ex.glue.take() {
+                ex.broken_held = grasped(world, st.main, ex.tool.hold_part);
                 world.unglue(j);
             }
         }
@@ -167,6 +185,12 @@ impl Cut {
             4 => (Point3::new(centre.x, centre.y, ex.food_top + 0.1), 0.008),
             5 => (Point3::new(centre.x, centre.y, ex.food_top + 0.02), 0.005),
             6 => (Point3::new(centre.x, centre.y, ex.food_top + 0.002), 0.004),
+            // Cut through: push the first half (on the seam's +x side) aside with the flat of
+            // the blade, low, to a point fixed when the bond broke.
+            7 if ex.glue.is_none() => {
+                let normal = seam.rotation * Vector3::x();
+                (*ex.push.get_or_insert(Point3::new(centre.x + 0.025 * normal.x, centre.y + 0.025 * normal.y, 0.006)), 0.0)
+            }
             _ => {
                 // Press down while stroking back and forth along the blade.
                 ex.stroke += 0.6;
@@ -188,6 +212,8 @@ impl Cut {
         let (_, over, edge) = self.blade_vs_seam(world, st, ex);
         let (in_seam, force) = self.seam_force(world, st, ex);
         let above = in_seam && over && edge.z > ex.food_top;
-        vec![grasp, lift, above, force > 0.0, ex.glue.is_none()]
+        let gap = (world.object_pose(ex.halves[0]).translation.vector - world.object_pose(ex.halves[1]).translation.vector).xy().norm();
+        let cut = ex.glue.is_none() && ex.broken_held && grasp && gap >= self.cfg.rubric("apart");
+        vec![grasp, lift, above, force > 0.0, cut]
     }
 }

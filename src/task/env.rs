@@ -15,7 +15,7 @@ use crate::render::Renderer;
 use crate::sim::view::{self, SceneView};
 use crate::sim::{Robot, World};
 use crate::task::{Task, TaskEpisode, episode};
-use crate::types::{Action, Agent, Decision, Env, EpisodeId, Info, Needs, Observation, Privileged, ResetOptions, Rubric, Step};
+use crate::types::{Action, Agent, Decision, Env, EpisodeId, Info, Needs, Novelty, Observation, Privileged, ResetOptions, Rubric, Step};
 
 /// One running episode.
 struct Running {
@@ -25,6 +25,7 @@ struct Running {
     rubric: Rubric,
     steps: usize,
     split: Split,
+    novelty: Option<Novelty>,
     seed: u64,
     needs: Needs,
     view: Option<SceneView>,
@@ -127,7 +128,7 @@ impl Env for SimEnv<'_> {
     fn reset(&mut self, seed: u64, options: &ResetOptions) -> Result<Step> {
         self.end_episode();
         let (world, mut task, rng) = episode::reset(&self.task, self.scene, &self.robot, options.split, options.instance, seed)?;
-        let mut rubric = Rubric::new(self.task.subgoals());
+        let mut rubric = Rubric::with_diagnostics(self.task.subgoals(), self.task.diagnostics());
         rubric.latch(&task.evaluate(&world)?, 0);
         let needs = options.needs;
         let (view, meshes) = match (needs.frames, self.renderer.as_deref_mut()) {
@@ -138,7 +139,8 @@ impl Env for SimEnv<'_> {
             }
             (true, None) => return Err(Error::Runtime(format!("{}: the agent needs camera frames, but this environment has no renderer", self.task.config().name))),
         };
-        self.ep = Some(Running { world, task, rng, rubric, steps: 0, split: options.split, seed, needs, view, meshes });
+        let novelty = self.task.config().objects.get(options.split).get(options.instance).and_then(|i| i.novelty);
+        self.ep = Some(Running { world, task, rng, rubric, steps: 0, split: options.split, novelty, seed, needs, view, meshes });
         self.current(needs.truth_first)
     }
 
@@ -158,6 +160,7 @@ impl Env for SimEnv<'_> {
                 task: self.task.config().name.clone(),
                 split: Some(ep.split),
                 instance: ep.world.object_spec(ep.task.state().main).name.clone(),
+                novelty: ep.novelty,
                 seed: ep.seed,
             },
             None => EpisodeId { task: self.task.config().name.clone(), ..Default::default() },

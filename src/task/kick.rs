@@ -7,9 +7,10 @@
 //! goal `params.goal_distance` away in direction `params.nominal_direction` + uniform
 //! ±`params.goal_angle`; the expert's speed, approach height and noise.
 //!
-//! **Success conditions.** `reach_behind` (TCP within `rubric.reach_dist` of the point behind
-//! the ball, low) → `contact` (the robot touches the ball) → `goal` (ball centre inside the
-//! zone) = success.
+//! **Success conditions.** `contact` (the robot touches the ball) → `goal` (the ball at rest,
+//! slower than `rubric.rest_speed`, with its centre inside the zone) = success. Diagnostic:
+//! `reach_behind` (TCP within `rubric.reach_dist` of the point behind the ball, low), the
+//! scripted expert's waypoint, which a policy need not visit.
 
 use std::sync::Arc;
 
@@ -41,6 +42,9 @@ pub struct Expert {
     radius: f64,
     zone_half: f64,
     direction: Vector3<f64>,
+    /// Where the pads stay once the ball is in (fixed then): low across the goal's mouth, so
+    /// a ball rebounding off the back wall is caught.
+    guard: Option<Vector3<f64>>,
 }
 
 /// Half the height of an object's collision geometry: the radius of a ball or a lying can.
@@ -64,7 +68,7 @@ fn zone_half(spec: &ObjectSpec) -> f64 {
 
 impl Kick {
     pub fn new(cfg: TaskConfig) -> Result<Self> {
-        cfg.require_keys(&["reach_dist"], &["goal_distance", "nominal_direction", "goal_angle"])?;
+        cfg.require_keys(&["reach_dist", "rest_speed"], &["goal_distance", "nominal_direction", "goal_angle"])?;
         prop(&cfg, "goal")?;
         Ok(Kick { cfg })
     }
@@ -86,7 +90,11 @@ impl TaskSpec for Kick {
     }
 
     fn subgoals(&self) -> &'static [&'static str] {
-        &["reach_behind", "contact", "goal"]
+        &["contact", "goal"]
+    }
+
+    fn diagnostics(&self) -> &'static [&'static str] {
+        &["reach_behind"]
     }
 
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<(TaskState, Expert)> {
@@ -108,7 +116,7 @@ impl TaskSpec for Kick {
             props: vec![("goal".into(), goal)],
             initial: vec![world.object_pose(ball)],
             timers: vec![],
-        }, Expert { style, phase: 0, radius, zone_half, direction }))
+        }, Expert { style, phase: 0, radius, zone_half, direction, guard: None }))
     }
 
     fn expert(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Result<Action> {
@@ -161,8 +169,8 @@ impl Kick {
                 toward(world, &at(lead.x, lead.y, low), 1.0, &push, 0.0, rng).0
             }
             _ => {
-                let p = world.tcp_pose().translation.vector;
-                toward(world, &at(p.x, p.y, low + ex.style.approach), 1.0, &ex.style, 0.0, rng).0
+                let p = *ex.guard.get_or_insert(world.tcp_pose().translation.vector);
+                toward(world, &at(p.x, p.y, low), 1.0, &ex.style, 0.0, rng).0
             }
         }
     }
@@ -177,6 +185,7 @@ impl Kick {
         let contact = world.robot_touched(st.main) || world.robot_touches(st.main);
         let local = goal_pose.inverse_transform_point(&ball.into());
         let inside = local.x.abs() <= ex.zone_half && local.y.abs() <= ex.zone_half;
-        vec![reach, contact, inside]
+        let at_rest = world.object_velocity(st.main).norm() < self.cfg.rubric("rest_speed");
+        vec![contact, inside && at_rest, reach]
     }
 }

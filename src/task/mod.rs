@@ -7,6 +7,7 @@ pub mod cut;
 pub mod env;
 pub mod episode;
 pub mod expert;
+pub mod hygiene;
 pub mod kick;
 pub mod lift;
 pub mod pour;
@@ -50,8 +51,14 @@ impl TaskState {
 pub trait TaskSpec: Send + Sync + 'static {
     type Expert: Send + 'static;
     fn config(&self) -> &TaskConfig;
-    /// Rubric sub-goals in order; the last is success.
+    /// Rubric sub-goals in order (each counts only after every earlier one); the last is the
+    /// task's physical outcome, i.e. success.
     fn subgoals(&self) -> &'static [&'static str];
+    /// Rubric entries recorded beside the chain that count for neither it nor success (an
+    /// expert-specific waypoint, say); `evaluate` returns their conditions after the chain's.
+    fn diagnostics(&self) -> &'static [&'static str] {
+        &[]
+    }
     /// Places the task's objects (the world already holds the robot at home).
     fn reset(&self, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<(TaskState, Self::Expert)>;
     /// The scripted expert's next action (privileged state allowed).
@@ -71,6 +78,7 @@ pub trait TaskSpec: Send + Sync + 'static {
 pub trait Task: Send + Sync {
     fn config(&self) -> &TaskConfig;
     fn subgoals(&self) -> &'static [&'static str];
+    fn diagnostics(&self) -> &'static [&'static str];
     /// Places the task's objects and starts an episode of it.
     fn start(self: Arc<Self>, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<Box<dyn TaskEpisode>>;
 }
@@ -114,6 +122,9 @@ impl<T: TaskSpec> Task for T {
     }
     fn subgoals(&self) -> &'static [&'static str] {
         TaskSpec::subgoals(self)
+    }
+    fn diagnostics(&self) -> &'static [&'static str] {
+        TaskSpec::diagnostics(self)
     }
     fn start(self: Arc<Self>, world: &mut World, main: Arc<ObjectSpec>, rng: &mut ChaCha8Rng) -> Result<Box<dyn TaskEpisode>> {
         let (st, ex) = self.reset(world, main, rng)?;

@@ -9,8 +9,10 @@
 //!
 //! **Success conditions.** `grasp` (gripper closing, both pads on the `hold` part) → `lift`
 //! (centre of mass up ≥ `rubric.lift_height`) → `over_bowl` (the lip within the bowl's radius,
-//! above its rim) → `tilted` (vessel axis ≥ `rubric.tilt_deg` from upright) → `poured` (at least
-//! `rubric.poured_fraction` of the beads inside the bowl) = success.
+//! above its rim) → `tilted` (the held vessel's axis ≥ `rubric.tilt_deg` from upright, lip over
+//! the bowl) → `poured` (at least `rubric.poured_fraction` of the beads inside the bowl, the
+//! vessel still held) = success. In that order: beads that reach the bowl before the tilt, or
+//! a vessel knocked over, do not count.
 
 use std::sync::Arc;
 
@@ -190,8 +192,9 @@ impl Pour {
         let lip = obj * ex.lip;
         let over = (lip.coords.xy() - b.xy()).norm() < ex.bowl_radius && lip.z > b.z + ex.bowl_height;
         let tilt = (obj.rotation * Vector3::z()).angle(&Vector3::z());
-        let tilted = tilt >= self.cfg.rubric("tilt_deg").to_radians();
-        let poured = self.beads_in_bowl(world, ex, bowl) as f64 >= self.cfg.rubric("poured_fraction") * ex.beads.len() as f64;
+        // Tilted and poured from the held vessel: a vessel knocked over does not count.
+        let tilted = grasp && over && tilt >= self.cfg.rubric("tilt_deg").to_radians();
+        let poured = grasp && self.beads_in_bowl(world, ex, bowl) as f64 >= self.cfg.rubric("poured_fraction") * ex.beads.len() as f64;
         vec![grasp, lift, over, tilted, poured]
     }
 }

@@ -8,9 +8,10 @@
 //! along +y; the expert's speed, approach height and noise.
 //!
 //! **Success conditions.** `grasp` (gripper closing, both pads on the `hold` part) → `lift`
-//! (centre of mass up ≥ `rubric.lift_height`) → `in_bowl` (the head inside the bowl, below its
-//! rim) → `revolution` (the head has gone round the bowl's centre by ≥ `rubric.turns` turns
-//! while inside) = success.
+//! (centre of mass up ≥ `rubric.lift_height`) → `in_bowl` (the held head inside the bowl,
+//! below its rim) → `revolution` (the held head has gone round the bowl's centre by ≥
+//! `rubric.turns` turns while inside, counted only at ≥ `rubric.min_radius` from the centre)
+//! = success.
 
 use std::f64::consts::TAU;
 use std::sync::Arc;
@@ -49,7 +50,7 @@ pub struct Expert {
 
 impl Stir {
     pub fn new(cfg: TaskConfig) -> Result<Self> {
-        cfg.require_keys(&["lift_height", "turns"], &["nominal_yaw", "bowl_distance", "dip_deg"])?;
+        cfg.require_keys(&["lift_height", "turns", "min_radius"], &["nominal_yaw", "bowl_distance", "dip_deg"])?;
         vessel_prop(&cfg, "bowl")?;
         Ok(Stir { cfg })
     }
@@ -149,10 +150,11 @@ impl Stir {
         let lift = world.object_com(st.main).z - st.timers[0] >= self.cfg.rubric("lift_height");
         let head = obj * ex.head_local;
         let d = head.coords.xy() - bowl.xy();
-        let inside = d.norm() < ex.bowl_radius && head.z < bowl.z + ex.bowl_height && head.z > bowl.z;
-        // Accumulate the head's angle round the bowl centre while it is inside.
+        let inside = grasp && d.norm() < ex.bowl_radius && head.z < bowl.z + ex.bowl_height && head.z > bowl.z;
+        // Accumulate the held head's angle round the bowl centre while it is inside, at least
+        // `min_radius` from the centre (a wiggle on the spot turns no circle).
         let angle = d.y.atan2(d.x);
-        if inside {
+        if inside && d.norm() >= self.cfg.rubric("min_radius") {
             if st.timers[1].is_finite() {
                 let mut step = angle - st.timers[1];
                 step -= TAU * (step / TAU).round();

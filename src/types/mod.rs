@@ -39,6 +39,27 @@ impl Split {
     }
 }
 
+/// What kind of new a novel-split instance is (the task file names it; `task::hygiene`
+/// checks the claim). *Policy-novel*: absent from this task's demonstrations (the paper's
+/// novel category: its perception models are foundation models trained on broad data).
+/// *Never-seen*: a family absent from every training set, the perception nets' renders
+/// included.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Novelty {
+    Policy,
+    NeverSeen,
+}
+
+impl Novelty {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Novelty::Policy => "policy-novel",
+            Novelty::NeverSeen => "never-seen",
+        }
+    }
+}
+
 /// What a policy outputs each control step.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Action {
@@ -125,23 +146,42 @@ pub struct Observation {
     pub truth: Option<GroundTruth>,
 }
 
-/// The rubric's latch: the control step at which each sub-goal was first reached (each
-/// checked on its own and kept once reached, as in the paper's semantic trajectory metric).
+/// The rubric's latch: the control step at which each sub-goal was first reached. Sub-goals
+/// form a chain, read as the paper's semantic trajectory: one counts only once every earlier
+/// one has (it may be reached in the same step), and the last is the task's physical outcome.
+/// Diagnostics (e.g. kick's `reach_behind`, an expert-specific waypoint) are latched on their
+/// own and count neither for the chain nor for success.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Rubric {
     pub names: Vec<String>,
     pub first_step: Vec<Option<usize>>,
+    /// Per entry: a diagnostic rather than a link of the chain.
+    pub diagnostic: Vec<bool>,
 }
 
 impl Rubric {
+    /// A chain of sub-goals, no diagnostics.
     pub fn new(names: &[&str]) -> Self {
-        Rubric { names: names.iter().map(|s| s.to_string()).collect(), first_step: vec![None; names.len()] }
+        Rubric::with_diagnostics(names, &[])
+    }
+
+    /// The chain's sub-goals, then the diagnostics (`latch` reads conditions in this order).
+    pub fn with_diagnostics(chain: &[&str], diagnostics: &[&str]) -> Self {
+        let names: Vec<String> = chain.iter().chain(diagnostics).map(|s| s.to_string()).collect();
+        let diagnostic = (0..names.len()).map(|i| i >= chain.len()).collect();
+        Rubric { first_step: vec![None; names.len()], names, diagnostic }
     }
 
     pub fn latch(&mut self, conds: &[bool], step: usize) {
-        for (f, &c) in self.first_step.iter_mut().zip(conds) {
-            if c && f.is_none() {
+        let mut earlier = true;
+        for (i, f) in self.first_step.iter_mut().enumerate() {
+            let c = conds.get(i) == Some(&true);
+            let diagnostic = self.diagnostic.get(i) == Some(&true);
+            if c && f.is_none() && (earlier || diagnostic) {
                 *f = Some(step);
+            }
+            if !diagnostic {
+                earlier &= f.is_some();
             }
         }
     }
@@ -150,11 +190,16 @@ impl Rubric {
         self.first_step.iter().map(|f| f.is_some()).collect()
     }
 
-    /// Every sub-goal reached: success (a ball that rolls into the goal on its own is not a
-    /// kick, so the earlier ones count too). An environment without a rubric (a real robot)
-    /// never completes one.
+    /// The names of the diagnostics.
+    pub fn diagnostics(&self) -> Vec<String> {
+        self.names.iter().zip(&self.diagnostic).filter(|(_, d)| **d).map(|(n, _)| n.clone()).collect()
+    }
+
+    /// Every link of the chain reached, so the outcome (the last) too. An environment without
+    /// a rubric (a real robot) never completes one.
     pub fn complete(&self) -> bool {
-        !self.first_step.is_empty() && self.first_step.iter().all(|f| f.is_some())
+        let mut chain = self.first_step.iter().zip(&self.diagnostic).filter(|(_, d)| !**d).peekable();
+        chain.peek().is_some() && chain.all(|(f, _)| f.is_some())
     }
 }
 
@@ -209,6 +254,8 @@ pub struct EpisodeId {
     pub task: String,
     pub split: Option<Split>,
     pub instance: String,
+    /// What the task file says a novel instance is new to.
+    pub novelty: Option<Novelty>,
     pub seed: u64,
 }
 
@@ -280,5 +327,41 @@ impl<A: Agent + ?Sized> Agent for Box<A> {
 
     fn act(&mut self, obs: &Observation, privileged: Option<&mut dyn Privileged>) -> Result<Decision> {
         (**self).act(obs, privileged)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Rubric;
+
+    #[test]
+    fn sub_goals_count_only_after_every_earlier_one() {
+        let mut r = Rubric::new(&["grasp", "tilted", "poured"]);
+        // Beads in the bowl before the vessel was grasped or tilted: nothing counts.
+        r.latch(&[false, false, true], 1);
+        assert_eq!(r.reached(), vec![false, false, false]);
+        r.latch(&[true, false, true], 2);
+        assert_eq!(r.first_step, vec![Some(2), None, None]);
+        // Tilted and poured in the same step both count, in order.
+        r.latch(&[true, true, true], 5);
+        assert_eq!(r.first_step, vec![Some(2), Some(5), Some(5)]);
+        assert!(r.complete());
+        // Latched: losing the grasp later undoes nothing.
+        r.latch(&[false, false, false], 6);
+        assert!(r.complete());
+    }
+
+    #[test]
+    fn diagnostics_latch_alone_and_do_not_gate_success() {
+        let mut r = Rubric::with_diagnostics(&["contact", "goal"], &["reach_behind"]);
+        assert_eq!(r.diagnostics(), vec!["reach_behind".to_string()]);
+        r.latch(&[false, false, true], 1);
+        assert_eq!(r.first_step, vec![None, None, Some(1)]);
+        let mut s = Rubric::with_diagnostics(&["contact", "goal"], &["reach_behind"]);
+        s.latch(&[true, true, false], 3);
+        assert!(s.complete(), "a policy that never visits the expert's waypoint still succeeds");
+        assert_eq!(s.reached(), vec![true, true, false]);
+        assert!(!Rubric::default().complete(), "no rubric, no success");
+        assert!(!Rubric::with_diagnostics(&[], &["x"]).complete());
     }
 }

@@ -77,9 +77,15 @@ pub struct EpisodeRecord {
     pub variant: String,
     pub split: Split,
     pub instance: String,
+    /// A novel instance's kind of novelty (`types::Novelty`); absent for seen and unseen.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub novelty: Option<crate::types::Novelty>,
     pub seed: u64,
     pub success: bool,
     pub subgoal_names: Vec<String>,
+    /// Which of `subgoal_names` are diagnostics, outside the ordered chain and success.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub diagnostics: Vec<String>,
     pub subgoals: Vec<bool>,
     pub first_step: Vec<Option<usize>>,
     pub steps: usize,
@@ -205,9 +211,11 @@ where
         variant: opts.variant.clone(),
         split,
         instance: id.instance,
+        novelty: id.novelty,
         seed: opts.seed,
         success: rubric.complete() && error.is_none(),
         subgoals: rubric.reached(),
+        diagnostics: rubric.diagnostics(),
         subgoal_names: rubric.names,
         first_step: rubric.first_step,
         steps,
@@ -265,7 +273,7 @@ mod tests {
             Ok(self.step_of())
         }
         fn episode(&self) -> EpisodeId {
-            EpisodeId { task: "line".into(), split: None, instance: "point".into(), seed: 0 }
+            EpisodeId { task: "line".into(), split: None, instance: "point".into(), novelty: None, seed: 0 }
         }
     }
 

@@ -176,6 +176,27 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 kind: BodyKind::Dynamic,
             }
         }
+        "jug" => {
+            // A hexagonal jug with a strap handle: an open vessel of a shape no other family
+            // has (pour's never-seen novel category).
+            let (radius, height, t) = (r.random_range(0.042..0.05), r.random_range(0.1..0.125), 0.006);
+            let (reach, half) = (r.random_range(0.036..0.042), r.random_range(0.006..0.007));
+            let bar = r.random_range(0.45..0.55) * height;
+            let depth = r.random_range(0.009..0.011);
+            let c = colour(r, BRIGHT);
+            let (body, rim) = vessel(radius, t, height, 0.015, 6);
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![
+                    part("body", &["contain"], body, c, 250.0),
+                    part("rim", &["pour"], rim, c, 250.0),
+                    part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, depth, false), c, 250.0),
+                ],
+                friction: 0.8,
+                kind: BodyKind::Dynamic,
+            }
+        }
         "bowl" => {
             let (radius, height, t) = (r.random_range(0.06..0.075), r.random_range(0.04..0.055), 0.006);
             let c = colour(r, CERAMIC);
@@ -302,6 +323,31 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 parts: vec![part("crumb", &[], vec![Geom::both(Prim::Box { half: h }, at(0.0, 0.0, h[2]))], colour(r, BRIGHT), 500.0)],
                 friction: 0.5,
                 kind: BodyKind::Dynamic,
+            }
+        }
+        "goal" => {
+            // Kick's goal: the zone with a low wall behind and at the sides (open towards -x,
+            // where the ball comes from), which stops a rolling ball as a net does (a ball on
+            // this table rolls on for many seconds).
+            // Wider than sweep's zone: a can lying across the push is up to 12 cm long.
+            let half = r.random_range(0.075..0.085);
+            let (h, t) = (0.03, 0.006);
+            let wall = |x: f64, y: f64, hx: f64, hy: f64| Geom::both(Prim::Box { half: [hx, hy, h / 2.0] }, at(x, y, h / 2.0));
+            ObjectSpec {
+                family: family.into(),
+                name,
+                parts: vec![
+                    part("zone", &["goal"], vec![Geom::render_only(Prim::Box { half: [half, half, 0.001] }, at(0.0, 0.0, 0.001))], [0.25, 0.75, 0.3], 1.0),
+                    part(
+                        "wall",
+                        &[],
+                        vec![wall(half + t, 0.0, t, half + 2.0 * t), wall(0.0, half + t, half, t), wall(0.0, -half - t, half, t)],
+                        [0.9, 0.9, 0.9],
+                        500.0,
+                    ),
+                ],
+                friction: 0.05,
+                kind: BodyKind::Fixed,
             }
         }
         "goal_zone" => {
