@@ -122,3 +122,12 @@ fn a_record_without_families_cannot_vouch() {
     let e = PerceptionFamilies::of_models(&[&w]).unwrap_err().to_string();
     assert!(e.contains("old.json") && e.contains("families"), "{e}");
 }
+
+#[test]
+fn a_policy_answers_for_the_learned_stages_it_runs() {
+    use afford2act::keypoints::registry::{AFFORDANCE_MODEL, DESCRIPTOR_MODEL, learned_models};
+    assert!(learned_models("oracle").is_empty());
+    assert_eq!(learned_models("learned-affordance"), vec![AFFORDANCE_MODEL]);
+    assert_eq!(learned_models("learned-features"), vec![DESCRIPTOR_MODEL]);
+    assert_eq!(learned_models("learned"), vec![AFFORDANCE_MODEL, DESCRIPTOR_MODEL]);
+}

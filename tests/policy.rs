@@ -96,14 +96,28 @@ fn loss_falls_and_the_policy_lifts_the_mug_in_closed_loop() {
     assert!(last < 0.5 * first, "training loss {first} -> {last}");
     let (t, scene, robot) = setup();
     let s = Setup { task: t, scene, robot };
-    let res = eval::evaluate_policy(&s, ckpt, "gated", &[Split::Seen], 4, &ProgressBar::hidden()).unwrap();
-    let ok = res.iter().filter(|r| r.record.success).count();
-    // Real physics, a small run: most seen episodes lift and hold the mug; an untrained
-    // policy lifts none (checked below).
-    assert!(ok >= 2, "{ok}/4 lift episodes succeeded: {:?}", res.iter().map(|r| (&r.record.subgoals, r.record.steps)).collect::<Vec<_>>());
+    // Trained against untrained on the same six seen seeds and instances: the learning must
+    // show as a significant paired gain (one-sided McNemar exact, alpha 0.05), whatever the
+    // count that gets it there.
+    let n = 6;
+    let trained = eval::evaluate_policy(&s, ckpt, "gated", &[Split::Seen], n, &ProgressBar::hidden()).unwrap();
     let untrained = Arc::new(Checkpoint { meta: ckpt.meta.clone(), policy: KeypointPolicy::init(ckpt.meta.policy.clone(), 99).unwrap() });
-    let res = eval::evaluate_policy(&s, &untrained, "untrained", &[Split::Seen], 2, &ProgressBar::hidden()).unwrap();
-    assert!(res.iter().all(|r| !r.record.success));
+    let before = eval::evaluate_policy(&s, &untrained, "untrained", &[Split::Seen], n, &ProgressBar::hidden()).unwrap();
+    let (mut gained, mut lost) = (0, 0);
+    for (a, b) in trained.iter().zip(&before) {
+        assert_eq!((a.record.seed, &a.record.instance), (b.record.seed, &b.record.instance), "paired episodes");
+        match (a.record.success, b.record.success) {
+            (true, false) => gained += 1,
+            (false, true) => lost += 1,
+            _ => {}
+        }
+    }
+    let p = afford2act::eval::stats::mcnemar_one_sided(gained, lost);
+    assert!(
+        p < 0.05,
+        "training gained {gained} and lost {lost} of {n} paired episodes (p = {p:.3}): {:?}",
+        trained.iter().map(|r| (&r.record.subgoals, r.record.steps)).collect::<Vec<_>>()
+    );
 }
 
 fn records(threads: usize) -> Vec<EpisodeRecord> {

@@ -27,7 +27,7 @@ fn task_reference(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>,
 /// The task's reference keypoints (first frame of seen demo 0) and `demos` expert
 /// demonstrations (seeds 0…) as keypoint trajectories from `perception` on the rendered frames.
 pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, demos: usize, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
-    crate::task::hygiene::check_training(task.config(), scene)?;
+    crate::task::hygiene::check_training(task.config(), scene, &crate::keypoints::registry::learned_models(&perception.perception))?;
     let reference = task_reference(task, scene, robot, perception)?;
     let all = trajectories::collect(task, scene, robot, perception, &reference, demos, 0, bar)?;
     if all.is_empty() {
@@ -39,7 +39,7 @@ pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Rob
 /// The reference keypoints and the keypoint trajectories of recorded demonstrations in `dir`
 /// (replayed from their seeds and actions, see `trajectories::from_files`).
 pub fn recorded_demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, dir: &Path, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
-    crate::task::hygiene::check_training(task.config(), scene)?;
+    crate::task::hygiene::check_training(task.config(), scene, &crate::keypoints::registry::learned_models(&perception.perception))?;
     let reference = task_reference(task, scene, robot, perception)?;
     let all = trajectories::from_files(task, scene, robot, perception, &reference, dir, bar)?;
     if all.is_empty() {

@@ -81,3 +81,10 @@ pub fn backends(perception: &str, tracker: &str) -> Result<(Box<dyn Affordance>,
     let make_tracker = lookup(TRACKERS, "tracker", tracker)?;
     Ok(((lookup(AFFORDANCES, "affordance", aff)?)()?, (lookup(FEATURES, "features", feat)?)()?, make_tracker(feat)?))
 }
+
+/// The weights files of the learned stages `perception` runs (none for the oracle): what a
+/// policy trained on that perception was, in part, trained with (`task::hygiene`).
+pub fn learned_models(perception: &str) -> Vec<&'static str> {
+    let Some(&(_, aff, feat)) = PERCEPTION.iter().find(|(n, _, _)| *n == perception) else { return Vec::new() };
+    [(aff, AFFORDANCE_MODEL), (feat, DESCRIPTOR_MODEL)].into_iter().filter(|(b, _)| *b == "learned").map(|(_, m)| m).collect()
+}

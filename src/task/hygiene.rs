@@ -44,11 +44,6 @@ impl PerceptionFamilies {
         Ok(out)
     }
 
-    /// The shipped learned nets' records (where present).
-    pub fn shipped() -> Result<Vec<PerceptionFamilies>> {
-        use crate::keypoints::registry::{AFFORDANCE_MODEL, DESCRIPTOR_MODEL};
-        Self::of_models(&[AFFORDANCE_MODEL, DESCRIPTOR_MODEL])
-    }
 }
 
 /// Everything some model trains on.
@@ -122,14 +117,15 @@ fn novel(task: &TaskConfig, inst: &Instance, own: &[&str], training: &BTreeMap<S
     }
 }
 
-/// `check` for a training job on `scene`: the task against every shipped task that loads from
+/// `check` for a policy training job on `scene` whose perception runs the learned `models`
+/// (weights paths; none for the oracle): the task against every shipped task that loads from
 /// the working directory (the perception nets train on all of them), the scene's clutter and
-/// the shipped perception nets' records.
-pub fn check_training(task: &TaskConfig, scene: &SceneConfig) -> Result<()> {
+/// those models' records. The test over the shipped files checks the shipped nets always.
+pub fn check_training(task: &TaskConfig, scene: &SceneConfig, models: &[&str]) -> Result<()> {
     let shipped: Vec<TaskConfig> = crate::task::shipped_paths().iter().filter(|p| p.exists()).map(|p| TaskConfig::load(p)).collect::<Result<_>>()?;
     // The job's own file stands for the shipped one of its name (a user's edited copy).
     let mut tasks: Vec<&TaskConfig> = shipped.iter().filter(|t| t.name != task.name).collect();
     tasks.push(task);
-    let perception = PerceptionFamilies::shipped()?;
+    let perception = PerceptionFamilies::of_models(models)?;
     check(task, &TrainingSets { tasks: &tasks, scenes: &[scene], perception: &perception })
 }
