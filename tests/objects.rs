@@ -40,23 +40,25 @@ fn every_family_has_its_affordances_and_instances_differ() {
 
 #[test]
 fn every_family_rests_stably_on_the_table() {
-    let mut w = empty_world();
-    let mut ids = Vec::new();
-    for (k, family) in families::FAMILIES.iter().enumerate() {
-        let spec = Arc::new(families::build(family, 3).unwrap());
-        // Far enough apart that no two touch (the broom is 25 cm long).
-        let (x, y) = (-0.7 + 0.3 * (k % 3) as f64, -0.5 + 0.2 * (k / 3) as f64);
-        ids.push((family, w.add_resting(spec, x, y, 0.3, 0.0).unwrap()));
-    }
-    let before: Vec<_> = ids.iter().map(|(_, id)| w.object_pose(*id)).collect();
-    w.step_for(2.0);
-    for ((family, id), p0) in ids.iter().zip(before) {
-        let p = w.object_pose(*id);
-        let moved = (p.translation.vector - p0.translation.vector).norm();
-        let turned = (p.rotation * p0.rotation.inverse()).angle();
-        assert!(moved < 0.01 && turned < 0.05, "{family} moved {moved:.4} m / turned {turned:.3} rad while resting");
-        if w.object_spec(*id).kind == BodyKind::Dynamic {
-            assert!(p.translation.z > -0.005, "{family} sank through the table");
+    // Ten families per world, far enough apart that no two touch (the broom is 25 cm long).
+    for chunk in families::FAMILIES.chunks(10) {
+        let mut w = empty_world();
+        let mut ids = Vec::new();
+        for (k, family) in chunk.iter().enumerate() {
+            let spec = Arc::new(families::build(family, 3).unwrap());
+            let (x, y) = (-0.7 + 0.3 * (k % 3) as f64, -0.5 + 0.2 * (k / 3) as f64);
+            ids.push((family, w.add_resting(spec, x, y, 0.3, 0.0).unwrap()));
+        }
+        let before: Vec<_> = ids.iter().map(|(_, id)| w.object_pose(*id)).collect();
+        w.step_for(2.0);
+        for ((family, id), p0) in ids.iter().zip(before) {
+            let p = w.object_pose(*id);
+            let moved = (p.translation.vector - p0.translation.vector).norm();
+            let turned = (p.rotation * p0.rotation.inverse()).angle();
+            assert!(moved < 0.01 && turned < 0.05, "{family} moved {moved:.4} m / turned {turned:.3} rad while resting");
+            if w.object_spec(*id).kind == BodyKind::Dynamic {
+                assert!(p.translation.z > -0.005, "{family} sank through the table");
+            }
         }
     }
 }

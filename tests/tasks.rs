@@ -75,16 +75,22 @@ fn glued_food_holds_until_the_blade_presses_the_seam() {
     assert!(!ep.evaluate(&world).unwrap()[4], "no blade, no cut");
 }
 
-#[test]
-fn a_ball_put_in_the_goal_is_no_kick() {
-    // The outcome holds (ball at rest in the zone) but nothing touched the ball: the ordered
-    // chain scores neither sub-goal, and the diagnostic waypoint plays no part.
+/// A kick episode with its ball put by hand on the goal's centre, and the episode.
+fn ball_on_the_goal() -> (std::sync::Arc<dyn task::Task>, afford2act::sim::World, Box<dyn task::TaskEpisode>) {
     let (t, scene, robot) = setup("kick");
-    let (mut world, mut ep, _) = episode::reset(&t, &scene, &robot, Split::Seen, 0, 4).unwrap();
+    let (mut world, ep, _) = episode::reset(&t, &scene, &robot, Split::Seen, 0, 4).unwrap();
     let (ball, goal) = (ep.state().main, ep.state().prop("goal"));
     let g = world.object_pose(goal).translation.vector;
     let b = world.object_pose(ball);
     world.set_object_pose(ball, &afford2act::math::Iso::from_parts(nalgebra::Translation3::new(g.x, g.y, b.translation.z), b.rotation));
+    (t, world, ep)
+}
+
+#[test]
+fn a_ball_put_in_the_goal_is_no_kick() {
+    // The outcome holds (ball at rest in the zone) but nothing touched the ball: the ordered
+    // chain scores neither sub-goal, and the diagnostic waypoint plays no part.
+    let (t, mut world, mut ep) = ball_on_the_goal();
     world.step_for(1.0);
     let conds = ep.evaluate(&world).unwrap();
     assert_eq!(&conds[..2], &[false, true], "contact no, ball at rest in the zone yes");
@@ -95,13 +101,8 @@ fn a_ball_put_in_the_goal_is_no_kick() {
 
 #[test]
 fn a_rolling_ball_is_not_yet_in_the_goal() {
-    let (t, scene, robot) = setup("kick");
-    let (mut world, mut ep, _) = episode::reset(&t, &scene, &robot, Split::Seen, 0, 4).unwrap();
-    let (ball, goal) = (ep.state().main, ep.state().prop("goal"));
-    let g = world.object_pose(goal).translation.vector;
-    let b = world.object_pose(ball);
-    world.set_object_pose(ball, &afford2act::math::Iso::from_parts(nalgebra::Translation3::new(g.x, g.y, b.translation.z), b.rotation));
-    world.set_object_velocity(ball, nalgebra::Vector3::new(0.0, 0.2, 0.0));
+    let (_, mut world, mut ep) = ball_on_the_goal();
+    world.set_object_velocity(ep.state().main, nalgebra::Vector3::new(0.0, 0.2, 0.0));
     assert!(!ep.evaluate(&world).unwrap()[1], "inside the zone but rolling at 0.2 m/s");
 }
 

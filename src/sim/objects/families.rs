@@ -95,6 +95,28 @@ pub fn handle_d(wall: f64, cz: f64, reach: f64, bar: f64, half: f64, depth: f64,
     g
 }
 
+/// An open vessel of `sides` wall segments with a strap handle (pitchers, jugs), radius and
+/// height drawn from `size`.
+fn strap_vessel(family: &str, name: String, r: &mut ChaCha8Rng, size: (std::ops::Range<f64>, std::ops::Range<f64>), sides: usize) -> ObjectSpec {
+    let (radius, height, t) = (r.random_range(size.0), r.random_range(size.1), 0.006);
+    let (reach, half) = (r.random_range(0.036..0.042), r.random_range(0.006..0.007));
+    let bar = r.random_range(0.45..0.55) * height;
+    let depth = r.random_range(0.009..0.011);
+    let c = colour(r, BRIGHT);
+    let (body, rim) = vessel(radius, t, height, 0.015, sides);
+    ObjectSpec {
+        family: family.into(),
+        name,
+        parts: vec![
+            part("body", &["contain"], body, c, 250.0),
+            part("rim", &["pour"], rim, c, 250.0),
+            part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, depth, false), c, 250.0),
+        ],
+        friction: 0.8,
+        kind: BodyKind::Dynamic,
+    }
+}
+
 /// Samples instance `seed` of `family`; `None` for an unknown family.
 pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
     let salt = family.bytes().fold(0xcbf2_9ce4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3));
@@ -155,48 +177,12 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
                 kind: BodyKind::Dynamic,
             }
         }
-        "pitcher" => {
-            let (radius, height, t) = (r.random_range(0.04..0.048), r.random_range(0.12..0.15), 0.006);
-            let (reach, half) = (r.random_range(0.036..0.042), r.random_range(0.006..0.007));
-            let bar = r.random_range(0.45..0.55) * height;
-            // A strap handle as deep as the pads are wide: the pads' contact patch then resists
-            // the full vessel's turn about the pinch axis when it tilts to pour.
-            let depth = r.random_range(0.009..0.011);
-            let c = colour(r, BRIGHT);
-            let (body, rim) = vessel(radius, t, height, 0.015, 12);
-            ObjectSpec {
-                family: family.into(),
-                name,
-                parts: vec![
-                    part("body", &["contain"], body, c, 250.0),
-                    part("rim", &["pour"], rim, c, 250.0),
-                    part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, depth, false), c, 250.0),
-                ],
-                friction: 0.8,
-                kind: BodyKind::Dynamic,
-            }
-        }
-        "jug" => {
-            // A hexagonal jug with a strap handle: an open vessel of a shape no other family
-            // has (pour's never-seen novel category).
-            let (radius, height, t) = (r.random_range(0.042..0.05), r.random_range(0.1..0.125), 0.006);
-            let (reach, half) = (r.random_range(0.036..0.042), r.random_range(0.006..0.007));
-            let bar = r.random_range(0.45..0.55) * height;
-            let depth = r.random_range(0.009..0.011);
-            let c = colour(r, BRIGHT);
-            let (body, rim) = vessel(radius, t, height, 0.015, 6);
-            ObjectSpec {
-                family: family.into(),
-                name,
-                parts: vec![
-                    part("body", &["contain"], body, c, 250.0),
-                    part("rim", &["pour"], rim, c, 250.0),
-                    part("handle", &["hold"], handle_d(radius + t, height * 0.55, reach, bar, half, depth, false), c, 250.0),
-                ],
-                friction: 0.8,
-                kind: BodyKind::Dynamic,
-            }
-        }
+        // A strap handle as deep as the pads are wide: the pads' contact patch then resists the
+        // full vessel's turn about the pinch axis when it tilts to pour.
+        "pitcher" => strap_vessel(family, name, r, (0.04..0.048, 0.12..0.15), 12),
+        // Hexagonal: an open vessel of a shape no other family has (pour's never-seen novel
+        // category).
+        "jug" => strap_vessel(family, name, r, (0.042..0.05, 0.1..0.125), 6),
         "bowl" => {
             let (radius, height, t) = (r.random_range(0.06..0.075), r.random_range(0.04..0.055), 0.006);
             let c = colour(r, CERAMIC);
