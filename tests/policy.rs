@@ -96,10 +96,11 @@ fn loss_falls_and_the_policy_lifts_the_mug_in_closed_loop() {
     assert!(last < 0.5 * first, "training loss {first} -> {last}");
     let (t, scene, robot) = setup();
     let s = Setup { task: t, scene, robot };
-    // Trained against untrained on the same six seen seeds and instances: the learning must
-    // show as a significant paired gain (one-sided McNemar exact, alpha 0.05), whatever the
-    // count that gets it there.
-    let n = 6;
+    // Trained against untrained on the same ten seen seeds and instances: the learning must
+    // show as a significant paired gain (one-sided McNemar exact, alpha 0.05: with none lost,
+    // at least 5 gained). Ten episodes give the test its power: at the ~70 % this short
+    // training reaches on seen mugs (the gate's reference), 5 or more of 10 is ~95 % likely.
+    let n = 10;
     let trained = eval::evaluate_policy(&s, ckpt, "gated", &[Split::Seen], n, &ProgressBar::hidden()).unwrap();
     let untrained = Arc::new(Checkpoint { meta: ckpt.meta.clone(), policy: KeypointPolicy::init(ckpt.meta.policy.clone(), 99).unwrap() });
     let before = eval::evaluate_policy(&s, &untrained, "untrained", &[Split::Seen], n, &ProgressBar::hidden()).unwrap();
