@@ -28,7 +28,7 @@ pub struct SplitRate {
 
 impl SplitRate {
     pub fn label(&self) -> String {
-        self.novelty.map_or(self.split.name().to_string(), |n| format!("{} ({})", self.split.name(), n.name()))
+        report::cell_label(self.split, self.novelty)
     }
 }
 

@@ -78,13 +78,17 @@ impl Table {
     }
 }
 
+/// A table cell's split, and for a never-seen row its novelty: `novel (never-seen)`.
+pub fn cell_label(split: Split, novelty: Option<Novelty>) -> String {
+    match novelty {
+        Some(n) => format!("{} ({})", split.name(), n.name()),
+        None => split.name().to_string(),
+    }
+}
+
 impl Row {
-    /// The split, and for the never-seen row its novelty: `novel (never-seen)`.
     pub fn label(&self) -> String {
-        match self.novelty {
-            Some(n) => format!("{} ({})", self.split.name(), n.name()),
-            None => self.split.name().to_string(),
-        }
+        cell_label(self.split, self.novelty)
     }
 
     /// The same cell of another table.
