@@ -44,6 +44,18 @@ impl Params {
         Ok(Params { vars })
     }
 
+    /// From named flat values (the native policy's weights back into tensors).
+    pub fn from_flat(entries: &[(String, Vec<usize>, &[f32])]) -> Result<Self> {
+        let vars = entries
+            .iter()
+            .map(|(name, shape, data)| {
+                let t = Tensor::from_slice(data, shape.clone(), &Device::Cpu).map_err(err(name))?;
+                Ok((name.clone(), Var::from_tensor(&t).map_err(err(name))?))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Params { vars })
+    }
+
     /// A parameter by name; the names are the model's own fixed list.
     pub fn get(&self, name: &str) -> &Tensor {
         self.vars.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_tensor()).unwrap_or_else(|| panic!("model has no parameter {name}"))

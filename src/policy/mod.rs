@@ -6,6 +6,7 @@ pub mod agent;
 pub mod checkpoint;
 pub mod features;
 pub mod model;
+pub mod native;
 pub mod train;
 
 pub use agent::KeypointAgent;

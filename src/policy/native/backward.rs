@@ -1,0 +1,203 @@
+//! The backward pass of `NativePolicy::forward` for the behaviour-cloning loss: gradients of
+//! every parameter, in the flat layout, accumulated into `grad` (the caller zeroes it).
+
+use super::gemm::{View, gemm, gemm_at, transpose};
+use super::{Forward, NativePolicy, dot, sum};
+use crate::policy::PolicyConfig;
+
+/// `dx = dout W`, `dW += doutᵀ x`, `db += Σ_rows dout` for `out = x Wᵀ + b`, `x` `[m, k]`.
+fn linear_back(dout: &[f32], x: &[f32], m: usize, k: usize, w: &[f32], dx: Option<&mut Vec<f32>>, dw: &mut [f32], db: &mut [f32]) {
+    let n = db.len();
+    if let Some(dx) = dx {
+        dx.clear();
+        dx.resize(m * k, 0.0);
+        gemm(m, k, n, View::new(dout, n), View::new(w, k), dx, k, false);
+    }
+    gemm_at(n, k, m, View::new(dout, n), View::new(x, k), dw, k, true);
+    for row in dout.chunks_exact(n) {
+        for (g, v) in db.iter_mut().zip(row) {
+            *g += v;
+        }
+    }
+}
+
+/// LayerNorm backward: adds the input gradient to `dx` and the gain/bias gradients.
+fn layer_norm_back(dy: &[f32], xhat: &[f32], rstd: &[f32], g: &[f32], d: usize, dx: &mut [f32], dg: &mut [f32], db: &mut [f32]) {
+    let mut dxh = vec![0.0f32; d];
+    let mut prod = vec![0.0f32; d];
+    for (r, s) in rstd.iter().enumerate() {
+        let (dyr, xr) = (&dy[r * d..][..d], &xhat[r * d..][..d]);
+        for j in 0..d {
+            dxh[j] = dyr[j] * g[j];
+            prod[j] = dxh[j] * xr[j];
+            dg[j] += dyr[j] * xr[j];
+            db[j] += dyr[j];
+        }
+        let (m1, m2) = (sum(&dxh) / d as f32, sum(&prod) / d as f32);
+        for (j, o) in dx[r * d..][..d].iter_mut().enumerate() {
+            *o += s * (dxh[j] - m1 - xr[j] * m2);
+        }
+    }
+}
+
+/// Splits the flat gradient into the named parameters' slices (disjoint, in layout order).
+fn grads<'a>(p: &NativePolicy, grad: &'a mut [f32], names: &[String]) -> Vec<&'a mut [f32]> {
+    let mut ranges: Vec<(usize, std::ops::Range<usize>)> = names.iter().enumerate().map(|(i, n)| (i, p.layout.range(n))).collect();
+    ranges.sort_by_key(|r| r.1.start);
+    let mut out: Vec<Option<&'a mut [f32]>> = (0..names.len()).map(|_| None).collect();
+    let mut rest = grad;
+    let mut at = 0;
+    for (i, r) in ranges {
+        let (_, tail) = rest.split_at_mut(r.start - at);
+        let (mine, tail) = tail.split_at_mut(r.len());
+        out[i] = Some(mine);
+        rest = tail;
+        at = r.end;
+    }
+    out.into_iter().map(|g| g.expect("every name has a range")).collect()
+}
+
+impl NativePolicy {
+    /// Accumulates into `grad` the gradient of `super::loss(fw, delta, grip, grip_weight)`,
+    /// with the means taken over `norm` samples (`fw.batch`, or the whole batch when `fw` is
+    /// one chunk of it).
+    pub fn backward(&self, fw: &Forward, delta: &[f32], grip: &[f32], grip_weight: f32, norm: usize, grad: &mut [f32]) {
+        let c = &self.config;
+        let (b, n, d, hd, f) = (fw.batch, c.tokens(), c.d_model, c.mlp_hidden, c.token_dim());
+        let rows = b * n;
+        let gd = d + PolicyConfig::GLOBAL_DIM;
+        let names = |l: &[&str]| l.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+
+        // Heads.
+        let ddelta: Vec<f32> = fw.delta.iter().zip(delta).map(|(p, t)| 2.0 * (p - t) / (6 * norm) as f32).collect();
+        let dgrip: Vec<f32> = fw.grip.iter().zip(grip).map(|(x, y)| grip_weight * (1.0 / (1.0 + libm::expf(-x)) - y) / norm as f32).collect();
+        let mut dm2 = Vec::new();
+        let mut dm2g = Vec::new();
+        {
+            let g = grads(self, grad, &names(&["delta.w", "delta.b", "grip.w", "grip.b"]));
+            let [dw, db, gw, gb]: [&mut [f32]; 4] = g.try_into().expect("four slices");
+            linear_back(&ddelta, &fw.m2, b, hd, self.w("delta.w"), Some(&mut dm2), dw, db);
+            linear_back(&dgrip, &fw.m2, b, hd, self.w("grip.w"), Some(&mut dm2g), gw, gb);
+        }
+        for ((v, w), m) in dm2.iter_mut().zip(&dm2g).zip(&fw.m2) {
+            *v = if *m > 0.0 { *v + w } else { 0.0 };
+        }
+        let mut dm1 = Vec::new();
+        {
+            let g = grads(self, grad, &names(&["mlp2.w", "mlp2.b"]));
+            let [dw, db]: [&mut [f32]; 2] = g.try_into().expect("two slices");
+            linear_back(&dm2, &fw.m1, b, hd, self.w("mlp2.w"), Some(&mut dm1), dw, db);
+        }
+        for (v, m) in dm1.iter_mut().zip(&fw.m1) {
+            if *m <= 0.0 {
+                *v = 0.0;
+            }
+        }
+        let mut dhin = Vec::new();
+        {
+            let g = grads(self, grad, &names(&["mlp1.w", "mlp1.b"]));
+            let [dw, db]: [&mut [f32]; 2] = g.try_into().expect("two slices");
+            linear_back(&dm1, &fw.hin, b, gd, self.w("mlp1.w"), Some(&mut dhin), dw, db);
+        }
+
+        // Gated pooling: h_b = Σ_t gate_bt zf_bt.
+        let mut dzf = vec![0.0f32; rows * d];
+        let mut dgate = vec![0.0f32; rows];
+        for bi in 0..b {
+            let dh = &dhin[bi * gd..][..d];
+            for t in 0..n {
+                let r = bi * n + t;
+                let g = fw.gate[r];
+                dgate[r] = dot(dh, &fw.zf[r * d..][..d]);
+                for (o, v) in dzf[r * d..][..d].iter_mut().zip(dh) {
+                    *o = g * v;
+                }
+            }
+        }
+        if c.gating {
+            let g = grads(self, grad, &names(&["gate.w", "gate.b"]));
+            let [gw, gb]: [&mut [f32]; 2] = g.try_into().expect("two slices");
+            let wg = self.w("gate.w");
+            for bi in 0..b {
+                let (gr, dgr) = (&fw.gate[bi * n..][..n], &dgate[bi * n..][..n]);
+                let s = dot(gr, dgr);
+                for t in 0..n {
+                    let r = bi * n + t;
+                    let ds = gr[t] * (dgr[t] - s);
+                    let zr = &fw.zf[r * d..][..d];
+                    for j in 0..d {
+                        dzf[r * d + j] += ds * wg[j];
+                        gw[j] += ds * zr[j];
+                    }
+                    gb[0] += ds;
+                }
+            }
+        }
+        let mut dz = vec![0.0f32; rows * d];
+        {
+            let g = grads(self, grad, &names(&["lnf.g", "lnf.b"]));
+            let [dg, db]: [&mut [f32]; 2] = g.try_into().expect("two slices");
+            layer_norm_back(&dzf, &fw.xhatf, &fw.rstdf, self.w("lnf.g"), d, &mut dz, dg, db);
+        }
+
+        let (heads, dh) = (c.heads, d / c.heads);
+        let scale = (dh as f64).sqrt() as f32;
+        let mut tmp = Vec::new();
+        for l in (0..c.layers).rev() {
+            let lc = &fw.layers[l];
+            let nm = |s: &str| format!("l{l}.{s}");
+            let g = grads(self, grad, &["ln1.g", "ln1.b", "qkv.w", "qkv.b", "out.w", "out.b", "ln2.g", "ln2.b", "ff1.w", "ff1.b", "ff2.w", "ff2.b"].map(nm));
+            let [dln1g, dln1b, dqkvw, dqkvb, doutw, doutb, dln2g, dln2b, dff1w, dff1b, dff2w, dff2b]: [&mut [f32]; 12] = g.try_into().expect("twelve slices");
+            // Feed-forward residual branch.
+            let mut dh1 = Vec::new();
+            linear_back(&dz, &lc.h1, rows, 2 * d, self.w(&nm("ff2.w")), Some(&mut dh1), dff2w, dff2b);
+            for (v, h) in dh1.iter_mut().zip(&lc.h1) {
+                if *h <= 0.0 {
+                    *v = 0.0;
+                }
+            }
+            let mut dx2 = Vec::new();
+            linear_back(&dh1, &lc.x2, rows, d, self.w(&nm("ff1.w")), Some(&mut dx2), dff1w, dff1b);
+            layer_norm_back(&dx2, &lc.xhat2, &lc.rstd2, self.w(&nm("ln2.g")), d, &mut dz, dln2g, dln2b);
+            // Attention residual branch.
+            let mut dy = Vec::new();
+            linear_back(&dz, &lc.y, rows, d, self.w(&nm("out.w")), Some(&mut dy), doutw, doutb);
+            let mut dqkv = vec![0.0f32; rows * 3 * d];
+            let (mut dp, mut t1) = (vec![0.0f32; n * n], Vec::new());
+            for bi in 0..b {
+                let base = bi * n * 3 * d;
+                for h in 0..heads {
+                    let p = &lc.p[(bi * heads + h) * n * n..][..n * n];
+                    let dyv = View::new(&dy[bi * n * d + h * dh..], d);
+                    // dP = dY Vᵀ, dV = Pᵀ dY.
+                    transpose(&lc.qkv[base + 2 * d + h * dh..], n, dh, 3 * d, &mut t1);
+                    gemm(n, n, dh, dyv, View::new(&t1, n), &mut dp, n, false);
+                    gemm_at(n, dh, n, View::new(p, n), dyv, &mut dqkv[base + 2 * d + h * dh..], 3 * d, false);
+                    // Softmax, then the 1/√dh scale.
+                    for i in 0..n {
+                        let (pr, dr) = (&p[i * n..][..n], &mut dp[i * n..][..n]);
+                        let s = dot(pr, dr);
+                        for j in 0..n {
+                            dr[j] = pr[j] * (dr[j] - s) / scale;
+                        }
+                    }
+                    // dQ = dS K, dK = dSᵀ Q.
+                    gemm(n, dh, n, View::new(&dp, n), View::new(&lc.qkv[base + d + h * dh..], 3 * d), &mut dqkv[base + h * dh..], 3 * d, false);
+                    gemm_at(n, dh, n, View::new(&dp, n), View::new(&lc.qkv[base + h * dh..], 3 * d), &mut dqkv[base + d + h * dh..], 3 * d, false);
+                }
+            }
+            linear_back(&dqkv, &lc.x1, rows, d, self.w(&nm("qkv.w")), Some(&mut tmp), dqkvw, dqkvb);
+            layer_norm_back(&tmp, &lc.xhat1, &lc.rstd1, self.w(&nm("ln1.g")), d, &mut dz, dln1g, dln1b);
+        }
+
+        // Embedding and index embedding.
+        let g = grads(self, grad, &names(&["embed.w", "embed.b", "index"]));
+        let [dw, db, di]: [&mut [f32]; 3] = g.try_into().expect("three slices");
+        linear_back(&dz, &fw.tokens, rows, f, self.w("embed.w"), None, dw, db);
+        for (r, row) in dz.chunks_exact(d).enumerate() {
+            for (o, v) in di[(r % n) * d..][..d].iter_mut().zip(row) {
+                *o += v;
+            }
+        }
+    }
+}

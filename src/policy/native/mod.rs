@@ -1,0 +1,309 @@
+//! The gated keypoint transformer of `policy::model`, forward and backward written out by hand
+//! for its one fixed architecture, and AdamW. Why not candle's autograd: for a 61k-parameter
+//! model at batch 128 a training step is ~100 small ops whose overhead dominates (65–80 ms
+//! per step on 2 cores), and candle's CPU kernels pick their SIMD code at run time, so the
+//! same seed trained to different weights on AVX-512 and AVX2 machines (issue 16). Here every
+//! product goes through `gemm` (the same f32 operations in the same order on every x86-64
+//! CPU), every reduction through a fixed-order `sum`, and `exp`/`ln` through the pure-Rust
+//! `libm`: the same seed gives the same weights on any CPU and any thread count.
+//!
+//! `policy::model::KeypointPolicy` (candle) stays the reference: `tests/native_policy.rs`
+//! checks this forward against it and the gradients against candle's autograd and against
+//! finite differences. Weights are one flat vector in the order of `PolicyConfig::shapes`.
+
+pub mod adam;
+mod backward;
+pub mod gemm;
+
+use std::ops::Range;
+
+use crate::error::{Error, Result};
+use crate::nn::{Params, err};
+use crate::policy::PolicyConfig;
+use gemm::{View, gemm, transpose};
+
+pub use adam::AdamW;
+
+/// Where each parameter tensor lives in the flat vector.
+#[derive(Debug, Clone)]
+pub struct Layout {
+    pub entries: Vec<(String, Vec<usize>, Range<usize>)>,
+    pub len: usize,
+}
+
+impl Layout {
+    pub fn new(config: &PolicyConfig) -> Self {
+        let mut off = 0;
+        let entries = config
+            .shapes()
+            .into_iter()
+            .map(|(name, shape)| {
+                let n: usize = shape.iter().product();
+                off += n;
+                (name, shape, off - n..off)
+            })
+            .collect();
+        Layout { entries, len: off }
+    }
+
+    pub fn range(&self, name: &str) -> Range<usize> {
+        self.entries.iter().find(|e| e.0 == name).map(|e| e.2.clone()).unwrap_or_else(|| panic!("the policy has no parameter {name}"))
+    }
+}
+
+/// The native policy: its configuration, layout and weights.
+#[derive(Debug, Clone)]
+pub struct NativePolicy {
+    pub config: PolicyConfig,
+    pub layout: Layout,
+    pub weights: Vec<f32>,
+}
+
+/// Fixed-order sum: eight interleaved partial sums, combined pairwise. The same value on every
+/// CPU, and the compiler can keep the eight lanes in one vector register.
+#[inline]
+pub(crate) fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = x.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    for (a, v) in acc.iter_mut().zip(rest) {
+        *a += v;
+    }
+    ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+}
+
+#[inline]
+pub(crate) fn dot(x: &[f32], y: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (cx, cy) = (x.chunks_exact(8), y.chunks_exact(8));
+    let (rx, ry) = (cx.remainder(), cy.remainder());
+    for (a, b) in cx.zip(cy) {
+        for l in 0..8 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    for (l, (a, b)) in rx.iter().zip(ry).enumerate() {
+        acc[l] += a * b;
+    }
+    ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+}
+
+/// `out = x Wᵀ + b` for `x` `[m, k]`, `W` `[n, k]`.
+pub(crate) fn linear(x: &[f32], m: usize, k: usize, w: &[f32], b: &[f32], out: &mut Vec<f32>) {
+    let n = b.len();
+    let mut wt = Vec::new();
+    transpose(w, n, k, k, &mut wt);
+    out.clear();
+    for _ in 0..m {
+        out.extend_from_slice(b);
+    }
+    gemm(m, n, k, View::new(x, k), View::new(&wt, n), out, n, true);
+}
+
+/// Row-wise LayerNorm over `d` (biased variance, ε = 1e-5 as `nn::layer_norm`): `y`, and the
+/// normalised input and reciprocal deviation the backward pass needs.
+pub(crate) fn layer_norm(x: &[f32], d: usize, g: &[f32], b: &[f32], y: &mut Vec<f32>, xhat: &mut Vec<f32>, rstd: &mut Vec<f32>) {
+    let rows = x.len() / d;
+    y.resize(x.len(), 0.0);
+    xhat.resize(x.len(), 0.0);
+    rstd.resize(rows, 0.0);
+    for r in 0..rows {
+        let row = &x[r * d..][..d];
+        let mean = sum(row) / d as f32;
+        let xh = &mut xhat[r * d..][..d];
+        for (h, v) in xh.iter_mut().zip(row) {
+            *h = v - mean;
+        }
+        let var = dot(xh, xh) / d as f32;
+        let s = 1.0 / (var + 1e-5).sqrt();
+        rstd[r] = s;
+        let yr = &mut y[r * d..][..d];
+        for j in 0..d {
+            xh[j] *= s;
+            yr[j] = xh[j] * g[j] + b[j];
+        }
+    }
+}
+
+/// In-place softmax of each `n`-wide row.
+pub(crate) fn softmax_rows(x: &mut [f32], n: usize) {
+    for row in x.chunks_exact_mut(n) {
+        let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        for v in row.iter_mut() {
+            *v = libm::expf(*v - max);
+        }
+        let s = sum(row);
+        for v in row.iter_mut() {
+            *v /= s;
+        }
+    }
+}
+
+/// Activations of one layer kept for the backward pass.
+#[derive(Default)]
+pub(crate) struct LayerCache {
+    pub xhat1: Vec<f32>,
+    pub rstd1: Vec<f32>,
+    pub x1: Vec<f32>,
+    pub qkv: Vec<f32>,
+    /// Attention probabilities `[B, H, N, N]`.
+    pub p: Vec<f32>,
+    pub y: Vec<f32>,
+    pub xhat2: Vec<f32>,
+    pub rstd2: Vec<f32>,
+    pub x2: Vec<f32>,
+    /// The feed-forward's hidden layer after the ReLU.
+    pub h1: Vec<f32>,
+}
+
+/// Everything a forward pass computed: the outputs and what backward needs.
+#[derive(Default)]
+pub struct Forward {
+    pub batch: usize,
+    pub(crate) tokens: Vec<f32>,
+    pub(crate) layers: Vec<LayerCache>,
+    pub(crate) xhatf: Vec<f32>,
+    pub(crate) rstdf: Vec<f32>,
+    pub(crate) zf: Vec<f32>,
+    /// `[B, N]` gate weights.
+    pub gate: Vec<f32>,
+    pub(crate) hin: Vec<f32>,
+    pub(crate) m1: Vec<f32>,
+    pub(crate) m2: Vec<f32>,
+    /// `[B, 6]` normalised deltas.
+    pub delta: Vec<f32>,
+    /// `[B]` gripper logits.
+    pub grip: Vec<f32>,
+}
+
+impl NativePolicy {
+    /// From the candle parameters (a checkpoint or a fresh seeded init).
+    pub fn from_params(config: &PolicyConfig, params: &Params) -> Result<Self> {
+        let layout = Layout::new(config);
+        let mut weights = vec![0.0f32; layout.len];
+        for (name, _, range) in &layout.entries {
+            let t = params.get(name).flatten_all().and_then(|t| t.to_vec1::<f32>()).map_err(err("policy"))?;
+            if t.len() != range.len() {
+                return Err(Error::Runtime(format!("policy parameter {name}: {} values, the layout expects {}", t.len(), range.len())));
+            }
+            weights[range.clone()].copy_from_slice(&t);
+        }
+        Ok(NativePolicy { config: config.clone(), layout, weights })
+    }
+
+    /// Back to candle parameters (for the safetensors checkpoint and the reference model).
+    pub fn to_params(&self) -> Result<Params> {
+        Params::from_flat(&self.layout.entries.iter().map(|(n, s, r)| (n.clone(), s.clone(), &self.weights[r.clone()])).collect::<Vec<_>>())
+    }
+
+    pub(crate) fn w(&self, name: &str) -> &[f32] {
+        &self.weights[self.layout.range(name)]
+    }
+
+    /// Forward pass on `batch` samples: `tokens` `[B, N, F]` (normalised), `global` `[B, 1]`.
+    pub fn forward(&self, tokens: &[f32], global: &[f32], batch: usize) -> Result<Forward> {
+        let c = &self.config;
+        let (n, f, d) = (c.tokens(), c.token_dim(), c.d_model);
+        if tokens.len() != batch * n * f || global.len() != batch * PolicyConfig::GLOBAL_DIM || c.heads == 0 || d % c.heads != 0 {
+            return Err(Error::Runtime(format!("policy input: {} token values and {} global for batch {batch} of {n} tokens × {f} features", tokens.len(), global.len())));
+        }
+        let rows = batch * n;
+        let mut out = Forward { batch, tokens: tokens.to_vec(), ..Default::default() };
+        let mut z = Vec::new();
+        linear(tokens, rows, f, self.w("embed.w"), self.w("embed.b"), &mut z);
+        let index = self.w("index");
+        for (r, row) in z.chunks_exact_mut(d).enumerate() {
+            for (v, e) in row.iter_mut().zip(&index[(r % n) * d..][..d]) {
+                *v += e;
+            }
+        }
+        let (heads, dh) = (c.heads, d / c.heads);
+        let scale = (dh as f64).sqrt() as f32;
+        for l in 0..c.layers {
+            let q = |s: &str| self.w(&format!("l{l}.{s}"));
+            let mut lc = LayerCache::default();
+            layer_norm(&z, d, q("ln1.g"), q("ln1.b"), &mut lc.x1, &mut lc.xhat1, &mut lc.rstd1);
+            linear(&lc.x1, rows, d, q("qkv.w"), q("qkv.b"), &mut lc.qkv);
+            lc.p = vec![0.0; batch * heads * n * n];
+            lc.y = vec![0.0; rows * d];
+            let mut kt = Vec::new();
+            for b in 0..batch {
+                let base = b * n * 3 * d;
+                for h in 0..heads {
+                    let s = &mut lc.p[(b * heads + h) * n * n..][..n * n];
+                    transpose(&lc.qkv[base + d + h * dh..], n, dh, 3 * d, &mut kt);
+                    gemm(n, n, dh, View::new(&lc.qkv[base + h * dh..], 3 * d), View::new(&kt, n), s, n, false);
+                    for v in s.iter_mut() {
+                        *v /= scale;
+                    }
+                    softmax_rows(s, n);
+                    gemm(n, dh, n, View::new(s, n), View::new(&lc.qkv[base + 2 * d + h * dh..], 3 * d), &mut lc.y[b * n * d + h * dh..], d, false);
+                }
+            }
+            let mut o = Vec::new();
+            linear(&lc.y, rows, d, q("out.w"), q("out.b"), &mut o);
+            for (v, a) in z.iter_mut().zip(&o) {
+                *v += a;
+            }
+            layer_norm(&z, d, q("ln2.g"), q("ln2.b"), &mut lc.x2, &mut lc.xhat2, &mut lc.rstd2);
+            linear(&lc.x2, rows, d, q("ff1.w"), q("ff1.b"), &mut lc.h1);
+            for v in lc.h1.iter_mut() {
+                *v = v.max(0.0);
+            }
+            linear(&lc.h1, rows, 2 * d, q("ff2.w"), q("ff2.b"), &mut o);
+            for (v, a) in z.iter_mut().zip(&o) {
+                *v += a;
+            }
+            out.layers.push(lc);
+        }
+        layer_norm(&z, d, self.w("lnf.g"), self.w("lnf.b"), &mut out.zf, &mut out.xhatf, &mut out.rstdf);
+        out.gate = if c.gating {
+            let (wg, bg) = (self.w("gate.w"), self.w("gate.b")[0]);
+            let mut s: Vec<f32> = out.zf.chunks_exact(d).map(|row| dot(row, wg) + bg).collect();
+            softmax_rows(&mut s, n);
+            s
+        } else {
+            vec![1.0 / n as f32; rows]
+        };
+        let gd = d + PolicyConfig::GLOBAL_DIM;
+        out.hin = vec![0.0; batch * gd];
+        for b in 0..batch {
+            let h = &mut out.hin[b * gd..][..gd];
+            for t in 0..n {
+                let g = out.gate[b * n + t];
+                for (v, x) in h[..d].iter_mut().zip(&out.zf[(b * n + t) * d..][..d]) {
+                    *v += g * x;
+                }
+            }
+            h[d..].copy_from_slice(&global[b * PolicyConfig::GLOBAL_DIM..][..PolicyConfig::GLOBAL_DIM]);
+        }
+        let hd = c.mlp_hidden;
+        linear(&out.hin, batch, gd, self.w("mlp1.w"), self.w("mlp1.b"), &mut out.m1);
+        out.m1.iter_mut().for_each(|v| *v = v.max(0.0));
+        linear(&out.m1, batch, hd, self.w("mlp2.w"), self.w("mlp2.b"), &mut out.m2);
+        out.m2.iter_mut().for_each(|v| *v = v.max(0.0));
+        linear(&out.m2, batch, hd, self.w("delta.w"), self.w("delta.b"), &mut out.delta);
+        linear(&out.m2, batch, hd, self.w("grip.w"), self.w("grip.b"), &mut out.grip);
+        Ok(out)
+    }
+}
+
+/// Behaviour-cloning loss on a forward pass: MSE on the normalised deltas plus `grip_weight`
+/// × BCE-with-logits on the gripper (soft targets), as `policy::train`'s candle loss.
+pub fn loss(fw: &Forward, delta: &[f32], grip: &[f32], grip_weight: f32) -> f32 {
+    let (sq, bce) = loss_sums(fw, delta, grip);
+    sq / (6 * fw.batch) as f32 + grip_weight * (bce / fw.batch as f32)
+}
+
+/// The loss's two sums (squared delta errors, gripper BCE) before the means, so the chunks of a
+/// batch combine into its loss.
+pub fn loss_sums(fw: &Forward, delta: &[f32], grip: &[f32]) -> (f32, f32) {
+    let sq: Vec<f32> = fw.delta.iter().zip(delta).map(|(p, t)| (p - t) * (p - t)).collect();
+    let bce: Vec<f32> = fw.grip.iter().zip(grip).map(|(x, y)| x.max(0.0) + libm::log1pf(libm::expf(-x.abs())) - x * y).collect();
+    (sum(&sq), sum(&bce))
+}

@@ -1,0 +1,208 @@
+//! The hand-written policy (`policy::native`) against its candle reference: the same outputs,
+//! the gradients of candle's autograd, and central finite differences; and AdamW against
+//! candle's.
+
+use afford2act::policy::native::{self, AdamW, NativePolicy};
+use afford2act::policy::{KeypointPolicy, PolicyConfig};
+use candle_core::{Device, Tensor};
+use candle_nn::Optimizer;
+
+fn noise(len: usize, seed: u64, scale: f32) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    (0..len)
+        .map(|_| {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 2.0 * scale
+        })
+        .collect()
+}
+
+struct Case {
+    config: PolicyConfig,
+    batch: usize,
+    tokens: Vec<f32>,
+    global: Vec<f32>,
+    delta: Vec<f32>,
+    grip: Vec<f32>,
+}
+
+fn case(config: PolicyConfig, batch: usize, seed: u64) -> Case {
+    let (n, f) = (config.tokens(), config.token_dim());
+    Case {
+        tokens: noise(batch * n * f, seed, 1.5),
+        global: noise(batch, seed + 1, 1.0).iter().map(|v| (v > &0.0) as u8 as f32).collect(),
+        delta: noise(batch * 6, seed + 2, 1.0),
+        grip: noise(batch, seed + 3, 0.5).iter().map(|v| v + 0.5).collect(),
+        config,
+        batch,
+    }
+}
+
+/// A model whose biases and gains are not their init (so their gradients are exercised).
+fn model(config: &PolicyConfig, seed: u64) -> (KeypointPolicy, NativePolicy) {
+    let reference = KeypointPolicy::init(config.clone(), seed).unwrap();
+    let mut native = NativePolicy::from_params(config, &reference.params).unwrap();
+    let jitter = noise(native.weights.len(), seed + 9, 0.05);
+    for (w, j) in native.weights.iter_mut().zip(jitter) {
+        *w += j;
+    }
+    let params = native.to_params().unwrap();
+    (KeypointPolicy { config: config.clone(), params }, native)
+}
+
+fn candle_loss(p: &KeypointPolicy, c: &Case) -> (Tensor, Vec<f32>, Vec<f32>) {
+    let (n, f) = (c.config.tokens(), c.config.token_dim());
+    let dev = Device::Cpu;
+    let tokens = Tensor::from_slice(&c.tokens, (c.batch, n, f), &dev).unwrap();
+    let global = Tensor::from_slice(&c.global, (c.batch, 1), &dev).unwrap();
+    let out = p.forward(&tokens, &global).unwrap();
+    let delta = Tensor::from_slice(&c.delta, (c.batch, 6), &dev).unwrap();
+    let grip = Tensor::from_slice(&c.grip, (c.batch, 1), &dev).unwrap();
+    let mse = (&out.delta - delta).unwrap().sqr().unwrap().mean_all().unwrap();
+    let x = &out.grip;
+    let softplus = (x.relu().unwrap() + (x.abs().unwrap().neg().unwrap().exp().unwrap() + 1.0).unwrap().log().unwrap()).unwrap();
+    let bce = (softplus - (x * &grip).unwrap()).unwrap().mean_all().unwrap();
+    let loss = (mse + (bce * 0.5).unwrap()).unwrap();
+    (loss, out.delta.flatten_all().unwrap().to_vec1().unwrap(), out.gate.flatten_all().unwrap().to_vec1().unwrap())
+}
+
+fn configs() -> Vec<PolicyConfig> {
+    vec![
+        PolicyConfig::default(),
+        PolicyConfig { gating: false, ..PolicyConfig::default() },
+        PolicyConfig { k_object: 5, layers: 2, heads: 4, d_model: 32, mlp_hidden: 48, history: 3, relative: false, ..PolicyConfig::default() },
+    ]
+}
+
+#[test]
+fn forward_matches_the_candle_model() {
+    for (i, config) in configs().into_iter().enumerate() {
+        let c = case(config.clone(), 5, i as u64);
+        let (reference, native) = model(&config, 3 + i as u64);
+        let fw = native.forward(&c.tokens, &c.global, c.batch).unwrap();
+        let (loss, delta, gate) = candle_loss(&reference, &c);
+        for (a, b) in fw.delta.iter().zip(&delta).chain(fw.gate.iter().zip(&gate)) {
+            assert!((a - b).abs() < 1e-4, "config {i}: native {a} vs candle {b}");
+        }
+        let l = native::loss(&fw, &c.delta, &c.grip, 0.5);
+        let lc = loss.to_scalar::<f32>().unwrap();
+        assert!((l - lc).abs() < 1e-4 * lc.abs().max(1.0), "config {i}: loss {l} vs {lc}");
+    }
+}
+
+#[test]
+fn gradients_match_candles_autograd_and_finite_differences() {
+    for (i, config) in configs().into_iter().enumerate() {
+        let c = case(config.clone(), 4, 10 + i as u64);
+        let (reference, native) = model(&config, 20 + i as u64);
+        let fw = native.forward(&c.tokens, &c.global, c.batch).unwrap();
+        let mut grad = vec![0.0f32; native.weights.len()];
+        native.backward(&fw, &c.delta, &c.grip, 0.5, c.batch, &mut grad);
+
+        let (loss, _, _) = candle_loss(&reference, &c);
+        let store = loss.backward().unwrap();
+        for ((name, _, range), (pname, t)) in native.layout.entries.iter().zip(reference.params.iter()) {
+            assert_eq!(name, pname);
+            let want: Vec<f32> = match store.get(t) {
+                Some(g) => g.flatten_all().unwrap().to_vec1().unwrap(),
+                None => vec![0.0; range.len()], // gate.* without gating: no path to the loss
+            };
+            let scale = want.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+            for (k, (a, b)) in grad[range.clone()].iter().zip(&want).enumerate() {
+                assert!((a - b).abs() <= 2e-3 * scale, "config {i}, {name}[{k}]: native {a} vs candle {b} (largest {scale})");
+            }
+        }
+
+        // Central differences in f64 arithmetic of the f32 model, a few coordinates per tensor.
+        let eps = 1e-3f32;
+        for (name, _, range) in &native.layout.entries {
+            for k in [0, range.len() / 2, range.len() - 1] {
+                let at = range.start + k;
+                let mut p = native.clone();
+                p.weights[at] += eps;
+                let up = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, 0.5) as f64;
+                p.weights[at] -= 2.0 * eps;
+                let down = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, 0.5) as f64;
+                let fd = (up - down) / (2.0 * eps as f64);
+                let g = grad[at] as f64;
+                assert!((fd - g).abs() <= 5e-3 + 2e-2 * g.abs(), "config {i}, {name}[{k}]: backward {g:.6} vs finite difference {fd:.6}");
+            }
+        }
+    }
+}
+
+#[test]
+fn adamw_follows_candles_update() {
+    // loss = Σ c·w + ½ Σ w², gradient c + w: the same gradients on both sides, so only the
+    // update rule is compared (through a model, a near-zero gradient's sign flips Adam's step).
+    let n = 4096;
+    let (w0, c) = (noise(n, 1, 1.0), noise(n, 2, 3.0));
+    let var = candle_core::Var::from_slice(&w0, n, &Device::Cpu).unwrap();
+    let ct = Tensor::from_slice(&c, n, &Device::Cpu).unwrap();
+    let mut copt = candle_nn::AdamW::new(vec![var.clone()], candle_nn::ParamsAdamW { lr: 2e-3, weight_decay: 1e-4, ..Default::default() }).unwrap();
+    let mut w = w0.clone();
+    let mut opt = AdamW::new(n, 2e-3, 1e-4);
+    for _ in 0..5 {
+        let loss = ((var.as_tensor() * &ct).unwrap().sum_all().unwrap() + (var.as_tensor().sqr().unwrap().sum_all().unwrap() * 0.5).unwrap()).unwrap();
+        copt.backward_step(&loss).unwrap();
+        let grad: Vec<f32> = w.iter().zip(&c).map(|(w, c)| c + w).collect();
+        opt.step(&mut w, &grad);
+    }
+    let want = var.as_tensor().to_vec1::<f32>().unwrap();
+    for (k, (a, b)) in w.iter().zip(&want).enumerate() {
+        assert!((a - b).abs() < 1e-6, "weight {k}: native {a} vs candle {b}");
+    }
+    let moved = w.iter().zip(&w0).filter(|(a, b)| (*a - *b).abs() > 5e-3).count();
+    assert!(moved > n * 9 / 10, "five steps of 2e-3 moved only {moved} of {n} weights by 5e-3");
+}
+
+/// Synthetic demonstrations whose action is a fixed function of the keypoints (learnable).
+fn demos(config: &PolicyConfig, count: usize, steps: usize) -> Vec<afford2act::policy::train::Demo> {
+    use afford2act::policy::features::KeypointFrame;
+    let n = config.tokens();
+    (0..count)
+        .map(|d| {
+            let base = noise(2 * n, 100 + d as u64, 0.8);
+            let (mut frames, mut actions) = (Vec::new(), Vec::new());
+            for t in 0..steps {
+                let points: Vec<[f32; 2]> = (0..n).map(|i| [base[2 * i] + 0.01 * t as f32, base[2 * i + 1] - 0.005 * t as f32]).collect();
+                let (p0, pe) = (points[0], points[config.k_object]);
+                let grip = (t > steps / 2) as u8 as f32;
+                actions.push([p0[0] - pe[0], p0[1] - pe[1], 0.1 * p0[0], 0.0, 0.0, 0.2 * pe[1], grip]);
+                frames.push(KeypointFrame { points, confidence: vec![1.0; n], visible: vec![true; n], gripper: grip });
+            }
+            afford2act::policy::train::Demo { seed: d as u64, instance: "synthetic".into(), frames, actions }
+        })
+        .collect()
+}
+
+#[test]
+fn training_learns_keeps_the_best_check_and_is_the_same_on_any_thread_count() {
+    use afford2act::policy::train::{self, TrainConfig};
+    let config = PolicyConfig::default();
+    let all = demos(&config, 40, 30);
+    let (tr, val) = train::split_demos(&all, 0.25);
+    let norm = train::fit_normalizer(&config, tr).unwrap();
+    let tc = TrainConfig { epochs: 40.0, checks: 6, ..TrainConfig::default() };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut p = KeypointPolicy::init(config.clone(), 1).unwrap();
+            let s = train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap();
+            (NativePolicy::from_params(&config, &p.params).unwrap().weights, s)
+        })
+    };
+    let (w1, s1) = run(1);
+    let (w3, s3) = run(3);
+    assert_eq!(w1, w3, "1 and 3 threads trained different weights");
+    assert_eq!(s1.losses, s3.losses);
+    assert_eq!(s1.steps, (40 * tr.iter().map(|d| d.frames.len()).sum::<usize>()).div_ceil(128));
+    assert_eq!(s1.val_losses.len(), 6);
+    let first_val = s1.val_losses[0].1;
+    let best = s1.val_losses.iter().cloned().fold((0, f32::INFINITY), |b, v| if v.1 < b.1 { v } else { b });
+    assert_eq!(s1.selected_step, best.0, "the checkpoint keeps the best validation check");
+    let initial = s1.losses[0].1;
+    // The untrained model's loss (step 0) against held-out demos: a quarter of it must go.
+    assert!(best.1 < 0.75 * initial, "validation loss {} did not fall below 3/4 of the untrained loss {initial}", best.1);
+    assert!(best.1 < first_val, "no later check beat the first ({first_val})");
+}
