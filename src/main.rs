@@ -224,8 +224,16 @@ enum Command {
         /// from their seeds and actions.
         #[arg(long)]
         demos_dir: Option<PathBuf>,
-        #[arg(long, default_value_t = 600)]
-        steps: usize,
+        /// Passes over the training samples (the step count follows the data).
+        #[arg(long, default_value_t = afford2act::policy::train::TrainConfig::default().epochs)]
+        epochs: f32,
+        /// A fixed number of AdamW steps instead of --epochs.
+        #[arg(long)]
+        steps: Option<usize>,
+        /// Keep the weights of the validation check with the lowest loss instead of the last
+        /// step's.
+        #[arg(long)]
+        keep_best: bool,
         #[arg(long, default_value_t = 128)]
         batch: usize,
         #[arg(long, default_value_t = 0)]
@@ -264,6 +272,10 @@ enum Command {
         /// `rerun <file>`, viewer 0.36).
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Run on the validation seeds (where training length and variants are chosen)
+        /// instead of the test seeds the tables report.
+        #[arg(long)]
+        validation: bool,
     },
     /// An emulated UR3e controller: RTDE on --port, the afford2act control program on
     /// --secondary-port, the robot at its home pose (kinematics from --robot).
@@ -413,13 +425,13 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, steps, batch, seed, k, no_gating, history, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, ..Default::default() } };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, ..Default::default() };
-            let train = afford2act::policy::train::TrainConfig { steps, batch, seed, ..Default::default() };
+            let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, train, out })
         }
-        Command::Eval { checkpoint, task, scene, episodes, splits, out, record } => jobs::eval::run(&jobs::eval::EvalArgs { checkpoint, task, scene, episodes, splits, out, record }),
+        Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation } => jobs::eval::run(&jobs::eval::EvalArgs { checkpoint, task, scene, episodes, splits, out, record, validation }),
         Command::RtdeSim { robot, host, port, secondary_port, gripper_port, task, split, instance, seed, seconds } => {
             jobs::rtde_sim::serve(&jobs::rtde_sim::RtdeSimOptions { robot, host, rtde_port: port, secondary_port, gripper_port, task, split, instance, seed, seconds })
         }

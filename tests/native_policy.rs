@@ -183,7 +183,7 @@ fn training_learns_keeps_the_best_check_and_is_the_same_on_any_thread_count() {
     let all = demos(&config, 40, 30);
     let (tr, val) = train::split_demos(&all, 0.25);
     let norm = train::fit_normalizer(&config, tr).unwrap();
-    let tc = TrainConfig { epochs: 40.0, checks: 6, ..TrainConfig::default() };
+    let tc = TrainConfig { epochs: 40.0, checks: 6, keep_best: true, ..TrainConfig::default() };
     let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {

@@ -31,13 +31,13 @@ fn perception() -> PerceptionSpec {
     PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig::default() }
 }
 
-/// One lift policy for the whole file: 16 oracle-keypoint demos, 300 AdamW steps (the quick suite).
+/// One lift policy for the whole file: 16 oracle-keypoint demos, the default schedule (the quick suite).
 fn trained() -> &'static (Arc<Checkpoint>, Vec<f32>) {
     static CKPT: OnceLock<(Arc<Checkpoint>, Vec<f32>)> = OnceLock::new();
     CKPT.get_or_init(|| {
         let (t, scene, robot) = setup();
-        let tc = TrainConfig { steps: 300, ..TrainConfig::default() };
-        let c = suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 16, &ProgressBar::hidden(), &|_, _| {}).unwrap();
+        let tc = TrainConfig::default();
+        let c = suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 16, &ProgressBar::hidden(), &|_, _, _| {}).unwrap();
         let losses = c.meta.summary.losses.iter().map(|l| l.1).collect();
         (Arc::new(c), losses)
     })
@@ -141,7 +141,7 @@ fn the_same_seed_reproduces_an_episode_record_at_any_thread_count() {
 fn training_is_deterministic() {
     let (t, scene, robot) = setup();
     let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
-    let run = || suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 3, &ProgressBar::hidden(), &|_, _| {}).unwrap().meta.summary.losses;
+    let run = || suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 3, &ProgressBar::hidden(), &|_, _, _| {}).unwrap().meta.summary.losses;
     assert_eq!(run(), run());
 }
 

@@ -98,3 +98,33 @@ pub fn rubric(path: &Path, t: &Table) -> Result<()> {
     }
     root.present().map_err(perr(path))
 }
+
+/// Training and validation loss against the step (log scale), the kept check marked: written
+/// beside each checkpoint as `<stem>.losses.svg`.
+pub fn losses(path: &Path, title: &str, s: &crate::policy::train::TrainSummary) -> Result<()> {
+    let all = s.losses.iter().chain(&s.val_losses).map(|l| l.1).filter(|v| v.is_finite() && *v > 0.0);
+    let (lo, hi) = all.fold((f32::INFINITY, 0.0f32), |(a, b), v| (a.min(v), b.max(v)));
+    if !(lo.is_finite() && hi > 0.0) {
+        return Ok(());
+    }
+    let root = SVGBackend::new(path, (640, 400)).into_drawing_area();
+    root.fill(&WHITE).map_err(perr(path))?;
+    let steps = s.steps.max(s.losses.last().map_or(1, |l| l.0 + 1));
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0..steps, ((lo * 0.8) as f64..(hi * 1.2) as f64).log_scale())
+        .map_err(perr(path))?;
+    chart.configure_mesh().x_desc("AdamW step").y_desc("loss").draw().map_err(perr(path))?;
+    let blue = RGBColor(46, 110, 180);
+    let orange = RGBColor(230, 140, 40);
+    chart.draw_series(LineSeries::new(s.losses.iter().map(|l| (l.0, l.1 as f64)), &blue)).map_err(perr(path))?.label("training (augmented batch)").legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], blue));
+    chart.draw_series(LineSeries::new(s.val_losses.iter().map(|l| (l.0, l.1 as f64)), orange.stroke_width(2))).map_err(perr(path))?.label("validation demos").legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], orange));
+    if let Some(v) = s.val_losses.iter().find(|v| v.0 == s.selected_step) {
+        chart.draw_series(std::iter::once(Circle::new((v.0, v.1 as f64), 5, orange.filled()))).map_err(perr(path))?.label("kept").legend(move |(x, y)| Circle::new((x + 8, y), 4, orange.filled()));
+    }
+    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(perr(path))?;
+    root.present().map_err(perr(path))
+}

@@ -13,6 +13,7 @@ use indicatif::ProgressBar;
 
 use crate::config::task::Split;
 use crate::error::{Error, Result};
+use crate::eval::protocol::SeedRange;
 use crate::eval::report;
 use crate::jobs::Setup;
 use crate::policy::{Checkpoint, KeypointAgent};
@@ -27,6 +28,11 @@ pub const POLICY_SEED_BASE: u64 = crate::eval::protocol::TEST_POLICY.start;
 /// `n` episodes per split on seeds `POLICY_SEED_BASE + i` (instances in turn), with one
 /// renderer and agent per worker thread (`make_agent` builds them).
 pub fn evaluate<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sync), variant: &str, splits: &[Split], n: usize, bar: &ProgressBar) -> Result<Vec<Rollout>> {
+    evaluate_on(s, make_agent, variant, splits, n, crate::eval::protocol::TEST_POLICY, bar)
+}
+
+/// `evaluate` on the first `n` seeds of `seeds` (the validation range, where choices are made).
+pub fn evaluate_on<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sync), variant: &str, splits: &[Split], n: usize, seeds: SeedRange, bar: &ProgressBar) -> Result<Vec<Rollout>> {
     let cfg = s.task.config();
     for &split in splits {
         if cfg.objects.get(split).is_empty() {
@@ -38,7 +44,7 @@ pub fn evaluate<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sync)
     let episode = |(renderer, agent): &mut (Renderer, A), (split, i): (Split, usize)| {
         let mut env = s.env(Some(renderer));
         let k = cfg.objects.get(split).len();
-        rollout(&mut env, agent, &RolloutOptions::new(split, i % k, POLICY_SEED_BASE + i as u64).variant(variant), &mut ())
+        rollout(&mut env, agent, &RolloutOptions::new(split, i % k, seeds.seed(i)).variant(variant), &mut ())
     };
     crate::par::map_ordered(jobs, init, episode, bar)
 }
@@ -46,6 +52,11 @@ pub fn evaluate<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sync)
 /// Closed-loop episodes of a checkpoint: `n` per split.
 pub fn evaluate_policy(s: &Setup, ckpt: &Arc<Checkpoint>, variant: &str, splits: &[Split], n: usize, bar: &ProgressBar) -> Result<Vec<Rollout>> {
     evaluate(s, &|| crate::policy::agent(ckpt.clone()), variant, splits, n, bar)
+}
+
+/// `evaluate_policy` on `seeds`.
+pub fn evaluate_policy_on(s: &Setup, ckpt: &Arc<Checkpoint>, variant: &str, splits: &[Split], n: usize, seeds: SeedRange, bar: &ProgressBar) -> Result<Vec<Rollout>> {
+    evaluate_on(s, &|| crate::policy::agent(ckpt.clone()), variant, splits, n, seeds, bar)
 }
 
 /// A hook that hands every step of a keypoint agent's episode to `f`.
@@ -66,6 +77,8 @@ pub struct EvalArgs {
     pub splits: Vec<Split>,
     pub out: PathBuf,
     pub record: Option<PathBuf>,
+    /// Episodes on the validation seeds (for choices) instead of the test seeds.
+    pub validation: bool,
 }
 
 /// `eval`: the table, plots and records of `episodes` per split in `out`; with `record`, a
@@ -79,7 +92,8 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     }
     let bar = crate::jobs::bar((a.episodes * a.splits.len()) as u64, "episodes");
     let variant = if ckpt.meta.policy.gating { "gated" } else { "no-gating" };
-    let res = evaluate_policy(&s, &ckpt, variant, &a.splits, a.episodes, &bar)?;
+    let seeds = if a.validation { crate::eval::protocol::VALIDATION } else { crate::eval::protocol::TEST_POLICY };
+    let res = evaluate_policy_on(&s, &ckpt, variant, &a.splits, a.episodes, seeds, &bar)?;
     bar.finish_and_clear();
     report::write_records(&a.out, &res)?;
     if let (Some(path), Some(&split)) = (&a.record, a.splits.first()) {
@@ -88,7 +102,10 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let records: Vec<_> = res.into_iter().map(|r| r.record).collect();
     let notes = vec![format!("checkpoint {} (task {}, commit {})", a.checkpoint.display(), ckpt.meta.task, ckpt.meta.git_commit)];
     let perception = format!("{} (oracle = ground truth)", ckpt.meta.reference.backend);
-    let table = report::Table::of(format!("eval {}", a.checkpoint.display()), perception, started.elapsed().as_secs_f64(), notes, &records);
+    let mut table = report::Table::of(format!("eval {}", a.checkpoint.display()), perception, started.elapsed().as_secs_f64(), notes, &records);
+    if a.validation {
+        table.seeds = vec![format!("demonstrations on {}", crate::eval::protocol::TRAIN_DEMOS.label()), format!("episodes on {}", seeds.label())];
+    }
     report::write(&a.out, &table)?;
     print!("{}", report::markdown(&table));
     println!("\nwritten to {}", a.out.display());

@@ -48,13 +48,13 @@ pub fn recorded_demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot:
     Ok((reference, all))
 }
 
-/// Trains a policy on keypoint demonstrations. `progress(step, loss)` reports training.
-pub fn fit(task: &dyn Task, reference: &Reference, demos: &[Demo], perception: &PerceptionSpec, policy: PolicyConfig, tc: &TrainConfig, progress: &dyn Fn(usize, f32)) -> Result<Checkpoint> {
+/// Trains a policy on keypoint demonstrations. `progress(step, steps, loss)` reports training.
+pub fn fit(task: &dyn Task, reference: &Reference, demos: &[Demo], perception: &PerceptionSpec, policy: PolicyConfig, tc: &TrainConfig, progress: &dyn Fn(usize, usize, f32)) -> Result<Checkpoint> {
     let policy = PolicyConfig { k_object: reference.anchors.len(), ..policy };
     let (tr, val) = train::split_demos(demos, tc.val_fraction);
     let normalizer = train::fit_normalizer(&policy, tr)?;
-    let model = KeypointPolicy::init(policy.clone(), tc.seed)?;
-    let summary = train::train(&model, &normalizer, tr, val, tc, progress)?;
+    let mut model = KeypointPolicy::init(policy.clone(), tc.seed)?;
+    let summary = train::train(&mut model, &normalizer, tr, val, tc, progress)?;
     let meta = CheckpointMeta {
         format: FORMAT,
         agent: "keypoint".into(),
@@ -81,7 +81,7 @@ pub fn train_policy(
     tc: &TrainConfig,
     demos: usize,
     demo_bar: &ProgressBar,
-    progress: &dyn Fn(usize, f32),
+    progress: &dyn Fn(usize, usize, f32),
 ) -> Result<Checkpoint> {
     let (reference, all) = demonstrations(task, scene, robot, perception, demos, demo_bar)?;
     fit(task.as_ref(), &reference, &all, perception, policy, tc, progress)
@@ -107,8 +107,9 @@ pub fn run(a: &TrainArgs) -> Result<()> {
         None => demonstrations(&s.task, &s.scene, &s.robot, &a.perception, a.demos, &dbar)?,
     };
     dbar.finish_and_clear();
-    let tbar = crate::jobs::bar(a.train.steps as u64, "training");
-    let ckpt = fit(s.task.as_ref(), &reference, &data, &a.perception, a.policy.clone(), &a.train, &|step, l| {
+    let tbar = crate::jobs::bar(1, "training");
+    let ckpt = fit(s.task.as_ref(), &reference, &data, &a.perception, a.policy.clone(), &a.train, &|step, steps, l| {
+        tbar.set_length(steps as u64);
         tbar.set_position(step as u64 + 1);
         tbar.set_message(format!("training (loss {l:.4})"));
     })?;
@@ -116,13 +117,15 @@ pub fn run(a: &TrainArgs) -> Result<()> {
     ckpt.save(&a.out)?;
     let m = &ckpt.meta.summary;
     println!(
-        "{}: {} train + {} validation demos, {} samples, {} parameters, {:.1} s; loss {:.4} -> {:.4}{}; written to {}",
+        "{}: {} train + {} validation demos, {} samples, {} parameters, {} steps in {:.1} s (kept step {}); loss {:.4} -> {:.4}{}; written to {}",
         s.name(),
         m.train_demos,
         m.val_demos,
         m.samples,
         m.parameters,
+        m.steps,
         m.seconds,
+        m.selected_step,
         m.losses.first().map_or(f32::NAN, |l| l.1),
         m.losses.last().map_or(f32::NAN, |l| l.1),
         m.val_losses.last().map_or(String::new(), |v| format!(", validation {:.4}", v.1)),

@@ -6,18 +6,18 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
-
 use crate::error::Result;
 use crate::keypoints::{FirstFrame, Keypoints, Pipeline};
-use crate::nn::err;
 use crate::policy::features::{KeypointFrame, token_features};
+use crate::policy::native::NativePolicy;
 use crate::policy::{Checkpoint, PolicyConfig};
 use crate::types::{Action, Agent, Decision, Needs, Observation, Privileged};
 
 pub struct KeypointAgent {
     pub checkpoint: Arc<Checkpoint>,
     pub pipeline: Pipeline,
+    /// The checkpoint's weights on the native engine: the same actions on every CPU.
+    net: NativePolicy,
     history: Vec<KeypointFrame>,
     keypoints: Option<Keypoints>,
     first: Option<FirstFrame>,
@@ -26,7 +26,8 @@ pub struct KeypointAgent {
 impl KeypointAgent {
     pub fn new(checkpoint: Arc<Checkpoint>) -> Result<Self> {
         let pipeline = checkpoint.meta.perception.build()?;
-        Ok(KeypointAgent { checkpoint, pipeline, history: Vec::new(), keypoints: None, first: None })
+        let net = NativePolicy::from_params(&checkpoint.policy.config, &checkpoint.policy.params)?;
+        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), keypoints: None, first: None })
     }
 
     /// The keypoints of the last decision (for recordings).
@@ -72,14 +73,9 @@ impl Agent for KeypointAgent {
         let mut row = token_features(c, &hist)?;
         let norm = &self.checkpoint.meta.normalizer;
         norm.features(&mut row);
-        let run = || -> candle_core::Result<(Vec<f32>, f32, Vec<f32>)> {
-            let tokens = Tensor::from_vec(row.clone(), (1, c.tokens(), c.token_dim()), &Device::Cpu)?;
-            let global = Tensor::from_vec(vec![obs.gripper as f32], (1, PolicyConfig::GLOBAL_DIM), &Device::Cpu)?;
-            let out = self.checkpoint.policy.forward(&tokens, &global)?;
-            let grip = candle_nn::ops::sigmoid(&out.grip)?.flatten_all()?.to_vec1::<f32>()?[0];
-            Ok((out.delta.flatten_all()?.to_vec1::<f32>()?, grip, out.gate.flatten_all()?.to_vec1::<f32>()?))
-        };
-        let (delta, gripper, gate) = run().map_err(err("policy"))?;
+        let out = self.net.forward(&row, &[obs.gripper as f32], 1)?;
+        let gripper = 1.0 / (1.0 + libm::expf(-out.grip[0]));
+        let (delta, gate) = (out.delta, out.gate);
         let action = Action { ee_delta: norm.denorm_action(&delta), gripper };
         self.keypoints = Some(kp);
         self.first = first;

@@ -1,18 +1,18 @@
 //! Behaviour cloning on keypoint trajectories: standardised inputs and actions, keypoint noise
-//! and dropout on the object points, an episode-level validation split, AdamW, all seeded.
+//! and dropout on the object points, an episode-level validation split, AdamW on the native
+//! engine for a number of epochs, the best validation check kept; all seeded.
 
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use candle_nn::Optimizer;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::nn::err;
 use crate::policy::features::{KeypointFrame, Normalizer, token_features};
+use crate::policy::native::{self, AdamW, NativePolicy};
 use crate::policy::{KeypointPolicy, PolicyConfig};
 
 /// One demonstration as keypoint frames and the expert's actions (ee_delta, gripper).
@@ -26,6 +26,11 @@ pub struct Demo {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainConfig {
+    /// Passes over the training samples; the run takes `ceil(epochs × samples / batch)` AdamW
+    /// steps, so the schedule grows with the data (unless `steps` is set).
+    #[serde(default = "default_epochs")]
+    pub epochs: f32,
+    /// A fixed step count instead (0: from `epochs`).
     pub steps: usize,
     pub batch: usize,
     pub lr: f64,
@@ -39,12 +44,48 @@ pub struct TrainConfig {
     pub val_fraction: f32,
     /// Weight of the gripper's BCE against the delta's MSE.
     pub grip_weight: f32,
+    /// Validation-loss checks over the run (evenly spaced, and the last step).
+    #[serde(default = "default_checks")]
+    pub checks: usize,
+    /// Keep the weights of the check with the lowest validation loss instead of the last
+    /// step's. Off by default: on validation seeds the best-loss check (mid-schedule, at a
+    /// high learning rate) did far worse in closed loop (`results/validation/epochs/`).
+    #[serde(default)]
+    pub keep_best: bool,
     pub seed: u64,
+}
+
+fn default_epochs() -> f32 {
+    0.0
+}
+
+fn default_checks() -> usize {
+    12
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
-        TrainConfig { steps: 600, batch: 128, lr: 2e-3, weight_decay: 1e-4, noise_px: 1.0, dropout: 0.05, val_fraction: 0.1, grip_weight: 0.5, seed: 0 }
+        TrainConfig {
+            epochs: 100.0,
+            steps: 0,
+            batch: 128,
+            lr: 2e-3,
+            weight_decay: 1e-4,
+            noise_px: 1.0,
+            dropout: 0.05,
+            val_fraction: 0.1,
+            grip_weight: 0.5,
+            checks: default_checks(),
+            keep_best: false,
+            seed: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The AdamW steps for `samples` training samples.
+    pub fn steps_for(&self, samples: usize) -> usize {
+        if self.steps > 0 { self.steps } else { ((self.epochs as f64 * samples as f64 / self.batch.max(1) as f64).ceil() as usize).max(1) }
     }
 }
 
@@ -54,21 +95,28 @@ pub struct TrainSummary {
     pub val_demos: usize,
     pub samples: usize,
     pub parameters: usize,
+    /// AdamW steps taken.
+    #[serde(default)]
+    pub steps: usize,
     /// (step, training loss) every 10 steps and at the end.
     pub losses: Vec<(usize, f32)>,
-    /// (step, validation loss) every 50 steps and at the end; empty without validation demos.
+    /// (step, validation loss) at each check; empty without validation demos.
     pub val_losses: Vec<(usize, f32)>,
+    /// The check whose weights the checkpoint holds (the last step without `keep_best` or
+    /// without validation demos).
+    #[serde(default)]
+    pub selected_step: usize,
     pub seconds: f64,
 }
 
 /// A batch's tensors: tokens `[B, N, F]`, gripper state `[B, 1]`, delta targets `[B, 6]`,
 /// gripper targets `[B, 1]`.
-struct Batch {
-    tokens: Vec<f32>,
-    global: Vec<f32>,
-    delta: Vec<f32>,
-    grip: Vec<f32>,
-    len: usize,
+pub struct Batch {
+    pub tokens: Vec<f32>,
+    pub global: Vec<f32>,
+    pub delta: Vec<f32>,
+    pub grip: Vec<f32>,
+    pub len: usize,
 }
 
 fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: Option<(&TrainConfig, &mut ChaCha8Rng)>, b: &mut Batch) -> Result<()> {
@@ -103,11 +151,13 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
 }
 
 impl Batch {
-    fn new() -> Self {
+    pub fn new() -> Self {
         Batch { tokens: Vec::new(), global: Vec::new(), delta: Vec::new(), grip: Vec::new(), len: 0 }
     }
 
-    fn loss(&self, policy: &KeypointPolicy, grip_weight: f32) -> candle_core::Result<Tensor> {
+    /// The behaviour-cloning loss on the candle reference model (the benchmark's comparison;
+    /// training runs on `native`).
+    pub fn candle_loss(&self, policy: &KeypointPolicy, grip_weight: f32) -> candle_core::Result<Tensor> {
         let c = &policy.config;
         let dev = Device::Cpu;
         let tokens = Tensor::from_slice(&self.tokens, (self.len, c.tokens(), c.token_dim()), &dev)?;
@@ -121,6 +171,11 @@ impl Batch {
         let softplus = (x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
         let bce = (softplus - (x * &grip)?)?.mean_all()?;
         mse + (bce * grip_weight as f64)?
+    }
+
+    fn loss(&self, net: &NativePolicy, grip_weight: f32) -> Result<f32> {
+        let fw = net.forward(&self.tokens, &self.global, self.len)?;
+        Ok(native::loss(&fw, &self.delta, &self.grip, grip_weight))
     }
 }
 
@@ -148,55 +203,123 @@ pub fn fit_normalizer(config: &PolicyConfig, demos: &[Demo]) -> Result<Normalize
     Ok(Normalizer::fit(config, &rows, &actions))
 }
 
-/// Trains `policy` in place; `progress(step, loss)` is called every 10 steps.
-pub fn train(policy: &KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[Demo], tc: &TrainConfig, progress: &dyn Fn(usize, f32)) -> Result<TrainSummary> {
+/// A batch of `size` augmented samples drawn with `rng` (the training loop's, and the
+/// benchmark's so both trainers time the same work).
+pub fn draw(policy: &PolicyConfig, norm: &Normalizer, train: &[Demo], index: &[(usize, usize)], tc: &TrainConfig, rng: &mut ChaCha8Rng) -> Result<Batch> {
+    let mut b = Batch::new();
+    for _ in 0..tc.batch {
+        let (d, t) = index[rng.random_range(0..index.len())];
+        sample(policy, norm, &train[d], t, Some((tc, &mut *rng)), &mut b)?;
+    }
+    Ok(b)
+}
+
+/// Every (demo, step) of `demos`.
+pub fn sample_index(demos: &[Demo]) -> Vec<(usize, usize)> {
+    demos.iter().enumerate().flat_map(|(d, demo)| (0..demo.frames.len()).map(move |t| (d, t))).collect()
+}
+
+/// Samples per gradient chunk. The batch is split into chunks of this fixed size, whatever the
+/// thread count, and their gradients are added in chunk order: the step is the same on 1 or 16
+/// threads, and the chunks run in parallel.
+pub const CHUNK: usize = 32;
+
+/// One AdamW step of the native trainer on `b`: the loss before the step.
+pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Batch, grip_weight: f32) -> Result<f32> {
+    use rayon::prelude::*;
+    let per = net.config.tokens() * net.config.token_dim();
+    let g = PolicyConfig::GLOBAL_DIM;
+    let chunks: Vec<std::ops::Range<usize>> = (0..b.len).step_by(CHUNK).map(|s| s..(s + CHUNK).min(b.len)).collect();
+    let model: &NativePolicy = net;
+    let parts = chunks
+        .par_iter()
+        .map(|r| -> Result<(f32, f32, Vec<f32>)> {
+            let fw = model.forward(&b.tokens[r.start * per..r.end * per], &b.global[r.start * g..r.end * g], r.len())?;
+            let (delta, grip) = (&b.delta[r.start * 6..r.end * 6], &b.grip[r.clone()]);
+            let (sq, bce) = native::loss_sums(&fw, delta, grip);
+            let mut part = vec![0.0f32; model.weights.len()];
+            model.backward(&fw, delta, grip, grip_weight, b.len, &mut part);
+            Ok((sq, bce, part))
+        })
+        .collect::<Vec<_>>();
+    let (mut sq, mut bce) = (0.0f32, 0.0f32);
+    grad.clear();
+    grad.resize(net.weights.len(), 0.0);
+    for p in parts {
+        let (s, e, part) = p?;
+        sq += s;
+        bce += e;
+        for (a, v) in grad.iter_mut().zip(&part) {
+            *a += v;
+        }
+    }
+    opt.step(&mut net.weights, grad);
+    Ok(sq / (6 * b.len) as f32 + grip_weight * (bce / b.len as f32))
+}
+
+/// Trains `policy` in place on the native engine (`policy::native`): `tc.steps_for(samples)`
+/// AdamW steps with cosine decay, the validation loss at `tc.checks` evenly spaced steps, and
+/// the best check's weights kept when `tc.keep_best` (else the last step's). `progress(step, steps, loss)` is called
+/// every 10 steps.
+pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[Demo], tc: &TrainConfig, progress: &dyn Fn(usize, usize, f32)) -> Result<TrainSummary> {
     let start = Instant::now();
-    let index: Vec<(usize, usize)> = train.iter().enumerate().flat_map(|(d, demo)| (0..demo.frames.len()).map(move |t| (d, t))).collect();
+    let index = sample_index(train);
     if index.is_empty() {
         return Err(Error::Runtime("no demonstration steps to train on".into()));
     }
-    let c = &policy.config;
+    let c = policy.config.clone();
     let mut val_batch = Batch::new();
     for d in val {
         for t in 0..d.frames.len() {
-            sample(c, norm, d, t, None, &mut val_batch)?;
+            sample(&c, norm, d, t, None, &mut val_batch)?;
         }
     }
-    let mut opt = candle_nn::AdamW::new(policy.params.vars(), candle_nn::ParamsAdamW { lr: tc.lr, weight_decay: tc.weight_decay, ..Default::default() }).map_err(err("policy"))?;
+    let steps = tc.steps_for(index.len());
+    let mut net = NativePolicy::from_params(&c, &policy.params)?;
+    let mut opt = AdamW::new(net.weights.len(), tc.lr, tc.weight_decay);
+    let mut grad = Vec::new();
     let mut rng = ChaCha8Rng::seed_from_u64(tc.seed);
     let (mut losses, mut val_losses) = (Vec::new(), Vec::new());
-    for step in 0..tc.steps {
+    let checks: Vec<usize> = (1..=tc.checks.max(1)).map(|k| (k * steps).div_ceil(tc.checks.max(1)) - 1).collect();
+    let mut best: Option<(f32, usize, Vec<f32>)> = None;
+    for s in 0..steps {
         // Cosine decay to a tenth: the last steps settle instead of bouncing.
-        let lr = crate::nn::cosine_lr(tc.lr, step, tc.steps, 0.1);
-        opt.set_learning_rate(lr);
-        let mut b = Batch::new();
-        for _ in 0..tc.batch {
-            let (d, t) = index[rng.random_range(0..index.len())];
-            sample(c, norm, &train[d], t, Some((tc, &mut rng)), &mut b)?;
-        }
-        let l = b.loss(policy, tc.grip_weight).map_err(err("policy"))?;
-        opt.backward_step(&l).map_err(err("policy"))?;
-        let l = l.to_scalar::<f32>().map_err(err("policy"))?;
+        opt.lr = crate::nn::cosine_lr(tc.lr, s, steps, 0.1);
+        let b = draw(&c, norm, train, &index, tc, &mut rng)?;
+        let l = step(&mut net, &mut opt, &mut grad, &b, tc.grip_weight)?;
         if !l.is_finite() {
-            return Err(Error::Runtime(format!("policy training: the loss became {l} at step {step}")));
+            return Err(Error::Runtime(format!("policy training: the loss became {l} at step {s}")));
         }
-        let last = step + 1 == tc.steps;
-        if step % 10 == 0 || last {
-            losses.push((step, l));
-            progress(step, l);
+        let last = s + 1 == steps;
+        if s % 10 == 0 || last {
+            losses.push((s, l));
+            progress(s, steps, l);
         }
-        if val_batch.len > 0 && (step % 50 == 0 || last) {
-            let v = val_batch.loss(policy, tc.grip_weight).and_then(|v| v.to_scalar::<f32>()).map_err(err("policy"))?;
-            val_losses.push((step, v));
+        if val_batch.len > 0 && checks.contains(&s) {
+            let v = val_batch.loss(&net, tc.grip_weight)?;
+            val_losses.push((s + 1, v));
+            if tc.keep_best && best.as_ref().is_none_or(|b| v < b.0) {
+                best = Some((v, s + 1, net.weights.clone()));
+            }
         }
     }
+    let selected_step = match best {
+        Some((_, at, w)) => {
+            net.weights = w;
+            at
+        }
+        None => steps,
+    };
+    policy.params = net.to_params()?;
     Ok(TrainSummary {
         train_demos: train.len(),
         val_demos: val.len(),
         samples: index.len(),
         parameters: policy.params.count(),
+        steps,
         losses,
         val_losses,
+        selected_step,
         seconds: start.elapsed().as_secs_f64(),
     })
 }

@@ -6,6 +6,7 @@
 
 pub mod perception;
 pub mod policy;
+pub mod train_step;
 pub mod rtde;
 pub mod speed;
 
@@ -121,6 +122,7 @@ pub const SUITES: &[(&str, Suite)] = &[
     ("render", Suite::Speed(render)),
     ("tasks", Suite::Speed(tasks)),
     ("policy", Suite::Speed(policy_speed)),
+    ("train-step", Suite::Speed(|_, short, _| train_step::suite(short))),
     ("perception", Suite::Speed(perception::suite)),
     ("rtde", Suite::Speed(rtde_suite)),
 ];

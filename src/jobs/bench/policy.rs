@@ -31,14 +31,14 @@ pub struct Suite {
 }
 
 impl Suite {
-    /// Two quick tasks, a few demonstrations, short training, a few episodes per split: the
-    /// README's first command.
+    /// Two quick tasks, a few demonstrations, a few episodes per split: the README's first
+    /// command. Training is the default schedule (epochs, the best validation check kept).
     pub fn quick() -> Self {
         Suite {
             name: "quick".into(),
             tasks: vec!["tasks/lift.toml".into(), "tasks/kick.toml".into()],
             demos: 16,
-            train: TrainConfig { steps: 300, ..TrainConfig::default() },
+            train: TrainConfig::default(),
             policy: PolicyConfig::default(),
             episodes: 6,
             splits: Split::ALL.to_vec(),
@@ -61,7 +61,7 @@ impl Suite {
         }
     }
 
-    /// The CI regression gate: every task, the quick suite's training, 10 episodes per split
+    /// The CI regression gate: every task, the quick suite's demonstrations, 10 episodes per split
     /// (a paired test can see a drop there; at 6 it barely can).
     pub fn gate() -> Self {
         Suite { name: "gate".into(), tasks: crate::task::shipped_paths(), episodes: 10, ..Suite::quick() }
@@ -85,8 +85,9 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
         bar.finish_and_clear();
         let variants: &[(&str, bool)] = if suite.ablation { &[("gated", true), ("no-gating", false)] } else { &[("gated", true)] };
         for &(variant, gating) in variants {
-            let bar = progress.phase(&format!("{name}: training {variant}"), suite.train.steps as u64);
-            let ckpt = fit(task.as_ref(), &reference, &demos, &suite.perception, PolicyConfig { gating, ..suite.policy.clone() }, &suite.train, &|s, l| {
+            let bar = progress.phase(&format!("{name}: training {variant}"), 1);
+            let ckpt = fit(task.as_ref(), &reference, &demos, &suite.perception, PolicyConfig { gating, ..suite.policy.clone() }, &suite.train, &|s, steps, l| {
+                bar.set_length(steps as u64);
                 bar.set_position(s as u64 + 1);
                 bar.set_message(format!("{name}: training {variant} (loss {l:.3})"));
             })?;
@@ -94,8 +95,8 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             ckpt.save(&out.join("models").join(format!("{name}_{variant}")))?;
             let s = &ckpt.meta.summary;
             notes.push(format!(
-                "{name} / {variant}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, {} parameters, {} steps in {:.1} s, final loss {:.3}{}",
-                demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, s.parameters, suite.train.steps, s.seconds,
+                "{name} / {variant}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, {} parameters, {} steps in {:.1} s (weights of step {} kept), final loss {:.3}{}",
+                demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, s.parameters, s.steps, s.seconds, s.selected_step,
                 s.losses.last().map_or(f32::NAN, |l| l.1),
                 s.val_losses.last().map_or(String::new(), |v| format!(" (validation {:.3})", v.1)),
             ));

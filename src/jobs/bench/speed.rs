@@ -198,7 +198,7 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
     let steps: usize = data.iter().map(|d| d.frames.len()).sum();
     let tc = TrainConfig::default();
     let start = Instant::now();
-    let ckpt = suite::fit(t.as_ref(), &reference, &data, &spec, PolicyConfig::default(), &tc, &|_, _| {})?;
+    let ckpt = suite::fit(t.as_ref(), &reference, &data, &spec, PolicyConfig::default(), &tc, &|_, _, _| {})?;
     let train = start.elapsed().as_secs_f64();
     let c = &ckpt.policy.config;
     let x = candle_core::Tensor::zeros((1, c.tokens(), c.token_dim()), candle_core::DType::F32, &candle_core::Device::Cpu).map_err(crate::nn::err("bench"))?;
