@@ -70,6 +70,12 @@ pub fn fit(task: &dyn Task, reference: &Reference, demos: &[Demo], perception: &
     Ok(Checkpoint { meta, policy: model })
 }
 
+/// Writes the checkpoint and its loss curves beside it (`<stem>.losses.svg`).
+pub fn save(ckpt: &Checkpoint, path: &Path) -> Result<()> {
+    ckpt.save(path)?;
+    crate::eval::plots::losses(&path.with_extension("losses.svg"), &format!("{}: policy training", ckpt.meta.task), &ckpt.meta.summary)
+}
+
 /// `demonstrations` then `fit`.
 #[allow(clippy::too_many_arguments)]
 pub fn train_policy(
@@ -114,7 +120,7 @@ pub fn run(a: &TrainArgs) -> Result<()> {
         tbar.set_message(format!("training (loss {l:.4})"));
     })?;
     tbar.finish_and_clear();
-    ckpt.save(&a.out)?;
+    save(&ckpt, &a.out)?;
     let m = &ckpt.meta.summary;
     println!(
         "{}: {} train + {} validation demos, {} samples, {} parameters, {} steps in {:.1} s (kept step {}); loss {:.4} -> {:.4}{}; written to {}",

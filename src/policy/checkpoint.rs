@@ -57,15 +57,12 @@ fn paths(path: &Path) -> (PathBuf, PathBuf) {
 }
 
 impl Checkpoint {
-    /// Writes `<path>.safetensors`, `<path>.json` and the loss curves `<path>.losses.svg` (any
-    /// extension of `path` is replaced).
+    /// Writes `<path>.safetensors` and `<path>.json` (any extension of `path` is replaced).
     pub fn save(&self, path: &Path) -> Result<()> {
         let (st, js) = paths(path);
         self.policy.params.save(&st)?;
         let text = serde_json::to_string_pretty(&self.meta).map_err(|e| Error::Runtime(e.to_string()))?;
-        std::fs::write(&js, text + "\n").map_err(|e| Error::io(&js, e))?;
-        let svg = path.with_extension("losses.svg");
-        crate::eval::plots::losses(&svg, &format!("{}: policy training", self.meta.task), &self.meta.summary)
+        std::fs::write(&js, text + "\n").map_err(|e| Error::io(&js, e))
     }
 
     /// Loads and cross-checks a checkpoint: the JSON's format, the reference's keypoint count

@@ -92,7 +92,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
                 bar.set_message(format!("{name}: training {variant} (loss {l:.3})"));
             })?;
             bar.finish_and_clear();
-            ckpt.save(&out.join("models").join(format!("{name}_{variant}")))?;
+            crate::jobs::train::save(&ckpt, &out.join("models").join(format!("{name}_{variant}")))?;
             let s = &ckpt.meta.summary;
             notes.push(format!(
                 "{name} / {variant}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, {} parameters, {} steps in {:.1} s (weights of step {} kept), final loss {:.3}{}",
