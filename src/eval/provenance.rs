@@ -25,7 +25,7 @@ pub fn machine() -> Machine {
         cpu,
         cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
         os: std::env::consts::OS.into(),
-        profile: if cfg!(debug_assertions) { "debug".into() } else { "release".into() },
+        profile: env!("A2A_BUILD_PROFILE").into(),
     }
 }
 
