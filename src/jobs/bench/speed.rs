@@ -217,7 +217,7 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
             train,
             "s",
             Some(60.0),
-            format!("{} AdamW steps at batch {}, {} parameters, {} train demos, {cores} cores", tc.steps, tc.batch, ckpt.meta.summary.parameters, ckpt.meta.summary.train_demos),
+            format!("{} AdamW steps ({} epochs) at batch {}, {} parameters, {} train demos, {cores} cores", ckpt.meta.summary.steps, tc.epochs, tc.batch, ckpt.meta.summary.parameters, ckpt.meta.summary.train_demos),
         ),
         Figure::at_most(&format!("{name}_policy_step_ms"), step_ms, "ms", None, format!("one forward pass at batch 1 (K = {} + {}), mean of {n} calls", c.k_object, c.n_ee)),
     ])
