@@ -201,12 +201,13 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
     let ckpt = suite::fit(t.as_ref(), &reference, &data, &spec, PolicyConfig::default(), &tc, &|_, _, _| {})?;
     let train = start.elapsed().as_secs_f64();
     let c = &ckpt.policy.config;
-    let x = candle_core::Tensor::zeros((1, c.tokens(), c.token_dim()), candle_core::DType::F32, &candle_core::Device::Cpu).map_err(crate::nn::err("bench"))?;
-    let g = candle_core::Tensor::zeros((1, 1), candle_core::DType::F32, &candle_core::Device::Cpu).map_err(crate::nn::err("bench"))?;
+    // The agent's forward pass: the native engine at batch 1.
+    let net = crate::policy::native::NativePolicy::from_params(c, &ckpt.policy.params)?;
+    let x = vec![0.0f32; c.tokens() * c.token_dim()];
     let n = 300;
     let start = Instant::now();
     for _ in 0..n {
-        ckpt.policy.forward(&x, &g).map_err(crate::nn::err("bench"))?;
+        net.forward(&x, &[0.0], 1)?;
     }
     let step_ms = start.elapsed().as_secs_f64() * 1e3 / n as f64;
     let cores = crate::eval::provenance::machine().cores;
@@ -219,6 +220,6 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
             Some(60.0),
             format!("{} AdamW steps ({} epochs) at batch {}, {} parameters, {} train demos, {cores} cores", ckpt.meta.summary.steps, tc.epochs, tc.batch, ckpt.meta.summary.parameters, ckpt.meta.summary.train_demos),
         ),
-        Figure::at_most(&format!("{name}_policy_step_ms"), step_ms, "ms", None, format!("one forward pass at batch 1 (K = {} + {}), mean of {n} calls", c.k_object, c.n_ee)),
+        Figure::at_most(&format!("{name}_policy_step_ms"), step_ms, "ms", None, format!("one forward pass at batch 1 (K = {} + {}) on the native engine, as the agent runs it, mean of {n} calls", c.k_object, c.n_ee)),
     ])
 }
