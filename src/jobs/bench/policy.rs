@@ -32,7 +32,7 @@ pub struct Suite {
 
 impl Suite {
     /// Two quick tasks, a few demonstrations, a few episodes per split: the README's first
-    /// command. Training is the default schedule (epochs, the best validation check kept).
+    /// command. Training is the default schedule (100 epochs, the last step kept).
     pub fn quick() -> Self {
         Suite {
             name: "quick".into(),
