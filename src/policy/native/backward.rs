@@ -40,21 +40,20 @@ fn layer_norm_back(dy: &[f32], xhat: &[f32], rstd: &[f32], g: &[f32], d: usize, 
     }
 }
 
-/// Splits the flat gradient into the named parameters' slices (disjoint, in layout order).
-fn grads<'a>(p: &NativePolicy, grad: &'a mut [f32], names: &[String]) -> Vec<&'a mut [f32]> {
-    let mut ranges: Vec<(usize, std::ops::Range<usize>)> = names.iter().enumerate().map(|(i, n)| (i, p.layout.range(n))).collect();
-    ranges.sort_by_key(|r| r.1.start);
-    let mut out: Vec<Option<&'a mut [f32]>> = (0..names.len()).map(|_| None).collect();
-    let mut rest = grad;
-    let mut at = 0;
-    for (i, r) in ranges {
+/// Splits the flat gradient into the named parameters' slices (disjoint; `names` in any order).
+fn grads<'a, const N: usize>(p: &NativePolicy, grad: &'a mut [f32], names: [&str; N]) -> [&'a mut [f32]; N] {
+    let mut order: [(usize, std::ops::Range<usize>); N] = std::array::from_fn(|i| (i, p.layout.range(names[i])));
+    order.sort_by_key(|r| r.1.start);
+    let mut out: [&'a mut [f32]; N] = std::array::from_fn(|_| <&mut [f32]>::default());
+    let (mut rest, mut at) = (grad, 0);
+    for (i, r) in order {
         let (_, tail) = rest.split_at_mut(r.start - at);
         let (mine, tail) = tail.split_at_mut(r.len());
-        out[i] = Some(mine);
+        out[i] = mine;
         rest = tail;
         at = r.end;
     }
-    out.into_iter().map(|g| g.expect("every name has a range")).collect()
+    out
 }
 
 impl NativePolicy {
@@ -66,7 +65,6 @@ impl NativePolicy {
         let (b, n, d, hd, f) = (fw.batch, c.tokens(), c.d_model, c.mlp_hidden, c.token_dim());
         let rows = b * n;
         let gd = d + PolicyConfig::GLOBAL_DIM;
-        let names = |l: &[&str]| l.iter().map(|s| s.to_string()).collect::<Vec<_>>();
 
         // Heads.
         let ddelta: Vec<f32> = fw.delta.iter().zip(delta).map(|(p, t)| 2.0 * (p - t) / (6 * norm) as f32).collect();
@@ -74,8 +72,7 @@ impl NativePolicy {
         let mut dm2 = Vec::new();
         let mut dm2g = Vec::new();
         {
-            let g = grads(self, grad, &names(&["delta.w", "delta.b", "grip.w", "grip.b"]));
-            let [dw, db, gw, gb]: [&mut [f32]; 4] = g.try_into().expect("four slices");
+            let [dw, db, gw, gb] = grads(self, grad, ["delta.w", "delta.b", "grip.w", "grip.b"]);
             linear_back(&ddelta, &fw.m2, b, hd, self.w("delta.w"), Some(&mut dm2), dw, db);
             linear_back(&dgrip, &fw.m2, b, hd, self.w("grip.w"), Some(&mut dm2g), gw, gb);
         }
@@ -84,8 +81,7 @@ impl NativePolicy {
         }
         let mut dm1 = Vec::new();
         {
-            let g = grads(self, grad, &names(&["mlp2.w", "mlp2.b"]));
-            let [dw, db]: [&mut [f32]; 2] = g.try_into().expect("two slices");
+            let [dw, db] = grads(self, grad, ["mlp2.w", "mlp2.b"]);
             linear_back(&dm2, &fw.m1, b, hd, self.w("mlp2.w"), Some(&mut dm1), dw, db);
         }
         for (v, m) in dm1.iter_mut().zip(&fw.m1) {
@@ -95,8 +91,7 @@ impl NativePolicy {
         }
         let mut dhin = Vec::new();
         {
-            let g = grads(self, grad, &names(&["mlp1.w", "mlp1.b"]));
-            let [dw, db]: [&mut [f32]; 2] = g.try_into().expect("two slices");
+            let [dw, db] = grads(self, grad, ["mlp1.w", "mlp1.b"]);
             linear_back(&dm1, &fw.hin, b, gd, self.w("mlp1.w"), Some(&mut dhin), dw, db);
         }
 
@@ -115,8 +110,7 @@ impl NativePolicy {
             }
         }
         if c.gating {
-            let g = grads(self, grad, &names(&["gate.w", "gate.b"]));
-            let [gw, gb]: [&mut [f32]; 2] = g.try_into().expect("two slices");
+            let [gw, gb] = grads(self, grad, ["gate.w", "gate.b"]);
             let wg = self.w("gate.w");
             for bi in 0..b {
                 let (gr, dgr) = (&fw.gate[bi * n..][..n], &dgate[bi * n..][..n]);
@@ -135,8 +129,7 @@ impl NativePolicy {
         }
         let mut dz = vec![0.0f32; rows * d];
         {
-            let g = grads(self, grad, &names(&["lnf.g", "lnf.b"]));
-            let [dg, db]: [&mut [f32]; 2] = g.try_into().expect("two slices");
+            let [dg, db] = grads(self, grad, ["lnf.g", "lnf.b"]);
             layer_norm_back(&dzf, &fw.xhatf, &fw.rstdf, self.w("lnf.g"), d, &mut dz, dg, db);
         }
 
@@ -146,8 +139,8 @@ impl NativePolicy {
         for l in (0..c.layers).rev() {
             let lc = &fw.layers[l];
             let nm = |s: &str| format!("l{l}.{s}");
-            let g = grads(self, grad, &["ln1.g", "ln1.b", "qkv.w", "qkv.b", "out.w", "out.b", "ln2.g", "ln2.b", "ff1.w", "ff1.b", "ff2.w", "ff2.b"].map(nm));
-            let [dln1g, dln1b, dqkvw, dqkvb, doutw, doutb, dln2g, dln2b, dff1w, dff1b, dff2w, dff2b]: [&mut [f32]; 12] = g.try_into().expect("twelve slices");
+            let names = ["ln1.g", "ln1.b", "qkv.w", "qkv.b", "out.w", "out.b", "ln2.g", "ln2.b", "ff1.w", "ff1.b", "ff2.w", "ff2.b"].map(nm);
+            let [dln1g, dln1b, dqkvw, dqkvb, doutw, doutb, dln2g, dln2b, dff1w, dff1b, dff2w, dff2b] = grads(self, grad, names.each_ref().map(|n| n.as_str()));
             // Feed-forward residual branch.
             let mut dh1 = Vec::new();
             linear_back(&dz, &lc.h1, rows, 2 * d, self.w(&nm("ff2.w")), Some(&mut dh1), dff2w, dff2b);
@@ -191,8 +184,7 @@ impl NativePolicy {
         }
 
         // Embedding and index embedding.
-        let g = grads(self, grad, &names(&["embed.w", "embed.b", "index"]));
-        let [dw, db, di]: [&mut [f32]; 3] = g.try_into().expect("three slices");
+        let [dw, db, di] = grads(self, grad, ["embed.w", "embed.b", "index"]);
         linear_back(&dz, &fw.tokens, rows, f, self.w("embed.w"), None, dw, db);
         for (r, row) in dz.chunks_exact(d).enumerate() {
             for (o, v) in di[(r % n) * d..][..d].iter_mut().zip(row) {
