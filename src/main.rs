@@ -276,6 +276,9 @@ enum Command {
         /// instead of the test seeds the tables report.
         #[arg(long)]
         validation: bool,
+        /// First episode seed (default: the test range's start; training seeds are refused).
+        #[arg(long, conflicts_with = "validation")]
+        seed: Option<u64>,
     },
     /// An emulated UR3e controller: RTDE on --port, the afford2act control program on
     /// --secondary-port, the robot at its home pose (kinematics from --robot).
@@ -362,6 +365,37 @@ enum Command {
         #[arg(long, default_value = "results/deploy")]
         out: PathBuf,
     },
+    /// A sweep (`sweeps/<name>.toml`): a control arm and arms that each change one thing, on
+    /// the same test seeds and instances; resumable, shardable (`--shard i/n`, then
+    /// `sweep merge`). Report in <out>/sweep.{md,csv,json} and SVG plots.
+    Sweep {
+        /// `merge`: join the shards' records in <out> into the unsharded run's files.
+        #[arg(value_parser = ["merge"])]
+        action: Option<String>,
+        #[arg(long)]
+        spec: PathBuf,
+        /// Default results/sweeps/<name>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// First test seed (default: the spec's, else the policy test range's start).
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Run every n-th episode from the i-th (0-based), e.g. 0/4.
+        #[arg(long, default_value = "0/1")]
+        shard: jobs::sweep::plan::Shard,
+        /// Phrases for `prompt = "file"` arms: a TOML table of affordance label -> [phrases].
+        #[arg(long)]
+        prompts: Option<PathBuf>,
+        /// The trained-policy cache (default results/sweeps/models).
+        #[arg(long)]
+        models: Option<PathBuf>,
+        /// Train the policies again even where the cache has them.
+        #[arg(long)]
+        retrain: bool,
+        /// Only make sure this shard's policies are trained (a cluster's first job).
+        #[arg(long)]
+        train_only: bool,
+    },
     /// Remakes a results folder's tables and plots from its episode records (episodes.jsonl),
     /// keeping its table.json header; adds the paired comparisons to older tables.
     Report {
@@ -431,7 +465,7 @@ fn run(cli: Cli) -> afford2act::Result<()> {
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, train, out })
         }
-        Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation } => jobs::eval::run(&jobs::eval::EvalArgs { checkpoint, task, scene, episodes, splits, out, record, validation }),
+        Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed } => jobs::eval::run(&jobs::eval::EvalArgs { checkpoint, task, scene, episodes, splits, out, record, validation, seed }),
         Command::RtdeSim { robot, host, port, secondary_port, gripper_port, task, split, instance, seed, seconds } => {
             jobs::rtde_sim::serve(&jobs::rtde_sim::RtdeSimOptions { robot, host, rtde_port: port, secondary_port, gripper_port, task, split, instance, seed, seconds })
         }
@@ -442,6 +476,13 @@ fn run(cli: Cli) -> afford2act::Result<()> {
             jobs::deploy::run_job(&jobs::deploy::DeployConfig { checkpoint, camera, calibration, task, scene, split, instance, seed, steps, ur }, &out)
         }
         Command::Report { dir } => jobs::report::run(&dir),
+        Command::Sweep { action, spec, out, seed, shard, prompts, models, retrain, train_only } => {
+            let args = jobs::sweep::SweepArgs { spec, out, seed, shard, prompts, models, retrain, train_only };
+            match action.as_deref() {
+                Some("merge") => jobs::sweep::merge(&args),
+                _ => jobs::sweep::run(&args, &jobs::Bars),
+            }
+        }
         Command::Bench { suite, scene, out, check, short } => jobs::bench::run(&jobs::bench::BenchArgs { suite, scene, out, check, short }, &jobs::Bars),
     }
 }

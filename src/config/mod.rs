@@ -3,6 +3,7 @@
 
 pub mod robot;
 pub mod scene;
+pub mod sweep;
 pub mod task;
 pub mod variation;
 

@@ -10,6 +10,7 @@ pub mod prompts;
 pub mod provenance;
 pub mod report;
 pub mod stats;
+pub mod sweep;
 
 /// Wilson score interval for `k` successes in `n` trials at 95 % confidence.
 pub fn wilson(k: usize, n: usize) -> (f64, f64) {

@@ -67,8 +67,25 @@ fn bars(path: &Path, t: &Table, title: &str, y_desc: &str, y_max: f64, value: &d
     root.present().map_err(perr(path))
 }
 
+/// Success per task (groups), one bar per policy and split (legend), with 95 % intervals.
 pub fn success(path: &Path, t: &Table) -> Result<()> {
-    bars(path, t, &format!("{}: success rate (95% Wilson interval)", t.suite), "success", 1.05, &|r| r.rate, Some(&|r| r.ci95))
+    let (mut groups, mut series): (Vec<String>, Vec<String>) = (Vec::new(), Vec::new());
+    let mut bars = Vec::new();
+    for r in &t.rows {
+        let name = if r.variant == "gated" { r.label() } else { format!("{} ({})", r.label(), r.variant) };
+        let g = index_of(&mut groups, &r.task);
+        let s = index_of(&mut series, &name);
+        bars.push(Bar { group: g, series: s, value: r.rate, ci: Some(r.ci95) });
+    }
+    grouped_bars(path, &format!("{}: success rate (95% Wilson interval)", t.suite), "success", &groups, &series, &[(String::new(), bars)])
+}
+
+/// The position of `name` in `list`, appended when new.
+pub fn index_of(list: &mut Vec<String>, name: &str) -> usize {
+    list.iter().position(|x| x == name).unwrap_or_else(|| {
+        list.push(name.to_string());
+        list.len() - 1
+    })
 }
 
 pub fn k_eff(path: &Path, t: &Table) -> Result<()> {
@@ -126,5 +143,105 @@ pub fn losses(path: &Path, title: &str, s: &crate::policy::train::TrainSummary) 
         chart.draw_series(std::iter::once(Circle::new((v.0, v.1 as f64), 5, orange.filled()))).map_err(perr(path))?.label("kept").legend(move |(x, y)| Circle::new((x + 8, y), 4, orange.filled()));
     }
     chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(perr(path))?;
+    root.present().map_err(perr(path))
+}
+
+/// One bar of a grouped chart: group (x position), series (colour, legend), value and an
+/// optional interval.
+#[derive(Debug, Clone)]
+pub struct Bar {
+    pub group: usize,
+    pub series: usize,
+    pub value: f64,
+    pub ci: Option<(f64, f64)>,
+}
+
+const PALETTE: [RGBColor; 10] = [
+    RGBColor(46, 110, 180),
+    RGBColor(230, 140, 40),
+    RGBColor(90, 160, 90),
+    RGBColor(200, 70, 70),
+    RGBColor(140, 100, 190),
+    RGBColor(140, 90, 70),
+    RGBColor(220, 120, 180),
+    RGBColor(120, 120, 120),
+    RGBColor(180, 180, 50),
+    RGBColor(40, 180, 190),
+];
+
+/// The colour of series `i` (ten colours, then lighter repeats).
+pub fn colour(i: usize) -> RGBColor {
+    let c = PALETTE[i % PALETTE.len()];
+    let lift = |v: u8| if i < PALETTE.len() { v } else { v + (255 - v) / 2 };
+    RGBColor(lift(c.0), lift(c.1), lift(c.2))
+}
+
+/// Bars grouped by `groups` (tasks, on the x axis, named under each group), one colour per
+/// `series` (arms, variants or splits, named in the legend), one panel per `(title, bars)`,
+/// stacked: dozens of bars stay readable where one row of rotated labels was not.
+pub fn grouped_bars(path: &Path, title: &str, y_desc: &str, groups: &[String], series: &[String], panels: &[(String, Vec<Bar>)]) -> Result<()> {
+    let (ng, ns) = (groups.len().max(1), series.len().max(1));
+    let width = (ng as u32 * (ns as u32 * 14 + 30) + 260).max(640);
+    let panel_h = 300u32;
+    let root = SVGBackend::new(path, (width, 40 + panel_h * panels.len().max(1) as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(perr(path))?;
+    let (head, body) = root.split_vertically(40);
+    head.draw(&Text::new(title.to_string(), (12, 12), ("sans-serif", 18).into_font())).map_err(perr(path))?;
+    let areas = body.split_evenly((panels.len().max(1), 1));
+    let centres: Vec<f64> = (0..ng).map(|g| g as f64 + 0.5).collect();
+    for (area, (ptitle, bars)) in areas.iter().zip(panels) {
+        let mut chart = ChartBuilder::on(area)
+            .caption(ptitle, ("sans-serif", 14))
+            .margin(8)
+            .margin_right(200)
+            .x_label_area_size(28)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0f64..ng as f64, 0f64..1.05)
+            .map_err(perr(path))?;
+        chart.configure_mesh().disable_x_mesh().x_labels(0).y_desc(y_desc).draw().map_err(perr(path))?;
+        // Group names under each group's centre, placed in pixels (the axis has no such ticks).
+        for (g, name) in groups.iter().enumerate() {
+            let (px, py) = chart.backend_coord(&(centres[g], 0.0));
+            root.draw(&Text::new(name.clone(), (px - 4 * name.len() as i32, py + 6), ("sans-serif", 13).into_font())).map_err(perr(path))?;
+        }
+        let slot = 0.8 / ns as f64;
+        let x0 = |b: &Bar| b.group as f64 + 0.1 + slot * b.series as f64;
+        for (s, name) in series.iter().enumerate() {
+            let c = colour(s);
+            let mine: Vec<&Bar> = bars.iter().filter(|b| b.series == s).collect();
+            chart
+                .draw_series(mine.iter().map(|b| Rectangle::new([(x0(b) + 0.1 * slot, 0.0), (x0(b) + 0.9 * slot, b.value)], c.filled())))
+                .map_err(perr(path))?
+                .label(name.clone())
+                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
+            chart
+                .draw_series(mine.iter().filter_map(|b| b.ci.map(|(lo, hi)| PathElement::new(vec![(x0(b) + 0.5 * slot, lo), (x0(b) + 0.5 * slot, hi)], BLACK.stroke_width(1)))))
+                .map_err(perr(path))?;
+        }
+        chart.configure_series_labels().position(SeriesLabelPosition::Coordinate(width as i32 - 195, 10)).background_style(WHITE.mix(0.9)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(perr(path))?;
+    }
+    root.present().map_err(perr(path))
+}
+
+/// One line per series against a numeric axis (K, demonstrations), points with whiskers.
+pub fn curve(path: &Path, title: &str, x_desc: &str, y_desc: &str, lines: &[(String, Vec<(f64, f64, (f64, f64))>)]) -> Result<()> {
+    let xs = lines.iter().flat_map(|l| l.1.iter().map(|p| p.0));
+    let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+    if !(lo.is_finite() && hi.is_finite()) {
+        return Ok(());
+    }
+    let pad = ((hi - lo) * 0.08).max(0.5);
+    let root = SVGBackend::new(path, (760, 440)).into_drawing_area();
+    root.fill(&WHITE).map_err(perr(path))?;
+    let mut chart = ChartBuilder::on(&root).caption(title, ("sans-serif", 18)).margin(12).margin_right(150).x_label_area_size(40).y_label_area_size(50).build_cartesian_2d(lo - pad..hi + pad, 0f64..1.05).map_err(perr(path))?;
+    chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).draw().map_err(perr(path))?;
+    for (i, (name, pts)) in lines.iter().enumerate() {
+        let c = colour(i);
+        let width = if name == "mean" { 3 } else { 2 };
+        chart.draw_series(LineSeries::new(pts.iter().map(|p| (p.0, p.1)), c.stroke_width(width))).map_err(perr(path))?.label(name.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+        chart.draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 3, c.filled()))).map_err(perr(path))?;
+        chart.draw_series(pts.iter().map(|p| PathElement::new(vec![(p.0, p.2.0), (p.0, p.2.1)], c.mix(0.6).stroke_width(1)))).map_err(perr(path))?;
+    }
+    chart.configure_series_labels().position(SeriesLabelPosition::Coordinate(615, 10)).background_style(WHITE.mix(0.9)).border_style(BLACK).draw().map_err(perr(path))?;
     root.present().map_err(perr(path))
 }

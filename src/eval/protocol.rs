@@ -51,8 +51,35 @@ pub const EXPERT_DEVELOPMENT: SeedRange = SeedRange { name: "development", purpo
 /// Every range, for reports and the disjointness test.
 pub const ALL: [SeedRange; 7] = [TRAIN_DEMOS, EXPERT_DEVELOPMENT, TEST_POLICY, VALIDATION, TEST_EXPERTS, TRAIN_PERCEPTION, TEST_KEYPOINTS];
 
+/// `n` episode seeds from `start` (`eval --seed`, `sweep --seed`): refused where they reach
+/// into a training range (the policy would be scored on what it learned from), named after the
+/// range they lie in otherwise (`custom` outside every range).
+pub fn range_at(start: u64, n: usize) -> crate::error::Result<SeedRange> {
+    let end = start.checked_add(n as u64).ok_or_else(|| crate::error::Error::Runtime(format!("seed {start} + {n} episodes overflows")))?;
+    for r in [TRAIN_DEMOS, TRAIN_PERCEPTION] {
+        if start < r.end && r.start < end {
+            return Err(crate::error::Error::Runtime(format!("seeds [{start}, {end}) overlap the {} range for {} [{}, {}): evaluate on test seeds", r.name, r.purpose, r.start, r.end)));
+        }
+    }
+    let within = ALL.iter().find(|r| r.start <= start && end <= r.end);
+    Ok(match within {
+        Some(r) => SeedRange { start, end, ..*r },
+        None => SeedRange { name: "custom", purpose: "episodes (outside the named ranges)", start, end },
+    })
+}
+
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_seed_range_at_a_start_is_named_and_kept_off_training_seeds() {
+        let r = super::range_at(250_000, 20).unwrap();
+        assert_eq!((r.name, r.start, r.end, r.seed(3)), ("test", 250_000, 250_020, 250_003));
+        assert_eq!(super::range_at(310_000, 5).unwrap().name, "validation");
+        assert_eq!(super::range_at(5_000_000, 5).unwrap().name, "custom");
+        assert!(super::range_at(99_990, 20).unwrap_err().to_string().contains("overlap the train range for demonstrations"));
+        assert!(super::range_at(550_000, 1).unwrap_err().to_string().contains("perception training renders"));
+    }
+
     #[test]
     fn the_ranges_are_disjoint() {
         for (i, a) in super::ALL.iter().enumerate() {

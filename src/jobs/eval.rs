@@ -79,6 +79,8 @@ pub struct EvalArgs {
     pub record: Option<PathBuf>,
     /// Episodes on the validation seeds (for choices) instead of the test seeds.
     pub validation: bool,
+    /// First seed instead of the test range's start (`protocol::range_at`).
+    pub seed: Option<u64>,
 }
 
 /// `eval`: the table, plots and records of `episodes` per split in `out`; with `record`, a
@@ -92,7 +94,11 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     }
     let bar = crate::jobs::bar((a.episodes * a.splits.len()) as u64, "episodes");
     let variant = if ckpt.meta.policy.gating { "gated" } else { "no-gating" };
-    let seeds = if a.validation { crate::eval::protocol::VALIDATION } else { crate::eval::protocol::TEST_POLICY };
+    let seeds = match (a.validation, a.seed) {
+        (true, _) => crate::eval::protocol::VALIDATION,
+        (false, Some(start)) => crate::eval::protocol::range_at(start, a.episodes)?,
+        (false, None) => crate::eval::protocol::TEST_POLICY,
+    };
     let res = evaluate_policy_on(&s, &ckpt, variant, &a.splits, a.episodes, seeds, &bar)?;
     bar.finish_and_clear();
     report::write_records(&a.out, &res)?;
@@ -103,7 +109,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
     let notes = vec![format!("checkpoint {} (task {}, commit {})", a.checkpoint.display(), ckpt.meta.task, ckpt.meta.git_commit)];
     let perception = format!("{} (oracle = ground truth)", ckpt.meta.reference.backend);
     let mut table = report::Table::of(format!("eval {}", a.checkpoint.display()), perception, started.elapsed().as_secs_f64(), notes, &records);
-    if a.validation {
+    if a.validation || a.seed.is_some() {
         table.seeds = vec![format!("demonstrations on {}", crate::eval::protocol::TRAIN_DEMOS.label()), format!("episodes on {}", seeds.label())];
     }
     report::write(&a.out, &table)?;

@@ -14,6 +14,7 @@ pub mod render;
 pub mod report;
 pub mod robot;
 pub mod rtde_sim;
+pub mod sweep;
 pub mod train;
 pub mod train_perception;
 

@@ -20,7 +20,7 @@ pub use frame::Frame;
 pub use rollout::{EpisodeRecord, Hooks, OnError, Rollout, RolloutOptions, StepTimes, rollout};
 
 /// Which object instances an episode draws from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Split {
     Seen,

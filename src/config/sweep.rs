@@ -1,0 +1,233 @@
+//! `sweeps/<name>.toml`: a sweep is a control arm and the arms that each change one thing
+//! from it (THE COLOSSEUM's one-factor-at-a-time design, plus an "all together" arm where a
+//! spec lists one). Test-time changes (scene factors, clutter count, prompt) reuse the control's
+//! trained policy; train-time changes (demonstrations, K, gating, perception, epochs) train
+//! their own. Paths are relative to the spec file.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{Check, load_toml, resolve};
+use crate::error::{Error, Result};
+use crate::types::Split;
+
+/// The variation knobs an arm can switch on, by their `[variation.*]` names.
+pub const FACTORS: [&str; 6] = ["background", "table", "lighting", "camera", "clutter", "distractor"];
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SweepSpec {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub tasks: Vec<PathBuf>,
+    #[serde(default = "all_splits")]
+    pub splits: Vec<Split>,
+    /// Episodes per (task, arm, split).
+    pub episodes: usize,
+    /// First test seed (default: the policy test range's start); `sweep --seed` overrides it.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// The scene whose `[variation.*]` knobs the `factors` and `clutter` arms switch on.
+    #[serde(default)]
+    pub factors_from: Option<PathBuf>,
+    /// What every arm starts from (and the control arm is).
+    #[serde(default)]
+    pub base: Arm,
+    /// The arms; the first is the control the others are compared with.
+    pub arms: Vec<Arm>,
+    #[serde(skip)]
+    pub source: PathBuf,
+}
+
+fn all_splits() -> Vec<Split> {
+    Split::ALL.to_vec()
+}
+
+/// One arm: its name, the value it stands for on a numeric axis (K, demonstrations; for the
+/// curve plots), and what it changes. Unset fields take the base's, then the defaults.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Arm {
+    #[serde(default)]
+    pub name: String,
+    pub value: Option<f64>,
+    /// Variation knobs switched on from `factors_from` (test time).
+    pub factors: Option<Vec<String>>,
+    /// Exactly this many clutter objects from `factors_from`'s clutter knob (test time).
+    pub clutter: Option<usize>,
+    /// `canonical`, `eval` (one arm per held-out paraphrase in the task file) or `file` (one
+    /// per phrase of `sweep --prompts`) (test time; learned affordance only).
+    pub prompt: Option<String>,
+    /// Expert demonstrations to train on (train time).
+    pub demos: Option<usize>,
+    /// Object keypoints K (train time).
+    pub k: Option<usize>,
+    pub gating: Option<bool>,
+    /// `--perception` name (train and test time).
+    pub perception: Option<String>,
+    pub tracker: Option<String>,
+    pub epochs: Option<f32>,
+}
+
+impl Arm {
+    /// `self`'s fields where set, else `base`'s.
+    pub fn over(&self, base: &Arm) -> Arm {
+        Arm {
+            name: self.name.clone(),
+            value: self.value.or(base.value),
+            factors: self.factors.clone().or_else(|| base.factors.clone()),
+            clutter: self.clutter.or(base.clutter),
+            prompt: self.prompt.clone().or_else(|| base.prompt.clone()),
+            demos: self.demos.or(base.demos),
+            k: self.k.or(base.k),
+            gating: self.gating.or(base.gating),
+            perception: self.perception.clone().or_else(|| base.perception.clone()),
+            tracker: self.tracker.clone().or_else(|| base.tracker.clone()),
+            epochs: self.epochs.or(base.epochs),
+        }
+    }
+
+    pub fn prompt_mode(&self) -> &str {
+        self.prompt.as_deref().unwrap_or("canonical")
+    }
+}
+
+impl SweepSpec {
+    pub fn load(path: &Path) -> Result<SweepSpec> {
+        let mut s: SweepSpec = load_toml(path)?;
+        s.source = path.to_path_buf();
+        s.tasks = s.tasks.iter().map(|t| resolve(path, t)).collect();
+        s.factors_from = s.factors_from.as_ref().map(|f| resolve(path, f));
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Every arm with the base under it.
+    pub fn resolved_arms(&self) -> Vec<Arm> {
+        self.arms.iter().map(|a| a.over(&self.base)).collect()
+    }
+
+    fn validate(&self) -> Result<()> {
+        let p = &self.source;
+        let c = Check { path: p };
+        if self.name.trim().is_empty() || self.name.contains(['/', '\\']) {
+            return Err(Error::invalid(p, "name", "must be a non-empty file-name-safe word"));
+        }
+        if self.tasks.is_empty() {
+            return Err(Error::invalid(p, "tasks", "must list at least one task file"));
+        }
+        for (i, t) in self.tasks.iter().enumerate() {
+            if !t.is_file() {
+                return Err(Error::invalid(p, format!("tasks[{i}]"), format!("{} is not a file", t.display())));
+            }
+        }
+        if self.splits.is_empty() {
+            return Err(Error::invalid(p, "splits", "must name at least one split"));
+        }
+        if self.episodes == 0 || self.episodes > 10_000 {
+            return Err(Error::invalid(p, "episodes", format!("must be in 1..=10000, got {}", self.episodes)));
+        }
+        if let Some(f) = &self.factors_from
+            && !f.is_file()
+        {
+            return Err(Error::invalid(p, "factors_from", format!("{} is not a file", f.display())));
+        }
+        if self.arms.is_empty() {
+            return Err(Error::invalid(p, "arms", "needs at least the control arm"));
+        }
+        if !self.base.name.is_empty() {
+            return Err(Error::invalid(p, "base.name", "the base has no name (the first arm is the control)"));
+        }
+        for (i, raw) in self.arms.iter().enumerate() {
+            let field = |f: &str| format!("arms[{i}].{f}");
+            let name = raw.name.trim();
+            if name.is_empty() || name.contains(['\n', ',', '/']) {
+                return Err(Error::invalid(p, field("name"), "must be a non-empty name without ',', '/' or newlines"));
+            }
+            if self.arms[..i].iter().any(|o| o.name.trim() == name) {
+                return Err(Error::invalid(p, field("name"), format!("'{name}' names two arms")));
+            }
+            let a = raw.over(&self.base);
+            for f in a.factors.iter().flatten() {
+                if !FACTORS.contains(&f.as_str()) {
+                    return Err(Error::invalid(p, field("factors"), format!("unknown factor '{f}' (expected one of {})", FACTORS.join(", "))));
+                }
+            }
+            if (a.factors.as_ref().is_some_and(|f| !f.is_empty()) || a.clutter.is_some()) && self.factors_from.is_none() {
+                return Err(Error::invalid(p, field("factors"), "switching on scene factors or clutter needs `factors_from` (a scene with [variation.*] knobs)"));
+            }
+            if let Some(n) = a.clutter {
+                c.range(&field("clutter"), n as f64, 0.0, 30.0)?;
+                if a.factors.iter().flatten().any(|f| f == "clutter") {
+                    return Err(Error::invalid(p, field("clutter"), "sets the clutter count and also switches on the `clutter` factor; use one"));
+                }
+            }
+            let mode = a.prompt_mode();
+            if !["canonical", "eval", "file"].contains(&mode) {
+                return Err(Error::invalid(p, field("prompt"), format!("'{mode}' is not canonical, eval or file")));
+            }
+            if mode != "canonical" && a.perception.as_deref().unwrap_or("oracle") == "oracle" {
+                return Err(Error::invalid(p, field("prompt"), "a paraphrase needs a learned affordance stage (`perception = \"learned\"`): the oracle cannot read a phrase"));
+            }
+            if let Some(d) = a.demos {
+                c.range(&field("demos"), d as f64, 2.0, 10_000.0)?;
+            }
+            if let Some(k) = a.k {
+                c.range(&field("k"), k as f64, 1.0, 64.0)?;
+            }
+            if let Some(e) = a.epochs {
+                c.positive(&field("epochs"), e as f64)?;
+            }
+            if let Some(v) = a.value {
+                c.finite(&field("value"), &[v])?;
+            }
+        }
+        if self.arms[0].over(&self.base).prompt_mode() != "canonical" {
+            return Err(Error::invalid(p, "arms[0].prompt", "the control arm runs the canonical prompts"));
+        }
+        Ok(())
+    }
+}
+
+/// `--prompts file.toml`: affordance label → phrases, e.g. `hold = ["take it by the handle"]`.
+pub fn load_prompt_file(path: &Path) -> Result<Vec<(String, Vec<String>)>> {
+    let table: std::collections::BTreeMap<String, Vec<String>> = load_toml(path)?;
+    for (label, phrases) in &table {
+        if phrases.is_empty() || phrases.iter().any(|p| p.trim().is_empty()) {
+            return Err(Error::invalid(path, label, "needs a list of non-empty phrases"));
+        }
+    }
+    Ok(table.into_iter().collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(body: &str) -> Result<SweepSpec> {
+        let dir = std::env::temp_dir().join(format!("a2a_sweep_spec_{}_{}", std::process::id(), body.len()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("s.toml");
+        let task = std::fs::canonicalize("tasks/lift.toml").unwrap();
+        std::fs::write(&p, format!("name = \"t\"\ntasks = [\"{}\"]\nepisodes = 2\n{body}", task.display())).unwrap();
+        SweepSpec::load(&p)
+    }
+
+    #[test]
+    fn arms_take_the_base_and_bad_fields_are_named() {
+        let s = spec("[base]\nk = 10\ndemos = 20\n[[arms]]\nname = \"control\"\n[[arms]]\nname = \"k5\"\nk = 5\nvalue = 5\n").unwrap();
+        let arms = s.resolved_arms();
+        assert_eq!((arms[0].k, arms[0].demos, arms[1].k, arms[1].demos), (Some(10), Some(20), Some(5), Some(20)));
+        assert_eq!(s.splits, Split::ALL.to_vec());
+        let err = |body: &str| spec(body).unwrap_err().to_string();
+        assert!(err("[[arms]]\nname = \"a\"\n[[arms]]\nname = \"a\"\n").contains("arms[1].name: 'a' names two arms"));
+        assert!(err("[[arms]]\nname = \"a\"\nfactors = [\"fog\"]\n").contains("arms[0].factors: unknown factor 'fog'"));
+        assert!(err("[[arms]]\nname = \"a\"\nfactors = [\"camera\"]\n").contains("needs `factors_from`"));
+        assert!(err("[[arms]]\nname = \"a\"\n[[arms]]\nname = \"p\"\nprompt = \"eval\"\n").contains("arms[1].prompt: a paraphrase needs a learned affordance"));
+        assert!(err("[[arms]]\nname = \"a\"\nk = 0\n").contains("arms[0].k"));
+        assert!(err("[[arms]]\nname = \"a\"\nfoo = 1\n").contains("unknown field `foo`"));
+        assert!(err("arms = []\n").contains("arms: needs at least the control arm"));
+    }
+}

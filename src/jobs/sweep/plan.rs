@@ -1,0 +1,241 @@
+//! A sweep spec made concrete: per task, every arm's test scene, prompts and the model it runs
+//! (the control's for test-time arms, its own for train-time ones), and the episode list in
+//! the one order every run, shard and merge agrees on.
+
+use std::path::Path;
+
+use serde::Serialize;
+
+use crate::config::SceneConfig;
+use crate::config::sweep::{Arm, SweepSpec};
+use crate::error::{Error, Result};
+use crate::eval::protocol::SeedRange;
+use crate::jobs::Setup;
+use crate::keypoints::{PerceptionSpec, PipelineConfig, normalize_prompt};
+use crate::policy::PolicyConfig;
+use crate::policy::train::TrainConfig;
+use crate::types::Split;
+
+/// What a trained policy is made from; its hash (with the files it reads) names the cache entry.
+#[derive(Debug, Clone, Serialize)]
+pub struct ModelSpec {
+    pub demos: usize,
+    pub perception: PerceptionSpec,
+    pub policy: PolicyConfig,
+    pub train: TrainConfig,
+}
+
+pub struct ArmPlan {
+    pub name: String,
+    pub value: Option<f64>,
+    /// Index into `TaskPlan::models`.
+    pub model: usize,
+    pub scene: SceneConfig,
+    /// Prompts the affordance stage is asked at test time instead of the reference's.
+    pub prompts: Option<Vec<String>>,
+    /// What the arm changes, for the report.
+    pub changes: String,
+}
+
+pub struct TaskPlan {
+    pub setup: Setup,
+    pub models: Vec<ModelSpec>,
+    pub arms: Vec<ArmPlan>,
+}
+
+pub struct Plan {
+    pub spec: SweepSpec,
+    pub seeds: SeedRange,
+    pub tasks: Vec<TaskPlan>,
+}
+
+/// One episode: task, arm, split, episode index (seed `seeds.seed(i)`, instance `i % k`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Job {
+    pub task: usize,
+    pub arm: usize,
+    pub split: usize,
+    pub i: usize,
+}
+
+/// `--shard i/n`: this process runs the jobs whose index is `i` modulo `n`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Shard {
+    pub index: usize,
+    pub count: usize,
+}
+
+impl std::str::FromStr for Shard {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Shard, String> {
+        let (i, n) = s.split_once('/').ok_or_else(|| format!("'{s}': expected i/n, e.g. 0/4"))?;
+        let (index, count): (usize, usize) = (i.trim().parse().map_err(|_| format!("'{i}' is not a shard index"))?, n.trim().parse().map_err(|_| format!("'{n}' is not a shard count"))?);
+        if count == 0 || index >= count {
+            return Err(format!("shard {index}/{count}: needs 0 <= i < n"));
+        }
+        Ok(Shard { index, count })
+    }
+}
+
+impl Shard {
+    pub const ALL: Shard = Shard { index: 0, count: 1 };
+
+    pub fn label(&self) -> String {
+        format!("{}-of-{}", self.index, self.count)
+    }
+}
+
+/// The model an arm trains, from the arm's resolved settings.
+fn model_spec(a: &Arm) -> ModelSpec {
+    let k = a.k.unwrap_or(PolicyConfig::default().k_object);
+    let tc = TrainConfig::default();
+    ModelSpec {
+        demos: a.demos.unwrap_or(40),
+        perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, ..Default::default() } },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), ..Default::default() },
+        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), ..tc },
+    }
+}
+
+/// The test scene of an arm: the task's scene with the listed knobs of `from` switched on,
+/// and the clutter count pinned.
+fn arm_scene(base: &SceneConfig, from: Option<&SceneConfig>, a: &Arm, spec: &Path, field: &str) -> Result<SceneConfig> {
+    let mut scene = base.clone();
+    let Some(from) = from else { return Ok(scene) };
+    let missing = |knob: &str| Error::invalid(spec, field, format!("{} has no [variation.{knob}]", from.source.display()));
+    let v = &from.variation;
+    for f in a.factors.iter().flatten() {
+        match f.as_str() {
+            "background" => scene.variation.background = Some(v.background.clone().ok_or_else(|| missing(f))?),
+            "table" => scene.variation.table = Some(v.table.clone().ok_or_else(|| missing(f))?),
+            "lighting" => scene.variation.lighting = Some(v.lighting.clone().ok_or_else(|| missing(f))?),
+            "camera" => scene.variation.camera = Some(v.camera.clone().ok_or_else(|| missing(f))?),
+            "clutter" => scene.variation.clutter = Some(v.clutter.clone().ok_or_else(|| missing(f))?),
+            "distractor" => scene.variation.distractor = Some(v.distractor.clone().ok_or_else(|| missing(f))?),
+            other => return Err(Error::invalid(spec, field, format!("unknown factor '{other}'"))),
+        }
+    }
+    if let Some(n) = a.clutter {
+        let mut knob = v.clutter.clone().ok_or_else(|| missing("clutter"))?;
+        knob.count = [n, n];
+        scene.variation.clutter = (n > 0).then_some(knob);
+    }
+    Ok(scene)
+}
+
+fn describe(a: &Arm, control: &Arm) -> String {
+    let mut out = Vec::new();
+    let factors = a.factors.clone().unwrap_or_default();
+    if factors != control.factors.clone().unwrap_or_default() {
+        out.push(if factors.is_empty() { "no scene factor".to_string() } else { format!("scene factors: {}", factors.join(" + ")) });
+    }
+    if a.clutter != control.clutter {
+        out.push(format!("{} clutter objects", a.clutter.unwrap_or(0)));
+    }
+    let (m, c) = (model_spec(a), model_spec(control));
+    if m.demos != c.demos {
+        out.push(format!("{} demonstrations", m.demos));
+    }
+    if m.policy.k_object != c.policy.k_object {
+        out.push(format!("K = {}", m.policy.k_object));
+    }
+    if m.policy.gating != c.policy.gating {
+        out.push(if m.policy.gating { "softmax gate".into() } else { "uniform weights (no gate)".into() });
+    }
+    if m.perception.perception != c.perception.perception || m.perception.tracker != c.perception.tracker {
+        out.push(format!("perception {} / tracker {}", m.perception.perception, m.perception.tracker));
+    }
+    if m.train.epochs != c.train.epochs {
+        out.push(format!("{} epochs", m.train.epochs));
+    }
+    if out.is_empty() { "the control".into() } else { out.join(", ") }
+}
+
+impl Plan {
+    /// Resolves every arm for every task. `prompt_file` feeds the `prompt = "file"` arms.
+    pub fn new(spec: SweepSpec, seed: Option<u64>, prompt_file: &[(String, Vec<String>)]) -> Result<Plan> {
+        let start = seed.or(spec.seed).unwrap_or(crate::eval::protocol::TEST_POLICY.start);
+        let seeds = crate::eval::protocol::range_at(start, spec.episodes)?;
+        let from = spec.factors_from.as_deref().map(SceneConfig::load).transpose()?;
+        let arms = spec.resolved_arms();
+        if arms.iter().any(|a| a.prompt_mode() == "file") && prompt_file.is_empty() {
+            return Err(Error::invalid(&spec.source, "arms", "an arm has prompt = \"file\": give the phrases with --prompts FILE"));
+        }
+        let mut tasks = Vec::new();
+        for path in &spec.tasks {
+            let setup = Setup::load(path, None)?;
+            let cfg = setup.task.config().clone();
+            let mut models: Vec<ModelSpec> = Vec::new();
+            let mut plans = Vec::new();
+            for (ai, a) in arms.iter().enumerate() {
+                let field = format!("arms[{ai}]");
+                let m = model_spec(a);
+                let model = match models.iter().position(|x| serde_json::to_string(x).ok() == serde_json::to_string(&m).ok()) {
+                    Some(i) => i,
+                    None => {
+                        models.push(m);
+                        models.len() - 1
+                    }
+                };
+                let scene = arm_scene(&setup.scene, from.as_ref(), a, &spec.source, &field)?;
+                let changes = describe(a, &arms[0]);
+                let canonical = cfg.prompts.canonical.clone();
+                // Which canonical prompt each phrase stands in for: a paraphrase in the task
+                // file names the tool-use (last) prompt; a file phrase names its label.
+                let phrases: Vec<(usize, String)> = match a.prompt_mode() {
+                    "eval" => cfg.prompts.eval.iter().map(|p| (canonical.len() - 1, p.clone())).collect(),
+                    "file" => prompt_file
+                        .iter()
+                        .filter_map(|(label, ps)| canonical.iter().position(|c| normalize_prompt(c) == normalize_prompt(label)).map(|j| (j, ps)))
+                        .flat_map(|(j, ps)| ps.iter().map(move |p| (j, p.clone())))
+                        .collect(),
+                    _ => Vec::new(),
+                };
+                if a.prompt_mode() == "canonical" {
+                    plans.push(ArmPlan { name: a.name.clone(), value: a.value, model, scene, prompts: None, changes });
+                    continue;
+                }
+                for (n, (j, phrase)) in phrases.into_iter().enumerate() {
+                    let mut prompts = canonical.clone();
+                    let label = std::mem::replace(&mut prompts[j], phrase.clone());
+                    plans.push(ArmPlan { name: format!("{} {}", a.name, n + 1), value: a.value, model, scene: scene.clone(), prompts: Some(prompts), changes: format!("prompt \"{phrase}\" for '{label}'") });
+                }
+            }
+            for split in &spec.splits {
+                if cfg.objects.get(*split).is_empty() {
+                    return Err(Error::invalid(&cfg.source, format!("objects.{}", split.name()), "has no instances to evaluate on"));
+                }
+            }
+            tasks.push(TaskPlan { setup, models, arms: plans });
+        }
+        Ok(Plan { spec, seeds, tasks })
+    }
+
+    /// Every episode, in the canonical order (task, arm, split, index).
+    pub fn jobs(&self) -> Vec<Job> {
+        let mut out = Vec::new();
+        for (t, tp) in self.tasks.iter().enumerate() {
+            for a in 0..tp.arms.len() {
+                for s in 0..self.spec.splits.len() {
+                    out.extend((0..self.spec.episodes).map(|i| Job { task: t, arm: a, split: s, i }));
+                }
+            }
+        }
+        out
+    }
+
+    /// This shard's share of `jobs()`: every `count`-th, from `index`.
+    pub fn shard_jobs(&self, shard: Shard) -> Vec<Job> {
+        self.jobs().into_iter().enumerate().filter(|(n, _)| n % shard.count == shard.index).map(|(_, j)| j).collect()
+    }
+
+    pub fn split(&self, j: &Job) -> Split {
+        self.spec.splits[j.split]
+    }
+
+    /// The identity an episode record carries for `j`: (task, variant, split, seed).
+    pub fn key(&self, j: &Job) -> (String, String, Split, u64) {
+        let tp = &self.tasks[j.task];
+        (tp.setup.name().to_string(), tp.arms[j.arm].name.clone(), self.split(j), self.seeds.seed(j.i))
+    }
+}
