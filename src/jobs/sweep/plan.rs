@@ -239,3 +239,32 @@ impl Plan {
         (tp.setup.name().to_string(), tp.arms[j.arm].name.clone(), self.split(j), self.seeds.seed(j.i))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_split_the_episodes_once_each_and_bad_shards_are_refused() {
+        let dir = std::env::temp_dir().join(format!("a2a_plan_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("s.toml");
+        let root = std::env::current_dir().unwrap();
+        std::fs::write(&p, format!("name = \"s\"\ntasks = [\"{0}/tasks/lift.toml\", \"{0}/tasks/kick.toml\"]\nepisodes = 5\n[[arms]]\nname = \"a\"\n[[arms]]\nname = \"b\"\ngating = false\n", root.display())).unwrap();
+        let plan = Plan::new(SweepSpec::load(&p).unwrap(), Some(250_000), &[]).unwrap();
+        let all = plan.jobs();
+        assert_eq!(all.len(), 2 * 2 * 3 * 5);
+        assert_eq!(plan.tasks[0].models.len(), 2, "the no-gating arm trains its own policy");
+        let mut joined: Vec<Job> = (0..4).flat_map(|i| plan.shard_jobs(Shard { index: i, count: 4 })).collect();
+        joined.sort();
+        let mut sorted = all.clone();
+        sorted.sort();
+        assert_eq!(joined, sorted);
+        assert_eq!(plan.key(&all[0]), ("lift".to_string(), "a".to_string(), Split::Seen, 250_000));
+        for bad in ["3/3", "1", "a/2", "0/0"] {
+            assert!(bad.parse::<Shard>().is_err(), "{bad}");
+        }
+        assert_eq!("2/5".parse::<Shard>(), Ok(Shard { index: 2, count: 5 }));
+        assert!(Plan::new(SweepSpec::load(&p).unwrap(), Some(10), &[]).is_err(), "training seeds are refused");
+    }
+}

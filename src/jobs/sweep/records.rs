@@ -157,3 +157,42 @@ pub fn log_run(out: &Path, shard: Shard, seconds: f64, run: usize, resumed: usiz
     let r = Run { shard: shard.label(), seconds, episodes_run: run, episodes_resumed: resumed, policies_trained: trained, machine: format!("{} ({} cores, {})", m.cpu, m.cores, m.profile) };
     crate::eval::report::append_jsonl(&out.join("runs.jsonl"), &[r])
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_cut_off_last_line_is_dropped_and_a_bad_line_before_it_is_named() {
+        let dir = std::env::temp_dir().join(format!("a2a_records_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("episodes.jsonl");
+        let rec = EpisodeRecord {
+            task: "lift".into(),
+            variant: "default".into(),
+            split: Split::Seen,
+            instance: "mug#1".into(),
+            novelty: None,
+            seed: 200_000,
+            success: true,
+            subgoal_names: vec!["reach".into()],
+            diagnostics: vec![],
+            subgoals: vec![true],
+            first_step: vec![Some(3)],
+            steps: 9,
+            error: None,
+            k_eff_mean: 3.0,
+            k_eff: vec![3.0],
+            gates: vec![vec![0.5, 0.5]],
+        };
+        append(&p, &slim(rec.clone())).unwrap();
+        let whole = std::fs::read(&p).unwrap();
+        std::fs::write(&p, [whole.as_slice(), b"{\"task\":\"lift\",\"var"].concat()).unwrap();
+        let got = read_resumable(&p).unwrap();
+        assert_eq!(got, vec![EpisodeRecord { k_eff: vec![], gates: vec![], ..rec.clone() }]);
+        assert_eq!(std::fs::read(&p).unwrap(), whole, "the cut-off line is gone from the file");
+        std::fs::write(&p, [b"not json\n".as_slice(), whole.as_slice()].concat()).unwrap();
+        let err = read_resumable(&p).unwrap_err().to_string();
+        assert!(err.contains("episodes.jsonl") && err.contains("line 1"), "{err}");
+    }
+}

@@ -1,0 +1,124 @@
+//! The sweep job end to end on a small spec: an unsharded run, the same sweep in three shards
+//! merged, and a run killed mid-way and restarted all write the same records and report, byte
+//! for byte; test-time arms share the control's policy, train-time arms train their own, and a
+//! second run trains nothing.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use afford2act::jobs::sweep::plan::Shard;
+use afford2act::jobs::sweep::{SweepArgs, merge, run};
+use afford2act::jobs::Quiet;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("a2a_sweep_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn spec(dir: &Path) -> PathBuf {
+    let root = std::env::current_dir().unwrap();
+    let p = dir.join("small.toml");
+    std::fs::write(
+        &p,
+        format!(
+            r#"name = "small"
+tasks = ["{root}/tasks/lift.toml"]
+splits = ["seen", "novel"]
+episodes = 3
+factors_from = "{root}/scenes/all_factors.toml"
+[base]
+demos = 4
+epochs = 4
+[[arms]]
+name = "default"
+[[arms]]
+name = "camera"
+factors = ["camera"]
+[[arms]]
+name = "K=5"
+k = 5
+value = 5
+"#,
+            root = root.display()
+        ),
+    )
+    .unwrap();
+    p
+}
+
+fn args(spec: &Path, out: &Path, models: &Path, shard: Shard) -> SweepArgs {
+    SweepArgs { spec: spec.into(), out: Some(out.into()), seed: None, shard, prompts: None, models: Some(models.into()), retrain: false, train_only: false }
+}
+
+fn files(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    ["episodes.jsonl", "sweep.md", "sweep.csv", "sweep.json", "success.svg", "curve.svg"].iter().map(|f| (f.to_string(), std::fs::read(dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}")))).collect()
+}
+
+fn lines(p: &Path) -> usize {
+    std::fs::read_to_string(p).map(|t| t.lines().count()).unwrap_or(0)
+}
+
+#[test]
+fn sharded_merged_and_resumed_sweeps_equal_the_unsharded_run() {
+    let dir = tmp("equal");
+    let spec = spec(&dir);
+    let models = dir.join("models");
+    let whole = dir.join("whole");
+    run(&args(&spec, &whole, &models, Shard::ALL), &Quiet).unwrap();
+    // Two policies: the control's (shared by the camera arm) and K = 5's.
+    let cached: Vec<_> = std::fs::read_dir(&models).unwrap().filter_map(|e| e.ok()).filter(|e| e.path().extension().is_some_and(|x| x == "safetensors")).collect();
+    assert_eq!(cached.len(), 2, "{cached:?}");
+    let reference = files(&whole);
+    let recs = afford2act::eval::report::read_records(&whole.join("episodes.jsonl")).unwrap();
+    assert_eq!(recs.len(), 3 * 2 * 3);
+    assert_eq!(recs.iter().map(|r| r.variant.as_str()).collect::<std::collections::BTreeSet<_>>().len(), 3);
+    let report: serde_json::Value = serde_json::from_slice(&reference[3].1).unwrap();
+    assert_eq!(report["control"], "default");
+    assert!(report["rows"].as_array().unwrap().iter().any(|r| r["arm"] == "camera" && r["split"].is_null() && r["p"].is_number()));
+
+    // Three shards, then merge: the same bytes. The merge refuses while a shard is missing.
+    let sharded = dir.join("sharded");
+    for i in 0..2 {
+        run(&args(&spec, &sharded, &models, Shard { index: i, count: 3 }), &Quiet).unwrap();
+    }
+    let err = merge(&args(&spec, &sharded, &models, Shard::ALL)).unwrap_err().to_string();
+    assert!(err.contains("are not recorded yet"), "{err}");
+    run(&args(&spec, &sharded, &models, Shard { index: 2, count: 3 }), &Quiet).unwrap();
+    merge(&args(&spec, &sharded, &models, Shard::ALL)).unwrap();
+    assert_eq!(files(&sharded), reference);
+
+    // The binary killed once a few episodes are on disk, then restarted: nothing lost or doubled.
+    let killed = dir.join("killed");
+    let bin = env!("CARGO_BIN_EXE_afford2act");
+    let cmd = |out: &Path| {
+        let mut c = Command::new(bin);
+        c.args(["sweep", "--spec"]).arg(&spec).arg("--out").arg(out).arg("--models").arg(&models);
+        c
+    };
+    let mut child = cmd(&killed).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let file = killed.join("episodes.jsonl");
+    let t = Instant::now();
+    while lines(&file) < 4 && t.elapsed() < Duration::from_secs(300) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let before = lines(&file);
+    assert!((4..18).contains(&before), "killed after {before} of 18 episodes");
+    // A line cut off mid-write is dropped and its episode run again.
+    std::fs::OpenOptions::new().append(true).open(&file).and_then(|mut f| std::io::Write::write_all(&mut f, b"{\"task\":\"li")).unwrap();
+    let out = cmd(&killed).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains(&format!("{before} of 18 episodes already recorded")) && text.contains("0 policies trained"), "{text}");
+    assert_eq!(files(&killed), reference);
+
+    // Another spec in the same folder is refused rather than mixed in.
+    let other = dir.join("other.toml");
+    std::fs::write(&other, std::fs::read_to_string(&spec).unwrap().replace("episodes = 3", "episodes = 2")).unwrap();
+    let err = run(&args(&other, &whole, &models, Shard::ALL), &Quiet).unwrap_err().to_string();
+    assert!(err.contains("made by a different sweep"), "{err}");
+}
