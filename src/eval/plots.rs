@@ -193,7 +193,7 @@ pub fn grouped_bars(path: &Path, title: &str, y_desc: &str, groups: &[String], s
         let mut chart = ChartBuilder::on(area)
             .caption(ptitle, ("sans-serif", 14))
             .margin(8)
-            .margin_right(200)
+            .margin_right(195)
             .x_label_area_size(28)
             .y_label_area_size(50)
             .build_cartesian_2d(0f64..ng as f64, 0f64..1.05)
@@ -206,19 +206,22 @@ pub fn grouped_bars(path: &Path, title: &str, y_desc: &str, groups: &[String], s
         }
         let slot = 0.8 / ns as f64;
         let x0 = |b: &Bar| b.group as f64 + 0.1 + slot * b.series as f64;
-        for (s, name) in series.iter().enumerate() {
+        for s in 0..series.len() {
             let c = colour(s);
             let mine: Vec<&Bar> = bars.iter().filter(|b| b.series == s).collect();
-            chart
-                .draw_series(mine.iter().map(|b| Rectangle::new([(x0(b) + 0.1 * slot, 0.0), (x0(b) + 0.9 * slot, b.value)], c.filled())))
-                .map_err(perr(path))?
-                .label(name.clone())
-                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
+            chart.draw_series(mine.iter().map(|b| Rectangle::new([(x0(b) + 0.1 * slot, 0.0), (x0(b) + 0.9 * slot, b.value)], c.filled()))).map_err(perr(path))?;
             chart
                 .draw_series(mine.iter().filter_map(|b| b.ci.map(|(lo, hi)| PathElement::new(vec![(x0(b) + 0.5 * slot, lo), (x0(b) + 0.5 * slot, hi)], BLACK.stroke_width(1)))))
                 .map_err(perr(path))?;
         }
-        chart.configure_series_labels().position(SeriesLabelPosition::Coordinate(width as i32 - 195, 10)).background_style(WHITE.mix(0.9)).border_style(BLACK).label_font(("sans-serif", 12)).draw().map_err(perr(path))?;
+    }
+    // One legend for every panel, in the right margin (drawn on the root: a chart's own
+    // legend is clipped to its plotting area).
+    let x = width as i32 - 185;
+    for (s, name) in series.iter().enumerate() {
+        let y = 60 + 18 * s as i32;
+        root.draw(&Rectangle::new([(x, y), (x + 12, y + 12)], colour(s).filled())).map_err(perr(path))?;
+        root.draw(&Text::new(name.clone(), (x + 18, y), ("sans-serif", 12).into_font())).map_err(perr(path))?;
     }
     root.present().map_err(perr(path))
 }
