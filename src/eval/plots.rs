@@ -226,8 +226,11 @@ pub fn grouped_bars(path: &Path, title: &str, y_desc: &str, groups: &[String], s
     root.present().map_err(perr(path))
 }
 
+/// A named line of `(x, y, (low, high))` points.
+pub type Line = (String, Vec<(f64, f64, (f64, f64))>);
+
 /// One line per series against a numeric axis (K, demonstrations), points with whiskers.
-pub fn curve(path: &Path, title: &str, x_desc: &str, y_desc: &str, lines: &[(String, Vec<(f64, f64, (f64, f64))>)]) -> Result<()> {
+pub fn curve(path: &Path, title: &str, x_desc: &str, y_desc: &str, lines: &[Line]) -> Result<()> {
     let xs = lines.iter().flat_map(|l| l.1.iter().map(|p| p.0));
     let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
     if !(lo.is_finite() && hi.is_finite()) {

@@ -174,7 +174,7 @@ fn success_plot(path: &Path, r: &SweepReport) -> Result<()> {
 /// Pooled success against the arms' values (K, demonstrations), a line per task and the mean.
 fn curve_plot(path: &Path, r: &SweepReport) -> Result<()> {
     let value = |task: &str, arm: &str| r.arms.iter().find(|a| a.task == task && a.name == arm).and_then(|a| a.value);
-    let mut lines: Vec<(String, Vec<(f64, f64, (f64, f64))>)> = Vec::new();
+    let mut lines: Vec<crate::eval::plots::Line> = Vec::new();
     for row in r.rows.iter().filter(|x| x.split.is_none()) {
         let Some(v) = value(&row.task, &row.arm) else { continue };
         match lines.iter_mut().find(|l| l.0 == row.task) {

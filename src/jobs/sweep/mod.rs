@@ -125,7 +125,7 @@ pub fn run(a: &SweepArgs, progress: &dyn Progress) -> Result<()> {
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     bar.set_message(format!("{}: cells {}/{cells_total}", plan.spec.name, cells_total - cells_done.lock().map(|c| c.1.len()).unwrap_or(0)));
-    if have.len() > 0 {
+    if !have.is_empty() {
         println!("resuming {}: {} of {} episodes already recorded", file.display(), have.len(), jobs.len());
     }
     let init = || Renderer::new(Backend::Auto).map(|r| (r, HashMap::<(usize, usize), KeypointAgent>::new()));
