@@ -30,6 +30,12 @@ if [ -n "$PY" ]; then
     echo "setup: installing ur-rtde 1.6.5 (the third-party RTDE client used by tests)"
     "$PY" -m pip install -q ur-rtde==1.6.5
   fi
+  # onnxruntime (its shared library is what `ort` loads for the ONNX backends) and onnx
+  # (scripts/export_onnx.py writes the graphs with it).
+  if ! "$PY" -c "import onnxruntime, onnx, sys; sys.exit(0 if onnxruntime.__version__ == '1.32.0' else 1)" 2>/dev/null; then
+    echo "setup: installing onnxruntime 1.32.0 and onnx 1.23.2"
+    "$PY" -m pip install -q onnxruntime==1.32.0 onnx==1.23.2
+  fi
 else
   echo "setup: no python3 found; the text encoder needs AFFORD2ACT_MINILM pointing at the model files" >&2
 fi

@@ -2,8 +2,9 @@
 //!
 //! The modules follow the data, bottom to top:
 //!
-//! - `error`, `math`, `nn`, `par`: errors that name the file and field, pose helpers, candle
-//!   pieces, parallel episodes in job order.
+//! - `error`, `math`, `nn`, `onnx`, `par`: errors that name the file and field, pose helpers,
+//!   candle pieces, onnxruntime sessions checked against a stage's contract, parallel
+//!   episodes in job order.
 //! - `types`: the shared vocabulary (`Action`, `Observation`, `Split`, the camera model and
 //!   the frame), the Gymnasium-shaped `Env`, the `Agent`, and the one `rollout` loop.
 //! - `config`: the robot, scene and task files.
@@ -28,6 +29,7 @@ pub mod jobs;
 pub mod keypoints;
 pub mod math;
 pub mod nn;
+pub mod onnx;
 pub(crate) mod par;
 pub mod policy;
 pub mod real;

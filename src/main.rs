@@ -279,6 +279,13 @@ enum Command {
         /// First episode seed (default: the test range's start; training seeds are refused).
         #[arg(long, conflicts_with = "validation")]
         seed: Option<u64>,
+        /// Where the policy runs: `native` (the engine it trains on) or `onnx` (onnxruntime on
+        /// the graph `scripts/export_onnx.py` wrote, default <checkpoint>.onnx).
+        #[arg(long, value_enum, default_value = "native")]
+        policy_runtime: PolicyRuntime,
+        /// The exported policy for `--policy-runtime onnx`.
+        #[arg(long)]
+        policy_onnx: Option<PathBuf>,
     },
     /// An emulated UR3e controller: RTDE on --port, the afford2act control program on
     /// --secondary-port, the robot at its home pose (kinematics from --robot).
@@ -364,6 +371,13 @@ enum Command {
         no_pace: bool,
         #[arg(long, default_value = "results/deploy")]
         out: PathBuf,
+        /// Where the policy runs: `native` (the engine it trains on) or `onnx` (onnxruntime on
+        /// the graph `scripts/export_onnx.py` wrote, default <checkpoint>.onnx).
+        #[arg(long, value_enum, default_value = "native")]
+        policy_runtime: PolicyRuntime,
+        /// The exported policy for `--policy-runtime onnx`.
+        #[arg(long)]
+        policy_onnx: Option<PathBuf>,
     },
     /// A sweep (`sweeps/<name>.toml`): a control arm and arms that each change one thing, on
     /// the same test seeds and instances; resumable, shardable (`--shard i/n`, then
@@ -426,6 +440,21 @@ enum Command {
     },
 }
 
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum PolicyRuntime {
+    Native,
+    Onnx,
+}
+
+impl PolicyRuntime {
+    fn resolve(self, checkpoint: &std::path::Path, onnx: Option<PathBuf>) -> afford2act::policy::Runtime {
+        match self {
+            PolicyRuntime::Native => afford2act::policy::Runtime::Native,
+            PolicyRuntime::Onnx => afford2act::policy::Runtime::Onnx(onnx.unwrap_or_else(|| checkpoint.with_extension("onnx"))),
+        }
+    }
+}
+
 fn main() -> ExitCode {
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
@@ -465,15 +494,19 @@ fn run(cli: Cli) -> afford2act::Result<()> {
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, train, out })
         }
-        Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed } => jobs::eval::run(&jobs::eval::EvalArgs { checkpoint, task, scene, episodes, splits, out, record, validation, seed }),
+        Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {
+            let runtime = policy_runtime.resolve(&checkpoint, policy_onnx);
+            jobs::eval::run(&jobs::eval::EvalArgs { checkpoint, task, scene, episodes, splits, out, record, validation, seed, runtime })
+        }
         Command::RtdeSim { robot, host, port, secondary_port, gripper_port, task, split, instance, seed, seconds } => {
             jobs::rtde_sim::serve(&jobs::rtde_sim::RtdeSimOptions { robot, host, rtde_port: port, secondary_port, gripper_port, task, split, instance, seed, seconds })
         }
         Command::Calibration { scene, out } => jobs::robot::calibration(&scene, &out),
-        Command::Deploy { checkpoint, robot, camera, calibration, dry_run, task, scene, split, instance, seed, steps, rtde_port, secondary_port, gripper_port, no_gripper, no_pace, out } => {
+        Command::Deploy { checkpoint, robot, camera, calibration, dry_run, task, scene, split, instance, seed, steps, rtde_port, secondary_port, gripper_port, no_gripper, no_pace, out, policy_runtime, policy_onnx } => {
+            let runtime = policy_runtime.resolve(&checkpoint, policy_onnx);
             use afford2act::real::ur3e::Ur3eOptions;
             let ur = Ur3eOptions { host: robot, rtde_port, secondary_port, gripper_port, dry_run, pace: !no_pace, use_gripper: !no_gripper, ..Default::default() };
-            jobs::deploy::run_job(&jobs::deploy::DeployConfig { checkpoint, camera, calibration, task, scene, split, instance, seed, steps, ur }, &out)
+            jobs::deploy::run_job(&jobs::deploy::DeployConfig { checkpoint, camera, calibration, task, scene, split, instance, seed, steps, ur, runtime }, &out)
         }
         Command::Report { dir } => jobs::report::run(&dir),
         Command::Sweep { action, spec, out, seed, shard, prompts, models, retrain, train_only } => {

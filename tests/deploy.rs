@@ -33,6 +33,7 @@ fn config(seed: u64, instance: usize, dry_run: bool, steps: Option<usize>) -> De
         seed,
         steps,
         ur: Ur3eOptions { rtde_port: 0, secondary_port: 0, gripper_port: 0, dry_run, pace: false, ..Default::default() },
+        runtime: Default::default(),
     }
 }
 

@@ -91,6 +91,8 @@ pub struct DeployConfig {
     pub seed: u64,
     pub steps: Option<usize>,
     pub ur: crate::real::ur3e::Ur3eOptions,
+    /// Where the policy runs (native engine or onnxruntime).
+    pub runtime: crate::policy::Runtime,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -160,7 +162,7 @@ pub fn deploy(cfg: &DeployConfig) -> crate::error::Result<DeployOutcome> {
     use crate::error::Error;
     use std::sync::Arc;
     let ckpt = Arc::new(crate::policy::Checkpoint::load(&cfg.checkpoint)?);
-    let mut agent = crate::policy::agent(ckpt.clone())?;
+    let mut agent = crate::policy::agent_on(ckpt.clone(), &cfg.runtime)?;
     let task_path = cfg.task.clone().unwrap_or_else(|| std::path::PathBuf::from(format!("tasks/{}.toml", ckpt.meta.task)));
     let task = crate::task::load(&task_path)?;
     if task.config().name != ckpt.meta.task {

@@ -16,7 +16,7 @@ use crate::error::{Error, Result};
 use crate::eval::protocol::SeedRange;
 use crate::eval::report;
 use crate::jobs::Setup;
-use crate::policy::{Checkpoint, KeypointAgent};
+use crate::policy::{Checkpoint, KeypointAgent, Runtime};
 use crate::render::{Backend, Renderer};
 use crate::task::SimEnv;
 use crate::types::{Agent, Decision, Hooks, Observation, Rollout, RolloutOptions, rollout};
@@ -56,7 +56,13 @@ pub fn evaluate_policy(s: &Setup, ckpt: &Arc<Checkpoint>, variant: &str, splits:
 
 /// `evaluate_policy` on `seeds`.
 pub fn evaluate_policy_on(s: &Setup, ckpt: &Arc<Checkpoint>, variant: &str, splits: &[Split], n: usize, seeds: SeedRange, bar: &ProgressBar) -> Result<Vec<Rollout>> {
-    evaluate_on(s, &|| crate::policy::agent(ckpt.clone()), variant, splits, n, seeds, bar)
+    evaluate_policy_with(s, ckpt, &Runtime::Native, variant, splits, n, seeds, bar)
+}
+
+/// `evaluate_policy_on` with the policy on `runtime`.
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_policy_with(s: &Setup, ckpt: &Arc<Checkpoint>, runtime: &Runtime, variant: &str, splits: &[Split], n: usize, seeds: SeedRange, bar: &ProgressBar) -> Result<Vec<Rollout>> {
+    evaluate_on(s, &|| crate::policy::agent_on(ckpt.clone(), runtime), variant, splits, n, seeds, bar)
 }
 
 /// A hook that hands every step of a keypoint agent's episode to `f`.
@@ -81,6 +87,8 @@ pub struct EvalArgs {
     pub validation: bool,
     /// First seed instead of the test range's start (`protocol::range_at`).
     pub seed: Option<u64>,
+    /// Where the policy runs (native engine or onnxruntime).
+    pub runtime: Runtime,
 }
 
 /// `eval`: the table, plots and records of `episodes` per split in `out`; with `record`, a
@@ -99,14 +107,18 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         (false, Some(start)) => crate::eval::protocol::range_at(start, a.episodes)?,
         (false, None) => crate::eval::protocol::TEST_POLICY,
     };
-    let res = evaluate_policy_on(&s, &ckpt, variant, &a.splits, a.episodes, seeds, &bar)?;
+    let res = evaluate_policy_with(&s, &ckpt, &a.runtime, variant, &a.splits, a.episodes, seeds, &bar)?;
     bar.finish_and_clear();
     report::write_records(&a.out, &res)?;
     if let (Some(path), Some(&split)) = (&a.record, a.splits.first()) {
         record(&s, &ckpt, variant, split, path)?;
     }
     let records: Vec<_> = res.into_iter().map(|r| r.record).collect();
-    let notes = vec![format!("checkpoint {} (task {}, commit {})", a.checkpoint.display(), ckpt.meta.task, ckpt.meta.git_commit)];
+    let runtime = match &a.runtime {
+        Runtime::Native => "the native engine".to_string(),
+        Runtime::Onnx(p) => format!("onnxruntime ({})", p.display()),
+    };
+    let notes = vec![format!("checkpoint {} (task {}, commit {}), policy on {runtime}", a.checkpoint.display(), ckpt.meta.task, ckpt.meta.git_commit)];
     let perception = format!("{} (oracle = ground truth)", ckpt.meta.reference.backend);
     let mut table = report::Table::of(format!("eval {}", a.checkpoint.display()), perception, started.elapsed().as_secs_f64(), notes, &records);
     if a.validation || a.seed.is_some() {

@@ -10,14 +10,29 @@ use crate::error::Result;
 use crate::keypoints::{FirstFrame, Keypoints, Pipeline};
 use crate::policy::features::{KeypointFrame, token_features};
 use crate::policy::native::NativePolicy;
+use crate::policy::onnx::OnnxPolicy;
 use crate::policy::{Checkpoint, PolicyConfig};
 use crate::types::{Action, Agent, Decision, Needs, Observation, Privileged};
+
+/// Where the policy's forward pass runs.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum Runtime {
+    /// The native engine: the same actions on every CPU.
+    #[default]
+    Native,
+    /// onnxruntime on the exported graph at this path (`scripts/export_onnx.py`).
+    Onnx(std::path::PathBuf),
+}
+
+enum Engine {
+    Native(NativePolicy),
+    Onnx(Box<OnnxPolicy>),
+}
 
 pub struct KeypointAgent {
     pub checkpoint: Arc<Checkpoint>,
     pub pipeline: Pipeline,
-    /// The checkpoint's weights on the native engine: the same actions on every CPU.
-    net: NativePolicy,
+    net: Engine,
     history: Vec<KeypointFrame>,
     keypoints: Option<Keypoints>,
     first: Option<FirstFrame>,
@@ -25,8 +40,16 @@ pub struct KeypointAgent {
 
 impl KeypointAgent {
     pub fn new(checkpoint: Arc<Checkpoint>) -> Result<Self> {
+        Self::on(checkpoint, &Runtime::Native)
+    }
+
+    /// The agent with its policy on `runtime`.
+    pub fn on(checkpoint: Arc<Checkpoint>, runtime: &Runtime) -> Result<Self> {
         let pipeline = checkpoint.meta.perception.build()?;
-        let net = NativePolicy::from_params(&checkpoint.policy.config, &checkpoint.policy.params)?;
+        let net = match runtime {
+            Runtime::Native => Engine::Native(NativePolicy::from_params(&checkpoint.policy.config, &checkpoint.policy.params)?),
+            Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, &checkpoint.policy.config)?)),
+        };
         Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), keypoints: None, first: None })
     }
 
@@ -73,9 +96,18 @@ impl Agent for KeypointAgent {
         let mut row = token_features(c, &hist)?;
         let norm = &self.checkpoint.meta.normalizer;
         norm.features(&mut row);
-        let out = self.net.forward(&row, &[obs.gripper as f32], 1)?;
-        let gripper = 1.0 / (1.0 + libm::expf(-out.grip[0]));
-        let (delta, gate) = (out.delta, out.gate);
+        let global = [obs.gripper as f32];
+        let (delta, grip, gate) = match &mut self.net {
+            Engine::Native(net) => {
+                let out = net.forward(&row, &global, 1)?;
+                (out.delta, out.grip, out.gate)
+            }
+            Engine::Onnx(net) => {
+                let out = net.forward(&row, &global, 1)?;
+                (out.delta, out.grip, out.gate)
+            }
+        };
+        let gripper = 1.0 / (1.0 + libm::expf(-grip[0]));
         let action = Action { ee_delta: norm.denorm_action(&delta), gripper };
         self.keypoints = Some(kp);
         self.first = first;

@@ -8,7 +8,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::config::SceneConfig;
 use crate::config::scene::{ObjectConfig, ShapeConfig};
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::jobs::bench::{Figure, median};
 use crate::math::apply_delta;
 use crate::render::{Backend, Renderer};
@@ -211,7 +211,8 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
     }
     let step_ms = start.elapsed().as_secs_f64() * 1e3 / n as f64;
     let cores = crate::eval::provenance::machine().cores;
-    Ok(vec![
+    let onnx = onnx_step_ms(&ckpt, &x, n);
+    let mut figures = vec![
         Figure::at_most(&format!("{name}_demo_collection_s"), collect, "s", None, format!("{demos} expert demos ({} succeeded, {steps} steps) rendered with the oracle+LK pipeline on every frame, {cores} cores", data.len())),
         Figure::at_most(
             &format!("{name}_policy_training_s"),
@@ -221,5 +222,35 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
             format!("{} AdamW steps ({} epochs) at batch {}, {} parameters, {} train demos, {cores} cores", ckpt.meta.summary.steps, tc.epochs, tc.batch, ckpt.meta.summary.parameters, ckpt.meta.summary.train_demos),
         ),
         Figure::at_most(&format!("{name}_policy_step_ms"), step_ms, "ms", None, format!("one forward pass at batch 1 (K = {} + {}) on the native engine, as the agent runs it, mean of {n} calls", c.k_object, c.n_ee)),
-    ])
+    ];
+    match onnx {
+        Ok(ms) => figures.push(Figure::at_most(&format!("{name}_policy_step_onnx_ms"), ms, "ms", Some(0.1), format!("the same forward pass on onnxruntime (one intra-op thread; graph from scripts/export_onnx.py, inputs copied in and outputs out), mean of {n} calls"))),
+        Err(e) => eprintln!("policy bench: the onnxruntime figure is skipped: {e}"),
+    }
+    Ok(figures)
+}
+
+/// The batch-1 forward pass of `ckpt` on onnxruntime: saved, exported with
+/// `scripts/export_onnx.py`, loaded, warmed up, then timed over `n` calls.
+fn onnx_step_ms(ckpt: &crate::policy::Checkpoint, x: &[f32], n: usize) -> Result<f64> {
+    let dir = std::env::temp_dir().join(format!("a2a_bench_onnx_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let stem = dir.join("policy");
+    ckpt.save(&stem)?;
+    let onnx = stem.with_extension("onnx");
+    let st = std::process::Command::new("python3").args(["scripts/export_onnx.py", "--checkpoint"]).arg(&stem).arg("--out").arg(&onnx).output().map_err(|e| Error::Runtime(format!("python3: {e}")))?;
+    if !st.status.success() {
+        return Err(Error::Runtime(format!("scripts/export_onnx.py: {}", String::from_utf8_lossy(&st.stderr).trim())));
+    }
+    let mut net = crate::policy::onnx::OnnxPolicy::load(&onnx, &ckpt.policy.config)?;
+    for _ in 0..20 {
+        net.forward(x, &[0.0], 1)?;
+    }
+    let start = Instant::now();
+    for _ in 0..n {
+        net.forward(x, &[0.0], 1)?;
+    }
+    let ms = start.elapsed().as_secs_f64() * 1e3 / n as f64;
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(ms)
 }

@@ -1,0 +1,147 @@
+#!/usr/bin/env python3
+"""Exports a trained keypoint policy checkpoint (<stem>.safetensors + <stem>.json) to ONNX
+(<stem>.onnx, or --out), for `eval --policy-runtime onnx` and `deploy --policy-runtime onnx`.
+
+The graph is the policy's forward pass written out op by op from the checkpoint's weights
+(the same one `policy::native` computes): token embedding + index embedding, `layers` pre-norm
+transformer blocks (multi-head attention, ReLU MLP), a final LayerNorm, the softmax gate over
+the tokens (uniform 1/N weights for a no-gating checkpoint), the gate-weighted pool joined to
+the global features, a two-layer ReLU MLP and the delta and gripper heads.
+
+  inputs:  tokens [B, N, F] float32 (normalised token features), global [B, 1] float32
+  outputs: delta [B, 6] (normalised), grip [B, 1] (logit), gate [B, N]
+
+Needs `onnx` (scripts/setup.sh installs it). Usage:
+  python3 scripts/export_onnx.py --checkpoint results/quick/models/lift_gated [--out F.onnx]
+"""
+import argparse
+import json
+import struct
+import sys
+
+import numpy as np
+import onnx
+from onnx import TensorProto, helper, numpy_helper
+
+OPSET = 17  # LayerNormalization
+
+
+def read_safetensors(path):
+    """name -> float32 array (the format: u64 header length, JSON header, raw little-endian data)."""
+    with open(path, "rb") as f:
+        blob = f.read()
+    if len(blob) < 8:
+        sys.exit(f"{path}: not a safetensors file (too short)")
+    n = struct.unpack("<Q", blob[:8])[0]
+    try:
+        header = json.loads(blob[8 : 8 + n])
+    except ValueError as e:
+        sys.exit(f"{path}: corrupt safetensors header: {e}")
+    data = blob[8 + n :]
+    out = {}
+    for name, t in header.items():
+        if name == "__metadata__":
+            continue
+        if t["dtype"] != "F32":
+            sys.exit(f"{path}: tensor {name} is {t['dtype']}, expected F32")
+        a, b = t["data_offsets"]
+        out[name] = np.frombuffer(data[a:b], dtype="<f4").reshape(t["shape"]).astype(np.float32)
+    return out
+
+
+class Graph:
+    def __init__(self, weights):
+        self.w = weights
+        self.nodes, self.inits, self.n = [], [], 0
+
+    def const(self, name, array):
+        self.inits.append(numpy_helper.from_array(np.asarray(array), name))
+        return name
+
+    def weight(self, name, transpose=False):
+        """An initializer of weight `name` ([out, in] in the checkpoint; transposed for MatMul)."""
+        a = self.w[name]
+        return self.const(name + (".T" if transpose else ""), a.T.copy() if transpose else a)
+
+    def op(self, kind, inputs, **attrs):
+        self.n += 1
+        out = f"{kind.lower()}_{self.n}"
+        self.nodes.append(helper.make_node(kind, inputs, [out], **attrs))
+        return out
+
+    def linear(self, x, name):
+        return self.op("Add", [self.op("MatMul", [x, self.weight(name + ".w", True)]), self.weight(name + ".b")])
+
+    def layer_norm(self, x, name):
+        return self.op("LayerNormalization", [x, self.weight(name + ".g"), self.weight(name + ".b")], axis=-1, epsilon=1e-5)
+
+
+def build(cfg, weights):
+    d, heads, layers = cfg["d_model"], cfg["heads"], cfg["layers"]
+    n = cfg["k_object"] + cfg["n_ee"]
+    f = weights["embed.w"].shape[1]
+    dh = d // heads
+    g = Graph(weights)
+    z = g.op("Add", [g.linear("tokens", "embed"), g.weight("index")])
+    qkv_shape = g.const("qkv_shape", np.array([0, 0, 3, heads, dh], dtype=np.int64))
+    merged = g.const("merged_shape", np.array([0, 0, d], dtype=np.int64))
+    scale = g.const("scale", np.array(np.sqrt(dh), dtype=np.float32))
+    for l in range(layers):
+        p = f"l{l}"
+        x1 = g.layer_norm(z, f"{p}.ln1")
+        qkv = g.op("Reshape", [g.linear(x1, f"{p}.qkv"), qkv_shape])  # [B, N, 3, H, dh]
+        qkv = g.op("Transpose", [qkv], perm=[2, 0, 3, 1, 4])  # [3, B, H, N, dh]
+        q, k, v = (g.op("Gather", [qkv, g.const(f"{p}.pick{i}", np.array(i, dtype=np.int64))], axis=0) for i in range(3))
+        s = g.op("Div", [g.op("MatMul", [q, g.op("Transpose", [k], perm=[0, 1, 3, 2])]), scale])
+        y = g.op("MatMul", [g.op("Softmax", [s], axis=-1), v])  # [B, H, N, dh]
+        y = g.op("Reshape", [g.op("Transpose", [y], perm=[0, 2, 1, 3]), merged])
+        z = g.op("Add", [z, g.linear(y, f"{p}.out")])
+        h = g.op("Relu", [g.linear(g.layer_norm(z, f"{p}.ln2"), f"{p}.ff1")])
+        z = g.op("Add", [z, g.linear(h, f"{p}.ff2")])
+    zf = g.layer_norm(z, "lnf")
+    axis2 = g.const("axis2", np.array([2], dtype=np.int64))
+    if cfg["gating"]:
+        scores = g.op("Squeeze", [g.linear(zf, "gate"), axis2])  # [B, N]
+    else:
+        # Softmax of zeros is exactly 1/N, as the native engine's uniform weights.
+        scores = g.op("ReduceSum", [g.op("Mul", [zf, g.const("zero", np.array(0.0, dtype=np.float32))]), g.const("axis_last", np.array([-1], dtype=np.int64))], keepdims=0)
+    gate = g.op("Softmax", [scores], axis=-1)
+    pooled = g.op("Squeeze", [g.op("MatMul", [g.op("Unsqueeze", [gate, g.const("axis1", np.array([1], dtype=np.int64))]), zf]), g.const("axis1b", np.array([1], dtype=np.int64))])
+    hin = g.op("Concat", [pooled, "global"], axis=-1)
+    m1 = g.op("Relu", [g.linear(hin, "mlp1")])
+    m2 = g.op("Relu", [g.linear(m1, "mlp2")])
+    outs = {"delta": g.linear(m2, "delta"), "grip": g.linear(m2, "grip"), "gate": gate}
+    for name, src in outs.items():
+        g.nodes.append(helper.make_node("Identity", [src], [name]))
+    inputs = [helper.make_tensor_value_info("tokens", TensorProto.FLOAT, ["batch", n, f]), helper.make_tensor_value_info("global", TensorProto.FLOAT, ["batch", 1])]
+    outputs = [
+        helper.make_tensor_value_info("delta", TensorProto.FLOAT, ["batch", 6]),
+        helper.make_tensor_value_info("grip", TensorProto.FLOAT, ["batch", 1]),
+        helper.make_tensor_value_info("gate", TensorProto.FLOAT, ["batch", n]),
+    ]
+    graph = helper.make_graph(g.nodes, "afford2act_policy", inputs, outputs, g.inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="afford2act scripts/export_onnx.py")
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    return model
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--checkpoint", required=True, help="checkpoint stem (…/lift_gated for lift_gated.{safetensors,json})")
+    ap.add_argument("--out", help="output file (default <stem>.onnx)")
+    a = ap.parse_args()
+    stem = a.checkpoint[: -len(".safetensors")] if a.checkpoint.endswith(".safetensors") else a.checkpoint
+    try:
+        meta = json.load(open(stem + ".json"))
+    except (OSError, ValueError) as e:
+        sys.exit(f"{stem}.json: {e}")
+    cfg = meta["policy"]
+    model = build(cfg, read_safetensors(stem + ".safetensors"))
+    out = a.out or stem + ".onnx"
+    onnx.save(model, out)
+    print(f"wrote {out} ({len(model.graph.node)} nodes, opset {OPSET})")
+
+
+if __name__ == "__main__":
+    main()
