@@ -1,6 +1,12 @@
 #!/usr/bin/env python3
-"""Exports a trained keypoint policy checkpoint (<stem>.safetensors + <stem>.json) to ONNX
-(<stem>.onnx, or --out), for `eval --policy-runtime onnx` and `deploy --policy-runtime onnx`.
+"""Exports afford2act's nets to ONNX from their safetensors weights.
+
+--checkpoint STEM: a trained keypoint policy (<stem>.safetensors + <stem>.json) to <stem>.onnx
+(or --out), for `eval --policy-runtime onnx` and `deploy --policy-runtime onnx`.
+--perception DIR: the learned affordance and descriptor nets (DIR/affordance.safetensors,
+DIR/descriptors.safetensors) to DIR/affordance.onnx and DIR/descriptors.onnx, for
+`--perception onnx` (the contract README states: affordance rgb [1,3,H,W] in [0,1] + text
+[1,384] -> heatmap [1,1,H,W] in [0,1]; features rgb [1,3,H,W] -> features [1,16,H,W]).
 
 The graph is the policy's forward pass written out op by op from the checkpoint's weights
 (the same one `policy::native` computes): token embedding + index embedding, `layers` pre-norm
@@ -126,11 +132,89 @@ def build(cfg, weights):
     return model
 
 
+# The U-Net both learned perception nets share (src/keypoints/learned/mod.rs): channels at
+# 1, 1/2, 1/4, 1/8 resolution, FiLM by the text embedding after every encoder stage.
+CH = [12, 20, 32, 48]
+
+
+def unet(g, x, text):
+    def conv(name, x, stride=1, dilation=1):
+        k = g.w[name + ".w"].shape[3]
+        p = dilation * (k // 2)
+        return g.op("Conv", [x, g.weight(name + ".w"), g.weight(name + ".b")], pads=[p, p, p, p], strides=[stride, stride], dilations=[dilation, dilation])
+
+    def relu(x):
+        return g.op("Relu", [x])
+
+    def film(x, stage):
+        if text is None:
+            return x
+        c = CH[stage]
+        gb = g.op("Gemm", [text, g.weight(f"f{stage}.w"), g.weight(f"f{stage}.b")], transB=1)  # [B, 2c]
+        shape = g.const(f"film{stage}_shape", np.array([0, c, 1, 1], dtype=np.int64))
+        scale = g.op("Reshape", [g.op("Slice", [gb, g.const(f"s{stage}a", np.array([0], dtype=np.int64)), g.const(f"s{stage}b", np.array([c], dtype=np.int64)), g.const(f"s{stage}ax", np.array([1], dtype=np.int64))]), shape])
+        shift = g.op("Reshape", [g.op("Slice", [gb, g.const(f"s{stage}c", np.array([c], dtype=np.int64)), g.const(f"s{stage}d", np.array([2 * c], dtype=np.int64)), g.const(f"s{stage}ax2", np.array([1], dtype=np.int64))]), shape])
+        one = g.const(f"one{stage}", np.array(1.0, dtype=np.float32))
+        return g.op("Add", [g.op("Mul", [x, g.op("Add", [scale, one])]), shift])
+
+    scales = g.const("up2", np.array([1, 1, 2, 2], dtype=np.float32))
+
+    def up(x, skip):
+        # Nearest, index floor(i / 2): candle's upsample_nearest2d at exactly twice the size.
+        r = g.op("Resize", [x, "", scales], mode="nearest", coordinate_transformation_mode="asymmetric", nearest_mode="floor")
+        return g.op("Concat", [r, skip], axis=1)
+
+    e0 = film(relu(conv("e0", x)), 0)
+    e1 = film(relu(conv("e1b", relu(conv("e1a", e0, 2)))), 1)
+    e2 = film(relu(conv("e2b", relu(conv("e2a", e1, 2)))), 2)
+    e3 = relu(conv("e3a", e2, 2))
+    e3 = g.op("Add", [relu(conv("e3b", e3, 1, 2)), e3])
+    e3 = g.op("Add", [relu(conv("e3c", e3, 1, 4)), e3])
+    e3 = film(e3, 3)
+    d2 = relu(conv("d2", up(e3, e2)))
+    d1 = relu(conv("d1", up(d2, e1)))
+    d0 = relu(conv("d0", up(d1, e0)))
+    return conv("head", d0)
+
+
+def perception(weights, prompt):
+    """The affordance (prompt) or descriptor graph: rgb in [0, 1], standardised as the pipeline
+    does ((v - 0.5) / 0.25), through the U-Net; the affordance map through a sigmoid."""
+    g = Graph(weights)
+    x = g.op("Div", [g.op("Sub", ["rgb", g.const("half", np.array(0.5, dtype=np.float32))]), g.const("quarter", np.array(0.25, dtype=np.float32))])
+    y = unet(g, x, "text" if prompt else None)
+    inputs = [helper.make_tensor_value_info("rgb", TensorProto.FLOAT, [1, 3, "height", "width"])]
+    if prompt:
+        y = g.op("Sigmoid", [y])
+        inputs.append(helper.make_tensor_value_info("text", TensorProto.FLOAT, [1, 384]))
+        name, channels = "heatmap", 1
+    else:
+        name, channels = "features", weights["head.w"].shape[0]
+    g.nodes.append(helper.make_node("Identity", [y], [name]))
+    outputs = [helper.make_tensor_value_info(name, TensorProto.FLOAT, [1, channels, "height", "width"])]
+    graph = helper.make_graph(g.nodes, "afford2act_" + ("affordance" if prompt else "descriptors"), inputs, outputs, g.inits)
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)], producer_name="afford2act scripts/export_onnx.py")
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    return model
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--checkpoint", required=True, help="checkpoint stem (…/lift_gated for lift_gated.{safetensors,json})")
-    ap.add_argument("--out", help="output file (default <stem>.onnx)")
+    ap.add_argument("--checkpoint", help="checkpoint stem (…/lift_gated for lift_gated.{safetensors,json})")
+    ap.add_argument("--perception", help="folder of affordance.safetensors and descriptors.safetensors (e.g. models)")
+    ap.add_argument("--out", help="output file (default <stem>.onnx; --checkpoint only)")
     a = ap.parse_args()
+    if a.perception:
+        for name, prompt in [("affordance", True), ("descriptors", False)]:
+            src = f"{a.perception}/{name}.safetensors"
+            model = perception(read_safetensors(src), prompt)
+            out = f"{a.perception}/{name}.onnx"
+            onnx.save(model, out)
+            print(f"wrote {out} ({len(model.graph.node)} nodes, opset {OPSET})")
+        return
+    if not a.checkpoint:
+        ap.error("give --checkpoint STEM or --perception DIR")
     stem = a.checkpoint[: -len(".safetensors")] if a.checkpoint.endswith(".safetensors") else a.checkpoint
     try:
         meta = json.load(open(stem + ".json"))

@@ -10,6 +10,7 @@ pub mod draw;
 pub mod hand;
 pub mod learned;
 pub mod mask;
+pub mod onnx;
 pub mod oracle;
 pub mod redetect;
 pub mod registry;

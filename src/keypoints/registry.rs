@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use crate::error::{Error, Result};
 use crate::keypoints::tracker::{LkParams, LucasKanade, PointTracker};
-use crate::keypoints::{Affordance, DenseFeatures, learned, oracle, redetect, text};
+use crate::keypoints::{Affordance, DenseFeatures, learned, onnx, oracle, redetect, text};
 
 /// Where `train-perception` writes and `--perception learned` reads the affordance net.
 pub const AFFORDANCE_MODEL: &str = "models/affordance.safetensors";
@@ -21,12 +21,14 @@ type MakeTracker = fn(features: &str) -> Result<Box<dyn PointTracker>>;
 pub const AFFORDANCES: &[(&str, MakeAffordance)] = &[
     ("oracle", || Ok(Box::new(oracle::OracleAffordance))),
     ("learned", || Ok(Box::new(learned::LearnedAffordance::new(learned::AffordanceNet::load(&model(AFFORDANCE_MODEL)?)?, text::TextEncoder::installed()?)))),
+    ("onnx", || Ok(Box::new(onnx::OnnxAffordance::load(&onnx_model(onnx::AFFORDANCE_ONNX)?, text::TextEncoder::installed()?)?))),
 ];
 
 /// Dense feature backends: frame → per-pixel descriptors.
 pub const FEATURES: &[(&str, MakeFeatures)] = &[
     ("oracle", || Ok(Box::new(oracle::OracleFeatures::default()))),
     ("learned", || Ok(Box::new(learned::descriptors::LearnedFeatures { net: learned::descriptors::DescriptorNet::load(&model(DESCRIPTOR_MODEL)?)? }))),
+    ("onnx", || Ok(Box::new(onnx::OnnxFeatures::load(&onnx_model(onnx::FEATURES_ONNX)?)?))),
 ];
 
 /// Point trackers.
@@ -44,7 +46,22 @@ pub const PERCEPTION: &[(&str, &str, &str)] = &[
     ("learned", "learned", "learned"),
     ("learned-affordance", "learned", "oracle"),
     ("learned-features", "oracle", "learned"),
+    // The same nets (or a researcher's own, `AFFORD2ACT_AFFORDANCE_ONNX` /
+    // `AFFORD2ACT_FEATURES_ONNX`) on onnxruntime.
+    ("onnx", "onnx", "onnx"),
+    ("onnx-affordance", "onnx", "oracle"),
+    ("onnx-features", "oracle", "onnx"),
 ];
+
+/// An ONNX stage's model: the environment variable's file when set, else `default`.
+fn onnx_model(default: &str) -> Result<PathBuf> {
+    let var = if default == onnx::AFFORDANCE_ONNX { "AFFORD2ACT_AFFORDANCE_ONNX" } else { "AFFORD2ACT_FEATURES_ONNX" };
+    let path = std::env::var(var).map(PathBuf::from).unwrap_or_else(|_| PathBuf::from(default));
+    if !path.exists() {
+        return Err(Error::Runtime(format!("{}: no ONNX model; export ours with `python3 scripts/export_onnx.py --perception models` or set {var}", path.display())));
+    }
+    Ok(path)
+}
 
 fn model(p: &str) -> Result<PathBuf> {
     let path = PathBuf::from(p);
@@ -57,7 +74,7 @@ fn model(p: &str) -> Result<PathBuf> {
 /// Lucas–Kanade on the frames; with learned features it re-detects lost points by descriptor.
 fn lucas_kanade(features: &str, params: LkParams) -> Result<Box<dyn PointTracker>> {
     let lk = LucasKanade::new(params);
-    if features == "learned" {
+    if features == "learned" || features == "onnx" {
         let f = (lookup(FEATURES, "features", features)?)()?;
         return Ok(Box::new(redetect::Redetecting::new(lk, f)));
     }
@@ -70,6 +87,16 @@ fn names<T>(list: &[(&str, T)]) -> String {
 
 fn lookup<T: Copy>(list: &[(&str, T)], what: &str, name: &str) -> Result<T> {
     list.iter().find(|(n, _)| *n == name).map(|(_, f)| *f).ok_or_else(|| Error::Runtime(format!("unknown {what} '{name}' (expected {})", names(list))))
+}
+
+/// The affordance backend `name` (`AFFORDANCES`).
+pub fn affordance(name: &str) -> Result<Box<dyn Affordance>> {
+    (lookup(AFFORDANCES, "affordance backend", name)?)()
+}
+
+/// The dense-features backend `name` (`FEATURES`).
+pub fn features(name: &str) -> Result<Box<dyn DenseFeatures>> {
+    (lookup(FEATURES, "features backend", name)?)()
 }
 
 /// The backends `perception` and `tracker` name.
@@ -86,5 +113,7 @@ pub fn backends(perception: &str, tracker: &str) -> Result<(Box<dyn Affordance>,
 /// policy trained on that perception was, in part, trained with (`task::hygiene`).
 pub fn learned_models(perception: &str) -> Vec<&'static str> {
     let Some(&(_, aff, feat)) = PERCEPTION.iter().find(|(n, _, _)| *n == perception) else { return Vec::new() };
-    [(aff, AFFORDANCE_MODEL), (feat, DESCRIPTOR_MODEL)].into_iter().filter(|(b, _)| *b == "learned").map(|(_, m)| m).collect()
+    // The shipped ONNX models are exports of the learned nets: their training records are the
+    // nets'. (A researcher's own model brings no record the split check could read.)
+    [(aff, AFFORDANCE_MODEL), (feat, DESCRIPTOR_MODEL)].into_iter().filter(|(b, _)| *b == "learned" || *b == "onnx").map(|(_, m)| m).collect()
 }

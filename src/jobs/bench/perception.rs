@@ -1,4 +1,5 @@
-//! `bench --suite perception`: what the keypoint pipeline costs per episode on one CPU core —
+//! `bench --suite perception`: what the keypoint pipeline costs per episode on one CPU core,
+//! with the learned nets on candle and on onnxruntime —
 //! the first-frame stages (affordance per prompt, dense features, matching, tracker start)
 //! and tracking the 19 points on each later frame — against the targets (50 ms and
 //! 1 ms). Rendering and physics are outside the clock.
@@ -91,18 +92,21 @@ pub fn perception_rate(task_path: &Path, perception: &str, full_frame: bool, epi
     ])
 }
 
-/// `bench --suite perception`: every task with the learned backends, in its workspace and
-/// (the first frame only) in the whole frame, for how much the workspace saves.
+/// `bench --suite perception`: every task with the learned nets on candle and the same nets on
+/// onnxruntime (`onnx`, side by side in one run), in its workspace and (the first frame only)
+/// in the whole frame, for how much the workspace saves.
 pub fn suite(_: &SceneConfig, short: bool, progress: &dyn Progress) -> Result<Vec<Figure>> {
     let (n, steps) = if short { (3, 5) } else { (10, 20) };
     let paths = crate::task::shipped_paths();
-    let bar = progress.phase("tasks", 2 * paths.len() as u64);
+    let bar = progress.phase("tasks", 4 * paths.len() as u64);
     let mut figures = Vec::new();
     for path in paths {
-        figures.extend(perception_rate(&path, "learned", false, n, steps)?);
-        bar.inc(1);
-        figures.extend(perception_rate(&path, "learned", true, n.min(3), 0)?.into_iter().take(1));
-        bar.inc(1);
+        for backend in ["learned", "onnx"] {
+            figures.extend(perception_rate(&path, backend, false, n, steps)?);
+            bar.inc(1);
+            figures.extend(perception_rate(&path, backend, true, n.min(3), 0)?.into_iter().take(1));
+            bar.inc(1);
+        }
     }
     bar.finish_and_clear();
     Ok(figures)
