@@ -87,6 +87,9 @@ impl OnnxAffordance {
     fn heatmap(&mut self, w: u32, h: u32, rgb: &[u8], text: &[f32]) -> Result<Vec<f32>> {
         let (shape, x) = rgb_input(w, h, rgb);
         let data = run(&mut self.session, &self.path, vec![("rgb", shape, x), ("text", vec![1, TEXT_DIM as i64], text.to_vec())], "heatmap")?;
+        if let Some(v) = data.iter().find(|v| !(0.0..=1.0).contains(*v)) {
+            return Err(Error::invalid(&self.path, "output 'heatmap'", format!("holds {v}, outside [0, 1] (a logit map? end the graph with a Sigmoid)")));
+        }
         let (oh, ow) = spatial(&self.path, data.len(), 1, w as usize, h as usize)?;
         to_size(&self.path, data, 1, (oh, ow), (h as usize, w as usize))
     }
