@@ -11,14 +11,13 @@
 //! pixels); outputs smaller than the input are upsampled bilinearly by the pipeline, larger
 //! ones refused. Each prompt runs as its own batch of one.
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use candle_core::{Device, Tensor};
 
 use crate::error::{Error, Result};
 use crate::keypoints::learned::{TEXT_DIM, on_region};
-use crate::keypoints::text::{TextEncoder, prompt_sentence};
+use crate::keypoints::text::{PromptEmbeddings, TextEncoder};
 use crate::keypoints::{Affordance, DenseFeatures, FeatureMap, Heatmap, Roi};
 use crate::onnx::Spec;
 use crate::types::Observation;
@@ -60,27 +59,13 @@ fn run(session: &mut ort::session::Session, path: &Path, inputs: Vec<(&'static s
 pub struct OnnxAffordance {
     session: ort::session::Session,
     path: PathBuf,
-    text: TextEncoder,
-    cache: HashMap<String, Vec<f32>>,
+    text: PromptEmbeddings,
 }
 
 impl OnnxAffordance {
     pub fn load(path: &Path, text: TextEncoder) -> Result<Self> {
         let session = crate::onnx::session(path, &[Spec::new("rgb", &[1, 3, -1, -1]), Spec::new("text", &[1, TEXT_DIM as i64])], &[Spec::new("heatmap", &[1, 1, -1, -1])])?;
-        Ok(OnnxAffordance { session, path: path.to_path_buf(), text, cache: HashMap::new() })
-    }
-
-    fn embedding(&mut self, prompt: &str) -> Result<Vec<f32>> {
-        let key = super::normalize_prompt(prompt);
-        if key.is_empty() {
-            return Err(Error::Runtime(format!("prompt '{prompt}' is empty")));
-        }
-        if let Some(v) = self.cache.get(&key) {
-            return Ok(v.clone());
-        }
-        let v = self.text.embed(&[prompt_sentence(prompt)])?.remove(0);
-        self.cache.insert(key, v.clone());
-        Ok(v)
+        Ok(OnnxAffordance { session, path: path.to_path_buf(), text: PromptEmbeddings::new(text) })
     }
 
     /// The heatmap of one crop and one embedding, at the crop's size.
@@ -113,7 +98,7 @@ impl Affordance for OnnxAffordance {
     }
 
     fn predict_all(&mut self, obs: &Observation, prompts: &[String], roi: Roi) -> Result<Vec<Heatmap>> {
-        let texts = prompts.iter().map(|p| self.embedding(p)).collect::<Result<Vec<_>>>()?;
+        let texts = prompts.iter().map(|p| self.text.get(p)).collect::<Result<Vec<_>>>()?;
         let f = &obs.frame;
         let n = (f.width * f.height) as usize;
         let k = texts.len();

@@ -99,6 +99,33 @@ impl TextEncoder {
     }
 }
 
+/// The encoder with each prompt's embedding (of its template sentence) kept after the first
+/// use: what the affordance backends ask per prompt.
+pub struct PromptEmbeddings {
+    pub encoder: TextEncoder,
+    cache: std::collections::HashMap<String, Vec<f32>>,
+}
+
+impl PromptEmbeddings {
+    pub fn new(encoder: TextEncoder) -> Self {
+        PromptEmbeddings { encoder, cache: Default::default() }
+    }
+
+    /// The unit-norm embedding of `prompt`'s template sentence; an empty prompt is an error.
+    pub fn get(&mut self, prompt: &str) -> Result<Vec<f32>> {
+        let key = super::normalize_prompt(prompt);
+        if key.is_empty() {
+            return Err(Error::Runtime(format!("prompt '{prompt}' is empty")));
+        }
+        if let Some(v) = self.cache.get(&key) {
+            return Ok(v.clone());
+        }
+        let v = self.encoder.embed(&[prompt_sentence(prompt)])?.remove(0);
+        self.cache.insert(key, v.clone());
+        Ok(v)
+    }
+}
+
 pub fn cosine(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }

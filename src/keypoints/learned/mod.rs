@@ -8,7 +8,6 @@
 pub mod descriptors;
 pub mod train;
 
-use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{Device, Module, Tensor, Var};
@@ -16,7 +15,7 @@ use candle_nn::{Conv2d, Conv2dConfig};
 
 use crate::types::Observation;
 use crate::error::{Error, Result};
-use crate::keypoints::text::{TextEncoder, prompt_sentence};
+use crate::keypoints::text::{PromptEmbeddings, TextEncoder};
 use crate::keypoints::{Affordance, Heatmap, Roi};
 use crate::nn::Params;
 
@@ -250,26 +249,16 @@ pub(crate) fn on_region(width: u32, height: u32, rgb: &[u8], roi: Roi, per_pixel
 /// and MiniLM (embeddings cached per prompt).
 pub struct LearnedAffordance {
     pub net: AffordanceNet,
-    pub text: TextEncoder,
-    cache: HashMap<String, Vec<f32>>,
+    pub text: PromptEmbeddings,
 }
 
 impl LearnedAffordance {
     pub fn new(net: AffordanceNet, text: TextEncoder) -> Self {
-        LearnedAffordance { net, text, cache: HashMap::new() }
+        LearnedAffordance { net, text: PromptEmbeddings::new(text) }
     }
 
     pub fn embedding(&mut self, prompt: &str) -> Result<Vec<f32>> {
-        let key = super::normalize_prompt(prompt);
-        if key.is_empty() {
-            return Err(Error::Runtime(format!("prompt '{prompt}' is empty")));
-        }
-        if let Some(v) = self.cache.get(&key) {
-            return Ok(v.clone());
-        }
-        let v = self.text.embed(&[prompt_sentence(prompt)])?.remove(0);
-        self.cache.insert(key, v.clone());
-        Ok(v)
+        self.text.get(prompt)
     }
 
     /// Per-pixel probabilities for an RGB image (any size) and a prompt embedding.
