@@ -442,6 +442,8 @@ enum Command {
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 enum PolicyRuntime {
+    /// candle, in process (the issue's `candle` is accepted as a synonym).
+    #[value(alias = "candle")]
     Native,
     Onnx,
 }

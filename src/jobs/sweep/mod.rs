@@ -95,9 +95,11 @@ pub fn run(a: &SweepArgs, progress: &dyn Progress) -> Result<()> {
     needed.sort();
     needed.dedup();
     let mut trained = 0;
+    let training = Instant::now();
     for &(t, m) in &needed {
         trained += models::ensure(&stems[t][m], &plan.tasks[t], &plan.tasks[t].models[m], a.retrain, progress)? as usize;
     }
+    let training_s = training.elapsed().as_secs_f64();
     if a.train_only {
         println!("{} policies ready in {} ({trained} trained now)", needed.len(), model_dir.display());
         return Ok(());
@@ -161,7 +163,7 @@ pub fn run(a: &SweepArgs, progress: &dyn Progress) -> Result<()> {
     };
     crate::par::for_each_sunk(pending.clone(), init, episode, sink)?;
     bar.finish_and_clear();
-    records::log_run(&out, a.shard, started.elapsed().as_secs_f64(), pending.len(), have.len(), trained)?;
+    records::log_run(&out, a.shard, records::Timing { seconds: started.elapsed().as_secs_f64(), training_seconds: training_s }, pending.len(), have.len(), trained)?;
     println!("{}: {} episodes run now, {} resumed, {} policies trained, {:.0} s", file.display(), pending.len(), have.len(), trained, started.elapsed().as_secs_f64());
     if a.shard == Shard::ALL {
         let all = records::read_resumable(&file)?;

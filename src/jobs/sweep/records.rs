@@ -144,17 +144,25 @@ pub fn write_ordered(path: &Path, records: &[EpisodeRecord]) -> Result<()> {
 struct Run {
     shard: String,
     seconds: f64,
+    training_seconds: f64,
     episodes_run: usize,
     episodes_resumed: usize,
     policies_trained: usize,
     machine: String,
 }
 
+/// A run's wall time, and the part of it spent training (or loading) policies.
+#[derive(Clone, Copy, Debug)]
+pub struct Timing {
+    pub seconds: f64,
+    pub training_seconds: f64,
+}
+
 /// Appends this run's wall time to `<out>/runs.jsonl` (kept out of the report, which must not
 /// depend on the clock).
-pub fn log_run(out: &Path, shard: Shard, seconds: f64, run: usize, resumed: usize, trained: usize) -> Result<()> {
+pub fn log_run(out: &Path, shard: Shard, t: Timing, run: usize, resumed: usize, trained: usize) -> Result<()> {
     let m = crate::eval::provenance::machine();
-    let r = Run { shard: shard.label(), seconds, episodes_run: run, episodes_resumed: resumed, policies_trained: trained, machine: format!("{} ({} cores, {})", m.cpu, m.cores, m.profile) };
+    let r = Run { shard: shard.label(), seconds: t.seconds, training_seconds: t.training_seconds, episodes_run: run, episodes_resumed: resumed, policies_trained: trained, machine: format!("{} ({} cores, {})", m.cpu, m.cores, m.profile) };
     crate::eval::report::append_jsonl(&out.join("runs.jsonl"), &[r])
 }
 
