@@ -72,6 +72,17 @@ pub fn summary(figures: &[Figure]) -> String {
     out
 }
 
+/// A figure as the Markdown table shows it: one decimal, but three significant digits below
+/// 10 (a 0.048 ms policy step must not read "0.0").
+fn shown(v: f64) -> String {
+    if v.abs() >= 10.0 || v == 0.0 || !v.is_finite() {
+        format!("{v:.1}")
+    } else {
+        let decimals = (2 - v.abs().log10().floor() as i32).max(1) as usize;
+        format!("{v:.decimals$}")
+    }
+}
+
 /// Writes `<dir>/<suite>.json` and `<dir>/<suite>.md`.
 pub fn write(dir: &Path, suite: &str, figures: &[Figure]) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
@@ -84,7 +95,7 @@ pub fn write(dir: &Path, suite: &str, figures: &[Figure]) -> Result<()> {
     for f in figures {
         let target = f.target.map_or("-".into(), |t| format!("{t}"));
         let meets = f.meets_target.map_or("-", |b| if b { "yes" } else { "no" });
-        md += &format!("| {} | {:.1} | {} | {} | {} | {} |\n", f.name, f.value, f.unit, target, meets, f.detail);
+        md += &format!("| {} | {} | {} | {} | {} | {} |\n", f.name, shown(f.value), f.unit, target, meets, f.detail);
     }
     let mp = dir.join(format!("{suite}.md"));
     std::fs::write(&mp, md).map_err(|e| Error::io(&mp, e))?;
@@ -226,4 +237,17 @@ fn check(table: &crate::eval::report::Table, out: &Path, reference: &Path) -> Re
     }
     println!("no significant drop against {} ({} rows, {} paired episodes; McNemar one-sided, Holm, alpha 0.05)", reference.display(), rt.rows.len(), refs.len());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn small_figures_keep_three_significant_digits() {
+        assert_eq!(super::shown(0.048008), "0.0480");
+        assert_eq!(super::shown(5.737), "5.74");
+        assert_eq!(super::shown(0.7), "0.700");
+        assert_eq!(super::shown(37.94), "37.9");
+        assert_eq!(super::shown(207.5), "207.5");
+        assert_eq!(super::shown(0.0), "0.0");
+    }
 }
