@@ -241,13 +241,21 @@ pub fn curve(path: &Path, title: &str, x_desc: &str, y_desc: &str, lines: &[Line
     root.fill(&WHITE).map_err(perr(path))?;
     let mut chart = ChartBuilder::on(&root).caption(title, ("sans-serif", 18)).margin(12).margin_right(150).x_label_area_size(40).y_label_area_size(50).build_cartesian_2d(lo - pad..hi + pad, 0f64..1.05).map_err(perr(path))?;
     chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).draw().map_err(perr(path))?;
+    // The mean in black and thicker; the legend in the right margin, drawn on the root (a
+    // chart's own legend is clipped to its plotting area: its swatches never showed).
+    let style = |i: usize, name: &str| if name == "mean" { (BLACK.to_rgba(), 3) } else { (colour(i).to_rgba(), 2) };
     for (i, (name, pts)) in lines.iter().enumerate() {
-        let c = colour(i);
-        let width = if name == "mean" { 3 } else { 2 };
-        chart.draw_series(LineSeries::new(pts.iter().map(|p| (p.0, p.1)), c.stroke_width(width))).map_err(perr(path))?.label(name.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+        let (c, width) = style(i, name);
+        chart.draw_series(LineSeries::new(pts.iter().map(|p| (p.0, p.1)), c.stroke_width(width))).map_err(perr(path))?;
         chart.draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 3, c.filled()))).map_err(perr(path))?;
         chart.draw_series(pts.iter().map(|p| PathElement::new(vec![(p.0, p.2.0), (p.0, p.2.1)], c.mix(0.6).stroke_width(1)))).map_err(perr(path))?;
     }
-    chart.configure_series_labels().position(SeriesLabelPosition::Coordinate(615, 10)).background_style(WHITE.mix(0.9)).border_style(BLACK).draw().map_err(perr(path))?;
+    let x = 760 - 135;
+    for (i, (name, _)) in lines.iter().enumerate() {
+        let (c, width) = style(i, name);
+        let y = 50 + 18 * i as i32;
+        root.draw(&PathElement::new(vec![(x, y + 6), (x + 18, y + 6)], c.stroke_width(width + 1))).map_err(perr(path))?;
+        root.draw(&Text::new(name.clone(), (x + 24, y), ("sans-serif", 12).into_font())).map_err(perr(path))?;
+    }
     root.present().map_err(perr(path))
 }

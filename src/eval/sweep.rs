@@ -200,7 +200,15 @@ fn curve_plot(path: &Path, r: &SweepReport) -> Result<()> {
         })
         .collect();
     lines.push(("mean".into(), mean));
-    crate::eval::plots::curve(path, &format!("sweep {}: success pooled over splits", r.sweep), "arm value", "success", &lines)
+    crate::eval::plots::curve(path, &format!("sweep {}: success pooled over splits", r.sweep), &axis_name(r), "success", &lines)
+}
+
+/// The curve's x axis, named by what the valued arms change ("8 clutter objects" → "clutter
+/// objects", "K = 5" → "K"): the changes text without its numbers.
+fn axis_name(r: &SweepReport) -> String {
+    let changes = r.arms.iter().find(|a| a.value.is_some() && a.name != r.control).map(|a| a.changes.as_str()).unwrap_or("");
+    let words: Vec<&str> = changes.split_whitespace().filter(|w| *w != "=" && w.parse::<f64>().is_err()).collect();
+    if words.is_empty() || changes.contains(',') { "arm value".into() } else { words.join(" ") }
 }
 
 /// `sweep.{md,csv,json}`, `success.svg` and, where arms carry values, `curve.svg`.
@@ -215,4 +223,29 @@ pub fn write(dir: &Path, r: &SweepReport) -> Result<()> {
     put("sweep.json", serde_json::to_string_pretty(r).map_err(|e| Error::Runtime(e.to_string()))? + "\n")?;
     success_plot(&dir.join("success.svg"), r)?;
     curve_plot(&dir.join("curve.svg"), r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(changes: &[(&str, Option<f64>, &str)]) -> SweepReport {
+        SweepReport {
+            sweep: "s".into(),
+            description: String::new(),
+            control: changes[0].0.into(),
+            seeds: String::new(),
+            arms: changes.iter().map(|(n, v, c)| ArmInfo { task: "lift".into(), name: (*n).into(), value: *v, changes: (*c).into() }).collect(),
+            rows: Vec::new(),
+            provenance: Provenance::default(),
+        }
+    }
+
+    #[test]
+    fn the_curve_axis_is_named_by_what_the_valued_arms_change() {
+        assert_eq!(axis_name(&report(&[("N=0", Some(0.0), "the control"), ("N=2", Some(2.0), "2 clutter objects")])), "clutter objects");
+        assert_eq!(axis_name(&report(&[("K=15", Some(15.0), "the control"), ("K=5", Some(5.0), "K = 5")])), "K");
+        assert_eq!(axis_name(&report(&[("40", Some(40.0), "the control"), ("10", Some(10.0), "10 demonstrations")])), "demonstrations");
+        assert_eq!(axis_name(&report(&[("a", Some(1.0), "the control"), ("b", Some(2.0), "K = 5, 10 demonstrations")])), "arm value");
+    }
 }
