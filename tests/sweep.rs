@@ -116,9 +116,17 @@ fn sharded_merged_and_resumed_sweeps_equal_the_unsharded_run() {
     assert!(text.contains(&format!("{before} of 18 episodes already recorded")) && text.contains("0 policies trained"), "{text}");
     assert_eq!(files(&killed), reference);
 
+    // A finished sweep run again runs nothing and writes the same report.
+    let again = cmd(&whole).output().unwrap();
+    assert!(again.status.success(), "{}", String::from_utf8_lossy(&again.stderr));
+    assert!(String::from_utf8_lossy(&again.stdout).contains("0 episodes run now"), "{}", String::from_utf8_lossy(&again.stdout));
+    assert_eq!(files(&whole), reference);
+
     // Another spec in the same folder is refused rather than mixed in.
     let other = dir.join("other.toml");
     std::fs::write(&other, std::fs::read_to_string(&spec).unwrap().replace("episodes = 3", "episodes = 2")).unwrap();
     let err = run(&args(&other, &whole, &models, Shard::ALL), &Quiet).unwrap_err().to_string();
+    assert!(err.contains("made by a different sweep"), "{err}");
+    let err = merge(&args(&other, &sharded, &models, Shard::ALL)).unwrap_err().to_string();
     assert!(err.contains("made by a different sweep"), "{err}");
 }

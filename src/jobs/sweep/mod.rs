@@ -176,7 +176,9 @@ pub fn run(a: &SweepArgs, progress: &dyn Progress) -> Result<()> {
 
 /// `sweep merge`: every shard's records → the unsharded run's `episodes.jsonl` and report.
 pub fn merge(a: &SweepArgs) -> Result<()> {
-    let (plan, out, _) = plan_of(a)?;
+    let (plan, out, model_dir) = plan_of(a)?;
+    // The shards' runs wrote plan.json: merging under another spec is refused, not mixed.
+    records::claim(&out, &plan, &stems(&plan, &model_dir)?)?;
     let mut all = Vec::new();
     let files = records::shard_files(&out)?;
     if files.is_empty() {

@@ -1,6 +1,6 @@
 //! A sweep's record files: one JSON line per finished episode, appended as it ends (a kill
 //! loses at most the line being written, which the next run drops and re-runs), per shard
-//! `episodes.shard-<i>-of-<n>.jsonl` or, unsharded, `episodes.jsonl`; `sweep.json` fingerprints
+//! `episodes.shard-<i>-of-<n>.jsonl` or, unsharded, `episodes.jsonl`; `plan.json` fingerprints
 //! the plan so a resumed run cannot mix two different sweeps in one folder.
 
 use std::io::Write;
@@ -44,7 +44,8 @@ struct Fingerprint<'a> {
     arms: Vec<(String, String, String)>,
 }
 
-/// Writes `<out>/sweep.json`, or checks that the one there is this plan's.
+/// Writes `<out>/plan.json`, or checks that the one there is this plan's. (Its own file: the
+/// report's `sweep.json` replaces nothing it needs, so a finished sweep can be run again.)
 pub fn claim(out: &Path, plan: &Plan, stems: &[Vec<PathBuf>]) -> Result<()> {
     std::fs::create_dir_all(out).map_err(|e| Error::io(out, e))?;
     let fp = Fingerprint {
@@ -54,7 +55,7 @@ pub fn claim(out: &Path, plan: &Plan, stems: &[Vec<PathBuf>]) -> Result<()> {
         arms: plan.tasks.iter().flat_map(|t| t.arms.iter().map(|a| (t.setup.name().to_string(), a.name.clone(), a.changes.clone()))).collect(),
     };
     let text = serde_json::to_string_pretty(&fp).map_err(|e| Error::Runtime(e.to_string()))? + "\n";
-    let path = out.join("sweep.json");
+    let path = out.join("plan.json");
     if path.exists() {
         let old = crate::error::read_text(&path)?;
         if old != text {
