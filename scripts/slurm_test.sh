@@ -65,25 +65,7 @@ done
 sinfo -h -o "%P %D %T %c" | sed 's/^/sinfo: /'
 
 root=$PWD
-cat > "$D/small.toml" <<SPEC
-name = "slurm_small"
-tasks = ["$root/tasks/lift.toml", "$root/tasks/kick.toml"]
-splits = ["seen", "novel"]
-episodes = 3
-factors_from = "$root/scenes/all_factors.toml"
-[base]
-demos = 4
-epochs = 4
-[[arms]]
-name = "default"
-[[arms]]
-name = "camera"
-factors = ["camera"]
-[[arms]]
-name = "K=5"
-k = 5
-value = 5
-SPEC
+sed "s|@ROOT@|$root|g" tests/data/small_sweep.toml.in > "$D/small.toml"
 start=$(date +%s)
 "$AFFORD2ACT" sweep --spec "$D/small.toml" --out "$D/whole" --models "$D/models" > "$D/whole.log" 2>&1
 ids=$(A2A_SLURM_LOGS=$D scripts/slurm/submit.sh "$D/small.toml" 3 --out "$D/sharded" --models "$D/models")
@@ -105,7 +87,7 @@ if [ -n "$record" ]; then
     echo "# Slurm scale-out check (\`scripts/slurm_test.sh\`)"
     echo
     echo "Run on $(date -u +%Y-%m-%d), $(sed -n 's/^model name[[:space:]]*: //p' /proc/cpuinfo | head -1) ($(nproc) cores), $(sinfo --version), commit $(git rev-parse --short HEAD)."
-    echo "A single-node cluster (munged, slurmctld, slurmd) started by the script; a 2-task sweep (lift, kick; 3 arms; 2 splits; 3 episodes) run unsharded, then as train job -> 3-task array -> merge job."
+    echo "A single-node cluster (munged, slurmctld, slurmd) started by the script; a 1-task sweep (tests/data/small_sweep.toml.in: lift; 3 arms; 2 splits; 3 episodes) run unsharded, then as train job -> 3-task array -> merge job."
     echo
     echo '```'
     sinfo -h -o "%P %D %T %c" | sed 's/^/sinfo: /'

@@ -21,31 +21,7 @@ fn tmp(name: &str) -> PathBuf {
 fn spec(dir: &Path) -> PathBuf {
     let root = std::env::current_dir().unwrap();
     let p = dir.join("small.toml");
-    std::fs::write(
-        &p,
-        format!(
-            r#"name = "small"
-tasks = ["{root}/tasks/lift.toml"]
-splits = ["seen", "novel"]
-episodes = 3
-factors_from = "{root}/scenes/all_factors.toml"
-[base]
-demos = 4
-epochs = 4
-[[arms]]
-name = "default"
-[[arms]]
-name = "camera"
-factors = ["camera"]
-[[arms]]
-name = "K=5"
-k = 5
-value = 5
-"#,
-            root = root.display()
-        ),
-    )
-    .unwrap();
+    std::fs::write(&p, include_str!("data/small_sweep.toml.in").replace("@ROOT@", &root.display().to_string())).unwrap();
     p
 }
 
