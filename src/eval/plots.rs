@@ -237,7 +237,8 @@ pub fn curve(path: &Path, title: &str, x_desc: &str, y_desc: &str, lines: &[Line
         return Ok(());
     }
     let pad = ((hi - lo) * 0.08).max(0.5);
-    let root = SVGBackend::new(path, (760, 440)).into_drawing_area();
+    let width = 760;
+    let root = SVGBackend::new(path, (width, 440)).into_drawing_area();
     root.fill(&WHITE).map_err(perr(path))?;
     let mut chart = ChartBuilder::on(&root).caption(title, ("sans-serif", 18)).margin(12).margin_right(150).x_label_area_size(40).y_label_area_size(50).build_cartesian_2d(lo - pad..hi + pad, 0f64..1.05).map_err(perr(path))?;
     chart.configure_mesh().x_desc(x_desc).y_desc(y_desc).draw().map_err(perr(path))?;
@@ -250,7 +251,7 @@ pub fn curve(path: &Path, title: &str, x_desc: &str, y_desc: &str, lines: &[Line
         chart.draw_series(pts.iter().map(|p| Circle::new((p.0, p.1), 3, c.filled()))).map_err(perr(path))?;
         chart.draw_series(pts.iter().map(|p| PathElement::new(vec![(p.0, p.2.0), (p.0, p.2.1)], c.mix(0.6).stroke_width(1)))).map_err(perr(path))?;
     }
-    let x = 760 - 135;
+    let x = width as i32 - 135;
     for (i, (name, _)) in lines.iter().enumerate() {
         let (c, width) = style(i, name);
         let y = 50 + 18 * i as i32;
