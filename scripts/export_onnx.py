@@ -15,7 +15,7 @@ the tokens (uniform 1/N weights for a no-gating checkpoint), the gate-weighted p
 the global features, a two-layer ReLU MLP and the delta and gripper heads.
 
   inputs:  tokens [B, N, F] float32 (normalised token features), global [B, 1] float32
-  outputs: delta [B, 6] (normalised), grip [B, 1] (logit), gate [B, N]
+  outputs: delta [B, 6 chunk] (normalised), grip [B, chunk] (logit), gate [B, N]
 
 Needs `onnx` (scripts/setup.sh installs it). Usage:
   python3 scripts/export_onnx.py --checkpoint results/quick/models/lift_gated [--out F.onnx]
@@ -121,8 +121,9 @@ def build(cfg, weights):
         g.nodes.append(helper.make_node("Identity", [src], [name]))
     inputs = [helper.make_tensor_value_info("tokens", TensorProto.FLOAT, ["batch", n, f]), helper.make_tensor_value_info("global", TensorProto.FLOAT, ["batch", 1])]
     outputs = [
-        helper.make_tensor_value_info("delta", TensorProto.FLOAT, ["batch", 6]),
-        helper.make_tensor_value_info("grip", TensorProto.FLOAT, ["batch", 1]),
+        # A policy with an action chunk predicts `chunk` steps: the heads' widths say how many.
+        helper.make_tensor_value_info("delta", TensorProto.FLOAT, ["batch", weights["delta.w"].shape[0]]),
+        helper.make_tensor_value_info("grip", TensorProto.FLOAT, ["batch", weights["grip.w"].shape[0]]),
         helper.make_tensor_value_info("gate", TensorProto.FLOAT, ["batch", n]),
     ]
     graph = helper.make_graph(g.nodes, "afford2act_policy", inputs, outputs, g.inits)

@@ -247,6 +247,14 @@ enum Command {
         /// Keypoint frames per token (1 = current only).
         #[arg(long, default_value_t = 2)]
         history: usize,
+        /// Actions predicted per step, executed as ACT's temporal ensemble (1 = the paper's
+        /// single-step head).
+        #[arg(long, default_value_t = 1)]
+        chunk: usize,
+        /// DART noise: std (m) of Gaussian noise on the demonstrations' executed steps, the
+        /// labels staying the expert's corrections (0 = none).
+        #[arg(long, default_value_t = 0.0)]
+        dart: f32,
         #[arg(long, default_value = "oracle")]
         perception: String,
         #[arg(long, default_value = "lk")]
@@ -490,10 +498,10 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, ..Default::default() } };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, ..Default::default() };
-            let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, ..Default::default() };
+            let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, train, out })
         }
         Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {

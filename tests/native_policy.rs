@@ -31,8 +31,8 @@ fn case(config: PolicyConfig, batch: usize, seed: u64) -> Case {
     Case {
         tokens: noise(batch * n * f, seed, 1.5),
         global: noise(batch, seed + 1, 1.0).iter().map(|v| (v > &0.0) as u8 as f32).collect(),
-        delta: noise(batch * 6, seed + 2, 1.0),
-        grip: noise(batch, seed + 3, 0.5).iter().map(|v| v + 0.5).collect(),
+        delta: noise(batch * 6 * config.chunk(), seed + 2, 1.0),
+        grip: noise(batch * config.chunk(), seed + 3, 0.5).iter().map(|v| v + 0.5).collect(),
         config,
         batch,
     }
@@ -56,8 +56,9 @@ fn candle_loss(p: &KeypointPolicy, c: &Case) -> (Tensor, Vec<f32>, Vec<f32>) {
     let tokens = Tensor::from_slice(&c.tokens, (c.batch, n, f), &dev).unwrap();
     let global = Tensor::from_slice(&c.global, (c.batch, 1), &dev).unwrap();
     let out = p.forward(&tokens, &global).unwrap();
-    let delta = Tensor::from_slice(&c.delta, (c.batch, 6), &dev).unwrap();
-    let grip = Tensor::from_slice(&c.grip, (c.batch, 1), &dev).unwrap();
+    let ch = c.config.chunk();
+    let delta = Tensor::from_slice(&c.delta, (c.batch, 6 * ch), &dev).unwrap();
+    let grip = Tensor::from_slice(&c.grip, (c.batch, ch), &dev).unwrap();
     let mse = (&out.delta - delta).unwrap().sqr().unwrap().mean_all().unwrap();
     let x = &out.grip;
     let softplus = (x.relu().unwrap() + (x.abs().unwrap().neg().unwrap().exp().unwrap() + 1.0).unwrap().log().unwrap()).unwrap();
@@ -71,6 +72,8 @@ fn configs() -> Vec<PolicyConfig> {
         PolicyConfig::default(),
         PolicyConfig { gating: false, ..PolicyConfig::default() },
         PolicyConfig { k_object: 5, layers: 2, heads: 4, d_model: 32, mlp_hidden: 48, history: 3, relative: false, ..PolicyConfig::default() },
+        // An action chunk of 4 (the heads predict 4 steps; the loss averages over them).
+        PolicyConfig { chunk: 4, history: 5, ..PolicyConfig::default() },
     ]
 }
 
@@ -205,4 +208,29 @@ fn training_learns_keeps_the_best_check_and_is_the_same_on_any_thread_count() {
     // The untrained model's loss (step 0) against held-out demos: a quarter of it must go.
     assert!(best.1 < 0.75 * initial, "validation loss {} did not fall below 3/4 of the untrained loss {initial}", best.1);
     assert!(best.1 < first_val, "no later check beat the first ({first_val})");
+}
+
+#[test]
+fn a_chunked_policy_learns_the_coming_steps() {
+    use afford2act::policy::train::{self, TrainConfig};
+    // The chunk's targets include the gripper's switch and, past each demo's end, "stay":
+    // predictable once one keypoint tells the time (as a tool's progress does in a task).
+    let config = PolicyConfig { chunk: 5, ..PolicyConfig::default() };
+    let mut all = demos(&config, 40, 30);
+    for d in &mut all {
+        for (t, f) in d.frames.iter_mut().enumerate() {
+            f.points[1] = [t as f32 / 15.0 - 1.0, 0.5];
+        }
+    }
+    let (tr, val) = train::split_demos(&all, 0.25);
+    let norm = train::fit_normalizer(&config, tr).unwrap();
+    let tc = TrainConfig { epochs: 40.0, checks: 4, ..TrainConfig::default() };
+    let mut p = KeypointPolicy::init(config.clone(), 1).unwrap();
+    let s = train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap();
+    let (initial, last) = (s.losses[0].1, s.val_losses.last().unwrap().1);
+    assert!(last < 0.75 * initial, "validation loss {last} did not fall below 3/4 of the untrained loss {initial}");
+    let native = NativePolicy::from_params(&config, &p.params).unwrap();
+    let c = case(config.clone(), 2, 7);
+    let fw = native.forward(&c.tokens, &c.global, 2).unwrap();
+    assert_eq!((fw.delta.len(), fw.grip.len()), (2 * 6 * 5, 2 * 5), "the heads give 5 steps per sample");
 }

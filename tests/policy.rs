@@ -243,7 +243,7 @@ fn recorded_demos_replay_to_the_same_keypoint_trajectories() {
         .unwrap();
     assert!(st.success());
     let bar = ProgressBar::hidden();
-    let (reference, live) = suite::demonstrations(&t, &scene, &robot, &perception(), 2, &bar).unwrap();
+    let (reference, live) = suite::demonstrations(&t, &scene, &robot, &perception(), 2, 0.0, &bar).unwrap();
     let (_, replayed) = suite::recorded_demonstrations(&t, &scene, &robot, &perception(), &dir, &bar).unwrap();
     assert_eq!(reference.anchors.len(), 15);
     assert_eq!(live.len(), 2);
@@ -253,4 +253,25 @@ fn recorded_demos_replay_to_the_same_keypoint_trajectories() {
     let e = suite::recorded_demonstrations(&kick, &scene, &robot, &perception(), &dir, &bar).err().unwrap().to_string();
     assert!(e.contains("episode_000000.safetensors") && e.contains("task"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn dart_demos_run_perturbed_and_are_labelled_with_the_experts_corrections() {
+    let (t, scene, robot) = setup();
+    let bar = ProgressBar::hidden();
+    let demos = |dart: f32| suite::demonstrations(&t, &scene, &robot, &perception(), 2, dart, &bar).unwrap().1;
+    let (clean, noisy) = (demos(0.0), demos(0.004));
+    assert_eq!(serde_json::to_string(&noisy).unwrap(), serde_json::to_string(&demos(0.004)).unwrap(), "DART noise is seeded by the episode");
+    assert_eq!(noisy.len(), 2, "the expert corrects 4 mm perturbations and still lifts the mug");
+    let k = PolicyConfig::default().k_object;
+    for (c, n) in clean.iter().zip(&noisy) {
+        assert_eq!(c.seed, n.seed);
+        // The gripper's keypoints follow the perturbed path, not the clean one ...
+        let moved = c.frames.iter().zip(&n.frames).skip(1).take(10).any(|(a, b)| a.points[k..] != b.points[k..]);
+        assert!(moved, "seed {}: DART did not change the executed steps", c.seed);
+        // ... and the labels are the expert's answers from there, not the clean demo's.
+        assert_ne!(c.actions[1..5], n.actions[1..5], "seed {}: the labels ignore the perturbation", c.seed);
+    }
+    let e = suite::demonstrations(&t, &scene, &robot, &perception(), 2, f32::NAN, &bar).err().unwrap().to_string();
+    assert!(e.contains("DART"), "{e}");
 }

@@ -106,3 +106,21 @@ fn sharded_merged_and_resumed_sweeps_equal_the_unsharded_run() {
     let err = merge(&args(&other, &sharded, &models, Shard::ALL)).unwrap_err().to_string();
     assert!(err.contains("made by a different sweep"), "{err}");
 }
+
+#[test]
+fn every_shipped_spec_loads_and_plans() {
+    use afford2act::config::sweep::SweepSpec;
+    use afford2act::jobs::sweep::plan::Plan;
+    let mut n = 0;
+    for e in std::fs::read_dir("sweeps").unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_some_and(|x| x == "toml") {
+            let spec = SweepSpec::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            let prompts = vec![("hold".to_string(), vec!["grab it".to_string()])];
+            let plan = Plan::new(spec, None, &prompts).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            assert!(!plan.jobs().is_empty(), "{}", p.display());
+            n += 1;
+        }
+    }
+    assert!(n >= 9, "the shipped specs are {n}");
+}

@@ -69,6 +69,12 @@ pub struct Arm {
     pub perception: Option<String>,
     pub tracker: Option<String>,
     pub epochs: Option<f32>,
+    /// Keypoint history steps per token (train time).
+    pub history: Option<usize>,
+    /// Actions predicted per step, executed as a temporal ensemble (train time).
+    pub chunk: Option<usize>,
+    /// DART noise (m) on the demonstrations' executed steps (train time).
+    pub dart: Option<f32>,
 }
 
 impl Arm {
@@ -86,6 +92,9 @@ impl Arm {
             perception: self.perception.clone().or_else(|| base.perception.clone()),
             tracker: self.tracker.clone().or_else(|| base.tracker.clone()),
             epochs: self.epochs.or(base.epochs),
+            history: self.history.or(base.history),
+            chunk: self.chunk.or(base.chunk),
+            dart: self.dart.or(base.dart),
         }
     }
 
@@ -180,6 +189,15 @@ impl SweepSpec {
             if let Some(e) = a.epochs {
                 c.positive(&field("epochs"), e as f64)?;
             }
+            if let Some(h) = a.history {
+                c.range(&field("history"), h as f64, 1.0, 64.0)?;
+            }
+            if let Some(ch) = a.chunk {
+                c.range(&field("chunk"), ch as f64, 1.0, 200.0)?;
+            }
+            if let Some(n) = a.dart {
+                c.range(&field("dart"), n as f64, 0.0, 0.05)?;
+            }
             if let Some(v) = a.value {
                 c.finite(&field("value"), &[v])?;
             }
@@ -227,6 +245,9 @@ mod tests {
         assert!(err("[[arms]]\nname = \"a\"\nfactors = [\"camera\"]\n").contains("needs `factors_from`"));
         assert!(err("[[arms]]\nname = \"a\"\n[[arms]]\nname = \"p\"\nprompt = \"eval\"\n").contains("arms[1].prompt: a paraphrase needs a learned affordance"));
         assert!(err("[[arms]]\nname = \"a\"\nk = 0\n").contains("arms[0].k"));
+        assert!(err("[[arms]]\nname = \"a\"\n[[arms]]\nname = \"c\"\nchunk = 0\n").contains("arms[1].chunk"));
+        assert!(err("[[arms]]\nname = \"a\"\ndart = -0.001\n").contains("arms[0].dart"));
+        assert!(err("[[arms]]\nname = \"a\"\nhistory = 100\n").contains("arms[0].history"));
         assert!(err("[[arms]]\nname = \"a\"\nfoo = 1\n").contains("unknown field `foo`"));
         assert!(err("arms = []\n").contains("arms: needs at least the control arm"));
     }

@@ -8,6 +8,9 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use indicatif::ProgressBar;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
 
 use crate::config::SceneConfig;
 use crate::config::task::Split;
@@ -36,6 +39,8 @@ struct Labeller<'a> {
     source: Source<'a>,
     frames: Vec<KeypointFrame>,
     actions: Vec<[f32; 7]>,
+    /// DART: noise on the executed translation (the label stays the expert's action).
+    dart: Option<(Normal<f32>, ChaCha8Rng)>,
 }
 
 impl Agent for Labeller<'_> {
@@ -60,30 +65,46 @@ impl Agent for Labeller<'_> {
             }
         };
         self.actions.push(action.to_array());
-        Ok(Decision::new(action))
+        let mut executed = action;
+        if let Some((noise, rng)) = &mut self.dart {
+            for v in &mut executed.ee_delta[..3] {
+                *v += noise.sample(rng);
+            }
+        }
+        Ok(Decision::new(executed))
     }
 }
 
 /// Runs the expert on seen instance `index` with `seed`, the pipeline on every frame; `None`
-/// when the expert failed (failed demonstrations are not imitated).
+/// when the expert failed (failed demonstrations are not imitated). `dart` > 0 perturbs the
+/// executed steps (seeded from the episode's seed).
 #[allow(clippy::too_many_arguments)]
-fn demo(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, reference: &Reference, index: usize, seed: u64, renderer: &mut Renderer) -> Result<Option<Demo>> {
+fn demo(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, reference: &Reference, index: usize, seed: u64, dart: f32, renderer: &mut Renderer) -> Result<Option<Demo>> {
     let mut env = SimEnv::new(task.clone(), scene, robot.clone(), Some(renderer));
-    let mut agent = Labeller { pipe, reference, source: Source::Expert, frames: Vec::new(), actions: Vec::new() };
+    let noise = if dart > 0.0 {
+        let n = Normal::new(0.0f32, dart).map_err(|e| Error::Runtime(format!("DART noise {dart}: {e}")))?;
+        Some((n, ChaCha8Rng::seed_from_u64(seed ^ 0xDA27_0000_0000_0000)))
+    } else {
+        None
+    };
+    let mut agent = Labeller { pipe, reference, source: Source::Expert, frames: Vec::new(), actions: Vec::new(), dart: noise };
     let r = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, index, seed), &mut ())?;
     Ok(r.record.success.then_some(Demo { seed, instance: r.record.instance, frames: agent.frames, actions: agent.actions }))
 }
 
-/// `n` demonstrations on seeds `seed0..seed0 + n` (seen instances in turn); returns the
-/// successful ones in seed order.
+/// `n` demonstrations on seeds `seed0..seed0 + n` (seen instances in turn), with DART noise
+/// `dart` (m, 0 for none); returns the successful ones in seed order.
 #[allow(clippy::too_many_arguments)]
-pub fn collect(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, spec: &PerceptionSpec, reference: &Reference, n: usize, seed0: u64, bar: &ProgressBar) -> Result<Vec<Demo>> {
+pub fn collect(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, spec: &PerceptionSpec, reference: &Reference, n: usize, seed0: u64, dart: f32, bar: &ProgressBar) -> Result<Vec<Demo>> {
+    if !(dart.is_finite() && dart >= 0.0) {
+        return Err(Error::Runtime(format!("DART noise must be a finite standard deviation ≥ 0 m, got {dart}")));
+    }
     let n_seen = task.config().objects.seen.len();
     if n_seen == 0 {
         return Err(Error::invalid(&task.config().source, "objects.seen", "needs an instance to demonstrate on"));
     }
     let init = || Renderer::new(Backend::Auto).and_then(|r| Ok((r, spec.build()?)));
-    let out = crate::par::map_ordered((0..n).collect(), init, |(renderer, pipe), i| demo(task, scene, robot, pipe, reference, i % n_seen, seed0 + i as u64, renderer), bar)?;
+    let out = crate::par::map_ordered((0..n).collect(), init, |(renderer, pipe), i| demo(task, scene, robot, pipe, reference, i % n_seen, seed0 + i as u64, dart, renderer), bar)?;
     Ok(out.into_iter().flatten().collect())
 }
 
@@ -132,7 +153,7 @@ fn replay(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &
     let (_, actions) = &ep.arrays["action"];
     let (_, tcp) = &ep.arrays["tcp"];
     let mut env = SimEnv::new(task.clone(), scene, robot.clone(), Some(renderer));
-    let mut agent = Labeller { pipe, reference, source: Source::Recorded(actions), frames: Vec::new(), actions: Vec::new() };
+    let mut agent = Labeller { pipe, reference, source: Source::Recorded(actions), frames: Vec::new(), actions: Vec::new(), dart: None };
     // Exactly the recorded steps: the recording ended where its episode did.
     let opts = RolloutOptions { max_steps: Some(m.steps), past_termination: true, ..RolloutOptions::new(m.split, index, m.seed) };
     rollout(&mut env, &mut agent, &opts, &mut ())?;

@@ -26,10 +26,10 @@ fn task_reference(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>,
 
 /// The task's reference keypoints (first frame of seen demo 0) and `demos` expert
 /// demonstrations (seeds 0…) as keypoint trajectories from `perception` on the rendered frames.
-pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, demos: usize, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
+pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, demos: usize, dart: f32, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
     crate::task::hygiene::check_training(task.config(), scene, &crate::keypoints::registry::learned_models(&perception.perception))?;
     let reference = task_reference(task, scene, robot, perception)?;
-    let all = trajectories::collect(task, scene, robot, perception, &reference, demos, 0, bar)?;
+    let all = trajectories::collect(task, scene, robot, perception, &reference, demos, 0, dart, bar)?;
     if all.is_empty() {
         return Err(crate::Error::Runtime(format!("{}: none of the {demos} expert demonstrations succeeded", task.config().name)));
     }
@@ -89,7 +89,7 @@ pub fn train_policy(
     demo_bar: &ProgressBar,
     progress: &dyn Fn(usize, usize, f32),
 ) -> Result<Checkpoint> {
-    let (reference, all) = demonstrations(task, scene, robot, perception, demos, demo_bar)?;
+    let (reference, all) = demonstrations(task, scene, robot, perception, demos, tc.dart, demo_bar)?;
     fit(task.as_ref(), &reference, &all, perception, policy, tc, progress)
 }
 
@@ -110,7 +110,7 @@ pub fn run(a: &TrainArgs) -> Result<()> {
     let dbar = crate::jobs::bar(a.demos as u64, "demonstrations");
     let (reference, data) = match &a.demos_dir {
         Some(dir) => recorded_demonstrations(&s.task, &s.scene, &s.robot, &a.perception, dir, &dbar)?,
-        None => demonstrations(&s.task, &s.scene, &s.robot, &a.perception, a.demos, &dbar)?,
+        None => demonstrations(&s.task, &s.scene, &s.robot, &a.perception, a.demos, a.train.dart, &dbar)?,
     };
     dbar.finish_and_clear();
     let tbar = crate::jobs::bar(1, "training");

@@ -8,6 +8,7 @@ use std::time::Instant;
 
 use crate::error::Result;
 use crate::keypoints::{FirstFrame, Keypoints, Pipeline};
+use crate::policy::ensemble::Ensemble;
 use crate::policy::features::{KeypointFrame, token_features};
 use crate::policy::native::NativePolicy;
 use crate::policy::onnx::OnnxPolicy;
@@ -34,6 +35,7 @@ pub struct KeypointAgent {
     pub pipeline: Pipeline,
     net: Engine,
     history: Vec<KeypointFrame>,
+    ensemble: Ensemble,
     keypoints: Option<Keypoints>,
     first: Option<FirstFrame>,
 }
@@ -50,7 +52,8 @@ impl KeypointAgent {
             Runtime::Native => Engine::Native(NativePolicy::from_params(&checkpoint.policy.config, &checkpoint.policy.params)?),
             Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, &checkpoint.policy.config)?)),
         };
-        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), keypoints: None, first: None })
+        let ensemble = Ensemble::new(checkpoint.policy.config.chunk());
+        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), ensemble, keypoints: None, first: None })
     }
 
     /// The keypoints of the last decision (for recordings).
@@ -73,6 +76,7 @@ impl Agent for KeypointAgent {
 
     fn reset(&mut self) {
         self.history.clear();
+        self.ensemble.reset();
         self.keypoints = None;
         self.first = None;
     }
@@ -107,8 +111,10 @@ impl Agent for KeypointAgent {
                 (out.delta, out.grip, out.gate)
             }
         };
-        let gripper = 1.0 / (1.0 + libm::expf(-grip[0]));
-        let action = Action { ee_delta: norm.denorm_action(&delta), gripper };
+        let deltas = delta.chunks_exact(6).map(|d| norm.denorm_action(d)).collect();
+        let closing = grip.iter().map(|g| 1.0 / (1.0 + libm::expf(-g))).collect();
+        let (ee_delta, gripper) = self.ensemble.push(deltas, closing);
+        let action = Action { ee_delta, gripper };
         self.keypoints = Some(kp);
         self.first = first;
         Ok(Decision { action, gate, perception_ms, policy_ms: t.elapsed().as_secs_f64() * 1e3 })

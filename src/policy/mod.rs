@@ -4,6 +4,7 @@
 
 pub mod agent;
 pub mod checkpoint;
+pub mod ensemble;
 pub mod features;
 pub mod model;
 pub mod native;

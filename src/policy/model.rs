@@ -34,11 +34,26 @@ pub struct PolicyConfig {
     pub relative: bool,
     /// Each token also carries the tracker's confidence and visibility.
     pub confidence: bool,
+    /// Actions predicted per step (ACT's action chunk): the heads give the next `chunk` steps'
+    /// deltas and gripper logits, and the agent executes the temporal ensemble of every
+    /// prediction made for the current step (`policy::ensemble`). 1 is the paper's
+    /// single-step head. Left out of the file when 1, so older checkpoints (and the sweep
+    /// cache's hashes) stay as they were.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub chunk: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(v: &usize) -> bool {
+    *v == 1
 }
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 1 }
     }
 }
 
@@ -52,11 +67,16 @@ impl PolicyConfig {
         2 + 2 * (self.history.max(1) - 1) + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 }
     }
 
+    /// Steps per prediction (at least 1).
+    pub fn chunk(&self) -> usize {
+        self.chunk.max(1)
+    }
+
     /// Global features appended to `h`: the commanded gripper state.
     pub const GLOBAL_DIM: usize = 1;
 
     pub fn shapes(&self) -> Vec<(String, Vec<usize>)> {
-        let (d, f, n, hd) = (self.d_model, self.token_dim(), self.tokens(), self.mlp_hidden);
+        let (d, f, n, hd, ch) = (self.d_model, self.token_dim(), self.tokens(), self.mlp_hidden, self.chunk());
         let mut s: Vec<(String, Vec<usize>)> = vec![("embed.w".into(), vec![d, f]), ("embed.b".into(), vec![d]), ("index".into(), vec![n, d])];
         for l in 0..self.layers {
             for (name, shape) in [
@@ -85,17 +105,17 @@ impl PolicyConfig {
             ("mlp1.b".into(), vec![hd]),
             ("mlp2.w".into(), vec![hd, hd]),
             ("mlp2.b".into(), vec![hd]),
-            ("delta.w".into(), vec![6, hd]),
-            ("delta.b".into(), vec![6]),
-            ("grip.w".into(), vec![1, hd]),
-            ("grip.b".into(), vec![1]),
+            ("delta.w".into(), vec![6 * ch, hd]),
+            ("delta.b".into(), vec![6 * ch]),
+            ("grip.w".into(), vec![ch, hd]),
+            ("grip.b".into(), vec![ch]),
         ]);
         s
     }
 }
 
-/// What one forward pass gives: normalised deltas `[B, 6]`, gripper logits `[B, 1]`, gate
-/// weights `[B, N]`.
+/// What one forward pass gives: normalised deltas `[B, 6 · chunk]` (step-major), gripper
+/// logits `[B, chunk]`, gate weights `[B, N]`.
 pub struct Output {
     pub delta: Tensor,
     pub grip: Tensor,
@@ -165,3 +185,19 @@ impl KeypointPolicy {
 }
 
 pub use crate::types::k_eff;
+
+#[cfg(test)]
+mod tests {
+    use super::PolicyConfig;
+
+    #[test]
+    fn a_checkpoint_without_a_chunk_reads_as_the_single_step_head() {
+        let mut json = serde_json::to_value(PolicyConfig::default()).unwrap();
+        assert!(json.get("chunk").is_none(), "a chunk of 1 is left out of the file");
+        let old: PolicyConfig = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(old.chunk, 1);
+        json["chunk"] = 10.into();
+        let c: PolicyConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(c.shapes().iter().find(|s| s.0 == "delta.w").unwrap().1, vec![60, 128]);
+    }
+}

@@ -1,6 +1,6 @@
 //! The policy on onnxruntime (`--policy-runtime onnx`): the graph `scripts/export_onnx.py`
 //! writes from a checkpoint, checked at load against the checkpoint's architecture (tokens
-//! `[B, N, F]` + global `[B, 1]` → delta `[B, 6]`, grip `[B, 1]`, gate `[B, N]`).
+//! `[B, N, F]` + global `[B, 1]` → delta `[B, 6 · chunk]`, grip `[B, chunk]`, gate `[B, N]`).
 
 use std::path::{Path, PathBuf};
 
@@ -26,7 +26,8 @@ impl OnnxPolicy {
     pub fn load(path: &Path, config: &PolicyConfig) -> Result<OnnxPolicy> {
         let (n, f) = (config.tokens(), config.token_dim());
         let inputs = [Spec::new("tokens", &[-1, n as i64, f as i64]), Spec::new("global", &[-1, PolicyConfig::GLOBAL_DIM as i64])];
-        let outputs = [Spec::new("delta", &[-1, 6]), Spec::new("grip", &[-1, 1]), Spec::new("gate", &[-1, n as i64])];
+        let ch = config.chunk() as i64;
+        let outputs = [Spec::new("delta", &[-1, 6 * ch]), Spec::new("grip", &[-1, ch]), Spec::new("gate", &[-1, n as i64])];
         let session = crate::onnx::session(path, &inputs, &outputs)?;
         Ok(OnnxPolicy { session, path: path.to_path_buf(), tokens: n, features: f })
     }

@@ -52,7 +52,17 @@ pub struct TrainConfig {
     /// high learning rate) did far worse in closed loop (`results/validation/epochs/`).
     #[serde(default)]
     pub keep_best: bool,
+    /// DART noise (Laskey et al., 2017) in the demonstrations: the standard deviation (m) of
+    /// Gaussian noise added to each executed translation step while the label stays the
+    /// expert's action, which then corrects from the perturbed state. 0: the expert's own
+    /// actions are executed. Left out of the file when 0 (older files and cache keys stay).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub dart: f32,
     pub seed: u64,
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 fn default_epochs() -> f32 {
@@ -77,6 +87,7 @@ impl Default for TrainConfig {
             grip_weight: 0.5,
             checks: default_checks(),
             keep_best: false,
+            dart: 0.0,
             seed: 0,
         }
     }
@@ -109,8 +120,8 @@ pub struct TrainSummary {
     pub seconds: f64,
 }
 
-/// A batch's tensors: tokens `[B, N, F]`, gripper state `[B, 1]`, delta targets `[B, 6]`,
-/// gripper targets `[B, 1]`.
+/// A batch's tensors: tokens `[B, N, F]`, gripper state `[B, 1]`, delta targets
+/// `[B, 6 · chunk]`, gripper targets `[B, chunk]`.
 pub struct Batch {
     pub tokens: Vec<f32>,
     pub global: Vec<f32>,
@@ -144,10 +155,23 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
     norm.features(&mut row);
     b.tokens.extend(row);
     b.global.push(demo.frames[t].gripper);
-    b.delta.extend(norm.action(&demo.actions[t]));
-    b.grip.push(demo.actions[t][6].clamp(0.0, 1.0));
+    for k in 0..config.chunk() {
+        let (delta, grip) = chunk_target(demo, t + k);
+        b.delta.extend(norm.action(&delta));
+        b.grip.push(grip);
+    }
     b.len += 1;
     Ok(())
+}
+
+/// The action a chunk expects `t` steps into `demo`: the recorded one, or past the end
+/// (where the episode had succeeded) "stay where you are" with the last gripper command,
+/// which is what the robot does once the task is done.
+fn chunk_target(demo: &Demo, t: usize) -> ([f32; 6], f32) {
+    let last = demo.actions.len() - 1;
+    let a = &demo.actions[t.min(last)];
+    let delta = if t <= last { std::array::from_fn(|k| a[k]) } else { [0.0; 6] };
+    (delta, a[6].clamp(0.0, 1.0))
 }
 
 impl Batch {
@@ -163,8 +187,8 @@ impl Batch {
         let tokens = Tensor::from_slice(&self.tokens, (self.len, c.tokens(), c.token_dim()), &dev)?;
         let global = Tensor::from_slice(&self.global, (self.len, PolicyConfig::GLOBAL_DIM), &dev)?;
         let out = policy.forward(&tokens, &global)?;
-        let delta = Tensor::from_slice(&self.delta, (self.len, 6), &dev)?;
-        let grip = Tensor::from_slice(&self.grip, (self.len, 1), &dev)?;
+        let delta = Tensor::from_slice(&self.delta, (self.len, 6 * c.chunk()), &dev)?;
+        let grip = Tensor::from_slice(&self.grip, (self.len, c.chunk()), &dev)?;
         let mse = (out.delta - delta)?.sqr()?.mean_all()?;
         // BCE with logits, soft targets: softplus(x) - y x.
         let x = &out.grip;
@@ -228,14 +252,14 @@ pub const CHUNK: usize = 32;
 pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Batch, grip_weight: f32) -> Result<f32> {
     use rayon::prelude::*;
     let per = net.config.tokens() * net.config.token_dim();
-    let g = PolicyConfig::GLOBAL_DIM;
+    let (g, ch) = (PolicyConfig::GLOBAL_DIM, net.config.chunk());
     let chunks: Vec<std::ops::Range<usize>> = (0..b.len).step_by(CHUNK).map(|s| s..(s + CHUNK).min(b.len)).collect();
     let model: &NativePolicy = net;
     let parts = chunks
         .par_iter()
         .map(|r| -> Result<(f32, f32, Vec<f32>)> {
             let fw = model.forward(&b.tokens[r.start * per..r.end * per], &b.global[r.start * g..r.end * g], r.len())?;
-            let (delta, grip) = (&b.delta[r.start * 6..r.end * 6], &b.grip[r.clone()]);
+            let (delta, grip) = (&b.delta[r.start * 6 * ch..r.end * 6 * ch], &b.grip[r.start * ch..r.end * ch]);
             let (sq, bce) = native::loss_sums(&fw, delta, grip);
             let mut part = vec![0.0f32; model.weights.len()];
             model.backward(&fw, delta, grip, grip_weight, b.len, &mut part);
@@ -254,7 +278,7 @@ pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Ba
         }
     }
     opt.step(&mut net.weights, grad);
-    Ok(sq / (6 * b.len) as f32 + grip_weight * (bce / b.len as f32))
+    Ok(sq / (6 * ch * b.len) as f32 + grip_weight * (bce / (ch * b.len) as f32))
 }
 
 /// Trains `policy` in place on the native engine (`policy::native`): `tc.steps_for(samples)`

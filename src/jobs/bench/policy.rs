@@ -81,7 +81,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
         let Setup { task, scene, robot } = &setup;
         let name = task.config().name.clone();
         let bar = progress.phase(&format!("{name}: demonstrations"), suite.demos as u64);
-        let (reference, demos) = demonstrations(&task, &scene, &robot, &suite.perception, suite.demos, &bar)?;
+        let (reference, demos) = demonstrations(&task, &scene, &robot, &suite.perception, suite.demos, suite.train.dart, &bar)?;
         bar.finish_and_clear();
         let variants: &[(&str, bool)] = if suite.ablation { &[("gated", true), ("no-gating", false)] } else { &[("gated", true)] };
         for &(variant, gating) in variants {

@@ -88,12 +88,12 @@ impl Shard {
 /// The model an arm trains, from the arm's resolved settings.
 fn model_spec(a: &Arm) -> ModelSpec {
     let k = a.k.unwrap_or(PolicyConfig::default().k_object);
-    let tc = TrainConfig::default();
+    let (tc, pc) = (TrainConfig::default(), PolicyConfig::default());
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), ..Default::default() },
-        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), ..tc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), ..pc },
+        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), ..tc },
     }
 }
 
@@ -147,6 +147,15 @@ fn describe(a: &Arm, control: &Arm) -> String {
     }
     if m.train.epochs != c.train.epochs {
         out.push(format!("{} epochs", m.train.epochs));
+    }
+    if m.policy.history != c.policy.history {
+        out.push(format!("history {}", m.policy.history));
+    }
+    if m.policy.chunk != c.policy.chunk {
+        out.push(format!("chunk {} (temporal ensemble)", m.policy.chunk));
+    }
+    if m.train.dart != c.train.dart {
+        out.push(format!("DART noise {} mm", m.train.dart * 1e3));
     }
     if out.is_empty() { "the control".into() } else { out.join(", ") }
 }
@@ -266,5 +275,18 @@ mod tests {
         }
         assert_eq!("2/5".parse::<Shard>(), Ok(Shard { index: 2, count: 5 }));
         assert!(Plan::new(SweepSpec::load(&p).unwrap(), Some(10), &[]).is_err(), "training seeds are refused");
+    }
+
+    #[test]
+    fn method_arms_train_their_own_policy_and_leave_the_controls_cache_key_alone() {
+        let c = model_spec(&Arm::default());
+        let json = serde_json::to_string(&c).unwrap();
+        // A chunk of 1 and no DART are left out, so the caches filled before they existed
+        // still answer for the control.
+        assert!(!json.contains("chunk") && !json.contains("dart"), "{json}");
+        let m = model_spec(&Arm { chunk: Some(10), history: Some(10), dart: Some(0.003), ..Arm::default() });
+        assert_eq!((m.policy.chunk, m.policy.history, m.train.dart), (10, 10, 0.003));
+        assert_eq!(describe(&Arm { chunk: Some(10), ..Arm::default() }, &Arm::default()), "chunk 10 (temporal ensemble)");
+        assert_eq!(describe(&Arm { dart: Some(0.003), ..Arm::default() }, &Arm::default()), "DART noise 3 mm");
     }
 }

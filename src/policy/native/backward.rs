@@ -67,8 +67,9 @@ impl NativePolicy {
         let gd = d + PolicyConfig::GLOBAL_DIM;
 
         // Heads.
-        let ddelta: Vec<f32> = fw.delta.iter().zip(delta).map(|(p, t)| 2.0 * (p - t) / (6 * norm) as f32).collect();
-        let dgrip: Vec<f32> = fw.grip.iter().zip(grip).map(|(x, y)| grip_weight * (1.0 / (1.0 + libm::expf(-x)) - y) / norm as f32).collect();
+        let ch = c.chunk();
+        let ddelta: Vec<f32> = fw.delta.iter().zip(delta).map(|(p, t)| 2.0 * (p - t) / (6 * ch * norm) as f32).collect();
+        let dgrip: Vec<f32> = fw.grip.iter().zip(grip).map(|(x, y)| grip_weight * (1.0 / (1.0 + libm::expf(-x)) - y) / (ch * norm) as f32).collect();
         let mut dm2 = Vec::new();
         let mut dm2g = Vec::new();
         {

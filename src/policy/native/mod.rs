@@ -175,9 +175,9 @@ pub struct Forward {
     pub(crate) hin: Vec<f32>,
     pub(crate) m1: Vec<f32>,
     pub(crate) m2: Vec<f32>,
-    /// `[B, 6]` normalised deltas.
+    /// `[B, 6 · chunk]` normalised deltas.
     pub delta: Vec<f32>,
-    /// `[B]` gripper logits.
+    /// `[B, chunk]` gripper logits.
     pub grip: Vec<f32>,
 }
 
@@ -297,7 +297,7 @@ impl NativePolicy {
 /// × BCE-with-logits on the gripper (soft targets), as `policy::train`'s candle loss.
 pub fn loss(fw: &Forward, delta: &[f32], grip: &[f32], grip_weight: f32) -> f32 {
     let (sq, bce) = loss_sums(fw, delta, grip);
-    sq / (6 * fw.batch) as f32 + grip_weight * (bce / fw.batch as f32)
+    sq / fw.delta.len().max(1) as f32 + grip_weight * (bce / fw.grip.len().max(1) as f32)
 }
 
 /// The loss's two sums (squared delta errors, gripper BCE) before the means, so the chunks of a
