@@ -255,6 +255,9 @@ enum Command {
         /// labels staying the expert's corrections (0 = none).
         #[arg(long, default_value_t = 0.0)]
         dart: f32,
+        /// Dropout on the policy's head MLP while training (0 = none).
+        #[arg(long, default_value_t = 0.0)]
+        dropout: f32,
         #[arg(long, default_value = "oracle")]
         perception: String,
         #[arg(long, default_value = "lk")]
@@ -498,9 +501,9 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dropout, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, ..Default::default() } };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, ..Default::default() };
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, train, out })
         }

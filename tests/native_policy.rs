@@ -234,3 +234,61 @@ fn a_chunked_policy_learns_the_coming_steps() {
     let fw = native.forward(&c.tokens, &c.global, 2).unwrap();
     assert_eq!((fw.delta.len(), fw.grip.len()), (2 * 6 * 5, 2 * 5), "the heads give 5 steps per sample");
 }
+
+#[test]
+fn head_dropout_gradients_match_finite_differences_with_the_masks_fixed() {
+    use rand::SeedableRng;
+    let config = PolicyConfig { dropout: 0.3, ..PolicyConfig::default() };
+    let c = case(config.clone(), 4, 31);
+    let (_, native) = model(&config, 32);
+    let masks = native.dropout_masks(c.batch, 0.3, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3));
+    let dropped = masks.0.iter().chain(&masks.1).filter(|k| **k == 0.0).count() as f32 / (2 * c.batch * config.mlp_hidden) as f32;
+    assert!((0.2..0.4).contains(&dropped), "dropped {dropped} of the units at p = 0.3");
+    assert!(masks.0.iter().all(|k| *k == 0.0 || (*k - 1.0 / 0.7).abs() < 1e-6), "kept units are scaled by 1/(1-p)");
+    let run = |p: &NativePolicy| p.forward_masked(&c.tokens, &c.global, c.batch, Some(masks.clone())).unwrap();
+    let fw = run(&native);
+    assert_ne!(fw.delta, native.forward(&c.tokens, &c.global, c.batch).unwrap().delta, "the masks change the output");
+    let mut grad = vec![0.0f32; native.weights.len()];
+    native.backward(&fw, &c.delta, &c.grip, 0.5, c.batch, &mut grad);
+    let eps = 1e-3f32;
+    for name in ["embed.w", "mlp1.w", "mlp1.b", "mlp2.w", "mlp2.b", "delta.w", "grip.b"] {
+        let range = native.layout.range(name);
+        for k in [0, range.len() / 3, range.len() / 2, range.len() - 1] {
+            let at = range.start + k;
+            let mut p = native.clone();
+            p.weights[at] += eps;
+            let up = native::loss(&run(&p), &c.delta, &c.grip, 0.5) as f64;
+            p.weights[at] -= 2.0 * eps;
+            let down = native::loss(&run(&p), &c.delta, &c.grip, 0.5) as f64;
+            let fd = (up - down) / (2.0 * eps as f64);
+            let g = grad[at] as f64;
+            assert!((fd - g).abs() <= 5e-3 + 2e-2 * g.abs(), "{name}[{k}]: backward {g:.6} vs finite difference {fd:.6}");
+        }
+    }
+}
+
+#[test]
+fn training_with_head_dropout_is_the_same_on_any_thread_count() {
+    use afford2act::policy::train::{self, TrainConfig};
+    let config = PolicyConfig { dropout: 0.2, ..PolicyConfig::default() };
+    let all = demos(&config, 12, 30);
+    let (tr, val) = train::split_demos(&all, 0.25);
+    let norm = train::fit_normalizer(&config, tr).unwrap();
+    let tc = TrainConfig { epochs: 10.0, ..TrainConfig::default() };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut p = KeypointPolicy::init(config.clone(), 1).unwrap();
+            let s = train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap();
+            (NativePolicy::from_params(&config, &p.params).unwrap().weights, s.losses)
+        })
+    };
+    let (w1, l1) = run(1);
+    assert_eq!((w1, l1.clone()), run(3), "1 and 3 threads trained different weights with dropout");
+    let plain = {
+        let c = PolicyConfig::default();
+        let mut p = KeypointPolicy::init(c.clone(), 1).unwrap();
+        train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap().losses
+    };
+    assert_ne!(l1, plain, "dropout changed nothing in training");
+}

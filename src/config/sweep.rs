@@ -75,6 +75,8 @@ pub struct Arm {
     pub chunk: Option<usize>,
     /// DART noise (m) on the demonstrations' executed steps (train time).
     pub dart: Option<f32>,
+    /// Dropout on the policy's head MLP (train time).
+    pub dropout: Option<f32>,
 }
 
 impl Arm {
@@ -95,6 +97,7 @@ impl Arm {
             history: self.history.or(base.history),
             chunk: self.chunk.or(base.chunk),
             dart: self.dart.or(base.dart),
+            dropout: self.dropout.or(base.dropout),
         }
     }
 
@@ -197,6 +200,9 @@ impl SweepSpec {
             }
             if let Some(n) = a.dart {
                 c.range(&field("dart"), n as f64, 0.0, 0.05)?;
+            }
+            if let Some(p) = a.dropout {
+                c.range(&field("dropout"), p as f64, 0.0, 0.9)?;
             }
             if let Some(v) = a.value {
                 c.finite(&field("value"), &[v])?;

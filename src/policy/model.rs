@@ -41,6 +41,15 @@ pub struct PolicyConfig {
     /// cache's hashes) stay as they were.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub chunk: usize,
+    /// Dropout on the head MLP's two hidden layers while training (inverted: kept units are
+    /// scaled by 1/(1-p), so inference runs the plain network). 0 is the paper's model; left
+    /// out of the file when 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub dropout: f32,
+}
+
+fn is_zero(v: &f32) -> bool {
+    *v == 0.0
 }
 
 fn one() -> usize {
@@ -53,7 +62,7 @@ fn is_one(v: &usize) -> bool {
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 1 }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 1, dropout: 0.0 }
     }
 }
 

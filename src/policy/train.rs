@@ -248,17 +248,22 @@ pub fn sample_index(demos: &[Demo]) -> Vec<(usize, usize)> {
 /// threads, and the chunks run in parallel.
 pub const CHUNK: usize = 32;
 
-/// One AdamW step of the native trainer on `b`: the loss before the step.
-pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Batch, grip_weight: f32) -> Result<f32> {
+/// One AdamW step of the native trainer on `b`: the loss before the step. With the policy's
+/// head dropout on, each gradient chunk draws its masks from `dropout_seed` and its index (so
+/// the step stays the same at any thread count).
+pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Batch, grip_weight: f32, dropout_seed: u64) -> Result<f32> {
     use rayon::prelude::*;
     let per = net.config.tokens() * net.config.token_dim();
     let (g, ch) = (PolicyConfig::GLOBAL_DIM, net.config.chunk());
     let chunks: Vec<std::ops::Range<usize>> = (0..b.len).step_by(CHUNK).map(|s| s..(s + CHUNK).min(b.len)).collect();
     let model: &NativePolicy = net;
+    let p = model.config.dropout;
     let parts = chunks
         .par_iter()
-        .map(|r| -> Result<(f32, f32, Vec<f32>)> {
-            let fw = model.forward(&b.tokens[r.start * per..r.end * per], &b.global[r.start * g..r.end * g], r.len())?;
+        .enumerate()
+        .map(|(i, r)| -> Result<(f32, f32, Vec<f32>)> {
+            let masks = (p > 0.0).then(|| model.dropout_masks(r.len(), p, &mut ChaCha8Rng::seed_from_u64(dropout_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ i as u64)));
+            let fw = model.forward_masked(&b.tokens[r.start * per..r.end * per], &b.global[r.start * g..r.end * g], r.len(), masks)?;
             let (delta, grip) = (&b.delta[r.start * 6 * ch..r.end * 6 * ch], &b.grip[r.start * ch..r.end * ch]);
             let (sq, bce) = native::loss_sums(&fw, delta, grip);
             let mut part = vec![0.0f32; model.weights.len()];
@@ -310,7 +315,7 @@ pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         // Cosine decay to a tenth: the last steps settle instead of bouncing.
         opt.lr = crate::nn::cosine_lr(tc.lr, s, steps, 0.1);
         let b = draw(&c, norm, train, &index, tc, &mut rng)?;
-        let l = step(&mut net, &mut opt, &mut grad, &b, tc.grip_weight)?;
+        let l = step(&mut net, &mut opt, &mut grad, &b, tc.grip_weight, tc.seed.wrapping_add(1 + s as u64))?;
         if !l.is_finite() {
             return Err(Error::Runtime(format!("policy training: the loss became {l} at step {s}")));
         }

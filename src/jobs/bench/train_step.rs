@@ -61,7 +61,7 @@ pub fn suite(short: bool) -> Result<Vec<Figure>> {
         let mut net = NativePolicy::from_params(&config, &reference.params)?;
         let mut opt = AdamW::new(net.weights.len(), tc.lr, tc.weight_decay);
         let mut grad = Vec::new();
-        let ms = pool.install(|| time(n, reps, || step(&mut net, &mut opt, &mut grad, &b, tc.grip_weight).map(|_| ())))?;
+        let ms = pool.install(|| time(n, reps, || step(&mut net, &mut opt, &mut grad, &b, tc.grip_weight, 0).map(|_| ())))?;
         figures.push(Figure::at_most(
             &format!("native_train_step_{threads}t_ms"),
             ms,

@@ -92,7 +92,7 @@ fn model_spec(a: &Arm) -> ModelSpec {
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), ..pc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), ..tc },
     }
 }
@@ -153,6 +153,9 @@ fn describe(a: &Arm, control: &Arm) -> String {
     }
     if m.policy.chunk != c.policy.chunk {
         out.push(format!("chunk {} (temporal ensemble)", m.policy.chunk));
+    }
+    if m.policy.dropout != c.policy.dropout {
+        out.push(format!("head dropout {}", m.policy.dropout));
     }
     if m.train.dart != c.train.dart {
         out.push(format!("DART noise {} mm", m.train.dart * 1e3));
@@ -283,7 +286,7 @@ mod tests {
         let json = serde_json::to_string(&c).unwrap();
         // A chunk of 1 and no DART are left out, so the caches filled before they existed
         // still answer for the control.
-        assert!(!json.contains("chunk") && !json.contains("dart"), "{json}");
+        assert!(!json.contains("chunk") && !json.contains("dart") && !json.contains("\"dropout\":0"), "{json}");
         let m = model_spec(&Arm { chunk: Some(10), history: Some(10), dart: Some(0.003), ..Arm::default() });
         assert_eq!((m.policy.chunk, m.policy.history, m.train.dart), (10, 10, 0.003));
         assert_eq!(describe(&Arm { chunk: Some(10), ..Arm::default() }, &Arm::default()), "chunk 10 (temporal ensemble)");

@@ -77,18 +77,22 @@ impl NativePolicy {
             linear_back(&ddelta, &fw.m2, b, hd, self.w("delta.w"), Some(&mut dm2), dw, db);
             linear_back(&dgrip, &fw.m2, b, hd, self.w("grip.w"), Some(&mut dm2g), gw, gb);
         }
-        for ((v, w), m) in dm2.iter_mut().zip(&dm2g).zip(&fw.m2) {
-            *v = if *m > 0.0 { *v + w } else { 0.0 };
+        // Through the ReLU (and the dropout mask, which scales the kept units: `m` is after it,
+        // so a dropped unit reads 0 like an inactive one).
+        let (mask1, mask2) = match &fw.masks {
+            Some((a, b)) => (Some(a), Some(b)),
+            None => (None, None),
+        };
+        for (i, ((v, w), m)) in dm2.iter_mut().zip(&dm2g).zip(&fw.m2).enumerate() {
+            *v = if *m > 0.0 { (*v + w) * mask2.map_or(1.0, |k| k[i]) } else { 0.0 };
         }
         let mut dm1 = Vec::new();
         {
             let [dw, db] = grads(self, grad, ["mlp2.w", "mlp2.b"]);
             linear_back(&dm2, &fw.m1, b, hd, self.w("mlp2.w"), Some(&mut dm1), dw, db);
         }
-        for (v, m) in dm1.iter_mut().zip(&fw.m1) {
-            if *m <= 0.0 {
-                *v = 0.0;
-            }
+        for (i, (v, m)) in dm1.iter_mut().zip(&fw.m1).enumerate() {
+            *v = if *m > 0.0 { *v * mask1.map_or(1.0, |k| k[i]) } else { 0.0 };
         }
         let mut dhin = Vec::new();
         {

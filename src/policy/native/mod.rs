@@ -175,6 +175,8 @@ pub struct Forward {
     pub(crate) hin: Vec<f32>,
     pub(crate) m1: Vec<f32>,
     pub(crate) m2: Vec<f32>,
+    /// Dropout masks on `m1` and `m2` (0 or 1/(1-p)); empty without dropout.
+    pub(crate) masks: Option<(Vec<f32>, Vec<f32>)>,
     /// `[B, 6 · chunk]` normalised deltas.
     pub delta: Vec<f32>,
     /// `[B, chunk]` gripper logits.
@@ -207,6 +209,20 @@ impl NativePolicy {
 
     /// Forward pass on `batch` samples: `tokens` `[B, N, F]` (normalised), `global` `[B, 1]`.
     pub fn forward(&self, tokens: &[f32], global: &[f32], batch: usize) -> Result<Forward> {
+        self.forward_masked(tokens, global, batch, None)
+    }
+
+    /// Inverted-dropout masks for the head MLP's hidden layers of `batch` samples: each unit
+    /// dropped with probability `p`, kept ones scaled by 1/(1-p).
+    pub fn dropout_masks(&self, batch: usize, p: f32, rng: &mut impl rand::Rng) -> (Vec<f32>, Vec<f32>) {
+        let keep = 1.0 / (1.0 - p);
+        let mut draw = || (0..batch * self.config.mlp_hidden).map(|_| if rng.random::<f32>() < p { 0.0 } else { keep }).collect::<Vec<f32>>();
+        let m1 = draw();
+        (m1, draw())
+    }
+
+    /// The forward pass with the head MLP's dropout `masks` applied (training).
+    pub fn forward_masked(&self, tokens: &[f32], global: &[f32], batch: usize, masks: Option<(Vec<f32>, Vec<f32>)>) -> Result<Forward> {
         let c = &self.config;
         let (n, f, d) = (c.tokens(), c.token_dim(), c.d_model);
         if tokens.len() != batch * n * f || global.len() != batch * PolicyConfig::GLOBAL_DIM || c.heads == 0 || d % c.heads != 0 {
@@ -283,10 +299,20 @@ impl NativePolicy {
             h[d..].copy_from_slice(&global[b * PolicyConfig::GLOBAL_DIM..][..PolicyConfig::GLOBAL_DIM]);
         }
         let hd = c.mlp_hidden;
+        if masks.as_ref().is_some_and(|(a, b)| a.len() != batch * hd || b.len() != batch * hd) {
+            return Err(Error::Runtime(format!("policy dropout masks: expected {} values per layer", batch * hd)));
+        }
         linear(&out.hin, batch, gd, self.w("mlp1.w"), self.w("mlp1.b"), &mut out.m1);
         out.m1.iter_mut().for_each(|v| *v = v.max(0.0));
+        if let Some((m, _)) = &masks {
+            out.m1.iter_mut().zip(m).for_each(|(v, k)| *v *= k);
+        }
         linear(&out.m1, batch, hd, self.w("mlp2.w"), self.w("mlp2.b"), &mut out.m2);
         out.m2.iter_mut().for_each(|v| *v = v.max(0.0));
+        if let Some((_, m)) = &masks {
+            out.m2.iter_mut().zip(m).for_each(|(v, k)| *v *= k);
+        }
+        out.masks = masks;
         linear(&out.m2, batch, hd, self.w("delta.w"), self.w("delta.b"), &mut out.delta);
         linear(&out.m2, batch, hd, self.w("grip.w"), self.w("grip.b"), &mut out.grip);
         Ok(out)
