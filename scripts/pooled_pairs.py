@@ -1,0 +1,55 @@
+#!/usr/bin/env python3
+"""Pooled paired comparison of a sweep's arms against its control, over every task and split.
+
+A sweep report tests each (task, arm, split) and each task pooled over its splits; this adds
+the test over all tasks at once: episodes are paired by (task, split, seed), and McNemar's
+exact test (two-sided) is run on the discordant pairs of each arm against the control.
+
+    python3 scripts/pooled_pairs.py results/validation/method/episodes.jsonl [--control default]
+"""
+import argparse
+import json
+import math
+from collections import OrderedDict
+
+
+def mcnemar_exact(wins: int, losses: int) -> float:
+    n, k = wins + losses, min(wins, losses)
+    if n == 0:
+        return 1.0
+    return min(1.0, 2.0 * sum(math.comb(n, i) for i in range(k + 1)) / 2**n)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("episodes")
+    ap.add_argument("--control", default=None, help="the control arm (default: the first arm in the file)")
+    a = ap.parse_args()
+    success, arms = {}, OrderedDict()
+    with open(a.episodes) as f:
+        for line in f:
+            r = json.loads(line)
+            arms.setdefault(r["variant"], None)
+            success[(r["task"], r["variant"], r["split"], r["seed"])] = bool(r["success"])
+    control = a.control or next(iter(arms))
+    print(f"| arm | successes | control | wins | losses | McNemar p |\n|---|---:|---:|---:|---:|---:|")
+    for arm in arms:
+        if arm == control:
+            continue
+        s = c = wins = losses = n = 0
+        for (task, v, split, seed), ok in success.items():
+            if v != arm:
+                continue
+            base = success.get((task, control, split, seed))
+            if base is None:
+                raise SystemExit(f"{a.episodes}: {task} {split} seed {seed} has no '{control}' episode to pair with")
+            n += 1
+            s += ok
+            c += base
+            wins += ok and not base
+            losses += base and not ok
+        print(f"| {arm} | {s}/{n} | {c}/{n} | {wins} | {losses} | {mcnemar_exact(wins, losses):.2g} |")
+
+
+if __name__ == "__main__":
+    main()
