@@ -286,7 +286,8 @@ mod tests {
         let json = serde_json::to_string(&c).unwrap();
         // A chunk of 1 and no DART are left out, so the caches filled before they existed
         // still answer for the control.
-        assert!(!json.contains("chunk") && !json.contains("dart") && !json.contains("\"dropout\":0"), "{json}");
+        assert!(!json.contains("chunk") && !json.contains("dart"), "{json}");
+        assert!(serde_json::to_value(&c.policy).unwrap().get("dropout").is_none(), "{json}");
         let m = model_spec(&Arm { chunk: Some(10), history: Some(10), dart: Some(0.003), ..Arm::default() });
         assert_eq!((m.policy.chunk, m.policy.history, m.train.dart), (10, 10, 0.003));
         assert_eq!(describe(&Arm { chunk: Some(10), ..Arm::default() }, &Arm::default()), "chunk 10 (temporal ensemble)");
