@@ -175,7 +175,7 @@ pub struct Forward {
     pub(crate) hin: Vec<f32>,
     pub(crate) m1: Vec<f32>,
     pub(crate) m2: Vec<f32>,
-    /// Dropout masks on `m1` and `m2` (0 or 1/(1-p)); empty without dropout.
+    /// Dropout masks on `m1` and `m2` (0 or 1/(1-p)); `None` without dropout.
     pub(crate) masks: Option<(Vec<f32>, Vec<f32>)>,
     /// `[B, 6 · chunk]` normalised deltas.
     pub delta: Vec<f32>,
