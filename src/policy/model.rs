@@ -48,7 +48,9 @@ pub struct PolicyConfig {
     pub dropout: f32,
 }
 
-fn is_zero(v: &f32) -> bool {
+/// For `skip_serializing_if`: an option at its "off" value is left out of the files (here and
+/// in `train::TrainConfig`), so older checkpoints and cache keys stay as they were.
+pub(crate) fn is_zero(v: &f32) -> bool {
     *v == 0.0
 }
 

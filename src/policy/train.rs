@@ -56,13 +56,9 @@ pub struct TrainConfig {
     /// Gaussian noise added to each executed translation step while the label stays the
     /// expert's action, which then corrects from the perturbed state. 0: the expert's own
     /// actions are executed. Left out of the file when 0 (older files and cache keys stay).
-    #[serde(default, skip_serializing_if = "is_zero")]
+    #[serde(default, skip_serializing_if = "crate::policy::model::is_zero")]
     pub dart: f32,
     pub seed: u64,
-}
-
-fn is_zero(v: &f32) -> bool {
-    *v == 0.0
 }
 
 fn default_epochs() -> f32 {
