@@ -248,8 +248,8 @@ enum Command {
         #[arg(long, default_value_t = 2)]
         history: usize,
         /// Actions predicted per step, executed as ACT's temporal ensemble (1 = the paper's
-        /// single-step head).
-        #[arg(long, default_value_t = 1)]
+        /// single-step head; 10 chosen on validation seeds).
+        #[arg(long, default_value_t = 10)]
         chunk: usize,
         /// DART noise: std (m) of Gaussian noise on the demonstrations' executed steps, the
         /// labels staying the expert's corrections (0 = none).

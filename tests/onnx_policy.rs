@@ -44,17 +44,18 @@ fn inputs(len: usize, seed: u32) -> Vec<f32> {
 #[test]
 fn exported_policies_match_the_native_engine() {
     let dir = tmp("match");
-    // A policy with an action chunk of 4: its heads are 4 steps wide, and so must the graph's be.
-    let mut chunked = Checkpoint::load(&common::path("results/quick/models/lift_gated")).unwrap();
-    chunked.meta.policy.chunk = 4;
-    chunked.policy = afford2act::policy::KeypointPolicy::init(chunked.meta.policy.clone(), 5).unwrap();
-    let chunked_stem = dir.join("lift_chunk4");
-    chunked.save(&chunked_stem).unwrap();
-    let chunked_stem = chunked_stem.to_string_lossy().into_owned();
-    for stem in ["results/quick/models/lift_gated", "results/paper/models/stir_no-gating", chunked_stem.as_str()] {
+    // The shipped policies have the default 10-step action chunk; a single-step head (the
+    // paper's, and the sweeps' pinned one) is exported too: the graph's heads follow the width.
+    let mut single = Checkpoint::load(&common::path("results/quick/models/lift_gated")).unwrap();
+    single.meta.policy.chunk = 1;
+    single.policy = afford2act::policy::KeypointPolicy::init(single.meta.policy.clone(), 5).unwrap();
+    let single_stem = dir.join("lift_chunk1");
+    single.save(&single_stem).unwrap();
+    let single_stem = single_stem.to_string_lossy().into_owned();
+    for stem in ["results/quick/models/lift_gated", "results/paper/models/stir_no-gating", single_stem.as_str()] {
         let ckpt = Checkpoint::load(&common::path(stem)).unwrap();
         let c = &ckpt.policy.config;
-        assert_eq!(c.chunk(), if stem == chunked_stem { 4 } else { 1 }, "{stem}");
+        assert_eq!(c.chunk(), if stem == single_stem { 1 } else { 10 }, "{stem}");
         let onnx = dir.join(format!("{}.onnx", stem.replace('/', "_")));
         export(stem, &onnx);
         let native = NativePolicy::from_params(c, &ckpt.policy.params).unwrap();

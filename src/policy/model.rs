@@ -37,8 +37,10 @@ pub struct PolicyConfig {
     /// Actions predicted per step (ACT's action chunk): the heads give the next `chunk` steps'
     /// deltas and gripper logits, and the agent executes the temporal ensemble of every
     /// prediction made for the current step (`policy::ensemble`). 1 is the paper's
-    /// single-step head. Left out of the file when 1, so older checkpoints (and the sweep
-    /// cache's hashes) stay as they were.
+    /// single-step head; the default, 10, won against it on the validation seeds
+    /// (`results/validation/method/`). Left out of the file when 1, and a file without it is
+    /// read as 1: checkpoints written before chunking existed (and the sweep cache's hashes of
+    /// single-step policies) stay as they were.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub chunk: usize,
     /// Dropout on the head MLP's two hidden layers while training (inverted: kept units are
@@ -64,7 +66,7 @@ fn is_one(v: &usize) -> bool {
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 1, dropout: 0.0 }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0 }
     }
 }
 

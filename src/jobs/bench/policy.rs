@@ -1,5 +1,6 @@
-//! `bench --suite quick|paper`: the closed-loop policy benchmark. Per task: demonstrations,
-//! training (and the no-gating ablation), closed-loop evaluation; checkpoints under
+//! `bench --suite quick|paper|gate`: the closed-loop policy benchmark. Per task: demonstrations
+//! (once per front end), training of each variant (gated, the no-gating ablation, the learned
+//! front end), closed-loop evaluation; checkpoints under
 //! `<out>/models/`, episode records appended as each task finishes, then tables and plots.
 
 use std::path::{Path, PathBuf};
@@ -11,12 +12,12 @@ use crate::error::Result;
 use crate::eval::report::{self, Table};
 use crate::jobs::train::{demonstrations, fit};
 use crate::jobs::{Progress, Setup};
-use crate::keypoints::PerceptionSpec;
+use crate::keypoints::{PerceptionSpec, Reference};
 use crate::policy::PolicyConfig;
-use crate::policy::train::TrainConfig;
+use crate::policy::train::{Demo, TrainConfig};
 
 /// A benchmark suite: which tasks, how many demonstrations, how long to train, how many
-/// episodes per split, and whether to run the gating ablation.
+/// episodes per split, and which policy variants to train and evaluate per task.
 #[derive(Debug, Clone)]
 pub struct Suite {
     pub name: String,
@@ -26,13 +27,44 @@ pub struct Suite {
     pub policy: PolicyConfig,
     pub episodes: usize,
     pub splits: Vec<Split>,
-    pub ablation: bool,
+    /// The first is the one the others are compared with (paired, per episode).
+    pub variants: Vec<Variant>,
+}
+
+/// One policy a suite trains per task: its name in the tables, the gate on or off, and the
+/// perception its demonstrations' keypoints and its episodes run on.
+#[derive(Debug, Clone)]
+pub struct Variant {
+    pub name: String,
+    pub gating: bool,
     pub perception: PerceptionSpec,
+}
+
+impl Variant {
+    fn new(name: &str, gating: bool, perception: &str) -> Self {
+        Variant { name: name.into(), gating, perception: PerceptionSpec { perception: perception.into(), tracker: "lk".into(), config: Default::default() } }
+    }
+
+    /// The oracle front end (ground-truth masks and features, an upper bound), gated.
+    pub fn gated() -> Self {
+        Variant::new("gated", true, "oracle")
+    }
+
+    /// The paper's ablation: uniform token weights, oracle front end.
+    pub fn no_gating() -> Self {
+        Variant::new("no-gating", false, "oracle")
+    }
+
+    /// The paper's method end to end: the learned affordance and descriptor nets, gated.
+    pub fn learned() -> Self {
+        Variant::new("learned-gated", true, "learned")
+    }
 }
 
 impl Suite {
     /// Two quick tasks, a few demonstrations, a few episodes per split: the README's first
-    /// command. Training is the default schedule (100 epochs, the last step kept).
+    /// command. Training is the default schedule (100 epochs, the last step kept); the gated
+    /// policy on the oracle front end and on the learned one.
     pub fn quick() -> Self {
         Suite {
             name: "quick".into(),
@@ -42,29 +74,28 @@ impl Suite {
             policy: PolicyConfig::default(),
             episodes: 6,
             splits: Split::ALL.to_vec(),
-            ablation: false,
-            perception: PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: Default::default() },
+            variants: vec![Variant::gated(), Variant::learned()],
         }
     }
 
     /// The paper's protocol: all six tasks, 40 demonstrations, 20 episodes per split, the
-    /// gating ablation.
+    /// gating ablation, the learned front end beside the oracle.
     pub fn paper() -> Self {
         Suite {
             name: "paper".into(),
             tasks: crate::task::shipped_paths(),
             demos: 40,
-            train: TrainConfig::default(),
             episodes: 20,
-            ablation: true,
+            variants: vec![Variant::gated(), Variant::no_gating(), Variant::learned()],
             ..Suite::quick()
         }
     }
 
-    /// The CI regression gate: every task, the quick suite's demonstrations, 10 episodes per split
-    /// (a paired test can see a drop there; at 6 it barely can).
+    /// The CI regression gate: every task, the quick suite's demonstrations, 10 episodes per
+    /// split (a paired test can see a drop there; at 6 it barely can), the oracle front end
+    /// only (the learned one would add ~7 minutes to CI's budget; `keypoints` tests cover it).
     pub fn gate() -> Self {
-        Suite { name: "gate".into(), tasks: crate::task::shipped_paths(), episodes: 10, ..Suite::quick() }
+        Suite { name: "gate".into(), tasks: crate::task::shipped_paths(), episodes: 10, variants: vec![Variant::gated()], ..Suite::quick() }
     }
 }
 
@@ -80,13 +111,24 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
         let setup = Setup::load(path, scene)?;
         let Setup { task, scene, robot } = &setup;
         let name = task.config().name.clone();
-        let bar = progress.phase(&format!("{name}: demonstrations"), suite.demos as u64);
-        let (reference, demos) = demonstrations(&task, &scene, &robot, &suite.perception, suite.demos, suite.train.dart, &bar)?;
-        bar.finish_and_clear();
-        let variants: &[(&str, bool)] = if suite.ablation { &[("gated", true), ("no-gating", false)] } else { &[("gated", true)] };
-        for &(variant, gating) in variants {
+        // Demonstrations once per front end: the variants on one share them.
+        let mut collected: Vec<(String, Arc<(Reference, Vec<Demo>)>)> = Vec::new();
+        for v in &suite.variants {
+            let key = format!("{}/{}", v.perception.perception, v.perception.tracker);
+            let data = match collected.iter().find(|(k, _)| *k == key) {
+                Some((_, d)) => d.clone(),
+                None => {
+                    let bar = progress.phase(&format!("{name}: demonstrations ({key})"), suite.demos as u64);
+                    let d = Arc::new(demonstrations(task, scene, robot, &v.perception, suite.demos, suite.train.dart, &bar)?);
+                    bar.finish_and_clear();
+                    collected.push((key, d.clone()));
+                    d
+                }
+            };
+            let (reference, demos) = (&data.0, &data.1);
+            let variant = v.name.as_str();
             let bar = progress.phase(&format!("{name}: training {variant}"), 1);
-            let ckpt = fit(task.as_ref(), &reference, &demos, &suite.perception, PolicyConfig { gating, ..suite.policy.clone() }, &suite.train, &|s, steps, l| {
+            let ckpt = fit(task.as_ref(), reference, demos, &v.perception, PolicyConfig { gating: v.gating, ..suite.policy.clone() }, &suite.train, &|s, steps, l| {
                 bar.set_length(steps as u64);
                 bar.set_position(s as u64 + 1);
                 bar.set_message(format!("{name}: training {variant} (loss {l:.3})"));
@@ -95,8 +137,8 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             crate::jobs::train::save(&ckpt, &out.join("models").join(format!("{name}_{variant}")))?;
             let s = &ckpt.meta.summary;
             notes.push(format!(
-                "{name} / {variant}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, {} parameters, {} steps in {:.1} s (weights of step {} kept), final loss {:.3}{}",
-                demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, s.parameters, s.steps, s.seconds, s.selected_step,
+                "{name} / {variant}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, chunk {}, {} parameters, {} steps in {:.1} s (weights of step {} kept), final loss {:.3}{}",
+                demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, ckpt.meta.policy.chunk(), s.parameters, s.steps, s.seconds, s.selected_step,
                 s.losses.last().map_or(f32::NAN, |l| l.1),
                 s.val_losses.last().map_or(String::new(), |v| format!(" (validation {:.3})", v.1)),
             ));
@@ -108,7 +150,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             records.extend(res.into_iter().map(|r| r.record));
         }
     }
-    let perception = format!("affordance and features `{}`, tracker `{}` (oracle = ground truth, an upper bound)", suite.perception.perception, suite.perception.tracker);
+    let perception = suite.variants.iter().map(|v| format!("{}: affordance and features `{}`, tracker `{}`", v.name, v.perception.perception, v.perception.tracker)).collect::<Vec<_>>().join("; ") + " (oracle = ground truth, an upper bound)";
     let table = Table::of(suite.name.clone(), perception, start.elapsed().as_secs_f64(), notes, &records);
     report::write(out, &table)?;
     Ok(table)
