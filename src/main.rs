@@ -258,6 +258,10 @@ enum Command {
         /// Dropout on the policy's head MLP while training (0 = none).
         #[arg(long, default_value_t = 0.0)]
         dropout: f32,
+        /// Observability diagnostic: the points the task's expert reads (poses, sweep's
+        /// crumbs) join the object tokens (simulation only).
+        #[arg(long)]
+        privileged: bool,
         #[arg(long, default_value = "oracle")]
         perception: String,
         #[arg(long, default_value = "lk")]
@@ -501,8 +505,8 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dropout, perception, tracker, out } => {
-            let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, ..Default::default() } };
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dropout, privileged, perception, tracker, out } => {
+            let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, ..Default::default() } };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, ..Default::default() };
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, train, out })

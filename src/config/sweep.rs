@@ -77,6 +77,9 @@ pub struct Arm {
     pub dart: Option<f32>,
     /// Dropout on the policy's head MLP (train time).
     pub dropout: Option<f32>,
+    /// The observability diagnostic: the expert's state points join the tokens (train and
+    /// test time; `PipelineConfig::privileged`).
+    pub privileged: Option<bool>,
 }
 
 impl Arm {
@@ -98,6 +101,7 @@ impl Arm {
             chunk: self.chunk.or(base.chunk),
             dart: self.dart.or(base.dart),
             dropout: self.dropout.or(base.dropout),
+            privileged: self.privileged.or(base.privileged),
         }
     }
 

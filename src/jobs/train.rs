@@ -50,7 +50,13 @@ pub fn recorded_demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot:
 
 /// Trains a policy on keypoint demonstrations. `progress(step, steps, loss)` reports training.
 pub fn fit(task: &dyn Task, reference: &Reference, demos: &[Demo], perception: &PerceptionSpec, policy: PolicyConfig, tc: &TrainConfig, progress: &dyn Fn(usize, usize, f32)) -> Result<Checkpoint> {
-    let policy = PolicyConfig { k_object: reference.anchors.len(), ..policy };
+    // The privileged diagnostic's state points are object tokens too (as many per frame as
+    // the task's `expert_reads` gives).
+    let extra = match (perception.config.privileged, demos.first().and_then(|d| d.frames.first())) {
+        (true, Some(f)) => f.points.len().saturating_sub(reference.anchors.len() + policy.n_ee),
+        _ => 0,
+    };
+    let policy = PolicyConfig { k_object: reference.anchors.len() + extra, ..policy };
     let (tr, val) = train::split_demos(demos, tc.val_fraction);
     let normalizer = train::fit_normalizer(&policy, tr)?;
     let mut model = KeypointPolicy::init(policy.clone(), tc.seed)?;

@@ -72,11 +72,17 @@ pub struct PipelineConfig {
     /// ablation of that prior; older policies, stored without it, have no workspace either).
     #[serde(default)]
     pub full_frame: bool,
+    /// The observability diagnostic's privileged learner: after the tracked keypoints, the
+    /// projections of what the task's expert reads (`GroundTruth::state`: poses, sweep's
+    /// crumbs) join the object tokens, exact and confident. Simulation only; never a
+    /// benchmark row. Left out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub privileged: bool,
 }
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false }
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false }
     }
 }
 
@@ -109,7 +115,7 @@ impl PerceptionSpec {
         let stages = registry::PERCEPTION.iter().find(|(n, _, _)| *n == self.perception);
         let oracle_stage = stages.is_none_or(|(_, a, f)| *a == "oracle" || *f == "oracle");
         let ground_truth_strategy = matches!(self.config.strategy, Strategy::DetectorFeatures | Strategy::DetectorGrid | Strategy::SegmenterFeatures);
-        oracle_stage || self.tracker == "oracle" || ground_truth_strategy
+        oracle_stage || self.tracker == "oracle" || ground_truth_strategy || self.config.privileged
     }
 }
 
@@ -193,7 +199,7 @@ impl Pipeline {
     /// (The first frame always renders it: the oracle backends and the embedded detector and
     /// segmenter read it there.)
     pub fn tracking_needs_truth(&self) -> bool {
-        self.tracker.name() == "oracle"
+        self.tracker.name() == "oracle" || self.config.privileged
     }
 
     /// `affordance+features+tracker`, e.g. `oracle+oracle+lucas-kanade`.
@@ -337,6 +343,7 @@ impl Pipeline {
         }
         times.tracking_ms = ms(t);
         let state = TrackState { points: pts, visible: matches.iter().map(|m| m.confidence > 0.0).collect(), confidence: matches.iter().map(|m| m.confidence.clamp(0.0, 1.0)).collect() };
+        let state = self.with_privileged(obs, state)?;
         let (keypoints, ee_ms) = with_ee(obs, state);
         times.ee_ms = ee_ms;
         Ok(FirstFrame { heatmaps, masks, matches, keypoints, times })
@@ -345,36 +352,57 @@ impl Pipeline {
     /// A later step: track the object points, add the end-effector points.
     pub fn step(&mut self, obs: &Observation) -> Result<(Keypoints, StageTimes)> {
         let t = Instant::now();
-        let state = self.tracker.track(obs)?;
+        let tracked = self.tracker.track(obs)?;
+        let state = self.with_privileged(obs, tracked)?;
         let tracking_ms = ms(t);
         let (k, ee_ms) = with_ee(obs, state);
         Ok((k, StageTimes { tracking_ms, ee_ms, ..StageTimes::default() }))
     }
 }
 
-/// Appends the end-effector points projected through the camera model (off-screen points are
-/// kept, marked invisible).
-fn with_ee(obs: &Observation, s: TrackState) -> (Keypoints, f64) {
-    let t = Instant::now();
-    let n_object = s.points.len();
-    let mut k = Keypoints { points: s.points, confidence: s.confidence, visible: s.visible, n_object };
+impl Pipeline {
+    /// With `config.privileged`, the expert's state points appended to the object points.
+    fn with_privileged(&self, obs: &Observation, mut s: TrackState) -> Result<TrackState> {
+        if !self.config.privileged {
+            return Ok(s);
+        }
+        let truth = obs.truth.as_ref().ok_or_else(|| Error::Runtime("privileged perception needs the simulator's ground truth with every frame".into()))?;
+        if truth.state.is_empty() {
+            return Err(Error::Runtime("privileged perception: the environment gave no task state points".into()));
+        }
+        push_projected(obs, &truth.state, &mut s);
+        Ok(s)
+    }
+}
+
+/// Projects base-frame points through the camera model onto `s` (behind the camera: at the
+/// origin, invisible and unconfident; beyond the frame: kept, invisible).
+fn push_projected(obs: &Observation, points: &[nalgebra::Point3<f64>], s: &mut TrackState) {
     let (w, h) = (obs.frame.width, obs.frame.height);
-    for p in &obs.ee_points {
+    for p in points {
         match obs.camera.project(p) {
             Some(pr) => {
-                k.points.push([pr.u as f32, pr.v as f32]);
+                s.points.push([pr.u as f32, pr.v as f32]);
                 let v = pr.pixel(w, h).is_some();
-                k.visible.push(v);
-                k.confidence.push(v as u8 as f32);
+                s.visible.push(v);
+                s.confidence.push(v as u8 as f32);
             }
             None => {
-                k.points.push([0.0, 0.0]);
-                k.visible.push(false);
-                k.confidence.push(0.0);
+                s.points.push([0.0, 0.0]);
+                s.visible.push(false);
+                s.confidence.push(0.0);
             }
         }
     }
-    (k, ms(t))
+}
+
+/// Appends the end-effector points projected through the camera model (off-screen points are
+/// kept, marked invisible).
+fn with_ee(obs: &Observation, mut s: TrackState) -> (Keypoints, f64) {
+    let t = Instant::now();
+    let n_object = s.points.len();
+    push_projected(obs, &obs.ee_points, &mut s);
+    (Keypoints { points: s.points, confidence: s.confidence, visible: s.visible, n_object }, ms(t))
 }
 
 #[cfg(test)]

@@ -181,6 +181,7 @@ pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, tru
                 })
             })
             .collect(),
+        state: Vec::new(),
     });
     Ok(observation(world, frame, truth))
 }

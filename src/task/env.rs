@@ -84,7 +84,13 @@ impl<'a> SimEnv<'a> {
     pub fn observe(&mut self, truth: bool) -> Result<Observation> {
         let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: no episode (reset first)".into()))?;
         match (self.renderer.as_deref_mut(), ep.view.as_mut()) {
-            (Some(r), Some(v)) => view::observe(r, v, &ep.world, truth),
+            (Some(r), Some(v)) => {
+                let mut obs = view::observe(r, v, &ep.world, truth)?;
+                if let Some(t) = obs.truth.as_mut() {
+                    t.state = ep.task.expert_reads(&ep.world);
+                }
+                Ok(obs)
+            }
             _ => Err(Error::Runtime("SimEnv: frames were not asked for (Needs::frames) or there is no renderer".into())),
         }
     }

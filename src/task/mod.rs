@@ -17,6 +17,7 @@ pub mod sweep;
 use std::path::Path;
 use std::sync::Arc;
 
+use nalgebra::Point3;
 use rand_chacha::ChaCha8Rng;
 
 use crate::config::task::{Split, TaskConfig};
@@ -72,6 +73,24 @@ pub trait TaskSpec: Send + Sync + 'static {
     fn after_step(&self, _world: &mut World, _st: &mut TaskState, _ex: &mut Self::Expert) {}
     /// This step's sub-goal conditions (the rubric latches them).
     fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Self::Expert) -> Result<Vec<bool>>;
+    /// Points (base frame) at what the expert reads that varies at reset, always as many for
+    /// a task: the observability diagnostic feeds them to a privileged learner. By default
+    /// the pose of the task's object and of each prop, as its centre and a point 5 cm along
+    /// its local x axis (so the heading is there too); a task adds what else its expert reads.
+    fn expert_reads(&self, world: &World, st: &TaskState, _ex: &Self::Expert) -> Vec<Point3<f64>> {
+        pose_points(world, st)
+    }
+}
+
+/// The default `TaskSpec::expert_reads`: centre and x-axis point of the object and each prop.
+pub fn pose_points(world: &World, st: &TaskState) -> Vec<Point3<f64>> {
+    std::iter::once(st.main)
+        .chain(st.props.iter().map(|(_, id)| *id))
+        .flat_map(|id| {
+            let pose = world.object_pose(id);
+            [pose * Point3::origin(), pose * Point3::new(0.05, 0.0, 0.0)]
+        })
+        .collect()
 }
 
 /// A task as the rest of the crate holds it (`Arc<dyn Task>`, from `load`).
@@ -90,6 +109,7 @@ pub trait TaskEpisode: Send {
     fn keep_out(&self, world: &World) -> Vec<[f64; 3]>;
     fn after_step(&mut self, world: &mut World);
     fn evaluate(&mut self, world: &World) -> Result<Vec<bool>>;
+    fn expert_reads(&self, world: &World) -> Vec<Point3<f64>>;
 }
 
 struct Running<T: TaskSpec> {
@@ -113,6 +133,9 @@ impl<T: TaskSpec> TaskEpisode for Running<T> {
     }
     fn evaluate(&mut self, world: &World) -> Result<Vec<bool>> {
         self.task.evaluate(world, &mut self.st, &self.ex)
+    }
+    fn expert_reads(&self, world: &World) -> Vec<Point3<f64>> {
+        self.task.expert_reads(world, &self.st, &self.ex)
     }
 }
 

@@ -196,6 +196,16 @@ impl TaskSpec for Sweep {
         Ok(self.act(world, st, ex, rng))
     }
 
+    /// The poses, the crumbs' centroid now and where the pile started: the strokes are
+    /// planned from the crumbs, which no keypoint sits on.
+    fn expert_reads(&self, world: &World, st: &TaskState, ex: &Expert) -> Vec<Point3<f64>> {
+        let mut points = crate::task::pose_points(world, st);
+        let n = ex.crumbs.len().max(1) as f64;
+        let centroid = ex.crumbs.iter().map(|&c| world.object_pose(c).translation.vector).sum::<Vector3<f64>>() / n;
+        points.extend([Point3::from(centroid), Point3::from(ex.pile)]);
+        points
+    }
+
     /// The corridor the hand follows: the grasp sits beside the head (the handle trails), so
     /// while the bristles travel from behind the pile to the zone the hand sweeps a parallel
     /// strip that the brush's and the zone's own footprints do not cover.

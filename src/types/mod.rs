@@ -113,6 +113,11 @@ pub struct PartTruth {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct GroundTruth {
     pub parts: Vec<PartTruth>,
+    /// Base-frame points at what the task's scripted expert reads and what varies at reset
+    /// (object and prop centres, sweep's zone and crumbs, …; `TaskSpec::expert_reads`): the
+    /// observability diagnostic's privileged input (`PipelineConfig::privileged`), never a
+    /// policy's in the benchmark proper.
+    pub state: Vec<Point3<f64>>,
 }
 
 impl GroundTruth {

@@ -91,7 +91,7 @@ fn model_spec(a: &Arm) -> ModelSpec {
     let (tc, pc) = (TrainConfig::default(), PolicyConfig::default());
     ModelSpec {
         demos: a.demos.unwrap_or(40),
-        perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, ..Default::default() } },
+        perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), ..Default::default() } },
         policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), ..tc },
     }
@@ -156,6 +156,9 @@ fn describe(a: &Arm, control: &Arm) -> String {
     }
     if m.policy.dropout != c.policy.dropout {
         out.push(format!("head dropout {}", m.policy.dropout));
+    }
+    if m.perception.config.privileged != c.perception.config.privileged {
+        out.push(if m.perception.config.privileged { "privileged state tokens".into() } else { "keypoints only".into() });
     }
     if m.train.dart != c.train.dart {
         out.push(format!("DART noise {} mm", m.train.dart * 1e3));

@@ -1,0 +1,60 @@
+//! The observability diagnostic's privileged input: the points the expert reads reach the
+//! observation, stand where the task put them, and join the object tokens, frame after frame.
+
+mod common;
+
+use std::sync::Arc;
+
+use afford2act::config::SceneConfig;
+use afford2act::config::task::Split;
+use afford2act::jobs::keypoints as kpeval;
+use afford2act::keypoints::{Pipeline, PipelineConfig};
+use afford2act::render::Renderer;
+use afford2act::sim::Robot;
+use afford2act::task::{self, SimEnv};
+use afford2act::types::{Action, Env, Needs, ResetOptions};
+
+#[test]
+fn the_privileged_pipeline_adds_the_experts_state_points_as_object_tokens() {
+    let t = task::load(&common::path("tasks/sweep.toml")).unwrap();
+    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let mut pipe = Pipeline::oracle(PipelineConfig { privileged: true, ..Default::default() }, "lk").unwrap();
+    assert!(pipe.tracking_needs_truth(), "the state points are read from every frame's ground truth");
+    let (reference, _) = kpeval::reference(&t, &scene, &robot, &mut pipe, &mut r).unwrap();
+    let k = reference.anchors.len();
+    let (zone_distance, pile_radius) = (t.config().param("zone_distance"), t.config().param("pile_radius"));
+    let mut env = SimEnv::new(t, &scene, robot, Some(&mut r));
+    let needs = Needs { frames: true, truth_first: true, truth_tracking: true, privileged: false };
+    let step = env.reset(300_007, &ResetOptions { split: Split::Seen, instance: 0, needs }).unwrap();
+    let obs = &step.observation;
+    let state = obs.truth.as_ref().unwrap().state.clone();
+    // Brush and zone, a centre and an x-axis point each, then the crumbs' centroid and where
+    // the pile started.
+    assert_eq!(state.len(), 6);
+    // (Poses come from the f32 physics engine: agreement to its precision.)
+    for i in [0, 2] {
+        assert!(((state[i + 1] - state[i]).norm() - 0.05).abs() < 1e-6, "axis point {i}: {state:?}");
+    }
+    // The task file puts the zone `zone_distance` ahead of the pile, the crumbs round it.
+    assert!(((state[2].xy() - state[5].xy()).norm() - zone_distance).abs() < 1e-5, "{state:?}");
+    assert!((state[4].xy() - state[5].xy()).norm() < pile_radius, "{state:?}");
+    let first = pipe.start(obs, &reference).unwrap();
+    assert_eq!((first.keypoints.n_object, first.keypoints.points.len()), (k + 6, k + 6 + 4));
+    for (i, p) in state.iter().enumerate() {
+        let pr = obs.camera.project(p).unwrap();
+        let got = first.keypoints.points[k + i];
+        assert!((got[0] - pr.u as f32).abs() < 1e-3 && (got[1] - pr.v as f32).abs() < 1e-3, "state point {i}: {got:?} vs ({}, {})", pr.u, pr.v);
+        assert_eq!(first.keypoints.confidence[k + i], 1.0, "state point {i} is in view and exact");
+    }
+    // A later frame: the tokens are there again, read from that frame's state.
+    let s = env.step(&Action { ee_delta: [0.0; 6], gripper: 0.0 }).unwrap();
+    let (later, _) = pipe.step(&s.observation).unwrap();
+    assert_eq!(later.n_object, k + 6);
+    // Without ground truth (a real camera) the privileged pipeline refuses by name.
+    let mut plain = s.observation.clone();
+    plain.truth = None;
+    let e = pipe.step(&plain).unwrap_err().to_string();
+    assert!(e.contains("privileged") && e.contains("ground truth"), "{e}");
+}
