@@ -8,11 +8,15 @@ use std::sync::Arc;
 use afford2act::config::SceneConfig;
 use afford2act::config::task::Split;
 use afford2act::jobs::keypoints as kpeval;
-use afford2act::keypoints::{Pipeline, PipelineConfig};
+use afford2act::jobs::train;
+use afford2act::keypoints::{PerceptionSpec, Pipeline, PipelineConfig};
+use afford2act::policy::train::TrainConfig;
+use afford2act::policy::{Checkpoint, KeypointAgent, PolicyConfig};
 use afford2act::render::Renderer;
 use afford2act::sim::Robot;
 use afford2act::task::{self, SimEnv};
-use afford2act::types::{Action, Env, Needs, ResetOptions};
+use afford2act::types::{Action, Env, Needs, ResetOptions, RolloutOptions, rollout};
+use indicatif::ProgressBar;
 
 #[test]
 fn the_privileged_pipeline_adds_the_experts_state_points_as_object_tokens() {
@@ -57,4 +61,33 @@ fn the_privileged_pipeline_adds_the_experts_state_points_as_object_tokens() {
     plain.truth = None;
     let e = pipe.step(&plain).unwrap_err().to_string();
     assert!(e.contains("privileged") && e.contains("ground truth"), "{e}");
+}
+
+#[test]
+fn a_privileged_policy_trains_saves_loads_and_runs_an_episode() {
+    let t = task::load(&common::path("tasks/lift.toml")).unwrap();
+    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
+    let spec = PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig { privileged: true, ..Default::default() } };
+    let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
+    let c = train::train_policy(&t, &scene, &robot, &spec, PolicyConfig::default(), &tc, 3, &ProgressBar::hidden(), &|_, _, _| {}).unwrap();
+    // Lift's expert reads the mug's pose alone: two state points after the 15 anchors.
+    assert_eq!((c.meta.reference.anchors.len(), c.meta.policy.k_object, c.meta.perception.config.k_object), (15, 17, 15));
+    let dir = std::env::temp_dir().join(format!("a2a_privileged_{}", std::process::id()));
+    let stem = dir.join("lift");
+    train::save(&c, &stem).unwrap();
+    let loaded = Arc::new(Checkpoint::load(&stem).unwrap());
+    assert!(loaded.meta.perception.reads_truth(), "never on a real camera");
+    let mut agent = KeypointAgent::new(loaded).unwrap();
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let mut env = SimEnv::new(t, &scene, robot, Some(&mut r));
+    let rec = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, 0, 300_011).variant("privileged"), &mut ()).unwrap().record;
+    assert!(rec.error.is_none() && rec.steps > 10, "{:?} after {} steps", rec.error, rec.steps);
+    // A privileged checkpoint whose K does not exceed its anchors is refused by field.
+    let js = stem.with_extension("json");
+    let text = std::fs::read_to_string(&js).unwrap().replace("\"k_object\": 17", "\"k_object\": 15");
+    std::fs::write(&js, text).unwrap();
+    let e = Checkpoint::load(&stem).err().expect("refused").to_string();
+    assert!(e.contains("policy.k_object") && e.contains("lift.json"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -77,11 +77,16 @@ impl Checkpoint {
         if c.heads == 0 || c.d_model % c.heads != 0 || c.layers > 8 || c.tokens() == 0 {
             return Err(Error::invalid(&js, "policy", format!("d_model {} must be a positive multiple of heads {}", c.d_model, c.heads)));
         }
-        if meta.reference.anchors.len() != c.k_object {
-            return Err(Error::invalid(&js, "policy.k_object", format!("is {}, but the reference holds {} anchors", c.k_object, meta.reference.anchors.len())));
+        // The observability diagnostic's privileged state points are object tokens after the
+        // anchors; otherwise the object tokens are the anchors.
+        let anchors = meta.reference.anchors.len();
+        let privileged = meta.perception.config.privileged;
+        if (privileged && anchors >= c.k_object) || (!privileged && anchors != c.k_object) {
+            let want = if privileged { "more than" } else { "as many as" };
+            return Err(Error::invalid(&js, "policy.k_object", format!("is {}, but the reference holds {anchors} anchors (it needs {want} them)", c.k_object)));
         }
-        if meta.perception.config.k_object != c.k_object {
-            return Err(Error::invalid(&js, "perception.config.k_object", format!("is {}, the policy's K is {}", meta.perception.config.k_object, c.k_object)));
+        if meta.perception.config.k_object != anchors {
+            return Err(Error::invalid(&js, "perception.config.k_object", format!("is {}, the reference holds {anchors} anchors", meta.perception.config.k_object)));
         }
         let f = c.token_dim();
         if meta.normalizer.feature_mean.len() != f || meta.normalizer.feature_std.len() != f {
