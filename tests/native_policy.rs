@@ -182,7 +182,10 @@ fn demos(config: &PolicyConfig, count: usize, steps: usize) -> Vec<afford2act::p
 #[test]
 fn training_learns_keeps_the_best_check_and_is_the_same_on_any_thread_count() {
     use afford2act::policy::train::{self, TrainConfig};
-    let config = PolicyConfig::default();
+    // The single-step head: these demos' action is a function of the current keypoints only
+    // (a chunk's later steps also need the time, which `a_chunked_policy_learns_the_coming_steps`
+    // exposes); the default chunk's thread invariance is checked at the end.
+    let config = PolicyConfig { chunk: 1, ..PolicyConfig::default() };
     let all = demos(&config, 40, 30);
     let (tr, val) = train::split_demos(&all, 0.25);
     let norm = train::fit_normalizer(&config, tr).unwrap();
@@ -208,6 +211,19 @@ fn training_learns_keeps_the_best_check_and_is_the_same_on_any_thread_count() {
     // The untrained model's loss (step 0) against held-out demos: a quarter of it must go.
     assert!(best.1 < 0.75 * initial, "validation loss {} did not fall below 3/4 of the untrained loss {initial}", best.1);
     assert!(best.1 < first_val, "no later check beat the first ({first_val})");
+    let chunked = PolicyConfig::default();
+    assert_eq!(chunked.chunk, 10);
+    let norm = train::fit_normalizer(&chunked, tr).unwrap();
+    let tc = TrainConfig { steps: 40, ..TrainConfig::default() };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut p = KeypointPolicy::init(chunked.clone(), 1).unwrap();
+            let s = train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap();
+            (NativePolicy::from_params(&chunked, &p.params).unwrap().weights, s.losses)
+        })
+    };
+    assert_eq!(run(1), run(3), "the default chunk: 1 and 3 threads trained different weights");
 }
 
 #[test]

@@ -205,12 +205,16 @@ mod tests {
 
     #[test]
     fn a_checkpoint_without_a_chunk_reads_as_the_single_step_head() {
+        // The default's 10-step chunk is written; a chunk of 1 is left out of the file.
         let mut json = serde_json::to_value(PolicyConfig::default()).unwrap();
-        assert!(json.get("chunk").is_none(), "a chunk of 1 is left out of the file");
-        let old: PolicyConfig = serde_json::from_value(json.clone()).unwrap();
-        assert_eq!(old.chunk, 1);
-        json["chunk"] = 10.into();
-        let c: PolicyConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(json.get("chunk"), Some(&10.into()));
+        let c: PolicyConfig = serde_json::from_value(json.clone()).unwrap();
         assert_eq!(c.shapes().iter().find(|s| s.0 == "delta.w").unwrap().1, vec![60, 128]);
+        assert!(serde_json::to_value(PolicyConfig { chunk: 1, ..c }).unwrap().get("chunk").is_none());
+        // A file without the key (written before chunking existed) is a single-step head.
+        json.as_object_mut().unwrap().remove("chunk");
+        let old: PolicyConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(old.chunk, 1);
+        assert_eq!(old.shapes().iter().find(|s| s.0 == "delta.w").unwrap().1, vec![6, 128]);
     }
 }

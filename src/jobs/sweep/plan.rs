@@ -285,15 +285,18 @@ mod tests {
 
     #[test]
     fn method_arms_train_their_own_policy_and_leave_the_controls_cache_key_alone() {
-        let c = model_spec(&Arm::default());
+        // The shipped specs pin the single-step head: a chunk of 1, no DART and no privileged
+        // tokens are left out, so the caches filled before they existed still answer for the
+        // control.
+        let c = model_spec(&Arm { chunk: Some(1), ..Arm::default() });
         let json = serde_json::to_string(&c).unwrap();
-        // A chunk of 1 and no DART are left out, so the caches filled before they existed
-        // still answer for the control.
-        assert!(!json.contains("chunk") && !json.contains("dart"), "{json}");
+        assert!(!json.contains("chunk") && !json.contains("dart") && !json.contains("privileged"), "{json}");
+        assert!(serde_json::to_string(&model_spec(&Arm::default())).unwrap().contains("\"chunk\":10"), "the default policy's chunk");
         assert!(serde_json::to_value(&c.policy).unwrap().get("dropout").is_none(), "{json}");
         let m = model_spec(&Arm { chunk: Some(10), history: Some(10), dart: Some(0.003), ..Arm::default() });
         assert_eq!((m.policy.chunk, m.policy.history, m.train.dart), (10, 10, 0.003));
-        assert_eq!(describe(&Arm { chunk: Some(10), ..Arm::default() }, &Arm::default()), "chunk 10 (temporal ensemble)");
+        assert_eq!(describe(&Arm { chunk: Some(10), ..Arm::default() }, &Arm { chunk: Some(1), ..Arm::default() }), "chunk 10 (temporal ensemble)");
+        assert_eq!(describe(&Arm { privileged: Some(true), ..Arm::default() }, &Arm::default()), "privileged state tokens");
         assert_eq!(describe(&Arm { dart: Some(0.003), ..Arm::default() }, &Arm::default()), "DART noise 3 mm");
     }
 }
