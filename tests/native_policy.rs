@@ -179,6 +179,16 @@ fn demos(config: &PolicyConfig, count: usize, steps: usize) -> Vec<afford2act::p
         .collect()
 }
 
+/// `config` trained from seed 1 in a pool of `threads`: the final weights and the summary.
+fn trained_on(threads: usize, config: &PolicyConfig, norm: &afford2act::policy::features::Normalizer, tr: &[afford2act::policy::train::Demo], val: &[afford2act::policy::train::Demo], tc: &afford2act::policy::train::TrainConfig) -> (Vec<f32>, afford2act::policy::train::TrainSummary) {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    pool.install(|| {
+        let mut p = KeypointPolicy::init(config.clone(), 1).unwrap();
+        let s = afford2act::policy::train::train(&mut p, norm, tr, val, tc, &|_, _, _| {}).unwrap();
+        (NativePolicy::from_params(config, &p.params).unwrap().weights, s)
+    })
+}
+
 #[test]
 fn training_learns_keeps_the_best_check_and_is_the_same_on_any_thread_count() {
     use afford2act::policy::train::{self, TrainConfig};
@@ -190,16 +200,8 @@ fn training_learns_keeps_the_best_check_and_is_the_same_on_any_thread_count() {
     let (tr, val) = train::split_demos(&all, 0.25);
     let norm = train::fit_normalizer(&config, tr).unwrap();
     let tc = TrainConfig { epochs: 40.0, checks: 6, keep_best: true, ..TrainConfig::default() };
-    let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        pool.install(|| {
-            let mut p = KeypointPolicy::init(config.clone(), 1).unwrap();
-            let s = train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap();
-            (NativePolicy::from_params(&config, &p.params).unwrap().weights, s)
-        })
-    };
-    let (w1, s1) = run(1);
-    let (w3, s3) = run(3);
+    let (w1, s1) = trained_on(1, &config, &norm, tr, val, &tc);
+    let (w3, s3) = trained_on(3, &config, &norm, tr, val, &tc);
     assert_eq!(w1, w3, "1 and 3 threads trained different weights");
     assert_eq!(s1.losses, s3.losses);
     assert_eq!(s1.steps, (40 * tr.iter().map(|d| d.frames.len()).sum::<usize>()).div_ceil(128));
@@ -215,13 +217,9 @@ fn training_learns_keeps_the_best_check_and_is_the_same_on_any_thread_count() {
     assert_eq!(chunked.chunk, 10);
     let norm = train::fit_normalizer(&chunked, tr).unwrap();
     let tc = TrainConfig { steps: 40, ..TrainConfig::default() };
-    let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        pool.install(|| {
-            let mut p = KeypointPolicy::init(chunked.clone(), 1).unwrap();
-            let s = train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap();
-            (NativePolicy::from_params(&chunked, &p.params).unwrap().weights, s.losses)
-        })
+    let run = |threads| {
+        let (w, s) = trained_on(threads, &chunked, &norm, tr, val, &tc);
+        (w, s.losses)
     };
     assert_eq!(run(1), run(3), "the default chunk: 1 and 3 threads trained different weights");
 }
@@ -291,13 +289,9 @@ fn training_with_head_dropout_is_the_same_on_any_thread_count() {
     let (tr, val) = train::split_demos(&all, 0.25);
     let norm = train::fit_normalizer(&config, tr).unwrap();
     let tc = TrainConfig { epochs: 10.0, ..TrainConfig::default() };
-    let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-        pool.install(|| {
-            let mut p = KeypointPolicy::init(config.clone(), 1).unwrap();
-            let s = train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap();
-            (NativePolicy::from_params(&config, &p.params).unwrap().weights, s.losses)
-        })
+    let run = |threads| {
+        let (w, s) = trained_on(threads, &config, &norm, tr, val, &tc);
+        (w, s.losses)
     };
     let (w1, l1) = run(1);
     assert_eq!((w1, l1.clone()), run(3), "1 and 3 threads trained different weights with dropout");
