@@ -358,9 +358,7 @@ impl Pipeline {
         let (k, ee_ms) = with_ee(obs, state);
         Ok((k, StageTimes { tracking_ms, ee_ms, ..StageTimes::default() }))
     }
-}
 
-impl Pipeline {
     /// With `config.privileged`, the expert's state points appended to the object points.
     fn with_privileged(&self, obs: &Observation, mut s: TrackState) -> Result<TrackState> {
         if !self.config.privileged {
