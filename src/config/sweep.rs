@@ -77,6 +77,9 @@ pub struct Arm {
     pub dart: Option<f32>,
     /// Dropout on the policy's head MLP (train time).
     pub dropout: Option<f32>,
+    /// Tokens also carry their displacement since the first frame (train time;
+    /// `PolicyConfig::since_start`).
+    pub since_start: Option<bool>,
     /// The observability diagnostic: the expert's state points join the tokens (train and
     /// test time; `PipelineConfig::privileged`).
     pub privileged: Option<bool>,
@@ -101,6 +104,7 @@ impl Arm {
             chunk: self.chunk.or(base.chunk),
             dart: self.dart.or(base.dart),
             dropout: self.dropout.or(base.dropout),
+            since_start: self.since_start.or(base.since_start),
             privileged: self.privileged.or(base.privileged),
         }
     }

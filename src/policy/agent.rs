@@ -35,6 +35,8 @@ pub struct KeypointAgent {
     pub pipeline: Pipeline,
     net: Engine,
     history: Vec<KeypointFrame>,
+    /// The episode's first keypoint frame (for `PolicyConfig::since_start`).
+    start: Option<KeypointFrame>,
     ensemble: Ensemble,
     keypoints: Option<Keypoints>,
     first: Option<FirstFrame>,
@@ -53,7 +55,7 @@ impl KeypointAgent {
             Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, &checkpoint.policy.config)?)),
         };
         let ensemble = Ensemble::new(checkpoint.policy.config.chunk());
-        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), ensemble, keypoints: None, first: None })
+        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), start: None, ensemble, keypoints: None, first: None })
     }
 
     /// The keypoints of the last decision (for recordings).
@@ -76,6 +78,7 @@ impl Agent for KeypointAgent {
 
     fn reset(&mut self) {
         self.history.clear();
+        self.start = None;
         self.ensemble.reset();
         self.keypoints = None;
         self.first = None;
@@ -96,8 +99,9 @@ impl Agent for KeypointAgent {
         if self.history.len() > c.history.max(1) {
             self.history.remove(0);
         }
+        let start = self.start.get_or_insert_with(|| self.history[0].clone());
         let hist: Vec<&KeypointFrame> = self.history.iter().collect();
-        let mut row = token_features(c, &hist)?;
+        let mut row = token_features(c, start, &hist)?;
         let norm = &self.checkpoint.meta.normalizer;
         norm.features(&mut row);
         let global = [obs.gripper as f32];

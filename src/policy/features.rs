@@ -31,12 +31,13 @@ impl KeypointFrame {
 
 /// Token features `[N · F]` for the newest frame of `hist` (oldest first; a history shorter
 /// than `config.history` repeats its oldest frame, as at an episode's start): the point, its
-/// displacement over each earlier history step, optionally the point relative to the
-/// end-effector centroid and the confidence/visibility.
-pub fn token_features(config: &PolicyConfig, hist: &[&KeypointFrame]) -> Result<Vec<f32>> {
+/// displacement over each earlier history step, optionally its displacement since `start`
+/// (the episode's first frame), the point relative to the end-effector centroid and the
+/// confidence/visibility.
+pub fn token_features(config: &PolicyConfig, start: &KeypointFrame, hist: &[&KeypointFrame]) -> Result<Vec<f32>> {
     let n = config.tokens();
     let cur = *hist.last().ok_or_else(|| Error::Runtime("policy input needs at least one keypoint frame".into()))?;
-    for f in hist {
+    for f in hist.iter().copied().chain([start]) {
         if f.points.len() != n || f.confidence.len() != n || f.visible.len() != n {
             return Err(Error::Runtime(format!("the policy was built for K = {} + {} keypoints, the pipeline gave {}", config.k_object, config.n_ee, f.points.len())));
         }
@@ -50,6 +51,10 @@ pub fn token_features(config: &PolicyConfig, hist: &[&KeypointFrame]) -> Result<
         out.extend(p);
         for h in 1..config.history.max(1) {
             let q = back(h).points[i];
+            out.extend([p[0] - q[0], p[1] - q[1]]);
+        }
+        if config.since_start {
+            let q = start.points[i];
             out.extend([p[0] - q[0], p[1] - q[1]]);
         }
         if config.relative {
@@ -109,5 +114,37 @@ impl Normalizer {
 
     pub fn denorm_action(&self, a: &[f32]) -> [f32; 6] {
         std::array::from_fn(|k| a[k] * self.action_std[k] + self.action_mean[k])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{KeypointFrame, token_features};
+    use crate::policy::PolicyConfig;
+
+    fn frame(points: Vec<[f32; 2]>) -> KeypointFrame {
+        let n = points.len();
+        KeypointFrame { points, confidence: vec![0.5; n], visible: vec![true; n], gripper: 0.0 }
+    }
+
+    #[test]
+    fn a_token_carries_its_displacement_since_the_first_frame_when_asked() {
+        let c = PolicyConfig { k_object: 1, n_ee: 1, history: 2, since_start: true, ..PolicyConfig::default() };
+        assert_eq!(c.token_dim(), PolicyConfig { since_start: false, ..c.clone() }.token_dim() + 2);
+        let (start, prev, cur) = (frame(vec![[0.1, 0.2], [0.0, 0.0]]), frame(vec![[0.3, 0.2], [0.5, 0.5]]), frame(vec![[0.4, -0.1], [0.5, 0.7]]));
+        let row = token_features(&c, &start, &[&prev, &cur]).unwrap();
+        assert_eq!(row.len(), 2 * c.token_dim());
+        let t0: Vec<f32> = row[..c.token_dim()].to_vec();
+        let near = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
+        // [point, since the previous step, since the start, from the end-effector, confidence, visible]
+        assert!(near(&t0, &[0.4, -0.1, 0.1, -0.3, 0.3, -0.3, -0.1, -0.8, 0.5, 1.0]), "{t0:?}");
+        let t1 = &row[c.token_dim()..];
+        assert!(near(&t1[4..6], &[0.5, 0.7]), "{t1:?}");
+        // Without the option the same frames give the paper's token, the start unread.
+        let plain = PolicyConfig { since_start: false, ..c.clone() };
+        let p = token_features(&plain, &frame(vec![[9.0, 9.0], [9.0, 9.0]]), &[&prev, &cur]).unwrap();
+        assert!(near(&p[..plain.token_dim()], &[0.4, -0.1, 0.1, -0.3, -0.1, -0.8, 0.5, 1.0]), "{p:?}");
+        // A start frame of another K is refused, not misread.
+        assert!(token_features(&c, &frame(vec![[0.0, 0.0]]), &[&prev, &cur]).is_err());
     }
 }

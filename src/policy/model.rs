@@ -48,6 +48,12 @@ pub struct PolicyConfig {
     /// out of the file when 0.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub dropout: f32,
+    /// Each token also carries its point's displacement since the episode's first frame. Where
+    /// a task places a prop at reset relative to the object (pour's bowl, cut's food), the
+    /// current keypoints stop saying where the prop is once the object has moved; the first
+    /// frame's points do. Off is the paper's token; left out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub since_start: bool,
 }
 
 /// For `skip_serializing_if`: an option at its "off" value is left out of the files (here and
@@ -66,7 +72,7 @@ fn is_one(v: &usize) -> bool {
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0 }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false }
     }
 }
 
@@ -77,7 +83,7 @@ impl PolicyConfig {
 
     /// Features per token (see `features::token_features`).
     pub fn token_dim(&self) -> usize {
-        2 + 2 * (self.history.max(1) - 1) + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 }
+        2 + 2 * (self.history.max(1) - 1) + if self.since_start { 2 } else { 0 } + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 }
     }
 
     /// Steps per prediction (at least 1).
@@ -216,5 +222,15 @@ mod tests {
         let old: PolicyConfig = serde_json::from_value(json).unwrap();
         assert_eq!(old.chunk, 1);
         assert_eq!(old.shapes().iter().find(|s| s.0 == "delta.w").unwrap().1, vec![6, 128]);
+    }
+
+    #[test]
+    fn since_start_is_left_out_of_the_file_when_off_and_kept_when_on() {
+        let off = serde_json::to_value(PolicyConfig::default()).unwrap();
+        assert!(off.get("since_start").is_none(), "{off}");
+        let on = PolicyConfig { since_start: true, ..PolicyConfig::default() };
+        let back: PolicyConfig = serde_json::from_value(serde_json::to_value(&on).unwrap()).unwrap();
+        assert_eq!(back, on);
+        assert_eq!(on.shapes()[0].1, vec![64, PolicyConfig::default().token_dim() + 2]);
     }
 }

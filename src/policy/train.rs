@@ -129,15 +129,17 @@ pub struct Batch {
 fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: Option<(&TrainConfig, &mut ChaCha8Rng)>, b: &mut Batch) -> Result<()> {
     let h = config.history.max(1);
     let mut hist: Vec<KeypointFrame> = (0..h).map(|k| demo.frames[t.saturating_sub(h - 1 - k)].clone()).collect();
+    let mut start = demo.frames[0].clone();
     if let Some((tc, rng)) = aug {
         // One offset per point for the whole history: tracker error drifts, it does not flicker.
+        // The first frame shares it (a point matched off its part stays off it).
         let sigma = 2.0 * tc.noise_px / 224.0;
         let normal = Normal::new(0.0f32, sigma.max(1e-9)).map_err(|e| Error::Runtime(e.to_string()))?;
         for i in 0..config.k_object {
             let lost = rng.random::<f32>() < tc.dropout;
             let scale = if lost { 5.0 } else { 1.0 };
             let off = [scale * normal.sample(rng), scale * normal.sample(rng)];
-            for f in hist.iter_mut() {
+            for f in hist.iter_mut().chain([&mut start]) {
                 f.points[i] = [f.points[i][0] + off[0], f.points[i][1] + off[1]];
                 if lost {
                     f.visible[i] = false;
@@ -147,7 +149,7 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
         }
     }
     let refs: Vec<&KeypointFrame> = hist.iter().collect();
-    let mut row = token_features(config, &refs)?;
+    let mut row = token_features(config, &start, &refs)?;
     norm.features(&mut row);
     b.tokens.extend(row);
     b.global.push(demo.frames[t].gripper);
@@ -213,7 +215,7 @@ pub fn fit_normalizer(config: &PolicyConfig, demos: &[Demo]) -> Result<Normalize
     for d in demos {
         for t in 0..d.frames.len() {
             let hist: Vec<&KeypointFrame> = (0..h).map(|k| &d.frames[t.saturating_sub(h - 1 - k)]).collect();
-            rows.push(token_features(config, &hist)?);
+            rows.push(token_features(config, &d.frames[0], &hist)?);
             actions.push(d.actions[t]);
         }
     }
