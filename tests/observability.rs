@@ -1,5 +1,6 @@
 //! The observability diagnostic's privileged input: the points the expert reads reach the
 //! observation, stand where the task put them, and join the object tokens, frame after frame.
+//! And the fix it pointed to that a real camera can run: tokens that remember the first frame.
 
 mod common;
 
@@ -89,5 +90,33 @@ fn a_privileged_policy_trains_saves_loads_and_runs_an_episode() {
     std::fs::write(&js, text).unwrap();
     let e = Checkpoint::load(&stem).err().expect("refused").to_string();
     assert!(e.contains("policy.k_object") && e.contains("lift.json"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_since_start_policy_remembers_its_own_episodes_first_frame_and_no_other() {
+    let t = task::load(&common::path("tasks/lift.toml")).unwrap();
+    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
+    let spec = PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig::default() };
+    let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
+    let pc = PolicyConfig { since_start: true, ..PolicyConfig::default() };
+    let c = train::train_policy(&t, &scene, &robot, &spec, pc.clone(), &tc, 3, &ProgressBar::hidden(), &|_, _, _| {}).unwrap();
+    assert!(c.meta.policy.since_start && c.meta.normalizer.feature_mean.len() == pc.token_dim());
+    let dir = std::env::temp_dir().join(format!("a2a_since_start_{}", std::process::id()));
+    let stem = dir.join("lift");
+    train::save(&c, &stem).unwrap();
+    let loaded = Arc::new(Checkpoint::load(&stem).unwrap());
+    assert!(loaded.meta.policy.since_start, "the option survives the checkpoint");
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let mut env = SimEnv::new(t, &scene, robot, Some(&mut r));
+    let opts = |seed| RolloutOptions::new(Split::Seen, 1, seed).variant("since start");
+    let mut agent = KeypointAgent::new(loaded.clone()).unwrap();
+    let a = rollout(&mut env, &mut agent, &opts(300_021), &mut ()).unwrap().record;
+    let after_a = rollout(&mut env, &mut agent, &opts(300_022), &mut ()).unwrap().record;
+    let fresh = rollout(&mut env, &mut KeypointAgent::new(loaded).unwrap(), &opts(300_022), &mut ()).unwrap().record;
+    assert!(a.error.is_none() && fresh.error.is_none() && fresh.steps > 10, "{:?} / {:?}", a.error, fresh.error);
+    // A start frame carried over from the last episode would change every token, and so the gates.
+    assert_eq!(after_a, fresh);
     let _ = std::fs::remove_dir_all(&dir);
 }
