@@ -80,6 +80,8 @@ pub struct Arm {
     /// Tokens also carry their displacement since the first frame (train time;
     /// `PolicyConfig::since_start`).
     pub since_start: Option<bool>,
+    /// The head also reads the TCP pose (train time; `PolicyConfig::proprio`).
+    pub proprio: Option<bool>,
     /// The observability diagnostic: the expert's state points join the tokens (train and
     /// test time; `PipelineConfig::privileged`).
     pub privileged: Option<bool>,
@@ -105,6 +107,7 @@ impl Arm {
             dart: self.dart.or(base.dart),
             dropout: self.dropout.or(base.dropout),
             since_start: self.since_start.or(base.since_start),
+            proprio: self.proprio.or(base.proprio),
             privileged: self.privileged.or(base.privileged),
         }
     }

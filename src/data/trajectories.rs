@@ -55,7 +55,7 @@ impl Agent for Labeller<'_> {
 
     fn act(&mut self, obs: &Observation, privileged: Option<&mut dyn Privileged>) -> Result<Decision> {
         let kp = if self.frames.is_empty() { self.pipe.start(obs, self.reference)?.keypoints } else { self.pipe.step(obs)?.0 };
-        self.frames.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper));
+        self.frames.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper, &obs.tcp));
         let action = match self.source {
             Source::Expert => privileged.ok_or_else(|| Error::Runtime("demonstrations need the simulator's expert".into()))?.expert_action()?,
             Source::Recorded(a) => {

@@ -9,7 +9,7 @@ use std::time::Instant;
 use crate::error::Result;
 use crate::keypoints::{FirstFrame, Keypoints, Pipeline};
 use crate::policy::ensemble::Ensemble;
-use crate::policy::features::{KeypointFrame, token_features};
+use crate::policy::features::{KeypointFrame, global_features, token_features};
 use crate::policy::native::NativePolicy;
 use crate::policy::onnx::OnnxPolicy;
 use crate::policy::{Checkpoint, PolicyConfig};
@@ -95,7 +95,7 @@ impl Agent for KeypointAgent {
         let perception_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
         let c: &PolicyConfig = &self.checkpoint.policy.config;
-        self.history.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper));
+        self.history.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper, &obs.tcp));
         if self.history.len() > c.history.max(1) {
             self.history.remove(0);
         }
@@ -104,7 +104,8 @@ impl Agent for KeypointAgent {
         let mut row = token_features(c, start, &hist)?;
         let norm = &self.checkpoint.meta.normalizer;
         norm.features(&mut row);
-        let global = [obs.gripper as f32];
+        let mut global = global_features(c, &hist[hist.len() - 1])?;
+        norm.global(&mut global);
         let (delta, grip, gate) = match &mut self.net {
             Engine::Native(net) => {
                 let out = net.forward(&row, &global, 1)?;

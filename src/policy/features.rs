@@ -6,7 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::keypoints::Keypoints;
+use crate::math::Iso;
 use crate::policy::PolicyConfig;
+use crate::policy::model::PROPRIO_DIM;
 
 /// One step's keypoints as the policy sees them, plus the commanded gripper state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -16,17 +18,34 @@ pub struct KeypointFrame {
     pub confidence: Vec<f32>,
     pub visible: Vec<bool>,
     pub gripper: f32,
+    /// The TCP pose (base frame) as `PolicyConfig::proprio` reads it: position, then the
+    /// rotation's first two columns. Absent in frames recorded before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tcp: Option<[f32; PROPRIO_DIM]>,
 }
 
 impl KeypointFrame {
-    pub fn new(kp: &Keypoints, width: u32, height: u32, gripper: f64) -> Self {
+    pub fn new(kp: &Keypoints, width: u32, height: u32, gripper: f64, tcp: &Iso) -> Self {
+        let (t, r) = (tcp.translation.vector, tcp.rotation.to_rotation_matrix());
+        let r = r.matrix();
         KeypointFrame {
             points: kp.points.iter().map(|p| [2.0 * p[0] / width as f32 - 1.0, 2.0 * p[1] / height as f32 - 1.0]).collect(),
             confidence: kp.confidence.clone(),
             visible: kp.visible.clone(),
             gripper: gripper as f32,
+            tcp: Some([t.x, t.y, t.z, r[(0, 0)], r[(1, 0)], r[(2, 0)], r[(0, 1)], r[(1, 1)], r[(2, 1)]].map(|v| v as f32)),
         }
     }
+}
+
+/// The head's global input for `frame`: the commanded gripper state, then with
+/// `config.proprio` the TCP pose (un-normalised; `Normalizer::global` standardises it).
+pub fn global_features(config: &PolicyConfig, frame: &KeypointFrame) -> Result<Vec<f32>> {
+    let mut g = vec![frame.gripper];
+    if config.proprio {
+        g.extend(frame.tcp.ok_or_else(|| Error::Runtime("the policy reads the TCP pose (proprio) and this keypoint frame has none: re-record the demonstrations".into()))?);
+    }
+    Ok(g)
 }
 
 /// Token features `[N · F]` for the newest frame of `hist` (oldest first; a history shorter
@@ -74,6 +93,12 @@ pub struct Normalizer {
     pub feature_std: Vec<f32>,
     pub action_mean: [f32; 6],
     pub action_std: [f32; 6],
+    /// Mean and std of the proprioceptive global features (`PolicyConfig::proprio`); empty
+    /// without them (the gripper command, already in [0, 1], is read as it is).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub proprio_mean: Vec<f32>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub proprio_std: Vec<f32>,
 }
 
 fn mean_std(rows: impl Iterator<Item = Vec<f32>>, dim: usize, floor: f32) -> (Vec<f32>, Vec<f32>) {
@@ -92,13 +117,21 @@ fn mean_std(rows: impl Iterator<Item = Vec<f32>>, dim: usize, floor: f32) -> (Ve
 }
 
 impl Normalizer {
-    /// From token feature rows `[N · F]` and actions; stds are floored so a constant feature
-    /// (a confidence that is always 1) does not blow up.
-    pub fn fit(config: &PolicyConfig, features: &[Vec<f32>], actions: &[[f32; 7]]) -> Self {
+    /// From token feature rows `[N · F]`, global rows and actions; stds are floored so a
+    /// constant feature (a confidence that is always 1) does not blow up.
+    pub fn fit(config: &PolicyConfig, features: &[Vec<f32>], globals: &[Vec<f32>], actions: &[[f32; 7]]) -> Self {
         let f = config.token_dim();
         let (feature_mean, feature_std) = mean_std(features.iter().flat_map(|r| r.chunks(f).map(|c| c.to_vec())), f, 1e-3);
         let (am, asd) = mean_std(actions.iter().map(|a| a[..6].to_vec()), 6, 1e-4);
-        Normalizer { feature_mean, feature_std, action_mean: std::array::from_fn(|k| am[k]), action_std: std::array::from_fn(|k| asd[k]) }
+        let (proprio_mean, proprio_std) = if config.proprio { mean_std(globals.iter().map(|g| g[1..].to_vec()), PROPRIO_DIM, 1e-3) } else { (Vec::new(), Vec::new()) };
+        Normalizer { feature_mean, feature_std, action_mean: std::array::from_fn(|k| am[k]), action_std: std::array::from_fn(|k| asd[k]), proprio_mean, proprio_std }
+    }
+
+    /// Standardises a global row's proprioceptive part in place (nothing without one).
+    pub fn global(&self, row: &mut [f32]) {
+        for ((v, m), s) in row.iter_mut().skip(1).zip(&self.proprio_mean).zip(&self.proprio_std) {
+            *v = (*v - m) / s;
+        }
     }
 
     pub fn features(&self, row: &mut [f32]) {
@@ -124,7 +157,7 @@ mod tests {
 
     fn frame(points: Vec<[f32; 2]>) -> KeypointFrame {
         let n = points.len();
-        KeypointFrame { points, confidence: vec![0.5; n], visible: vec![true; n], gripper: 0.0 }
+        KeypointFrame { points, confidence: vec![0.5; n], visible: vec![true; n], gripper: 0.0, tcp: None }
     }
 
     #[test]

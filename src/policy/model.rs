@@ -54,6 +54,13 @@ pub struct PolicyConfig {
     /// frame's points do. Off is the paper's token; left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub since_start: bool,
+    /// The head also reads the robot's proprioception: the TCP's position and orientation (the
+    /// first two columns of its rotation) in the base frame, standardised with the training
+    /// demonstrations' statistics. A vessel's tilt or a tool's pitch is hard to read from four
+    /// projected end-effector points; the arm's joint encoders know it exactly, on the real
+    /// robot too (RTDE's `actual_TCP_pose`). Off is the paper's input; left out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub proprio: bool,
 }
 
 /// For `skip_serializing_if`: an option at its "off" value is left out of the files (here and
@@ -70,9 +77,12 @@ fn is_one(v: &usize) -> bool {
     *v == 1
 }
 
+/// The TCP pose as the head reads it: position (3) and the rotation's first two columns (6).
+pub const PROPRIO_DIM: usize = 9;
+
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: false }
     }
 }
 
@@ -91,8 +101,11 @@ impl PolicyConfig {
         self.chunk.max(1)
     }
 
-    /// Global features appended to `h`: the commanded gripper state.
-    pub const GLOBAL_DIM: usize = 1;
+    /// Global features appended to `h`: the commanded gripper state, and with `proprio` the
+    /// TCP's position and two rotation columns (see `features::global_features`).
+    pub fn global_dim(&self) -> usize {
+        1 + if self.proprio { PROPRIO_DIM } else { 0 }
+    }
 
     pub fn shapes(&self) -> Vec<(String, Vec<usize>)> {
         let (d, f, n, hd, ch) = (self.d_model, self.token_dim(), self.tokens(), self.mlp_hidden, self.chunk());
@@ -120,7 +133,7 @@ impl PolicyConfig {
             ("lnf.b".into(), vec![d]),
             ("gate.w".into(), vec![1, d]),
             ("gate.b".into(), vec![1]),
-            ("mlp1.w".into(), vec![hd, d + Self::GLOBAL_DIM]),
+            ("mlp1.w".into(), vec![hd, d + self.global_dim()]),
             ("mlp1.b".into(), vec![hd]),
             ("mlp2.w".into(), vec![hd, hd]),
             ("mlp2.b".into(), vec![hd]),

@@ -11,7 +11,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::policy::features::{KeypointFrame, Normalizer, token_features};
+use crate::policy::features::{KeypointFrame, Normalizer, global_features, token_features};
 use crate::policy::native::{self, AdamW, NativePolicy};
 use crate::policy::{KeypointPolicy, PolicyConfig};
 
@@ -152,7 +152,9 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
     let mut row = token_features(config, &start, &refs)?;
     norm.features(&mut row);
     b.tokens.extend(row);
-    b.global.push(demo.frames[t].gripper);
+    let mut g = global_features(config, &demo.frames[t])?;
+    norm.global(&mut g);
+    b.global.extend(g);
     for k in 0..config.chunk() {
         let (delta, grip) = chunk_target(demo, t + k);
         b.delta.extend(norm.action(&delta));
@@ -183,7 +185,7 @@ impl Batch {
         let c = &policy.config;
         let dev = Device::Cpu;
         let tokens = Tensor::from_slice(&self.tokens, (self.len, c.tokens(), c.token_dim()), &dev)?;
-        let global = Tensor::from_slice(&self.global, (self.len, PolicyConfig::GLOBAL_DIM), &dev)?;
+        let global = Tensor::from_slice(&self.global, (self.len, c.global_dim()), &dev)?;
         let out = policy.forward(&tokens, &global)?;
         let delta = Tensor::from_slice(&self.delta, (self.len, 6 * c.chunk()), &dev)?;
         let grip = Tensor::from_slice(&self.grip, (self.len, c.chunk()), &dev)?;
@@ -211,18 +213,20 @@ pub fn split_demos<'a>(demos: &'a [Demo], val_fraction: f32) -> (&'a [Demo], &'a
 pub fn fit_normalizer(config: &PolicyConfig, demos: &[Demo]) -> Result<Normalizer> {
     let h = config.history.max(1);
     let mut rows = Vec::new();
+    let mut globals = Vec::new();
     let mut actions = Vec::new();
     for d in demos {
         for t in 0..d.frames.len() {
             let hist: Vec<&KeypointFrame> = (0..h).map(|k| &d.frames[t.saturating_sub(h - 1 - k)]).collect();
             rows.push(token_features(config, &d.frames[0], &hist)?);
+            globals.push(global_features(config, &d.frames[t])?);
             actions.push(d.actions[t]);
         }
     }
     if rows.is_empty() {
         return Err(Error::Runtime("no demonstration steps to train on".into()));
     }
-    Ok(Normalizer::fit(config, &rows, &actions))
+    Ok(Normalizer::fit(config, &rows, &globals, &actions))
 }
 
 /// A batch of `size` augmented samples drawn with `rng` (the training loop's, and the
@@ -252,7 +256,7 @@ pub const CHUNK: usize = 32;
 pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Batch, grip_weight: f32, dropout_seed: u64) -> Result<f32> {
     use rayon::prelude::*;
     let per = net.config.tokens() * net.config.token_dim();
-    let (g, ch) = (PolicyConfig::GLOBAL_DIM, net.config.chunk());
+    let (g, ch) = (net.config.global_dim(), net.config.chunk());
     let chunks: Vec<std::ops::Range<usize>> = (0..b.len).step_by(CHUNK).map(|s| s..(s + CHUNK).min(b.len)).collect();
     let model: &NativePolicy = net;
     let p = model.config.dropout;

@@ -92,7 +92,7 @@ fn model_spec(a: &Arm) -> ModelSpec {
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), ..pc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), proprio: a.proprio.unwrap_or(pc.proprio), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), ..tc },
     }
 }
@@ -159,6 +159,9 @@ fn describe(a: &Arm, control: &Arm) -> String {
     }
     if m.policy.since_start != c.policy.since_start {
         out.push(if m.policy.since_start { "tokens carry their displacement since the first frame".into() } else { "tokens without the first frame".into() });
+    }
+    if m.policy.proprio != c.policy.proprio {
+        out.push(if m.policy.proprio { "the head reads the TCP pose".into() } else { "no TCP pose".into() });
     }
     if m.perception.config.privileged != c.perception.config.privileged {
         out.push(if m.perception.config.privileged { "privileged state tokens".into() } else { "keypoints only".into() });

@@ -3,7 +3,6 @@
 
 use super::gemm::{View, gemm, gemm_at, transpose};
 use super::{Forward, NativePolicy, dot, sum};
-use crate::policy::PolicyConfig;
 
 /// `dx = dout W`, `dW += doutᵀ x`, `db += Σ_rows dout` for `out = x Wᵀ + b`, `x` `[m, k]`.
 fn linear_back(dout: &[f32], x: &[f32], m: usize, k: usize, w: &[f32], dx: Option<&mut Vec<f32>>, dw: &mut [f32], db: &mut [f32]) {
@@ -64,7 +63,7 @@ impl NativePolicy {
         let c = &self.config;
         let (b, n, d, hd, f) = (fw.batch, c.tokens(), c.d_model, c.mlp_hidden, c.token_dim());
         let rows = b * n;
-        let gd = d + PolicyConfig::GLOBAL_DIM;
+        let gd = d + c.global_dim();
 
         // Heads.
         let ch = c.chunk();

@@ -225,7 +225,7 @@ impl NativePolicy {
     pub fn forward_masked(&self, tokens: &[f32], global: &[f32], batch: usize, masks: Option<(Vec<f32>, Vec<f32>)>) -> Result<Forward> {
         let c = &self.config;
         let (n, f, d) = (c.tokens(), c.token_dim(), c.d_model);
-        if tokens.len() != batch * n * f || global.len() != batch * PolicyConfig::GLOBAL_DIM || c.heads == 0 || d % c.heads != 0 {
+        if tokens.len() != batch * n * f || global.len() != batch * c.global_dim() || c.heads == 0 || d % c.heads != 0 {
             return Err(Error::Runtime(format!("policy input: {} token values and {} global for batch {batch} of {n} tokens × {f} features", tokens.len(), global.len())));
         }
         let rows = batch * n;
@@ -286,7 +286,7 @@ impl NativePolicy {
         } else {
             vec![1.0 / n as f32; rows]
         };
-        let gd = d + PolicyConfig::GLOBAL_DIM;
+        let gd = d + c.global_dim();
         out.hin = vec![0.0; batch * gd];
         for b in 0..batch {
             let h = &mut out.hin[b * gd..][..gd];
@@ -296,7 +296,7 @@ impl NativePolicy {
                     *v += g * x;
                 }
             }
-            h[d..].copy_from_slice(&global[b * PolicyConfig::GLOBAL_DIM..][..PolicyConfig::GLOBAL_DIM]);
+            h[d..].copy_from_slice(&global[b * c.global_dim()..][..c.global_dim()]);
         }
         let hd = c.mlp_hidden;
         if masks.as_ref().is_some_and(|(a, b)| a.len() != batch * hd || b.len() != batch * hd) {
