@@ -14,7 +14,8 @@ transformer blocks (multi-head attention, ReLU MLP), a final LayerNorm, the soft
 the tokens (uniform 1/N weights for a no-gating checkpoint), the gate-weighted pool joined to
 the global features, a two-layer ReLU MLP and the delta and gripper heads.
 
-  inputs:  tokens [B, N, F] float32 (normalised token features), global [B, 1] float32
+  inputs:  tokens [B, N, F] float32 (normalised token features), global [B, G] float32 (the gripper command, then the
+           standardised TCP pose of a `proprio` checkpoint: G = 1 or 10)
   outputs: delta [B, 6 chunk] (normalised), grip [B, chunk] (logit), gate [B, N]
 
 Needs `onnx` (scripts/setup.sh installs it). Usage:
@@ -119,7 +120,7 @@ def build(cfg, weights):
     outs = {"delta": g.linear(m2, "delta"), "grip": g.linear(m2, "grip"), "gate": gate}
     for name, src in outs.items():
         g.nodes.append(helper.make_node("Identity", [src], [name]))
-    inputs = [helper.make_tensor_value_info("tokens", TensorProto.FLOAT, ["batch", n, f]), helper.make_tensor_value_info("global", TensorProto.FLOAT, ["batch", 1])]
+    inputs = [helper.make_tensor_value_info("tokens", TensorProto.FLOAT, ["batch", n, f]), helper.make_tensor_value_info("global", TensorProto.FLOAT, ["batch", weights["mlp1.w"].shape[1] - d])]
     outputs = [
         # A policy with an action chunk predicts `chunk` steps: the heads' widths say how many.
         helper.make_tensor_value_info("delta", TensorProto.FLOAT, ["batch", weights["delta.w"].shape[0]]),

@@ -30,7 +30,8 @@ fn case(config: PolicyConfig, batch: usize, seed: u64) -> Case {
     let (n, f) = (config.tokens(), config.token_dim());
     Case {
         tokens: noise(batch * n * f, seed, 1.5),
-        global: noise(batch, seed + 1, 1.0).iter().map(|v| (v > &0.0) as u8 as f32).collect(),
+        // The gripper command (0 or 1) first, then any proprioception (standardised: ~N(0, 1)).
+        global: noise(batch * config.global_dim(), seed + 1, 1.0).iter().enumerate().map(|(i, v)| if i % config.global_dim() == 0 { (v > &0.0) as u8 as f32 } else { 1.5 * v }).collect(),
         delta: noise(batch * 6 * config.chunk(), seed + 2, 1.0),
         grip: noise(batch * config.chunk(), seed + 3, 0.5).iter().map(|v| v + 0.5).collect(),
         config,
@@ -54,7 +55,7 @@ fn candle_loss(p: &KeypointPolicy, c: &Case) -> (Tensor, Vec<f32>, Vec<f32>) {
     let (n, f) = (c.config.tokens(), c.config.token_dim());
     let dev = Device::Cpu;
     let tokens = Tensor::from_slice(&c.tokens, (c.batch, n, f), &dev).unwrap();
-    let global = Tensor::from_slice(&c.global, (c.batch, 1), &dev).unwrap();
+    let global = Tensor::from_slice(&c.global, (c.batch, c.config.global_dim()), &dev).unwrap();
     let out = p.forward(&tokens, &global).unwrap();
     let ch = c.config.chunk();
     let delta = Tensor::from_slice(&c.delta, (c.batch, 6 * ch), &dev).unwrap();
@@ -74,6 +75,9 @@ fn configs() -> Vec<PolicyConfig> {
         PolicyConfig { k_object: 5, layers: 2, heads: 4, d_model: 32, mlp_hidden: 48, history: 3, relative: false, ..PolicyConfig::default() },
         // An action chunk of 4 (the heads predict 4 steps; the loss averages over them).
         PolicyConfig { chunk: 4, history: 5, ..PolicyConfig::default() },
+        // The head reading the TCP pose (9 more global inputs) and tokens with their
+        // displacement since the first frame.
+        PolicyConfig { proprio: true, since_start: true, chunk: 3, ..PolicyConfig::default() },
     ]
 }
 

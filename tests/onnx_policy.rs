@@ -52,17 +52,28 @@ fn exported_policies_match_the_native_engine() {
     let single_stem = dir.join("lift_chunk1");
     single.save(&single_stem).unwrap();
     let single_stem = single_stem.to_string_lossy().into_owned();
-    for stem in ["results/quick/models/lift_gated", "results/paper/models/stir_no-gating", single_stem.as_str()] {
+    // And a head that reads the TCP pose (10 global inputs) over since-start tokens.
+    let mut wide = Checkpoint::load(&common::path("results/quick/models/lift_gated")).unwrap();
+    (wide.meta.policy.proprio, wide.meta.policy.since_start) = (true, true);
+    wide.policy = afford2act::policy::KeypointPolicy::init(wide.meta.policy.clone(), 6).unwrap();
+    let (f, norm) = (wide.meta.policy.token_dim(), &mut wide.meta.normalizer);
+    (norm.feature_mean, norm.feature_std) = (vec![0.0; f], vec![1.0; f]);
+    (norm.proprio_mean, norm.proprio_std) = (vec![0.0; 9], vec![1.0; 9]);
+    let wide_stem = dir.join("lift_proprio");
+    wide.save(&wide_stem).unwrap();
+    let wide_stem = wide_stem.to_string_lossy().into_owned();
+    for stem in ["results/quick/models/lift_gated", "results/paper/models/stir_no-gating", single_stem.as_str(), wide_stem.as_str()] {
         let ckpt = Checkpoint::load(&common::path(stem)).unwrap();
         let c = &ckpt.policy.config;
         assert_eq!(c.chunk(), if stem == single_stem { 1 } else { 10 }, "{stem}");
+        assert_eq!(c.global_dim(), if stem == wide_stem { 10 } else { 1 }, "{stem}");
         let onnx = dir.join(format!("{}.onnx", stem.replace('/', "_")));
         export(stem, &onnx);
         let native = NativePolicy::from_params(c, &ckpt.policy.params).unwrap();
         let mut ort = OnnxPolicy::load(&onnx, c).unwrap();
         for (batch, seed) in [(1, 1), (7, 2)] {
             let tokens = inputs(batch * c.tokens() * c.token_dim(), seed);
-            let global = inputs(batch, seed + 10);
+            let global = inputs(batch * c.global_dim(), seed + 10);
             let a = native.forward(&tokens, &global, batch).unwrap();
             let b = ort.forward(&tokens, &global, batch).unwrap();
             for (what, x, y) in [("delta", &a.delta, &b.delta), ("grip", &a.grip, &b.grip), ("gate", &a.gate, &b.gate)] {

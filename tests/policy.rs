@@ -168,6 +168,12 @@ fn truncated_or_mismatched_checkpoints_are_clear_errors() {
     std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
     let e = Checkpoint::load(&stem).err().expect("wrong K refused").to_string();
     assert!(e.contains("lift.json") && e.contains("policy.k_object"), "{e}");
+    // A head said to read the TCP pose, without the statistics to standardise it.
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["policy"]["proprio"] = true.into();
+    std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
+    let e = Checkpoint::load(&stem).err().expect("proprio without statistics refused").to_string();
+    assert!(e.contains("lift.json") && e.contains("normalizer.proprio_mean"), "{e}");
     // Garbage JSON.
     std::fs::write(&js, "{ not json").unwrap();
     assert!(Checkpoint::load(&stem).err().unwrap().to_string().contains("lift.json"));

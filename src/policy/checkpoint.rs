@@ -92,6 +92,10 @@ impl Checkpoint {
         if meta.normalizer.feature_mean.len() != f || meta.normalizer.feature_std.len() != f {
             return Err(Error::invalid(&js, "normalizer.feature_mean", format!("has {} entries, the tokens have {f} features", meta.normalizer.feature_mean.len())));
         }
+        let g = c.global_dim() - 1;
+        if meta.normalizer.proprio_mean.len() != g || meta.normalizer.proprio_std.len() != g {
+            return Err(Error::invalid(&js, "normalizer.proprio_mean", format!("has {} entries, the head reads {g} proprioceptive inputs", meta.normalizer.proprio_mean.len())));
+        }
         let params = Params::load(&st, &c.shapes())?;
         Ok(Checkpoint { policy: KeypointPolicy { config: c.clone(), params }, meta })
     }

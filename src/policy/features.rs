@@ -161,6 +161,32 @@ mod tests {
     }
 
     #[test]
+    fn proprioception_is_the_tcp_position_and_two_rotation_columns_after_the_gripper() {
+        use crate::keypoints::Keypoints;
+        use crate::policy::features::{Normalizer, global_features};
+        use nalgebra::{Translation3, UnitQuaternion, Vector3};
+        let kp = Keypoints { points: vec![[112.0, 56.0]], confidence: vec![1.0], visible: vec![true], n_object: 1 };
+        // A quarter turn about z: x goes to y, y to -x.
+        let tcp = crate::math::Iso::from_parts(Translation3::new(0.1, -0.2, 0.3), UnitQuaternion::from_scaled_axis(Vector3::z() * std::f64::consts::FRAC_PI_2));
+        let f = KeypointFrame::new(&kp, 224, 224, 1.0, &tcp);
+        assert_eq!(f.points, vec![[0.0, -0.5]]);
+        let c = PolicyConfig { proprio: true, ..PolicyConfig::default() };
+        let g = global_features(&c, &f).unwrap();
+        let want = [1.0, 0.1, -0.2, 0.3, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0];
+        assert!(g.len() == c.global_dim() && g.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6), "{g:?}");
+        assert_eq!(global_features(&PolicyConfig::default(), &f).unwrap(), vec![1.0]);
+        // A frame recorded without the pose is refused, not read as zeros.
+        assert!(global_features(&c, &KeypointFrame { tcp: None, ..f.clone() }).is_err());
+        // Standardised with the training rows' statistics, the gripper command left as it is.
+        let rows = [g.clone(), g.iter().enumerate().map(|(i, v)| if i == 0 { 0.0 } else { v + 2.0 }).collect()];
+        let n = Normalizer::fit(&c, &[vec![0.0; c.token_dim()]], &rows, &[[0.0; 7]]);
+        let mut h = rows[1].clone();
+        n.global(&mut h);
+        assert!(h[0] == 0.0 && h[1..].iter().all(|v| (v - 1.0).abs() < 1e-4), "{h:?}");
+        assert!(Normalizer::fit(&PolicyConfig::default(), &[vec![0.0; PolicyConfig::default().token_dim()]], &rows, &[[0.0; 7]]).proprio_mean.is_empty());
+    }
+
+    #[test]
     fn a_token_carries_its_displacement_since_the_first_frame_when_asked() {
         let c = PolicyConfig { k_object: 1, n_ee: 1, history: 2, since_start: true, ..PolicyConfig::default() };
         assert_eq!(c.token_dim(), PolicyConfig { since_start: false, ..c.clone() }.token_dim() + 2);
