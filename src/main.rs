@@ -262,9 +262,10 @@ enum Command {
         /// (where a task places a prop relative to the object, that says where the prop is).
         #[arg(long)]
         since_start: bool,
-        /// The head also reads the robot's TCP pose (position and orientation, base frame).
-        #[arg(long)]
-        proprio: bool,
+        /// What the head also reads of the robot's TCP: off, rotation, or pose (position and
+        /// rotation; base frame).
+        #[arg(long, default_value = "off")]
+        proprio: afford2act::policy::Proprio,
         /// Observability diagnostic: the points the task's expert reads (poses, sweep's
         /// crumbs) join the object tokens (simulation only).
         #[arg(long)]

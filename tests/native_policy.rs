@@ -77,7 +77,8 @@ fn configs() -> Vec<PolicyConfig> {
         PolicyConfig { chunk: 4, history: 5, ..PolicyConfig::default() },
         // The head reading the TCP pose (9 more global inputs) and tokens with their
         // displacement since the first frame.
-        PolicyConfig { proprio: true, since_start: true, chunk: 3, ..PolicyConfig::default() },
+        PolicyConfig { proprio: afford2act::policy::Proprio::Pose, since_start: true, chunk: 3, ..PolicyConfig::default() },
+        PolicyConfig { proprio: afford2act::policy::Proprio::Rotation, ..PolicyConfig::default() },
     ]
 }
 

@@ -54,7 +54,7 @@ fn exported_policies_match_the_native_engine() {
     let single_stem = single_stem.to_string_lossy().into_owned();
     // And a head that reads the TCP pose (10 global inputs) over since-start tokens.
     let mut wide = Checkpoint::load(&common::path("results/quick/models/lift_gated")).unwrap();
-    (wide.meta.policy.proprio, wide.meta.policy.since_start) = (true, true);
+    (wide.meta.policy.proprio, wide.meta.policy.since_start) = (afford2act::policy::Proprio::Pose, true);
     wide.policy = afford2act::policy::KeypointPolicy::init(wide.meta.policy.clone(), 6).unwrap();
     let (f, norm) = (wide.meta.policy.token_dim(), &mut wide.meta.normalizer);
     (norm.feature_mean, norm.feature_std) = (vec![0.0; f], vec![1.0; f]);

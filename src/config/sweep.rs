@@ -80,8 +80,9 @@ pub struct Arm {
     /// Tokens also carry their displacement since the first frame (train time;
     /// `PolicyConfig::since_start`).
     pub since_start: Option<bool>,
-    /// The head also reads the TCP pose (train time; `PolicyConfig::proprio`).
-    pub proprio: Option<bool>,
+    /// What the head also reads of the TCP pose: `"rotation"`, or `true` for the pose (train
+    /// time; `PolicyConfig::proprio`).
+    pub proprio: Option<crate::policy::Proprio>,
     /// The observability diagnostic: the expert's state points join the tokens (train and
     /// test time; `PipelineConfig::privileged`).
     pub privileged: Option<bool>,

@@ -42,8 +42,9 @@ impl KeypointFrame {
 /// `config.proprio` the TCP pose (un-normalised; `Normalizer::global` standardises it).
 pub fn global_features(config: &PolicyConfig, frame: &KeypointFrame) -> Result<Vec<f32>> {
     let mut g = vec![frame.gripper];
-    if config.proprio {
-        g.extend(frame.tcp.ok_or_else(|| Error::Runtime("the policy reads the TCP pose (proprio) and this keypoint frame has none: re-record the demonstrations".into()))?);
+    if !config.proprio.is_off() {
+        let tcp = frame.tcp.ok_or_else(|| Error::Runtime("the policy reads the TCP pose (proprio) and this keypoint frame has none: re-record the demonstrations".into()))?;
+        g.extend(&tcp[PROPRIO_DIM - config.proprio.dim()..]);
     }
     Ok(g)
 }
@@ -123,7 +124,7 @@ impl Normalizer {
         let f = config.token_dim();
         let (feature_mean, feature_std) = mean_std(features.iter().flat_map(|r| r.chunks(f).map(|c| c.to_vec())), f, 1e-3);
         let (am, asd) = mean_std(actions.iter().map(|a| a[..6].to_vec()), 6, 1e-4);
-        let (proprio_mean, proprio_std) = if config.proprio { mean_std(globals.iter().map(|g| g[1..].to_vec()), PROPRIO_DIM, 1e-3) } else { (Vec::new(), Vec::new()) };
+        let (proprio_mean, proprio_std) = if !config.proprio.is_off() { mean_std(globals.iter().map(|g| g[1..].to_vec()), config.proprio.dim(), 1e-3) } else { (Vec::new(), Vec::new()) };
         Normalizer { feature_mean, feature_std, action_mean: std::array::from_fn(|k| am[k]), action_std: std::array::from_fn(|k| asd[k]), proprio_mean, proprio_std }
     }
 
@@ -164,17 +165,20 @@ mod tests {
     fn proprioception_is_the_tcp_position_and_two_rotation_columns_after_the_gripper() {
         use crate::keypoints::Keypoints;
         use crate::policy::features::{Normalizer, global_features};
+        use crate::policy::model::Proprio;
         use nalgebra::{Translation3, UnitQuaternion, Vector3};
         let kp = Keypoints { points: vec![[112.0, 56.0]], confidence: vec![1.0], visible: vec![true], n_object: 1 };
         // A quarter turn about z: x goes to y, y to -x.
         let tcp = crate::math::Iso::from_parts(Translation3::new(0.1, -0.2, 0.3), UnitQuaternion::from_scaled_axis(Vector3::z() * std::f64::consts::FRAC_PI_2));
         let f = KeypointFrame::new(&kp, 224, 224, 1.0, &tcp);
         assert_eq!(f.points, vec![[0.0, -0.5]]);
-        let c = PolicyConfig { proprio: true, ..PolicyConfig::default() };
+        let c = PolicyConfig { proprio: Proprio::Pose, ..PolicyConfig::default() };
         let g = global_features(&c, &f).unwrap();
         let want = [1.0, 0.1, -0.2, 0.3, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0];
         assert!(g.len() == c.global_dim() && g.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6), "{g:?}");
         assert_eq!(global_features(&PolicyConfig::default(), &f).unwrap(), vec![1.0]);
+        let rot = PolicyConfig { proprio: Proprio::Rotation, ..PolicyConfig::default() };
+        assert!(global_features(&rot, &f).unwrap().iter().zip([1.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0]).all(|(a, b)| (a - b).abs() < 1e-6));
         // A frame recorded without the pose is refused, not read as zeros.
         assert!(global_features(&c, &KeypointFrame { tcp: None, ..f.clone() }).is_err());
         // Standardised with the training rows' statistics, the gripper command left as it is.

@@ -13,7 +13,7 @@ pub mod train;
 
 pub use agent::{KeypointAgent, Runtime};
 pub use checkpoint::Checkpoint;
-pub use model::{KeypointPolicy, PolicyConfig, k_eff};
+pub use model::{KeypointPolicy, PolicyConfig, Proprio, k_eff};
 
 use std::sync::Arc;
 

@@ -54,13 +54,78 @@ pub struct PolicyConfig {
     /// frame's points do. Off is the paper's token; left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub since_start: bool,
-    /// The head also reads the robot's proprioception: the TCP's position and orientation (the
-    /// first two columns of its rotation) in the base frame, standardised with the training
-    /// demonstrations' statistics. A vessel's tilt or a tool's pitch is hard to read from four
-    /// projected end-effector points; the arm's joint encoders know it exactly, on the real
-    /// robot too (RTDE's `actual_TCP_pose`). Off is the paper's input; left out of the file when off.
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub proprio: bool,
+    /// What the head also reads of the robot's proprioception (`Proprio`). Off is the
+    /// paper's input; left out of the file when off.
+    #[serde(default, skip_serializing_if = "Proprio::is_off")]
+    pub proprio: Proprio,
+}
+
+/// Proprioception for the head, in the base frame, standardised with the training
+/// demonstrations' statistics: `Rotation` the first two columns of the TCP's rotation (6
+/// values), `Pose` its position too (9). A vessel's tilt or a tool's pitch is hard to read from
+/// four projected end-effector points; the arm's encoders know it exactly, on the real robot
+/// too (RTDE's `actual_TCP_pose`). Files say `"rotation"`, or `true` for the pose (what the
+/// option's first, pose-only version wrote, so its checkpoints and cache keys still read).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Proprio {
+    #[default]
+    Off,
+    Rotation,
+    Pose,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum ProprioRepr {
+    Flag(bool),
+    Name(String),
+}
+
+impl Proprio {
+    pub fn is_off(&self) -> bool {
+        *self == Proprio::Off
+    }
+
+    /// Global inputs it adds.
+    pub fn dim(&self) -> usize {
+        match self {
+            Proprio::Off => 0,
+            Proprio::Rotation => 6,
+            Proprio::Pose => PROPRIO_DIM,
+        }
+    }
+}
+
+impl std::str::FromStr for Proprio {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "off" | "false" => Ok(Proprio::Off),
+            "rotation" => Ok(Proprio::Rotation),
+            "pose" | "true" => Ok(Proprio::Pose),
+            other => Err(format!("proprio '{other}' is not off, rotation or pose")),
+        }
+    }
+}
+
+impl Serialize for Proprio {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            Proprio::Off => ProprioRepr::Flag(false),
+            Proprio::Pose => ProprioRepr::Flag(true),
+            Proprio::Rotation => ProprioRepr::Name("rotation".into()),
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for Proprio {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        match ProprioRepr::deserialize(d)? {
+            ProprioRepr::Flag(f) => Ok(if f { Proprio::Pose } else { Proprio::Off }),
+            ProprioRepr::Name(n) => n.parse().map_err(serde::de::Error::custom),
+        }
+    }
 }
 
 /// For `skip_serializing_if`: an option at its "off" value is left out of the files (here and
@@ -77,12 +142,13 @@ fn is_one(v: &usize) -> bool {
     *v == 1
 }
 
-/// The TCP pose as the head reads it: position (3) and the rotation's first two columns (6).
+/// The TCP pose as a keypoint frame records it: position (3) and the rotation's first two
+/// columns (6).
 pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: false }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off }
     }
 }
 
@@ -104,7 +170,7 @@ impl PolicyConfig {
     /// Global features appended to `h`: the commanded gripper state, and with `proprio` the
     /// TCP's position and two rotation columns (see `features::global_features`).
     pub fn global_dim(&self) -> usize {
-        1 + if self.proprio { PROPRIO_DIM } else { 0 }
+        1 + self.proprio.dim()
     }
 
     pub fn shapes(&self) -> Vec<(String, Vec<usize>)> {
@@ -245,5 +311,22 @@ mod tests {
         let back: PolicyConfig = serde_json::from_value(serde_json::to_value(&on).unwrap()).unwrap();
         assert_eq!(back, on);
         assert_eq!(on.shapes()[0].1, vec![64, PolicyConfig::default().token_dim() + 2]);
+    }
+
+    #[test]
+    fn proprio_reads_as_the_first_version_wrote_it_and_names_the_rotation() {
+        use super::Proprio;
+        let json = |p: Proprio| serde_json::to_value(PolicyConfig { proprio: p, ..PolicyConfig::default() }).unwrap();
+        assert!(json(Proprio::Off).get("proprio").is_none());
+        assert_eq!(json(Proprio::Pose)["proprio"], serde_json::Value::Bool(true));
+        assert_eq!(json(Proprio::Rotation)["proprio"], "rotation");
+        for p in [Proprio::Pose, Proprio::Rotation] {
+            let back: PolicyConfig = serde_json::from_value(json(p)).unwrap();
+            assert_eq!((back.proprio, back.global_dim()), (p, 1 + p.dim()));
+        }
+        let mut bad = json(Proprio::Pose);
+        bad["proprio"] = "elbow".into();
+        let e = serde_json::from_value::<PolicyConfig>(bad).unwrap_err().to_string();
+        assert!(e.contains("elbow") && e.contains("rotation"), "{e}");
     }
 }

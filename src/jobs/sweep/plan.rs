@@ -161,7 +161,11 @@ fn describe(a: &Arm, control: &Arm) -> String {
         out.push(if m.policy.since_start { "tokens carry their displacement since the first frame".into() } else { "tokens without the first frame".into() });
     }
     if m.policy.proprio != c.policy.proprio {
-        out.push(if m.policy.proprio { "the head reads the TCP pose".into() } else { "no TCP pose".into() });
+        out.push(match m.policy.proprio {
+            crate::policy::Proprio::Off => "no proprioception".into(),
+            crate::policy::Proprio::Rotation => "the head reads the TCP rotation".into(),
+            crate::policy::Proprio::Pose => "the head reads the TCP pose".into(),
+        });
     }
     if m.perception.config.privileged != c.perception.config.privileged {
         out.push(if m.perception.config.privileged { "privileged state tokens".into() } else { "keypoints only".into() });
