@@ -77,6 +77,12 @@ pub struct Arm {
     pub dart: Option<f32>,
     /// Dropout on the policy's head MLP (train time).
     pub dropout: Option<f32>,
+    /// Tokens also carry their displacement since the first frame (train time;
+    /// `PolicyConfig::since_start`).
+    pub since_start: Option<bool>,
+    /// What the head also reads of the TCP pose: `"rotation"`, or `true` for the pose (train
+    /// time; `PolicyConfig::proprio`).
+    pub proprio: Option<crate::policy::Proprio>,
     /// The observability diagnostic: the expert's state points join the tokens (train and
     /// test time; `PipelineConfig::privileged`).
     pub privileged: Option<bool>,
@@ -101,6 +107,8 @@ impl Arm {
             chunk: self.chunk.or(base.chunk),
             dart: self.dart.or(base.dart),
             dropout: self.dropout.or(base.dropout),
+            since_start: self.since_start.or(base.since_start),
+            proprio: self.proprio.or(base.proprio),
             privileged: self.privileged.or(base.privileged),
         }
     }

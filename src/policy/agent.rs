@@ -9,7 +9,7 @@ use std::time::Instant;
 use crate::error::Result;
 use crate::keypoints::{FirstFrame, Keypoints, Pipeline};
 use crate::policy::ensemble::Ensemble;
-use crate::policy::features::{KeypointFrame, token_features};
+use crate::policy::features::{KeypointFrame, global_features, token_features};
 use crate::policy::native::NativePolicy;
 use crate::policy::onnx::OnnxPolicy;
 use crate::policy::{Checkpoint, PolicyConfig};
@@ -35,6 +35,8 @@ pub struct KeypointAgent {
     pub pipeline: Pipeline,
     net: Engine,
     history: Vec<KeypointFrame>,
+    /// The episode's first keypoint frame (for `PolicyConfig::since_start`).
+    start: Option<KeypointFrame>,
     ensemble: Ensemble,
     keypoints: Option<Keypoints>,
     first: Option<FirstFrame>,
@@ -53,7 +55,7 @@ impl KeypointAgent {
             Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, &checkpoint.policy.config)?)),
         };
         let ensemble = Ensemble::new(checkpoint.policy.config.chunk());
-        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), ensemble, keypoints: None, first: None })
+        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), start: None, ensemble, keypoints: None, first: None })
     }
 
     /// The keypoints of the last decision (for recordings).
@@ -76,6 +78,7 @@ impl Agent for KeypointAgent {
 
     fn reset(&mut self) {
         self.history.clear();
+        self.start = None;
         self.ensemble.reset();
         self.keypoints = None;
         self.first = None;
@@ -92,15 +95,17 @@ impl Agent for KeypointAgent {
         let perception_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
         let c: &PolicyConfig = &self.checkpoint.policy.config;
-        self.history.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper));
+        self.history.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper, &obs.tcp));
         if self.history.len() > c.history.max(1) {
             self.history.remove(0);
         }
+        let start = self.start.get_or_insert_with(|| self.history[0].clone());
         let hist: Vec<&KeypointFrame> = self.history.iter().collect();
-        let mut row = token_features(c, &hist)?;
+        let mut row = token_features(c, start, &hist)?;
         let norm = &self.checkpoint.meta.normalizer;
         norm.features(&mut row);
-        let global = [obs.gripper as f32];
+        let mut global = global_features(c, &hist[hist.len() - 1])?;
+        norm.global(&mut global);
         let (delta, grip, gate) = match &mut self.net {
             Engine::Native(net) => {
                 let out = net.forward(&row, &global, 1)?;

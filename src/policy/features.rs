@@ -6,7 +6,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::keypoints::Keypoints;
+use crate::math::Iso;
 use crate::policy::PolicyConfig;
+use crate::policy::model::PROPRIO_DIM;
 
 /// One step's keypoints as the policy sees them, plus the commanded gripper state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -16,27 +18,46 @@ pub struct KeypointFrame {
     pub confidence: Vec<f32>,
     pub visible: Vec<bool>,
     pub gripper: f32,
+    /// The TCP pose (base frame) as `PolicyConfig::proprio` reads it: position, then the
+    /// rotation's first two columns. Absent in frames recorded before it existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tcp: Option<[f32; PROPRIO_DIM]>,
 }
 
 impl KeypointFrame {
-    pub fn new(kp: &Keypoints, width: u32, height: u32, gripper: f64) -> Self {
+    pub fn new(kp: &Keypoints, width: u32, height: u32, gripper: f64, tcp: &Iso) -> Self {
+        let (t, r) = (tcp.translation.vector, tcp.rotation.to_rotation_matrix());
+        let r = r.matrix();
         KeypointFrame {
             points: kp.points.iter().map(|p| [2.0 * p[0] / width as f32 - 1.0, 2.0 * p[1] / height as f32 - 1.0]).collect(),
             confidence: kp.confidence.clone(),
             visible: kp.visible.clone(),
             gripper: gripper as f32,
+            tcp: Some([t.x, t.y, t.z, r[(0, 0)], r[(1, 0)], r[(2, 0)], r[(0, 1)], r[(1, 1)], r[(2, 1)]].map(|v| v as f32)),
         }
     }
 }
 
+/// The head's global input for `frame`: the commanded gripper state, then with
+/// `config.proprio` the TCP pose (un-normalised; `Normalizer::global` standardises it).
+pub fn global_features(config: &PolicyConfig, frame: &KeypointFrame) -> Result<Vec<f32>> {
+    let mut g = vec![frame.gripper];
+    if !config.proprio.is_off() {
+        let tcp = frame.tcp.ok_or_else(|| Error::Runtime("the policy reads the TCP pose (proprio) and this keypoint frame has none: re-record the demonstrations".into()))?;
+        g.extend(&tcp[PROPRIO_DIM - config.proprio.dim()..]);
+    }
+    Ok(g)
+}
+
 /// Token features `[N · F]` for the newest frame of `hist` (oldest first; a history shorter
 /// than `config.history` repeats its oldest frame, as at an episode's start): the point, its
-/// displacement over each earlier history step, optionally the point relative to the
-/// end-effector centroid and the confidence/visibility.
-pub fn token_features(config: &PolicyConfig, hist: &[&KeypointFrame]) -> Result<Vec<f32>> {
+/// displacement over each earlier history step, optionally its displacement since `start`
+/// (the episode's first frame), the point relative to the end-effector centroid and the
+/// confidence/visibility.
+pub fn token_features(config: &PolicyConfig, start: &KeypointFrame, hist: &[&KeypointFrame]) -> Result<Vec<f32>> {
     let n = config.tokens();
     let cur = *hist.last().ok_or_else(|| Error::Runtime("policy input needs at least one keypoint frame".into()))?;
-    for f in hist {
+    for f in hist.iter().copied().chain([start]) {
         if f.points.len() != n || f.confidence.len() != n || f.visible.len() != n {
             return Err(Error::Runtime(format!("the policy was built for K = {} + {} keypoints, the pipeline gave {}", config.k_object, config.n_ee, f.points.len())));
         }
@@ -50,6 +71,10 @@ pub fn token_features(config: &PolicyConfig, hist: &[&KeypointFrame]) -> Result<
         out.extend(p);
         for h in 1..config.history.max(1) {
             let q = back(h).points[i];
+            out.extend([p[0] - q[0], p[1] - q[1]]);
+        }
+        if config.since_start {
+            let q = start.points[i];
             out.extend([p[0] - q[0], p[1] - q[1]]);
         }
         if config.relative {
@@ -69,6 +94,12 @@ pub struct Normalizer {
     pub feature_std: Vec<f32>,
     pub action_mean: [f32; 6],
     pub action_std: [f32; 6],
+    /// Mean and std of the proprioceptive global features (`PolicyConfig::proprio`); empty
+    /// without them (the gripper command, already in [0, 1], is read as it is).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub proprio_mean: Vec<f32>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub proprio_std: Vec<f32>,
 }
 
 fn mean_std(rows: impl Iterator<Item = Vec<f32>>, dim: usize, floor: f32) -> (Vec<f32>, Vec<f32>) {
@@ -87,13 +118,21 @@ fn mean_std(rows: impl Iterator<Item = Vec<f32>>, dim: usize, floor: f32) -> (Ve
 }
 
 impl Normalizer {
-    /// From token feature rows `[N · F]` and actions; stds are floored so a constant feature
-    /// (a confidence that is always 1) does not blow up.
-    pub fn fit(config: &PolicyConfig, features: &[Vec<f32>], actions: &[[f32; 7]]) -> Self {
+    /// From token feature rows `[N · F]`, global rows and actions; stds are floored so a
+    /// constant feature (a confidence that is always 1) does not blow up.
+    pub fn fit(config: &PolicyConfig, features: &[Vec<f32>], globals: &[Vec<f32>], actions: &[[f32; 7]]) -> Self {
         let f = config.token_dim();
         let (feature_mean, feature_std) = mean_std(features.iter().flat_map(|r| r.chunks(f).map(|c| c.to_vec())), f, 1e-3);
         let (am, asd) = mean_std(actions.iter().map(|a| a[..6].to_vec()), 6, 1e-4);
-        Normalizer { feature_mean, feature_std, action_mean: std::array::from_fn(|k| am[k]), action_std: std::array::from_fn(|k| asd[k]) }
+        let (proprio_mean, proprio_std) = if !config.proprio.is_off() { mean_std(globals.iter().map(|g| g[1..].to_vec()), config.proprio.dim(), 1e-3) } else { (Vec::new(), Vec::new()) };
+        Normalizer { feature_mean, feature_std, action_mean: std::array::from_fn(|k| am[k]), action_std: std::array::from_fn(|k| asd[k]), proprio_mean, proprio_std }
+    }
+
+    /// Standardises a global row's proprioceptive part in place (nothing without one).
+    pub fn global(&self, row: &mut [f32]) {
+        for ((v, m), s) in row.iter_mut().skip(1).zip(&self.proprio_mean).zip(&self.proprio_std) {
+            *v = (*v - m) / s;
+        }
     }
 
     pub fn features(&self, row: &mut [f32]) {
@@ -109,5 +148,66 @@ impl Normalizer {
 
     pub fn denorm_action(&self, a: &[f32]) -> [f32; 6] {
         std::array::from_fn(|k| a[k] * self.action_std[k] + self.action_mean[k])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{KeypointFrame, token_features};
+    use crate::policy::PolicyConfig;
+
+    fn frame(points: Vec<[f32; 2]>) -> KeypointFrame {
+        let n = points.len();
+        KeypointFrame { points, confidence: vec![0.5; n], visible: vec![true; n], gripper: 0.0, tcp: None }
+    }
+
+    #[test]
+    fn proprioception_is_the_tcp_position_and_two_rotation_columns_after_the_gripper() {
+        use crate::keypoints::Keypoints;
+        use crate::policy::features::{Normalizer, global_features};
+        use crate::policy::model::Proprio;
+        use nalgebra::{Translation3, UnitQuaternion, Vector3};
+        let kp = Keypoints { points: vec![[112.0, 56.0]], confidence: vec![1.0], visible: vec![true], n_object: 1 };
+        // A quarter turn about z: x goes to y, y to -x.
+        let tcp = crate::math::Iso::from_parts(Translation3::new(0.1, -0.2, 0.3), UnitQuaternion::from_scaled_axis(Vector3::z() * std::f64::consts::FRAC_PI_2));
+        let f = KeypointFrame::new(&kp, 224, 224, 1.0, &tcp);
+        assert_eq!(f.points, vec![[0.0, -0.5]]);
+        let c = PolicyConfig { proprio: Proprio::Pose, ..PolicyConfig::default() };
+        let g = global_features(&c, &f).unwrap();
+        let want = [1.0, 0.1, -0.2, 0.3, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0];
+        assert!(g.len() == c.global_dim() && g.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6), "{g:?}");
+        assert_eq!(global_features(&PolicyConfig::default(), &f).unwrap(), vec![1.0]);
+        let rot = PolicyConfig { proprio: Proprio::Rotation, ..PolicyConfig::default() };
+        assert!(global_features(&rot, &f).unwrap().iter().zip([1.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0]).all(|(a, b)| (a - b).abs() < 1e-6));
+        // A frame recorded without the pose is refused, not read as zeros.
+        assert!(global_features(&c, &KeypointFrame { tcp: None, ..f.clone() }).is_err());
+        // Standardised with the training rows' statistics, the gripper command left as it is.
+        let rows = [g.clone(), g.iter().enumerate().map(|(i, v)| if i == 0 { 0.0 } else { v + 2.0 }).collect()];
+        let n = Normalizer::fit(&c, &[vec![0.0; c.token_dim()]], &rows, &[[0.0; 7]]);
+        let mut h = rows[1].clone();
+        n.global(&mut h);
+        assert!(h[0] == 0.0 && h[1..].iter().all(|v| (v - 1.0).abs() < 1e-4), "{h:?}");
+        assert!(Normalizer::fit(&PolicyConfig::default(), &[vec![0.0; PolicyConfig::default().token_dim()]], &rows, &[[0.0; 7]]).proprio_mean.is_empty());
+    }
+
+    #[test]
+    fn a_token_carries_its_displacement_since_the_first_frame_when_asked() {
+        let c = PolicyConfig { k_object: 1, n_ee: 1, history: 2, since_start: true, ..PolicyConfig::default() };
+        assert_eq!(c.token_dim(), PolicyConfig { since_start: false, ..c.clone() }.token_dim() + 2);
+        let (start, prev, cur) = (frame(vec![[0.1, 0.2], [0.0, 0.0]]), frame(vec![[0.3, 0.2], [0.5, 0.5]]), frame(vec![[0.4, -0.1], [0.5, 0.7]]));
+        let row = token_features(&c, &start, &[&prev, &cur]).unwrap();
+        assert_eq!(row.len(), 2 * c.token_dim());
+        let t0: Vec<f32> = row[..c.token_dim()].to_vec();
+        let near = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6);
+        // [point, since the previous step, since the start, from the end-effector, confidence, visible]
+        assert!(near(&t0, &[0.4, -0.1, 0.1, -0.3, 0.3, -0.3, -0.1, -0.8, 0.5, 1.0]), "{t0:?}");
+        let t1 = &row[c.token_dim()..];
+        assert!(near(&t1[4..6], &[0.5, 0.7]), "{t1:?}");
+        // Without the option the same frames give the paper's token, the start unread.
+        let plain = PolicyConfig { since_start: false, ..c.clone() };
+        let p = token_features(&plain, &frame(vec![[9.0, 9.0], [9.0, 9.0]]), &[&prev, &cur]).unwrap();
+        assert!(near(&p[..plain.token_dim()], &[0.4, -0.1, 0.1, -0.3, -0.1, -0.8, 0.5, 1.0]), "{p:?}");
+        // A start frame of another K is refused, not misread.
+        assert!(token_features(&c, &frame(vec![[0.0, 0.0]]), &[&prev, &cur]).is_err());
     }
 }

@@ -48,6 +48,84 @@ pub struct PolicyConfig {
     /// out of the file when 0.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub dropout: f32,
+    /// Each token also carries its point's displacement since the episode's first frame. Where
+    /// a task places a prop at reset relative to the object (pour's bowl, cut's food), the
+    /// current keypoints stop saying where the prop is once the object has moved; the first
+    /// frame's points do. Off is the paper's token; left out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub since_start: bool,
+    /// What the head also reads of the robot's proprioception (`Proprio`). Off is the
+    /// paper's input; left out of the file when off.
+    #[serde(default, skip_serializing_if = "Proprio::is_off")]
+    pub proprio: Proprio,
+}
+
+/// Proprioception for the head, in the base frame, standardised with the training
+/// demonstrations' statistics: `Rotation` the first two columns of the TCP's rotation (6
+/// values), `Pose` its position too (9). A vessel's tilt or a tool's pitch is hard to read from
+/// four projected end-effector points; the arm's encoders know it exactly, on the real robot
+/// too (RTDE's `actual_TCP_pose`). Files say `"rotation"`, or `true` for the pose (what the
+/// option's first, pose-only version wrote, so its checkpoints and cache keys still read).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Proprio {
+    #[default]
+    Off,
+    Rotation,
+    Pose,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(untagged)]
+enum ProprioRepr {
+    Flag(bool),
+    Name(String),
+}
+
+impl Proprio {
+    pub fn is_off(&self) -> bool {
+        *self == Proprio::Off
+    }
+
+    /// Global inputs it adds.
+    pub fn dim(&self) -> usize {
+        match self {
+            Proprio::Off => 0,
+            Proprio::Rotation => 6,
+            Proprio::Pose => PROPRIO_DIM,
+        }
+    }
+}
+
+impl std::str::FromStr for Proprio {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "off" | "false" => Ok(Proprio::Off),
+            "rotation" => Ok(Proprio::Rotation),
+            "pose" | "true" => Ok(Proprio::Pose),
+            other => Err(format!("proprio '{other}' is not off, rotation or pose")),
+        }
+    }
+}
+
+impl Serialize for Proprio {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            Proprio::Off => ProprioRepr::Flag(false),
+            Proprio::Pose => ProprioRepr::Flag(true),
+            Proprio::Rotation => ProprioRepr::Name("rotation".into()),
+        }
+        .serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for Proprio {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        match ProprioRepr::deserialize(d)? {
+            ProprioRepr::Flag(f) => Ok(if f { Proprio::Pose } else { Proprio::Off }),
+            ProprioRepr::Name(n) => n.parse().map_err(serde::de::Error::custom),
+        }
+    }
 }
 
 /// For `skip_serializing_if`: an option at its "off" value is left out of the files (here and
@@ -64,9 +142,13 @@ fn is_one(v: &usize) -> bool {
     *v == 1
 }
 
+/// The TCP pose as a keypoint frame records it: position (3) and the rotation's first two
+/// columns (6).
+pub const PROPRIO_DIM: usize = 9;
+
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0 }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off }
     }
 }
 
@@ -77,7 +159,7 @@ impl PolicyConfig {
 
     /// Features per token (see `features::token_features`).
     pub fn token_dim(&self) -> usize {
-        2 + 2 * (self.history.max(1) - 1) + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 }
+        2 + 2 * (self.history.max(1) - 1) + if self.since_start { 2 } else { 0 } + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 }
     }
 
     /// Steps per prediction (at least 1).
@@ -85,8 +167,11 @@ impl PolicyConfig {
         self.chunk.max(1)
     }
 
-    /// Global features appended to `h`: the commanded gripper state.
-    pub const GLOBAL_DIM: usize = 1;
+    /// Global features appended to `h`: the commanded gripper state, and with `proprio` the
+    /// TCP's position and two rotation columns (see `features::global_features`).
+    pub fn global_dim(&self) -> usize {
+        1 + self.proprio.dim()
+    }
 
     pub fn shapes(&self) -> Vec<(String, Vec<usize>)> {
         let (d, f, n, hd, ch) = (self.d_model, self.token_dim(), self.tokens(), self.mlp_hidden, self.chunk());
@@ -114,7 +199,7 @@ impl PolicyConfig {
             ("lnf.b".into(), vec![d]),
             ("gate.w".into(), vec![1, d]),
             ("gate.b".into(), vec![1]),
-            ("mlp1.w".into(), vec![hd, d + Self::GLOBAL_DIM]),
+            ("mlp1.w".into(), vec![hd, d + self.global_dim()]),
             ("mlp1.b".into(), vec![hd]),
             ("mlp2.w".into(), vec![hd, hd]),
             ("mlp2.b".into(), vec![hd]),
@@ -216,5 +301,32 @@ mod tests {
         let old: PolicyConfig = serde_json::from_value(json).unwrap();
         assert_eq!(old.chunk, 1);
         assert_eq!(old.shapes().iter().find(|s| s.0 == "delta.w").unwrap().1, vec![6, 128]);
+    }
+
+    #[test]
+    fn since_start_is_left_out_of_the_file_when_off_and_kept_when_on() {
+        let off = serde_json::to_value(PolicyConfig::default()).unwrap();
+        assert!(off.get("since_start").is_none(), "{off}");
+        let on = PolicyConfig { since_start: true, ..PolicyConfig::default() };
+        let back: PolicyConfig = serde_json::from_value(serde_json::to_value(&on).unwrap()).unwrap();
+        assert_eq!(back, on);
+        assert_eq!(on.shapes()[0].1, vec![64, PolicyConfig::default().token_dim() + 2]);
+    }
+
+    #[test]
+    fn proprio_reads_as_the_first_version_wrote_it_and_names_the_rotation() {
+        use super::Proprio;
+        let json = |p: Proprio| serde_json::to_value(PolicyConfig { proprio: p, ..PolicyConfig::default() }).unwrap();
+        assert!(json(Proprio::Off).get("proprio").is_none());
+        assert_eq!(json(Proprio::Pose)["proprio"], serde_json::Value::Bool(true));
+        assert_eq!(json(Proprio::Rotation)["proprio"], "rotation");
+        for p in [Proprio::Pose, Proprio::Rotation] {
+            let back: PolicyConfig = serde_json::from_value(json(p)).unwrap();
+            assert_eq!((back.proprio, back.global_dim()), (p, 1 + p.dim()));
+        }
+        let mut bad = json(Proprio::Pose);
+        bad["proprio"] = "elbow".into();
+        let e = serde_json::from_value::<PolicyConfig>(bad).unwrap_err().to_string();
+        assert!(e.contains("elbow") && e.contains("rotation"), "{e}");
     }
 }

@@ -11,7 +11,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::policy::features::{KeypointFrame, Normalizer, token_features};
+use crate::policy::features::{KeypointFrame, Normalizer, global_features, token_features};
 use crate::policy::native::{self, AdamW, NativePolicy};
 use crate::policy::{KeypointPolicy, PolicyConfig};
 
@@ -129,15 +129,17 @@ pub struct Batch {
 fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: Option<(&TrainConfig, &mut ChaCha8Rng)>, b: &mut Batch) -> Result<()> {
     let h = config.history.max(1);
     let mut hist: Vec<KeypointFrame> = (0..h).map(|k| demo.frames[t.saturating_sub(h - 1 - k)].clone()).collect();
+    let mut start = demo.frames[0].clone();
     if let Some((tc, rng)) = aug {
         // One offset per point for the whole history: tracker error drifts, it does not flicker.
+        // The first frame shares it (a point matched off its part stays off it).
         let sigma = 2.0 * tc.noise_px / 224.0;
         let normal = Normal::new(0.0f32, sigma.max(1e-9)).map_err(|e| Error::Runtime(e.to_string()))?;
         for i in 0..config.k_object {
             let lost = rng.random::<f32>() < tc.dropout;
             let scale = if lost { 5.0 } else { 1.0 };
             let off = [scale * normal.sample(rng), scale * normal.sample(rng)];
-            for f in hist.iter_mut() {
+            for f in hist.iter_mut().chain([&mut start]) {
                 f.points[i] = [f.points[i][0] + off[0], f.points[i][1] + off[1]];
                 if lost {
                     f.visible[i] = false;
@@ -147,10 +149,12 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
         }
     }
     let refs: Vec<&KeypointFrame> = hist.iter().collect();
-    let mut row = token_features(config, &refs)?;
+    let mut row = token_features(config, &start, &refs)?;
     norm.features(&mut row);
     b.tokens.extend(row);
-    b.global.push(demo.frames[t].gripper);
+    let mut g = global_features(config, &demo.frames[t])?;
+    norm.global(&mut g);
+    b.global.extend(g);
     for k in 0..config.chunk() {
         let (delta, grip) = chunk_target(demo, t + k);
         b.delta.extend(norm.action(&delta));
@@ -181,7 +185,7 @@ impl Batch {
         let c = &policy.config;
         let dev = Device::Cpu;
         let tokens = Tensor::from_slice(&self.tokens, (self.len, c.tokens(), c.token_dim()), &dev)?;
-        let global = Tensor::from_slice(&self.global, (self.len, PolicyConfig::GLOBAL_DIM), &dev)?;
+        let global = Tensor::from_slice(&self.global, (self.len, c.global_dim()), &dev)?;
         let out = policy.forward(&tokens, &global)?;
         let delta = Tensor::from_slice(&self.delta, (self.len, 6 * c.chunk()), &dev)?;
         let grip = Tensor::from_slice(&self.grip, (self.len, c.chunk()), &dev)?;
@@ -209,18 +213,20 @@ pub fn split_demos<'a>(demos: &'a [Demo], val_fraction: f32) -> (&'a [Demo], &'a
 pub fn fit_normalizer(config: &PolicyConfig, demos: &[Demo]) -> Result<Normalizer> {
     let h = config.history.max(1);
     let mut rows = Vec::new();
+    let mut globals = Vec::new();
     let mut actions = Vec::new();
     for d in demos {
         for t in 0..d.frames.len() {
             let hist: Vec<&KeypointFrame> = (0..h).map(|k| &d.frames[t.saturating_sub(h - 1 - k)]).collect();
-            rows.push(token_features(config, &hist)?);
+            rows.push(token_features(config, &d.frames[0], &hist)?);
+            globals.push(global_features(config, &d.frames[t])?);
             actions.push(d.actions[t]);
         }
     }
     if rows.is_empty() {
         return Err(Error::Runtime("no demonstration steps to train on".into()));
     }
-    Ok(Normalizer::fit(config, &rows, &actions))
+    Ok(Normalizer::fit(config, &rows, &globals, &actions))
 }
 
 /// A batch of `size` augmented samples drawn with `rng` (the training loop's, and the
@@ -250,7 +256,7 @@ pub const CHUNK: usize = 32;
 pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Batch, grip_weight: f32, dropout_seed: u64) -> Result<f32> {
     use rayon::prelude::*;
     let per = net.config.tokens() * net.config.token_dim();
-    let (g, ch) = (PolicyConfig::GLOBAL_DIM, net.config.chunk());
+    let (g, ch) = (net.config.global_dim(), net.config.chunk());
     let chunks: Vec<std::ops::Range<usize>> = (0..b.len).step_by(CHUNK).map(|s| s..(s + CHUNK).min(b.len)).collect();
     let model: &NativePolicy = net;
     let p = model.config.dropout;
