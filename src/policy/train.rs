@@ -129,7 +129,8 @@ pub struct Batch {
 fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: Option<(&TrainConfig, &mut ChaCha8Rng)>, b: &mut Batch) -> Result<()> {
     let h = config.history.max(1);
     let mut hist: Vec<KeypointFrame> = (0..h).map(|k| demo.frames[t.saturating_sub(h - 1 - k)].clone()).collect();
-    let mut start = demo.frames[0].clone();
+    // The first frame, for since-start tokens only (a copy per sample is the hot path's cost).
+    let mut start = config.since_start.then(|| demo.frames[0].clone());
     if let Some((tc, rng)) = aug {
         // One offset per point for the whole history: tracker error drifts, it does not flicker.
         // The first frame shares it (a point matched off its part stays off it).
@@ -139,7 +140,7 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
             let lost = rng.random::<f32>() < tc.dropout;
             let scale = if lost { 5.0 } else { 1.0 };
             let off = [scale * normal.sample(rng), scale * normal.sample(rng)];
-            for f in hist.iter_mut().chain([&mut start]) {
+            for f in hist.iter_mut().chain(start.as_mut()) {
                 f.points[i] = [f.points[i][0] + off[0], f.points[i][1] + off[1]];
                 if lost {
                     f.visible[i] = false;
@@ -149,7 +150,7 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
         }
     }
     let refs: Vec<&KeypointFrame> = hist.iter().collect();
-    let mut row = token_features(config, &start, &refs)?;
+    let mut row = token_features(config, start.as_ref().unwrap_or(&demo.frames[0]), &refs)?;
     norm.features(&mut row);
     b.tokens.extend(row);
     let mut g = global_features(config, &demo.frames[t])?;
