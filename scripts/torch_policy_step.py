@@ -2,7 +2,8 @@
 """Times one AdamW training step of the gated keypoint transformer in PyTorch on the CPU: the
 same architecture as `src/policy/model.rs` (default PolicyConfig: K = 15 + 4 tokens of 8
 features, d_model 64, 2 heads, 1 pre-norm layer with a 2×d feed-forward, the softmax gate, an
-MLP of 128, delta and gripper heads; 61,320 parameters) at batch 128, MSE + 0.5 BCE.
+MLP of 128, delta and gripper heads over a 10-step action chunk; 69,447 parameters) at batch
+128, MSE + 0.5 BCE. `--chunk 1` is the single-step head (61,320 parameters).
 
 It is the reference figure of issue 17 ("at most PyTorch's time per step"), printed as JSON for
 `scripts/policy_step_vs_torch.sh`. Optional and never run in CI: it needs torch, installed in
@@ -18,7 +19,7 @@ import torch.nn as nn
 
 
 class Policy(nn.Module):
-    def __init__(self, tokens=19, feat=8, d=64, heads=2, layers=1, hidden=128, gating=True):
+    def __init__(self, tokens=19, feat=8, d=64, heads=2, layers=1, hidden=128, gating=True, chunk=10):
         super().__init__()
         self.heads, self.gating = heads, gating
         self.embed = nn.Linear(feat, d)
@@ -33,8 +34,8 @@ class Policy(nn.Module):
         self.gate = nn.Linear(d, 1)
         self.mlp1 = nn.Linear(d + 1, hidden)
         self.mlp2 = nn.Linear(hidden, hidden)
-        self.delta = nn.Linear(hidden, 6)
-        self.grip = nn.Linear(hidden, 1)
+        self.delta = nn.Linear(hidden, 6 * chunk)
+        self.grip = nn.Linear(hidden, chunk)
 
     def forward(self, tokens, glob):
         b, n, _ = tokens.shape
@@ -65,16 +66,18 @@ def main():
     ap.add_argument("--batch", type=int, default=128)
     ap.add_argument("--steps", type=int, default=300)
     ap.add_argument("--warmup", type=int, default=30)
+    # The default PolicyConfig's 10-step action chunk (1 = the paper's single-step head).
+    ap.add_argument("--chunk", type=int, default=10)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
-    model = Policy()
+    model = Policy(chunk=a.chunk)
     params = sum(p.numel() for p in model.parameters())
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-4)
     tokens = torch.randn(a.batch, 19, 8)
     glob = (torch.rand(a.batch, 1) > 0.5).float()
-    delta = torch.randn(a.batch, 6)
-    grip = torch.rand(a.batch, 1)
+    delta = torch.randn(a.batch, 6 * a.chunk)
+    grip = torch.rand(a.batch, a.chunk)
     bce = nn.BCEWithLogitsLoss()
 
     def step():
@@ -90,7 +93,7 @@ def main():
     for _ in range(a.steps):
         step()
     ms = (time.perf_counter() - t) * 1e3 / a.steps
-    print(json.dumps({"torch": torch.__version__, "threads": a.threads, "batch": a.batch, "parameters": params, "steps": a.steps, "ms_per_step": ms}))
+    print(json.dumps({"torch": torch.__version__, "threads": a.threads, "batch": a.batch, "chunk": a.chunk, "parameters": params, "steps": a.steps, "ms_per_step": ms}))
 
 
 if __name__ == "__main__":

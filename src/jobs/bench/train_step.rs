@@ -1,5 +1,5 @@
 //! `bench --suite train-step`: one AdamW step of the policy at batch 128 (the default
-//! architecture, 61k parameters) on the native engine at 1 and 2 threads and on candle's
+//! architecture: 10-step chunk, 69k parameters) on the native engine at 1 and 2 threads and on candle's
 //! autograd, on the same batch in one run. `scripts/policy_step_vs_torch.sh` runs PyTorch's
 //! figure beside it.
 
@@ -25,9 +25,10 @@ fn batch(config: &PolicyConfig, batch: usize) -> Batch {
         (s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
     };
     b.tokens = (0..batch * config.tokens() * config.token_dim()).map(|_| next()).collect();
-    b.global = (0..batch).map(|_| (next() > 0.0) as u8 as f32).collect();
-    b.delta = (0..batch * 6).map(|_| next()).collect();
-    b.grip = (0..batch).map(|_| 0.5 + 0.5 * next()).collect();
+    // 0/1 like a gripper command (a proprio head reads them as standardised values).
+    b.global = (0..batch * config.global_dim()).map(|_| (next() > 0.0) as u8 as f32).collect();
+    b.delta = (0..batch * 6 * config.chunk()).map(|_| next()).collect();
+    b.grip = (0..batch * config.chunk()).map(|_| 0.5 + 0.5 * next()).collect();
     b.len = batch;
     b
 }
@@ -78,4 +79,24 @@ pub fn suite(short: bool) -> Result<Vec<Figure>> {
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all cores".into());
     figures.push(Figure::at_most("candle_train_step_ms", ms, "ms", None, format!("the same step on candle's autograd and AdamW (the trainer before issue 17), threads: {threads}")));
     Ok(figures)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::batch;
+    use crate::policy::native::{AdamW, NativePolicy};
+    use crate::policy::train::step;
+    use crate::policy::{KeypointPolicy, PolicyConfig, Proprio};
+
+    #[test]
+    fn the_timed_batch_fits_the_default_head_and_a_proprio_one() {
+        // The default head predicts a 10-step chunk; a batch sized for one step would not run.
+        for config in [PolicyConfig::default(), PolicyConfig { proprio: Proprio::Pose, chunk: 1, ..PolicyConfig::default() }] {
+            let b = batch(&config, 40);
+            let mut net = NativePolicy::from_params(&config, &KeypointPolicy::init(config.clone(), 0).unwrap().params).unwrap();
+            let mut opt = AdamW::new(net.weights.len(), 1e-3, 0.0);
+            let loss = step(&mut net, &mut opt, &mut Vec::new(), &b, 0.5, 0).unwrap();
+            assert!(loss.is_finite() && loss > 0.0, "{loss}");
+        }
+    }
 }
