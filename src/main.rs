@@ -266,6 +266,10 @@ enum Command {
         /// rotation; base frame).
         #[arg(long, default_value = "off")]
         proprio: afford2act::policy::Proprio,
+        /// The TCP inputs only while the gripper is commanded closed (the approach is left to
+        /// the keypoints; with --proprio).
+        #[arg(long)]
+        proprio_held: bool,
         /// Observability diagnostic: the points the task's expert reads (poses, sweep's
         /// crumbs) join the object tokens (simulation only).
         #[arg(long)]
@@ -513,9 +517,9 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dropout, since_start, proprio, privileged, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dropout, since_start, proprio, proprio_held, privileged, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, ..Default::default() } };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, since_start, proprio, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, since_start, proprio, proprio_held, ..Default::default() };
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, train, out })
         }

@@ -83,6 +83,9 @@ pub struct Arm {
     /// What the head also reads of the TCP pose: `"rotation"`, or `true` for the pose (train
     /// time; `PolicyConfig::proprio`).
     pub proprio: Option<crate::policy::Proprio>,
+    /// The proprioception read only while the gripper is closed (train time;
+    /// `PolicyConfig::proprio_held`).
+    pub proprio_held: Option<bool>,
     /// The observability diagnostic: the expert's state points join the tokens (train and
     /// test time; `PipelineConfig::privileged`).
     pub privileged: Option<bool>,
@@ -109,6 +112,7 @@ impl Arm {
             dropout: self.dropout.or(base.dropout),
             since_start: self.since_start.or(base.since_start),
             proprio: self.proprio.or(base.proprio),
+            proprio_held: self.proprio_held.or(base.proprio_held),
             privileged: self.privileged.or(base.privileged),
         }
     }

@@ -9,7 +9,7 @@ use std::time::Instant;
 use crate::error::Result;
 use crate::keypoints::{FirstFrame, Keypoints, Pipeline};
 use crate::policy::ensemble::Ensemble;
-use crate::policy::features::{KeypointFrame, global_features, token_features};
+use crate::policy::features::{KeypointFrame, standard_global, token_features};
 use crate::policy::native::NativePolicy;
 use crate::policy::onnx::OnnxPolicy;
 use crate::policy::{Checkpoint, PolicyConfig};
@@ -104,8 +104,7 @@ impl Agent for KeypointAgent {
         let mut row = token_features(c, start, &hist)?;
         let norm = &self.checkpoint.meta.normalizer;
         norm.features(&mut row);
-        let mut global = global_features(c, &hist[hist.len() - 1])?;
-        norm.global(&mut global);
+        let global = standard_global(c, norm, hist[hist.len() - 1])?;
         let (delta, grip, gate) = match &mut self.net {
             Engine::Native(net) => {
                 let out = net.forward(&row, &global, 1)?;

@@ -49,6 +49,18 @@ pub fn global_features(config: &PolicyConfig, frame: &KeypointFrame) -> Result<V
     Ok(g)
 }
 
+/// The head's global input for `frame` as the network reads it: `global_features`
+/// standardised, with the proprioceptive part zeroed (the training mean) while the gripper is
+/// commanded open when `config.proprio_held`.
+pub fn standard_global(config: &PolicyConfig, norm: &Normalizer, frame: &KeypointFrame) -> Result<Vec<f32>> {
+    let mut g = global_features(config, frame)?;
+    norm.global(&mut g);
+    if config.proprio_held && frame.gripper < 0.5 {
+        g[1..].fill(0.0);
+    }
+    Ok(g)
+}
+
 /// Token features `[N · F]` for the newest frame of `hist` (oldest first; a history shorter
 /// than `config.history` repeats its oldest frame, as at an episode's start): the point, its
 /// displacement over each earlier history step, optionally its displacement since `start`

@@ -58,6 +58,12 @@ pub struct PolicyConfig {
     /// paper's input; left out of the file when off.
     #[serde(default, skip_serializing_if = "Proprio::is_off")]
     pub proprio: Proprio,
+    /// The proprioceptive inputs are read only while the gripper is commanded closed (they
+    /// are the training mean, 0 after standardisation, while it is open). The approach to a
+    /// grasp is then decided by the keypoints alone, and a held vessel's or tool's pose is
+    /// still known. Left out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub proprio_held: bool,
 }
 
 /// Proprioception for the head, in the base frame, standardised with the training
@@ -148,7 +154,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false }
     }
 }
 

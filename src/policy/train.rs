@@ -11,7 +11,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::policy::features::{KeypointFrame, Normalizer, global_features, token_features};
+use crate::policy::features::{KeypointFrame, Normalizer, global_features, standard_global, token_features};
 use crate::policy::native::{self, AdamW, NativePolicy};
 use crate::policy::{KeypointPolicy, PolicyConfig};
 
@@ -153,9 +153,7 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
     let mut row = token_features(config, start.as_ref().unwrap_or(&demo.frames[0]), &refs)?;
     norm.features(&mut row);
     b.tokens.extend(row);
-    let mut g = global_features(config, &demo.frames[t])?;
-    norm.global(&mut g);
-    b.global.extend(g);
+    b.global.extend(standard_global(config, norm, &demo.frames[t])?);
     for k in 0..config.chunk() {
         let (delta, grip) = chunk_target(demo, t + k);
         b.delta.extend(norm.action(&delta));
