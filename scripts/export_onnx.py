@@ -223,6 +223,8 @@ def main():
     except (OSError, ValueError) as e:
         sys.exit(f"{stem}.json: {e}")
     cfg = meta["policy"]
+    if cfg.get("members", 1) != 1:
+        sys.exit(f"{stem}.json: policy.members is {cfg['members']}: an ensemble runs on the native engine only (the export holds one network)")
     model = build(cfg, read_safetensors(stem + ".safetensors"))
     out = a.out or stem + ".onnx"
     onnx.save(model, out)

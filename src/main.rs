@@ -270,6 +270,10 @@ enum Command {
         /// the keypoints; with --proprio).
         #[arg(long)]
         proprio_held: bool,
+        /// Independently trained networks whose predictions the agent averages (1 = the
+        /// paper's single network).
+        #[arg(long, default_value_t = 1)]
+        members: usize,
         /// Observability diagnostic: the points the task's expert reads (poses, sweep's
         /// crumbs) join the object tokens (simulation only).
         #[arg(long)]
@@ -517,9 +521,9 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dropout, since_start, proprio, proprio_held, privileged, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, ..Default::default() } };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, since_start, proprio, proprio_held, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, since_start, proprio, proprio_held, members, ..Default::default() };
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, train, out })
         }

@@ -56,6 +56,24 @@ impl Params {
         Ok(Params { vars })
     }
 
+    /// The tensors `from` under the names `to`, for each `(from, to)` (an error names a
+    /// missing one).
+    pub fn renamed(&self, names: &[(String, String)]) -> Result<Self> {
+        let vars = names
+            .iter()
+            .map(|(from, to)| {
+                let v = self.vars.iter().find(|(n, _)| n == from).map(|(_, v)| v.as_tensor().clone()).ok_or_else(|| Error::Runtime(format!("model has no parameter {from}")))?;
+                Ok((to.clone(), Var::from_tensor(&v).map_err(err(to))?))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok(Params { vars })
+    }
+
+    /// Every tensor of `parts`, in order (their names must differ).
+    pub fn concat(parts: Vec<Params>) -> Self {
+        Params { vars: parts.into_iter().flat_map(|p| p.vars).collect() }
+    }
+
     /// A parameter by name; the names are the model's own fixed list.
     pub fn get(&self, name: &str) -> &Tensor {
         self.vars.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_tensor()).unwrap_or_else(|| panic!("model has no parameter {name}"))

@@ -307,3 +307,33 @@ fn training_with_head_dropout_is_the_same_on_any_thread_count() {
     };
     assert_ne!(l1, plain, "dropout changed nothing in training");
 }
+
+#[test]
+fn an_ensembles_member_zero_is_the_single_network_and_the_others_train_apart() {
+    use afford2act::policy::train::{self, TrainConfig};
+    let single = PolicyConfig::default();
+    let all = demos(&single, 12, 20);
+    let (tr, val) = train::split_demos(&all, 0.25);
+    let norm = train::fit_normalizer(&single, tr).unwrap();
+    let tc = TrainConfig { steps: 15, ..TrainConfig::default() };
+    let (w, s) = trained_on(2, &single, &norm, tr, val, &tc);
+    let three = PolicyConfig { members: 3, ..single.clone() };
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+    let (p, e) = pool.install(|| {
+        let mut p = KeypointPolicy::init(three.clone(), 1).unwrap();
+        let s = train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap();
+        (p, s)
+    });
+    let weights = |i: usize| {
+        let m = p.member(i).unwrap();
+        NativePolicy::from_params(&m.config, &m.params).unwrap().weights
+    };
+    // Member 0 is what one network trains to from the same seed, bit for bit.
+    assert_eq!(weights(0), w);
+    assert_eq!((e.losses.clone(), e.steps), (s.losses.clone(), s.steps));
+    // The others start elsewhere and see other batches.
+    assert!(weights(1) != w && weights(2) != w && weights(1) != weights(2));
+    assert_eq!(e.members.len(), 2);
+    assert!(e.members.iter().all(|m| m.steps == s.steps && m.losses != s.losses));
+    assert_eq!(e.parameters, 3 * s.parameters);
+}

@@ -174,6 +174,12 @@ fn truncated_or_mismatched_checkpoints_are_clear_errors() {
     std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
     let e = Checkpoint::load(&stem).err().expect("proprio without statistics refused").to_string();
     assert!(e.contains("lift.json") && e.contains("normalizer.proprio_mean"), "{e}");
+    // Held-phase proprioception on a head that reads none.
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["policy"]["proprio_held"] = true.into();
+    std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
+    let e = Checkpoint::load(&stem).err().expect("proprio_held without proprio refused").to_string();
+    assert!(e.contains("lift.json") && e.contains("policy.proprio_held"), "{e}");
     // Garbage JSON.
     std::fs::write(&js, "{ not json").unwrap();
     assert!(Checkpoint::load(&stem).err().unwrap().to_string().contains("lift.json"));
@@ -280,4 +286,67 @@ fn dart_demos_run_perturbed_and_are_labelled_with_the_experts_corrections() {
     }
     let e = suite::demonstrations(&t, &scene, &robot, &perception(), 2, f32::NAN, &bar).err().unwrap().to_string();
     assert!(e.contains("DART"), "{e}");
+}
+
+/// Keeps its agent's first action and ends the episode at the second step.
+struct FirstAction(KeypointAgent, Option<afford2act::types::Action>);
+
+impl Agent for FirstAction {
+    fn needs(&self) -> Needs {
+        self.0.needs()
+    }
+    fn reset(&mut self) {
+        self.0.reset()
+    }
+    fn act(&mut self, obs: &Observation, p: Option<&mut dyn Privileged>) -> afford2act::Result<Decision> {
+        if self.1.is_some() {
+            return Err(afford2act::Error::Runtime("first action taken".into()));
+        }
+        let d = self.0.act(obs, p)?;
+        self.1 = Some(d.action);
+        Ok(d)
+    }
+}
+
+#[test]
+fn an_ensemble_acts_on_its_members_mean_survives_its_checkpoint_and_refuses_onnx() {
+    let (ckpt, _) = trained();
+    let (t, scene, robot) = setup();
+    let single = ckpt.meta.policy.clone();
+    // The trained network and an untrained one: their first actions differ widely.
+    let members = [ckpt.policy.member(0).unwrap(), KeypointPolicy::init(single.clone(), 9).unwrap()];
+    let joined = KeypointPolicy::join(single.clone(), &members).unwrap();
+    assert_eq!((joined.config.members, joined.params.count()), (2, 2 * ckpt.policy.params.count()));
+    let meta = afford2act::policy::checkpoint::CheckpointMeta { policy: joined.config.clone(), ..ckpt.meta.clone() };
+    let ens = Checkpoint { meta, policy: joined };
+    let dir = std::env::temp_dir().join(format!("a2a_ensemble_{}", std::process::id()));
+    let stem = dir.join("lift");
+    ens.save(&stem).unwrap();
+    let back = Arc::new(Checkpoint::load(&stem).unwrap());
+    assert_eq!(back.meta.policy.members, 2);
+    let mut renderer = Renderer::new(Backend::Auto).unwrap();
+    let mut env = afford2act::task::SimEnv::new(t, &scene, robot, Some(&mut renderer));
+    let mut first = |c: Arc<Checkpoint>| {
+        let mut a = FirstAction(KeypointAgent::new(c).unwrap(), None);
+        rollout(&mut env, &mut a, &RolloutOptions::new(Split::Seen, 0, 11).variant("ensemble"), &mut ()).unwrap();
+        a.1.expect("a first action")
+    };
+    let m: Vec<_> = members.iter().map(|p| first(Arc::new(Checkpoint { meta: ckpt.meta.clone(), policy: p.member(0).unwrap() }))).collect();
+    let e = first(back.clone());
+    assert!((m[0].ee_delta[0] - m[1].ee_delta[0]).abs() > 1e-4, "the members agree: {m:?}");
+    for k in 0..6 {
+        let mean = 0.5 * (m[0].ee_delta[k] + m[1].ee_delta[k]);
+        assert!((e.ee_delta[k] - mean).abs() < 1e-6, "ee_delta[{k}]: ensemble {} vs members' mean {mean}", e.ee_delta[k]);
+    }
+    assert!((e.gripper - 0.5 * (m[0].gripper + m[1].gripper)).abs() < 1e-6);
+    // A member's tensors missing from the file are named.
+    let st = stem.with_extension("safetensors");
+    ckpt.policy.params.save(&st).unwrap();
+    let err = Checkpoint::load(&stem).err().expect("an ensemble file without member 1 refused").to_string();
+    assert!(err.contains("lift.safetensors") && err.contains("m1.embed.w"), "{err}");
+    // The ONNX export is one network: running an ensemble there is refused by name.
+    let onnx = afford2act::policy::Runtime::Onnx(dir.join("lift.onnx"));
+    let err = KeypointAgent::on(back, &onnx).err().expect("an ensemble refused on onnxruntime").to_string();
+    assert!(err.contains("policy.members"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }

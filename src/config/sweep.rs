@@ -86,6 +86,8 @@ pub struct Arm {
     /// The proprioception read only while the gripper is closed (train time;
     /// `PolicyConfig::proprio_held`).
     pub proprio_held: Option<bool>,
+    /// Networks in the policy ensemble (train and test time; `PolicyConfig::members`).
+    pub members: Option<usize>,
     /// The observability diagnostic: the expert's state points join the tokens (train and
     /// test time; `PipelineConfig::privileged`).
     pub privileged: Option<bool>,
@@ -113,6 +115,7 @@ impl Arm {
             since_start: self.since_start.or(base.since_start),
             proprio: self.proprio.or(base.proprio),
             proprio_held: self.proprio_held.or(base.proprio_held),
+            members: self.members.or(base.members),
             privileged: self.privileged.or(base.privileged),
         }
     }

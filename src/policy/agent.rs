@@ -6,7 +6,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::keypoints::{FirstFrame, Keypoints, Pipeline};
 use crate::policy::ensemble::Ensemble;
 use crate::policy::features::{KeypointFrame, standard_global, token_features};
@@ -26,7 +26,8 @@ pub enum Runtime {
 }
 
 enum Engine {
-    Native(NativePolicy),
+    /// One network per ensemble member.
+    Native(Vec<NativePolicy>),
     Onnx(Box<OnnxPolicy>),
 }
 
@@ -50,9 +51,24 @@ impl KeypointAgent {
     /// The agent with its policy on `runtime`.
     pub fn on(checkpoint: Arc<Checkpoint>, runtime: &Runtime) -> Result<Self> {
         let pipeline = checkpoint.meta.perception.build()?;
+        let c = &checkpoint.policy.config;
         let net = match runtime {
-            Runtime::Native => Engine::Native(NativePolicy::from_params(&checkpoint.policy.config, &checkpoint.policy.params)?),
-            Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, &checkpoint.policy.config)?)),
+            Runtime::Native => Engine::Native(
+                (0..c.members())
+                    .map(|i| {
+                        let m = checkpoint.policy.member(i)?;
+                        NativePolicy::from_params(&m.config, &m.params)
+                    })
+                    .collect::<Result<_>>()?,
+            ),
+            Runtime::Onnx(_) if c.members() > 1 => {
+                return Err(Error::Runtime(format!(
+                    "checkpoint of task '{}': an ensemble of {} networks (policy.members) runs on the native engine only (an ONNX export holds one network)",
+                    checkpoint.meta.task,
+                    c.members()
+                )));
+            }
+            Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, c)?)),
         };
         let ensemble = Ensemble::new(checkpoint.policy.config.chunk());
         Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), start: None, ensemble, keypoints: None, first: None })
@@ -105,18 +121,37 @@ impl Agent for KeypointAgent {
         let norm = &self.checkpoint.meta.normalizer;
         norm.features(&mut row);
         let global = standard_global(c, norm, hist[hist.len() - 1])?;
-        let (delta, grip, gate) = match &mut self.net {
-            Engine::Native(net) => {
-                let out = net.forward(&row, &global, 1)?;
-                (out.delta, out.grip, out.gate)
+        let sigmoid = |g: &f32| 1.0 / (1.0 + libm::expf(-g));
+        let (delta, closing, gate): (Vec<f32>, Vec<f32>, Vec<f32>) = match &mut self.net {
+            Engine::Native(nets) => {
+                // The ensemble's mean of the (normalised) deltas, closing probabilities and gates.
+                let mut sum: Option<(Vec<f32>, Vec<f32>, Vec<f32>)> = None;
+                for net in nets.iter() {
+                    let out = net.forward(&row, &global, 1)?;
+                    let p: Vec<f32> = out.grip.iter().map(sigmoid).collect();
+                    match &mut sum {
+                        None => sum = Some((out.delta, p, out.gate)),
+                        Some((d, g, w)) => {
+                            for (a, b) in d.iter_mut().zip(&out.delta).chain(g.iter_mut().zip(&p)).chain(w.iter_mut().zip(&out.gate)) {
+                                *a += b;
+                            }
+                        }
+                    }
+                }
+                let (mut d, mut g, mut w) = sum.ok_or_else(|| Error::Runtime("a policy ensemble with no members".into()))?;
+                let n = nets.len() as f32;
+                if nets.len() > 1 {
+                    d.iter_mut().chain(g.iter_mut()).chain(w.iter_mut()).for_each(|v| *v /= n);
+                }
+                (d, g, w)
             }
             Engine::Onnx(net) => {
                 let out = net.forward(&row, &global, 1)?;
-                (out.delta, out.grip, out.gate)
+                let p = out.grip.iter().map(sigmoid).collect();
+                (out.delta, p, out.gate)
             }
         };
         let deltas = delta.chunks_exact(6).map(|d| norm.denorm_action(d)).collect();
-        let closing = grip.iter().map(|g| 1.0 / (1.0 + libm::expf(-g))).collect();
         let (ee_delta, gripper) = self.ensemble.push(deltas, closing);
         let action = Action { ee_delta, gripper };
         self.keypoints = Some(kp);

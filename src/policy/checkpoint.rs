@@ -92,11 +92,17 @@ impl Checkpoint {
         if meta.normalizer.feature_mean.len() != f || meta.normalizer.feature_std.len() != f {
             return Err(Error::invalid(&js, "normalizer.feature_mean", format!("has {} entries, the tokens have {f} features", meta.normalizer.feature_mean.len())));
         }
+        if c.members == 0 || c.members > 32 {
+            return Err(Error::invalid(&js, "policy.members", format!("is {}, an ensemble holds 1 to 32 networks", c.members)));
+        }
+        if c.proprio_held && c.proprio.is_off() {
+            return Err(Error::invalid(&js, "policy.proprio_held", "is set, and policy.proprio is off: there is no proprioception to hold back"));
+        }
         let g = c.global_dim() - 1;
         if meta.normalizer.proprio_mean.len() != g || meta.normalizer.proprio_std.len() != g {
             return Err(Error::invalid(&js, "normalizer.proprio_mean", format!("has {} entries, the head reads {g} proprioceptive inputs", meta.normalizer.proprio_mean.len())));
         }
-        let params = Params::load(&st, &c.shapes())?;
+        let params = Params::load(&st, &c.all_shapes())?;
         Ok(Checkpoint { policy: KeypointPolicy { config: c.clone(), params }, meta })
     }
 }

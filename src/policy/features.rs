@@ -203,6 +203,22 @@ mod tests {
     }
 
     #[test]
+    fn held_proprioception_is_the_training_mean_while_the_gripper_is_open() {
+        use crate::policy::features::{Normalizer, standard_global};
+        use crate::policy::model::Proprio;
+        let c = PolicyConfig { proprio: Proprio::Rotation, proprio_held: true, ..PolicyConfig::default() };
+        let tcp = |g: f32, v: f32| KeypointFrame { gripper: g, tcp: Some([v; 9]), ..frame(vec![[0.0, 0.0]]) };
+        // Training rows at 1 and 3: mean 2, std 1.
+        let rows = [vec![0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], vec![1.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0]];
+        let n = Normalizer::fit(&c, &[vec![0.0; c.token_dim()]], &rows, &[[0.0; 7]]);
+        assert_eq!(standard_global(&c, &n, &tcp(1.0, 3.0)).unwrap(), vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(standard_global(&c, &n, &tcp(0.2, 3.0)).unwrap(), vec![0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        // Without the option the open gripper's pose is read.
+        let every = PolicyConfig { proprio_held: false, ..c.clone() };
+        assert_eq!(standard_global(&every, &n, &tcp(0.2, 3.0)).unwrap(), vec![0.2, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+    }
+
+    #[test]
     fn a_token_carries_its_displacement_since_the_first_frame_when_asked() {
         let c = PolicyConfig { k_object: 1, n_ee: 1, history: 2, since_start: true, ..PolicyConfig::default() };
         assert_eq!(c.token_dim(), PolicyConfig { since_start: false, ..c.clone() }.token_dim() + 2);

@@ -64,6 +64,14 @@ pub struct PolicyConfig {
     /// still known. Left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub proprio_held: bool,
+    /// Independently initialised and trained copies of the network whose predictions the
+    /// agent averages (a deep ensemble: each member sees its own batches from its own seed).
+    /// Training runs vary a task's success widely (`results/validation/demos/`); the average
+    /// of several is what an ensemble steadies. 1 is the paper's single network; left out of
+    /// the file when 1. Member 0's weights keep the single network's tensor names, member
+    /// `i` prefixes them with `m{i}.`.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub members: usize,
 }
 
 /// Proprioception for the head, in the base frame, standardised with the training
@@ -148,13 +156,18 @@ fn is_one(v: &usize) -> bool {
     *v == 1
 }
 
+/// The name of ensemble member `i`'s tensor `name`.
+pub fn member_name(i: usize, name: &str) -> String {
+    if i == 0 { name.to_string() } else { format!("m{i}.{name}") }
+}
+
 /// The TCP pose as a keypoint frame records it: position (3) and the rotation's first two
 /// columns (6).
 pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1 }
     }
 }
 
@@ -166,6 +179,18 @@ impl PolicyConfig {
     /// Features per token (see `features::token_features`).
     pub fn token_dim(&self) -> usize {
         2 + 2 * (self.history.max(1) - 1) + if self.since_start { 2 } else { 0 } + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 }
+    }
+
+    /// Networks in the ensemble (at least 1).
+    pub fn members(&self) -> usize {
+        self.members.max(1)
+    }
+
+    /// Every member's tensors (`shapes` is one network's): member 0 under the plain names,
+    /// member `i` under `m{i}.`.
+    pub fn all_shapes(&self) -> Vec<(String, Vec<usize>)> {
+        let one = self.shapes();
+        (0..self.members()).flat_map(|i| one.iter().map(move |(n, s)| (member_name(i, n), s.clone()))).collect()
     }
 
     /// Steps per prediction (at least 1).
@@ -235,7 +260,8 @@ impl KeypointPolicy {
     /// Seeded init: weights N(0, 1/fan_in), biases 0, LayerNorm gains 1, index embedding
     /// N(0, 0.1²).
     pub fn init(config: PolicyConfig, seed: u64) -> Result<Self> {
-        let params = Params::init(&config.shapes(), seed, |name, shape| {
+        // One stream for every member: member 0's draws are the single network's.
+        let params = Params::init(&config.all_shapes(), seed, |name, shape| {
             if name.ends_with(".g") {
                 -1.0
             } else if name.ends_with(".b") {
@@ -249,6 +275,24 @@ impl KeypointPolicy {
         Ok(KeypointPolicy { config, params })
     }
 
+    /// Ensemble member `i` as a single network (its config with one member).
+    pub fn member(&self, i: usize) -> Result<KeypointPolicy> {
+        let config = PolicyConfig { members: 1, ..self.config.clone() };
+        let params = self.params.renamed(&config.shapes().iter().map(|(n, _)| (member_name(i, n), n.clone())).collect::<Vec<_>>())?;
+        Ok(KeypointPolicy { config, params })
+    }
+
+    /// The ensemble of `members` (single networks of one architecture), member 0 first.
+    pub fn join(config: PolicyConfig, members: &[KeypointPolicy]) -> Result<KeypointPolicy> {
+        let mut parts = Vec::new();
+        for (i, m) in members.iter().enumerate() {
+            parts.push(m.params.renamed(&m.config.shapes().iter().map(|(n, _)| (n.clone(), member_name(i, n))).collect::<Vec<_>>())?);
+        }
+        Ok(KeypointPolicy { config: PolicyConfig { members: members.len(), ..config }, params: Params::concat(parts) })
+    }
+
+    /// The candle reference model's forward pass runs member 0 (the training benchmark's
+    /// comparison is one network).
     fn p(&self, name: &str) -> &Tensor {
         self.params.get(name)
     }

@@ -113,7 +113,12 @@ pub struct TrainSummary {
     /// without validation demos).
     #[serde(default)]
     pub selected_step: usize,
+    /// Seconds of the whole run (every member of an ensemble).
     pub seconds: f64,
+    /// The other members' summaries of an ensemble (this one is member 0's); left out of
+    /// the file for a single network.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub members: Vec<TrainSummary>,
 }
 
 /// A batch's tensors: tokens `[B, N, F]`, gripper state `[B, 1]`, delta targets
@@ -291,7 +296,36 @@ pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Ba
 /// AdamW steps with cosine decay, the validation loss at `tc.checks` evenly spaced steps, and
 /// the best check's weights kept when `tc.keep_best` (else the last step's). `progress(step, steps, loss)` is called
 /// every 10 steps.
+///
+/// An ensemble (`PolicyConfig::members`) trains its members one after the other, member `i`
+/// on batches drawn from `tc.seed + i` (member 0's run is the single network's); the summary
+/// is member 0's, with the others' in `TrainSummary::members` and the time of all.
 pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[Demo], tc: &TrainConfig, progress: &dyn Fn(usize, usize, f32)) -> Result<TrainSummary> {
+    if policy.config.proprio_held && policy.config.proprio.is_off() {
+        return Err(Error::Runtime("policy.proprio_held reads the TCP only while the gripper is closed, and policy.proprio is off (set it to rotation or pose)".into()));
+    }
+    let m = policy.config.members();
+    if m == 1 {
+        return train_one(policy, norm, train, val, tc, progress);
+    }
+    let start = Instant::now();
+    let (mut nets, mut summaries) = (Vec::new(), Vec::new());
+    for i in 0..m {
+        let mut net = policy.member(i)?;
+        let tci = TrainConfig { seed: tc.seed.wrapping_add(i as u64), ..tc.clone() };
+        let at = |s: usize, steps: usize, l: f32| progress(i * steps + s, m * steps, l);
+        summaries.push(train_one(&mut net, norm, train, val, &tci, &at)?);
+        nets.push(net);
+    }
+    *policy = KeypointPolicy::join(policy.config.clone(), &nets)?;
+    let mut summary = summaries.remove(0);
+    summary.parameters = policy.params.count();
+    summary.seconds = start.elapsed().as_secs_f64();
+    summary.members = summaries;
+    Ok(summary)
+}
+
+fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[Demo], tc: &TrainConfig, progress: &dyn Fn(usize, usize, f32)) -> Result<TrainSummary> {
     let start = Instant::now();
     let index = sample_index(train);
     if index.is_empty() {
@@ -351,5 +385,6 @@ pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         val_losses,
         selected_step,
         seconds: start.elapsed().as_secs_f64(),
+        members: Vec::new(),
     })
 }

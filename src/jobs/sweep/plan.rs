@@ -92,7 +92,7 @@ fn model_spec(a: &Arm) -> ModelSpec {
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), proprio: a.proprio.unwrap_or(pc.proprio), proprio_held: a.proprio_held.unwrap_or(pc.proprio_held), ..pc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), proprio: a.proprio.unwrap_or(pc.proprio), proprio_held: a.proprio_held.unwrap_or(pc.proprio_held), members: a.members.unwrap_or(pc.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), ..tc },
     }
 }
@@ -166,6 +166,9 @@ fn describe(a: &Arm, control: &Arm) -> String {
             crate::policy::Proprio::Rotation => "the head reads the TCP rotation".into(),
             crate::policy::Proprio::Pose => "the head reads the TCP pose".into(),
         });
+    }
+    if m.policy.members != c.policy.members {
+        out.push(format!("an ensemble of {} networks", m.policy.members));
     }
     if m.policy.proprio_held != c.policy.proprio_held {
         out.push(if m.policy.proprio_held { "proprioception only while the gripper is closed".into() } else { "proprioception in every phase".into() });
