@@ -328,7 +328,8 @@ fn an_ensemble_acts_on_its_members_mean_survives_its_checkpoint_and_refuses_onnx
     let mut env = afford2act::task::SimEnv::new(t, &scene, robot, Some(&mut renderer));
     let mut first = |c: Arc<Checkpoint>| {
         let mut a = FirstAction(KeypointAgent::new(c).unwrap(), None);
-        rollout(&mut env, &mut a, &RolloutOptions::new(Split::Seen, 0, 11).variant("ensemble"), &mut ()).unwrap();
+        // The spy's stop at the second step is the rollout's error.
+        let _ = rollout(&mut env, &mut a, &RolloutOptions::new(Split::Seen, 0, 11).variant("ensemble"), &mut ());
         a.1.expect("a first action")
     };
     let m: Vec<_> = members.iter().map(|p| first(Arc::new(Checkpoint { meta: ckpt.meta.clone(), policy: p.member(0).unwrap() }))).collect();
