@@ -17,6 +17,8 @@ the global features, a two-layer ReLU MLP and the delta and gripper heads.
   inputs:  tokens [B, N, F] float32 (normalised token features), global [B, G] float32 (the gripper command, then the
            standardised TCP pose of a `proprio` checkpoint: G = 1 or 10)
   outputs: delta [B, 6 chunk] (normalised), grip [B, chunk] (logit), gate [B, N]
+  (an ensemble checkpoint, `policy.members` > 1: every member in one graph, the members' mean
+  delta and gate, and the logit of their mean closing probability)
 
 Needs `onnx` (scripts/setup.sh installs it). Usage:
   python3 scripts/export_onnx.py --checkpoint results/quick/models/lift_gated [--out F.onnx]
@@ -83,41 +85,61 @@ class Graph:
         return self.op("LayerNormalization", [x, self.weight(name + ".g"), self.weight(name + ".b")], axis=-1, epsilon=1e-5)
 
 
-def build(cfg, weights):
+def member(g, cfg, p):
+    """One network's forward pass on the graph's inputs, its weights under the prefix `p`
+    (empty for a single network; `m{i}.` for ensemble member i >= 1): (delta, grip, gate)."""
     d, heads, layers = cfg["d_model"], cfg["heads"], cfg["layers"]
-    n = cfg["k_object"] + cfg["n_ee"]
-    f = weights["embed.w"].shape[1]
     dh = d // heads
-    g = Graph(weights)
-    z = g.op("Add", [g.linear("tokens", "embed"), g.weight("index")])
-    qkv_shape = g.const("qkv_shape", np.array([0, 0, 3, heads, dh], dtype=np.int64))
-    merged = g.const("merged_shape", np.array([0, 0, d], dtype=np.int64))
-    scale = g.const("scale", np.array(np.sqrt(dh), dtype=np.float32))
+    z = g.op("Add", [g.linear("tokens", p + "embed"), g.weight(p + "index")])
+    qkv_shape = g.const(p + "qkv_shape", np.array([0, 0, 3, heads, dh], dtype=np.int64))
+    merged = g.const(p + "merged_shape", np.array([0, 0, d], dtype=np.int64))
+    scale = g.const(p + "scale", np.array(np.sqrt(dh), dtype=np.float32))
     for l in range(layers):
-        p = f"l{l}"
-        x1 = g.layer_norm(z, f"{p}.ln1")
-        qkv = g.op("Reshape", [g.linear(x1, f"{p}.qkv"), qkv_shape])  # [B, N, 3, H, dh]
+        q_ = f"{p}l{l}"
+        x1 = g.layer_norm(z, f"{q_}.ln1")
+        qkv = g.op("Reshape", [g.linear(x1, f"{q_}.qkv"), qkv_shape])  # [B, N, 3, H, dh]
         qkv = g.op("Transpose", [qkv], perm=[2, 0, 3, 1, 4])  # [3, B, H, N, dh]
-        q, k, v = (g.op("Gather", [qkv, g.const(f"{p}.pick{i}", np.array(i, dtype=np.int64))], axis=0) for i in range(3))
+        q, k, v = (g.op("Gather", [qkv, g.const(f"{q_}.pick{i}", np.array(i, dtype=np.int64))], axis=0) for i in range(3))
         s = g.op("Div", [g.op("MatMul", [q, g.op("Transpose", [k], perm=[0, 1, 3, 2])]), scale])
         y = g.op("MatMul", [g.op("Softmax", [s], axis=-1), v])  # [B, H, N, dh]
         y = g.op("Reshape", [g.op("Transpose", [y], perm=[0, 2, 1, 3]), merged])
-        z = g.op("Add", [z, g.linear(y, f"{p}.out")])
-        h = g.op("Relu", [g.linear(g.layer_norm(z, f"{p}.ln2"), f"{p}.ff1")])
-        z = g.op("Add", [z, g.linear(h, f"{p}.ff2")])
-    zf = g.layer_norm(z, "lnf")
-    axis2 = g.const("axis2", np.array([2], dtype=np.int64))
+        z = g.op("Add", [z, g.linear(y, f"{q_}.out")])
+        h = g.op("Relu", [g.linear(g.layer_norm(z, f"{q_}.ln2"), f"{q_}.ff1")])
+        z = g.op("Add", [z, g.linear(h, f"{q_}.ff2")])
+    zf = g.layer_norm(z, p + "lnf")
+    axis2 = g.const(p + "axis2", np.array([2], dtype=np.int64))
     if cfg["gating"]:
-        scores = g.op("Squeeze", [g.linear(zf, "gate"), axis2])  # [B, N]
+        scores = g.op("Squeeze", [g.linear(zf, p + "gate"), axis2])  # [B, N]
     else:
         # Softmax of zeros is exactly 1/N, as the native engine's uniform weights.
-        scores = g.op("ReduceSum", [g.op("Mul", [zf, g.const("zero", np.array(0.0, dtype=np.float32))]), g.const("axis_last", np.array([-1], dtype=np.int64))], keepdims=0)
+        scores = g.op("ReduceSum", [g.op("Mul", [zf, g.const(p + "zero", np.array(0.0, dtype=np.float32))]), g.const(p + "axis_last", np.array([-1], dtype=np.int64))], keepdims=0)
     gate = g.op("Softmax", [scores], axis=-1)
-    pooled = g.op("Squeeze", [g.op("MatMul", [g.op("Unsqueeze", [gate, g.const("axis1", np.array([1], dtype=np.int64))]), zf]), g.const("axis1b", np.array([1], dtype=np.int64))])
+    pooled = g.op("Squeeze", [g.op("MatMul", [g.op("Unsqueeze", [gate, g.const(p + "axis1", np.array([1], dtype=np.int64))]), zf]), g.const(p + "axis1b", np.array([1], dtype=np.int64))])
     hin = g.op("Concat", [pooled, "global"], axis=-1)
-    m1 = g.op("Relu", [g.linear(hin, "mlp1")])
-    m2 = g.op("Relu", [g.linear(m1, "mlp2")])
-    outs = {"delta": g.linear(m2, "delta"), "grip": g.linear(m2, "grip"), "gate": gate}
+    m1 = g.op("Relu", [g.linear(hin, p + "mlp1")])
+    m2 = g.op("Relu", [g.linear(m1, p + "mlp2")])
+    return g.linear(m2, p + "delta"), g.linear(m2, p + "grip"), gate
+
+
+def build(cfg, weights):
+    n = cfg["k_object"] + cfg["n_ee"]
+    d = cfg["d_model"]
+    f = weights["embed.w"].shape[1]
+    members = cfg.get("members", 1)
+    g = Graph(weights)
+    nets = [member(g, cfg, f"m{i}." if i else "") for i in range(members)]
+    if members == 1:
+        delta, grip, gate = nets[0]
+    else:
+        # An ensemble (PolicyConfig::members): the agent acts on the members' mean delta,
+        # mean closing probability and mean gate; the output keeps the contract's logit, the
+        # logit of the mean probability.
+        delta = g.op("Mean", [m[0] for m in nets])
+        gate = g.op("Mean", [m[2] for m in nets])
+        prob = g.op("Mean", [g.op("Sigmoid", [m[1]]) for m in nets])
+        one = g.const("one", np.array(1.0, dtype=np.float32))
+        grip = g.op("Sub", [g.op("Log", [prob]), g.op("Log", [g.op("Sub", [one, prob])])])
+    outs = {"delta": delta, "grip": grip, "gate": gate}
     for name, src in outs.items():
         g.nodes.append(helper.make_node("Identity", [src], [name]))
     inputs = [helper.make_tensor_value_info("tokens", TensorProto.FLOAT, ["batch", n, f]), helper.make_tensor_value_info("global", TensorProto.FLOAT, ["batch", weights["mlp1.w"].shape[1] - d])]
@@ -223,8 +245,6 @@ def main():
     except (OSError, ValueError) as e:
         sys.exit(f"{stem}.json: {e}")
     cfg = meta["policy"]
-    if cfg.get("members", 1) != 1:
-        sys.exit(f"{stem}.json: policy.members is {cfg['members']}: an ensemble runs on the native engine only (the export holds one network)")
     model = build(cfg, read_safetensors(stem + ".safetensors"))
     out = a.out or stem + ".onnx"
     onnx.save(model, out)

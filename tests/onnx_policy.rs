@@ -132,6 +132,32 @@ fn a_closed_loop_episode_gets_the_same_actions_on_onnxruntime() {
 }
 
 #[test]
+fn an_exported_ensemble_acts_as_the_native_ensemble() {
+    let dir = tmp("ensemble");
+    let quick = Checkpoint::load(&common::path("results/quick/models/lift_gated")).unwrap();
+    let single = quick.meta.policy.clone();
+    let members = [quick.policy.member(0).unwrap(), afford2act::policy::KeypointPolicy::init(single.clone(), 8).unwrap()];
+    let policy = afford2act::policy::KeypointPolicy::join(single, &members).unwrap();
+    let meta = afford2act::policy::checkpoint::CheckpointMeta { policy: policy.config.clone(), ..quick.meta.clone() };
+    let stem = dir.join("lift_ensemble");
+    Checkpoint { meta, policy }.save(&stem).unwrap();
+    let stem = stem.to_string_lossy().into_owned();
+    let onnx = dir.join("lift_ensemble.onnx");
+    export(&stem, &onnx);
+    let ckpt = Arc::new(Checkpoint::load(std::path::Path::new(&stem)).unwrap());
+    assert_eq!(ckpt.meta.policy.members, 2);
+    let mut both = Both { native: KeypointAgent::on(ckpt.clone(), &Runtime::Native).unwrap(), onnx: KeypointAgent::on(ckpt, &Runtime::Onnx(onnx)).unwrap(), worst: 0.0, steps: 0 };
+    let (task, scene, robot) = common::setup("lift");
+    let mut r = Renderer::new(Backend::Auto).unwrap();
+    let mut env = SimEnv::new(task, &scene, robot, Some(&mut r));
+    rollout(&mut env, &mut both, &RolloutOptions::new(Split::Seen, 0, 200_002), &mut ()).unwrap();
+    assert!(both.steps > 20, "{} steps", both.steps);
+    // The graph's mean delta and gate and the logit of the mean closing probability give the
+    // native agent's mean actions.
+    assert!(both.worst < 1e-5, "largest action difference {}", both.worst);
+}
+
+#[test]
 fn models_that_break_the_contract_or_the_file_are_refused_by_name() {
     let dir = tmp("refuse");
     let stem = "results/quick/models/lift_gated";

@@ -309,7 +309,7 @@ impl Agent for FirstAction {
 }
 
 #[test]
-fn an_ensemble_acts_on_its_members_mean_survives_its_checkpoint_and_refuses_onnx() {
+fn an_ensemble_acts_on_its_members_mean_and_survives_its_checkpoint() {
     let (ckpt, _) = trained();
     let (t, scene, robot) = setup();
     let single = ckpt.meta.policy.clone();
@@ -345,9 +345,5 @@ fn an_ensemble_acts_on_its_members_mean_survives_its_checkpoint_and_refuses_onnx
     ckpt.policy.params.save(&st).unwrap();
     let err = Checkpoint::load(&stem).err().expect("an ensemble file without member 1 refused").to_string();
     assert!(err.contains("lift.safetensors") && err.contains("m1.embed.w"), "{err}");
-    // The ONNX export is one network: running an ensemble there is refused by name.
-    let onnx = afford2act::policy::Runtime::Onnx(dir.join("lift.onnx"));
-    let err = KeypointAgent::on(back, &onnx).err().expect("an ensemble refused on onnxruntime").to_string();
-    assert!(err.contains("policy.members"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -61,13 +61,7 @@ impl KeypointAgent {
                     })
                     .collect::<Result<_>>()?,
             ),
-            Runtime::Onnx(_) if c.members() > 1 => {
-                return Err(Error::Runtime(format!(
-                    "checkpoint of task '{}': an ensemble of {} networks (policy.members) runs on the native engine only (an ONNX export holds one network)",
-                    checkpoint.meta.task,
-                    c.members()
-                )));
-            }
+            // An ensemble's export is one graph that gives its members' mean already.
             Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, c)?)),
         };
         let ensemble = Ensemble::new(checkpoint.policy.config.chunk());
