@@ -314,5 +314,12 @@ mod tests {
         assert_eq!(describe(&Arm { chunk: Some(10), ..Arm::default() }, &Arm { chunk: Some(1), ..Arm::default() }), "chunk 10 (temporal ensemble)");
         assert_eq!(describe(&Arm { privileged: Some(true), ..Arm::default() }, &Arm::default()), "privileged state tokens");
         assert_eq!(describe(&Arm { dart: Some(0.003), ..Arm::default() }, &Arm::default()), "DART noise 3 mm");
+        // A single network and proprioception in every phase are left out of the key too.
+        let key = serde_json::to_value(&model_spec(&Arm { members: Some(1), proprio_held: Some(false), ..Arm::default() }).policy).unwrap();
+        assert!(key.get("members").is_none() && key.get("proprio_held").is_none(), "{key}");
+        let e = model_spec(&Arm { members: Some(3), proprio: Some(crate::policy::Proprio::Pose), proprio_held: Some(true), ..Arm::default() });
+        assert_eq!((e.policy.members, e.policy.proprio_held), (3, true));
+        assert_eq!(describe(&Arm { members: Some(3), ..Arm::default() }, &Arm::default()), "an ensemble of 3 networks");
+        assert_eq!(describe(&Arm { proprio_held: Some(true), ..Arm::default() }, &Arm::default()), "proprioception only while the gripper is closed");
     }
 }
