@@ -114,21 +114,27 @@ impl Agent for Both {
     }
 }
 
+/// One lift episode acted by the native agent on `ckpt`, the ONNX one on `onnx` asked the
+/// same: (steps, the largest action difference).
+fn side_by_side(ckpt: Arc<Checkpoint>, onnx: PathBuf, split: Split, instance: usize, seed: u64) -> (usize, f32) {
+    let mut both = Both { native: KeypointAgent::on(ckpt.clone(), &Runtime::Native).unwrap(), onnx: KeypointAgent::on(ckpt, &Runtime::Onnx(onnx)).unwrap(), worst: 0.0, steps: 0 };
+    let (task, scene, robot) = common::setup("lift");
+    let mut r = Renderer::new(Backend::Auto).unwrap();
+    let mut env = SimEnv::new(task, &scene, robot, Some(&mut r));
+    rollout(&mut env, &mut both, &RolloutOptions::new(split, instance, seed), &mut ()).unwrap();
+    (both.steps, both.worst)
+}
+
 #[test]
 fn a_closed_loop_episode_gets_the_same_actions_on_onnxruntime() {
     let dir = tmp("episode");
     let stem = "results/quick/models/lift_gated";
     let onnx = dir.join("lift.onnx");
     export(stem, &onnx);
-    let ckpt = Arc::new(Checkpoint::load(&common::path(stem)).unwrap());
-    let mut both = Both { native: KeypointAgent::on(ckpt.clone(), &Runtime::Native).unwrap(), onnx: KeypointAgent::on(ckpt, &Runtime::Onnx(onnx)).unwrap(), worst: 0.0, steps: 0 };
-    let (task, scene, robot) = common::setup("lift");
-    let mut r = Renderer::new(Backend::Auto).unwrap();
-    let mut env = SimEnv::new(task, &scene, robot, Some(&mut r));
-    rollout(&mut env, &mut both, &RolloutOptions::new(Split::Unseen, 1, 200_001), &mut ()).unwrap();
-    assert!(both.steps > 20, "{} steps", both.steps);
+    let (steps, worst) = side_by_side(Arc::new(Checkpoint::load(&common::path(stem)).unwrap()), onnx, Split::Unseen, 1, 200_001);
+    assert!(steps > 20, "{steps} steps");
     // Actions in m and rad per step (≤ a few cm) and the gripper command in [0, 1].
-    assert!(both.worst < 1e-5, "largest action difference {}", both.worst);
+    assert!(worst < 1e-5, "largest action difference {worst}");
 }
 
 #[test]
@@ -146,15 +152,11 @@ fn an_exported_ensemble_acts_as_the_native_ensemble() {
     export(&stem, &onnx);
     let ckpt = Arc::new(Checkpoint::load(std::path::Path::new(&stem)).unwrap());
     assert_eq!(ckpt.meta.policy.members, 2);
-    let mut both = Both { native: KeypointAgent::on(ckpt.clone(), &Runtime::Native).unwrap(), onnx: KeypointAgent::on(ckpt, &Runtime::Onnx(onnx)).unwrap(), worst: 0.0, steps: 0 };
-    let (task, scene, robot) = common::setup("lift");
-    let mut r = Renderer::new(Backend::Auto).unwrap();
-    let mut env = SimEnv::new(task, &scene, robot, Some(&mut r));
-    rollout(&mut env, &mut both, &RolloutOptions::new(Split::Seen, 0, 200_002), &mut ()).unwrap();
-    assert!(both.steps > 20, "{} steps", both.steps);
+    let (steps, worst) = side_by_side(ckpt, onnx, Split::Seen, 0, 200_002);
+    assert!(steps > 20, "{steps} steps");
     // The graph's mean delta and gate and the logit of the mean closing probability give the
     // native agent's mean actions.
-    assert!(both.worst < 1e-5, "largest action difference {}", both.worst);
+    assert!(worst < 1e-5, "largest action difference {worst}");
 }
 
 #[test]
