@@ -118,23 +118,18 @@ impl Agent for KeypointAgent {
         let sigmoid = |g: &f32| 1.0 / (1.0 + libm::expf(-g));
         let (delta, closing, gate): (Vec<f32>, Vec<f32>, Vec<f32>) = match &mut self.net {
             Engine::Native(nets) => {
-                // The ensemble's mean of the (normalised) deltas, closing probabilities and gates.
-                let mut sum: Option<(Vec<f32>, Vec<f32>, Vec<f32>)> = None;
-                for net in nets.iter() {
-                    let out = net.forward(&row, &global, 1)?;
-                    let p: Vec<f32> = out.grip.iter().map(sigmoid).collect();
-                    match &mut sum {
-                        None => sum = Some((out.delta, p, out.gate)),
-                        Some((d, g, w)) => {
-                            for (a, b) in d.iter_mut().zip(&out.delta).chain(g.iter_mut().zip(&p)).chain(w.iter_mut().zip(&out.gate)) {
-                                *a += b;
-                            }
-                        }
+                // The ensemble's mean of the (normalised) deltas, closing probabilities and
+                // gates; a single network's outputs as they are.
+                let mut outs = nets.iter().map(|net| net.forward(&row, &global, 1).map(|o| (o.delta, o.grip.iter().map(sigmoid).collect::<Vec<f32>>(), o.gate)));
+                let (mut d, mut g, mut w) = outs.next().ok_or_else(|| Error::Runtime("a policy ensemble with no members".into()))??;
+                for o in outs {
+                    let (d2, g2, w2) = o?;
+                    for (a, b) in d.iter_mut().zip(&d2).chain(g.iter_mut().zip(&g2)).chain(w.iter_mut().zip(&w2)) {
+                        *a += b;
                     }
                 }
-                let (mut d, mut g, mut w) = sum.ok_or_else(|| Error::Runtime("a policy ensemble with no members".into()))?;
-                let n = nets.len() as f32;
                 if nets.len() > 1 {
+                    let n = nets.len() as f32;
                     d.iter_mut().chain(g.iter_mut()).chain(w.iter_mut()).for_each(|v| *v /= n);
                 }
                 (d, g, w)

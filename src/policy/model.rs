@@ -291,13 +291,13 @@ impl KeypointPolicy {
         Ok(KeypointPolicy { config: PolicyConfig { members: members.len(), ..config }, params: Params::concat(parts) })
     }
 
-    /// The candle reference model's forward pass runs member 0 (the training benchmark's
-    /// comparison is one network).
     fn p(&self, name: &str) -> &Tensor {
         self.params.get(name)
     }
 
-    /// `tokens` `[B, N, F]` (normalised features), `global` `[B, 1]`.
+    /// `tokens` `[B, N, F]` (normalised features), `global` `[B, 1]`. An ensemble's forward
+    /// pass here is member 0's (the candle model is the training benchmark's reference, one
+    /// network; the agent runs every member on the native engine).
     pub fn forward(&self, tokens: &Tensor, global: &Tensor) -> candle_core::Result<Output> {
         let c = &self.config;
         let (b, n, _) = tokens.dims3()?;

@@ -101,6 +101,7 @@ pub struct TrainSummary {
     pub train_demos: usize,
     pub val_demos: usize,
     pub samples: usize,
+    /// Every ensemble member's together.
     pub parameters: usize,
     /// AdamW steps taken.
     #[serde(default)]
