@@ -336,4 +336,9 @@ fn an_ensembles_member_zero_is_the_single_network_and_the_others_train_apart() {
     assert_eq!(e.members.len(), 2);
     assert!(e.members.iter().all(|m| m.steps == s.steps && m.losses != s.losses));
     assert_eq!(e.parameters, 3 * s.parameters);
+    // An ensemble of no networks is refused by its field, not trained as one.
+    let mut none = KeypointPolicy::init(single.clone(), 1).unwrap();
+    none.config.members = 0;
+    let err = train::train(&mut none, &norm, tr, val, &tc, &|_, _, _| {}).err().expect("0 members refused").to_string();
+    assert!(err.contains("policy.members"), "{err}");
 }

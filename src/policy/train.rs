@@ -305,6 +305,9 @@ pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
     if policy.config.proprio_held && policy.config.proprio.is_off() {
         return Err(Error::Runtime("policy.proprio_held reads the TCP only while the gripper is closed, and policy.proprio is off (set it to rotation or pose)".into()));
     }
+    if policy.config.members == 0 || policy.config.members > 32 {
+        return Err(Error::Runtime(format!("policy.members is {}: an ensemble holds 1 to 32 networks", policy.config.members)));
+    }
     let m = policy.config.members();
     if m == 1 {
         return train_one(policy, norm, train, val, tc, progress);
