@@ -263,9 +263,9 @@ enum Command {
         #[arg(long)]
         since_start: bool,
         /// What the head also reads of the robot's TCP: off, rotation, or pose (position and
-        /// rotation; base frame).
-        #[arg(long, default_value = "off")]
-        proprio: afford2act::policy::Proprio,
+        /// rotation; base frame). Not given: the task file's `[policy]` table, else off.
+        #[arg(long)]
+        proprio: Option<afford2act::policy::Proprio>,
         /// The TCP inputs only while the gripper is commanded closed (the approach is left to
         /// the keypoints; with --proprio).
         #[arg(long)]
@@ -523,9 +523,11 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
         Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, ..Default::default() } };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, since_start, proprio, proprio_held, members, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, since_start, members, ..Default::default() };
+            // Without --proprio the task file's [policy] table decides (jobs::train::run).
+            let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, ..Default::default() };
-            jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, train, out })
+            jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, proprio, train, out })
         }
         Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {
             let runtime = policy_runtime.resolve(&checkpoint, policy_onnx);

@@ -175,6 +175,9 @@ fn malformed_task_files_name_file_and_field() {
         (text.replace("family = \"teapot\", seed = 1", "family = \"kettle\", seed = 1"), "objects.novel[0].family: unknown object family 'kettle'"),
         (text.replace("hold_seconds = 2.0", "hold_secs = 2.0"), "rubric.hold_seconds: missing"),
         (text.replace("eval = [\"grab_handle\"", "eval = [\"grasp\""), "prompts.eval"),
+        (format!("{text}\n[policy]\nproprio_held = true\n"), "policy.proprio_held"),
+        (format!("{text}\n[policy]\nproprio = \"elbow\"\n"), "proprio 'elbow' is not off, rotation or pose"),
+        (format!("{text}\n[policy]\nmembers = 3\n"), "unknown field `members`"),
     ] {
         assert_ne!(edit, text, "edit for '{expect}' changed nothing");
         let p = dir.join("task.toml");
@@ -182,6 +185,10 @@ fn malformed_task_files_name_file_and_field() {
         let err = task::load(&p).err().expect(expect).to_string();
         assert!(err.contains(expect) && err.contains("task.toml"), "expected '{expect}': {err}");
     }
+    // The shipped pour file asks for the held TCP pose; lift for nothing.
+    let pour = afford2act::config::task::TaskConfig::load(&common::path("tasks/pour.toml")).unwrap();
+    assert_eq!(pour.policy.resolve(None, None), (afford2act::policy::Proprio::Pose, true));
+    assert_eq!(task::load(&common::path("tasks/lift.toml")).unwrap().config().policy.resolve(None, None), (afford2act::policy::Proprio::Off, false));
     // A pour or stir bowl that cannot hold anything is refused at load, naming the prop.
     for name in ["pour", "stir"] {
         let text = std::fs::read_to_string(common::path(&format!("tasks/{name}.toml"))).unwrap().replace("../scenes/default.toml", scene.to_str().unwrap());

@@ -104,8 +104,36 @@ pub struct TaskConfig {
     #[serde(default)]
     pub params: BTreeMap<String, f64>,
     pub expert: ExpertConfig,
+    /// The policy inputs this task's method configuration sets (a documented extension of the
+    /// paper's per-task prompts, each chosen on validation seeds); absent, the defaults.
+    #[serde(default)]
+    pub policy: TaskPolicy,
     #[serde(skip)]
     pub source: PathBuf,
+}
+
+/// A task's `[policy]` table: the proprioception its policy reads (`PolicyConfig::proprio`
+/// and `proprio_held`). A `train --proprio` or a sweep arm's (or base's) `proprio` replaces
+/// both, so an explicit choice is never mixed with the task's.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskPolicy {
+    #[serde(default)]
+    pub proprio: Option<crate::policy::Proprio>,
+    #[serde(default)]
+    pub proprio_held: Option<bool>,
+}
+
+impl TaskPolicy {
+    /// The proprioception a policy of this task reads, given an explicit `proprio` (and its
+    /// held flag) if one was asked for; held proprioception without any is no proprioception.
+    pub fn resolve(&self, proprio: Option<crate::policy::Proprio>, held: Option<bool>) -> (crate::policy::Proprio, bool) {
+        let (p, h) = match proprio {
+            Some(p) => (p, held.unwrap_or(false)),
+            None => (self.proprio.unwrap_or_default(), held.or(self.proprio_held).unwrap_or(false)),
+        };
+        (p, h && !p.is_off())
+    }
 }
 
 impl TaskConfig {
@@ -146,6 +174,9 @@ impl TaskConfig {
     fn validate(&self) -> Result<()> {
         let p = &self.source;
         let c = Check { path: p };
+        if self.policy.proprio_held == Some(true) && self.policy.proprio.is_none_or(|v| v.is_off()) {
+            return Err(Error::invalid(p, "policy.proprio_held", "is true, and policy.proprio names no proprioception to hold back (set it to \"rotation\" or true)"));
+        }
         if self.horizon == 0 || self.horizon > 10_000 {
             return Err(Error::invalid(p, "horizon", "must be in 1..=10000 control steps"));
         }

@@ -105,7 +105,10 @@ pub struct TrainArgs {
     pub demos: usize,
     pub demos_dir: Option<PathBuf>,
     pub perception: PerceptionSpec,
+    /// `policy`'s proprioception is replaced by the task file's `[policy]` table resolved
+    /// against these explicit choices (`TaskPolicy::resolve`).
     pub policy: PolicyConfig,
+    pub proprio: (Option<crate::policy::Proprio>, Option<bool>),
     pub train: TrainConfig,
     pub out: PathBuf,
 }
@@ -120,7 +123,9 @@ pub fn run(a: &TrainArgs) -> Result<()> {
     };
     dbar.finish_and_clear();
     let tbar = crate::jobs::bar(1, "training");
-    let ckpt = fit(s.task.as_ref(), &reference, &data, &a.perception, a.policy.clone(), &a.train, &|step, steps, l| {
+    let (proprio, proprio_held) = s.task.config().policy.resolve(a.proprio.0, a.proprio.1);
+    let policy = PolicyConfig { proprio, proprio_held, ..a.policy.clone() };
+    let ckpt = fit(s.task.as_ref(), &reference, &data, &a.perception, policy, &a.train, &|step, steps, l| {
         tbar.set_length(steps as u64);
         tbar.set_position(step as u64 + 1);
         tbar.set_message(format!("training (loss {l:.4})"));

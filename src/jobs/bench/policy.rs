@@ -99,6 +99,13 @@ impl Suite {
     }
 }
 
+/// A variant's policy: the suite's, with the task's proprioception (its `[policy]` table)
+/// unless the suite names one.
+fn suite_policy(task: &crate::config::task::TaskConfig, policy: &PolicyConfig, gating: bool) -> PolicyConfig {
+    let (proprio, proprio_held) = if policy.proprio.is_off() { task.policy.resolve(None, None) } else { (policy.proprio, policy.proprio_held) };
+    PolicyConfig { gating, proprio, proprio_held, ..policy.clone() }
+}
+
 /// Runs a suite: per task, demonstrations, training (and the no-gating ablation), closed-loop
 /// evaluation; checkpoints under `<out>/models/`, episode records appended to
 /// `<out>/episodes.jsonl` as each task finishes, then the tables and plots.
@@ -128,7 +135,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             let (reference, demos) = (&data.0, &data.1);
             let variant = v.name.as_str();
             let bar = progress.phase(&format!("{name}: training {variant}"), 1);
-            let ckpt = fit(task.as_ref(), reference, demos, &v.perception, PolicyConfig { gating: v.gating, ..suite.policy.clone() }, &suite.train, &|s, steps, l| {
+            let ckpt = fit(task.as_ref(), reference, demos, &v.perception, suite_policy(task.config(), &suite.policy, v.gating), &suite.train, &|s, steps, l| {
                 bar.set_length(steps as u64);
                 bar.set_position(s as u64 + 1);
                 bar.set_message(format!("{name}: training {variant} (loss {l:.3})"));
@@ -154,4 +161,24 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
     let table = Table::of(suite.name.clone(), perception, start.elapsed().as_secs_f64(), notes, &records);
     report::write(out, &table)?;
     Ok(table)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::suite_policy;
+    use crate::config::task::{TaskConfig, TaskPolicy};
+    use crate::policy::{PolicyConfig, Proprio};
+
+    #[test]
+    fn a_suite_trains_each_task_with_its_files_proprioception_unless_it_names_one() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tasks/pour.toml");
+        let mut pour = TaskConfig::load(&path).expect("the shipped pour task");
+        let p = suite_policy(&pour, &PolicyConfig::default(), false);
+        assert_eq!((p.proprio, p.proprio_held, p.gating), (Proprio::Pose, true, false));
+        let rotation = PolicyConfig { proprio: Proprio::Rotation, ..PolicyConfig::default() };
+        let p = suite_policy(&pour, &rotation, true);
+        assert_eq!((p.proprio, p.proprio_held), (Proprio::Rotation, false));
+        pour.policy = TaskPolicy::default();
+        assert_eq!(suite_policy(&pour, &PolicyConfig::default(), true), PolicyConfig::default());
+    }
 }

@@ -7,6 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use crate::config::SceneConfig;
+use crate::config::task::TaskPolicy;
 use crate::config::sweep::{Arm, SweepSpec};
 use crate::error::{Error, Result};
 use crate::eval::protocol::SeedRange;
@@ -86,13 +87,14 @@ impl Shard {
 }
 
 /// The model an arm trains, from the arm's resolved settings.
-fn model_spec(a: &Arm) -> ModelSpec {
+fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     let k = a.k.unwrap_or(PolicyConfig::default().k_object);
     let (tc, pc) = (TrainConfig::default(), PolicyConfig::default());
+    let (proprio, proprio_held) = task.resolve(a.proprio, a.proprio_held);
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), proprio: a.proprio.unwrap_or(pc.proprio), proprio_held: a.proprio_held.unwrap_or(pc.proprio_held), members: a.members.unwrap_or(pc.members), ..pc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), ..tc },
     }
 }
@@ -123,7 +125,7 @@ fn arm_scene(base: &SceneConfig, from: Option<&SceneConfig>, a: &Arm, spec: &Pat
     Ok(scene)
 }
 
-fn describe(a: &Arm, control: &Arm) -> String {
+fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     let mut out = Vec::new();
     let factors = a.factors.clone().unwrap_or_default();
     if factors != control.factors.clone().unwrap_or_default() {
@@ -132,7 +134,7 @@ fn describe(a: &Arm, control: &Arm) -> String {
     if a.clutter != control.clutter {
         out.push(format!("{} clutter objects", a.clutter.unwrap_or(0)));
     }
-    let (m, c) = (model_spec(a), model_spec(control));
+    let (m, c) = (model_spec(a, task), model_spec(control, task));
     if m.demos != c.demos {
         out.push(format!("{} demonstrations", m.demos));
     }
@@ -200,7 +202,7 @@ impl Plan {
             let mut plans = Vec::new();
             for (ai, a) in arms.iter().enumerate() {
                 let field = format!("arms[{ai}]");
-                let m = model_spec(a);
+                let m = model_spec(a, &cfg.policy);
                 let model = match models.iter().position(|x| serde_json::to_string(x).ok() == serde_json::to_string(&m).ok()) {
                     Some(i) => i,
                     None => {
@@ -209,7 +211,7 @@ impl Plan {
                     }
                 };
                 let scene = arm_scene(&setup.scene, from.as_ref(), a, &spec.source, &field)?;
-                let changes = describe(a, &arms[0]);
+                let changes = describe(a, &arms[0], &cfg.policy);
                 let canonical = cfg.prompts.canonical.clone();
                 // Which canonical prompt each phrase stands in for: a paraphrase in the task
                 // file names the tool-use (last) prompt; a file phrase names its label.
@@ -304,22 +306,43 @@ mod tests {
         // The shipped specs pin the single-step head: a chunk of 1, no DART and no privileged
         // tokens are left out, so the caches filled before they existed still answer for the
         // control.
-        let c = model_spec(&Arm { chunk: Some(1), ..Arm::default() });
+        let none = TaskPolicy::default();
+        let c = model_spec(&Arm { chunk: Some(1), ..Arm::default() }, &none);
         let json = serde_json::to_string(&c).unwrap();
         assert!(!json.contains("chunk") && !json.contains("dart") && !json.contains("privileged"), "{json}");
-        assert!(serde_json::to_string(&model_spec(&Arm::default())).unwrap().contains("\"chunk\":10"), "the default policy's chunk");
+        assert!(serde_json::to_string(&model_spec(&Arm::default(), &none)).unwrap().contains("\"chunk\":10"), "the default policy's chunk");
         assert!(serde_json::to_value(&c.policy).unwrap().get("dropout").is_none(), "{json}");
-        let m = model_spec(&Arm { chunk: Some(10), history: Some(10), dart: Some(0.003), ..Arm::default() });
+        let m = model_spec(&Arm { chunk: Some(10), history: Some(10), dart: Some(0.003), ..Arm::default() }, &none);
         assert_eq!((m.policy.chunk, m.policy.history, m.train.dart), (10, 10, 0.003));
-        assert_eq!(describe(&Arm { chunk: Some(10), ..Arm::default() }, &Arm { chunk: Some(1), ..Arm::default() }), "chunk 10 (temporal ensemble)");
-        assert_eq!(describe(&Arm { privileged: Some(true), ..Arm::default() }, &Arm::default()), "privileged state tokens");
-        assert_eq!(describe(&Arm { dart: Some(0.003), ..Arm::default() }, &Arm::default()), "DART noise 3 mm");
+        assert_eq!(describe(&Arm { chunk: Some(10), ..Arm::default() }, &Arm { chunk: Some(1), ..Arm::default() }, &none), "chunk 10 (temporal ensemble)");
+        assert_eq!(describe(&Arm { privileged: Some(true), ..Arm::default() }, &Arm::default(), &none), "privileged state tokens");
+        assert_eq!(describe(&Arm { dart: Some(0.003), ..Arm::default() }, &Arm::default(), &none), "DART noise 3 mm");
         // A single network and proprioception in every phase are left out of the key too.
-        let key = serde_json::to_value(&model_spec(&Arm { members: Some(1), proprio_held: Some(false), ..Arm::default() }).policy).unwrap();
+        let key = serde_json::to_value(&model_spec(&Arm { members: Some(1), proprio_held: Some(false), ..Arm::default() }, &none).policy).unwrap();
         assert!(key.get("members").is_none() && key.get("proprio_held").is_none(), "{key}");
-        let e = model_spec(&Arm { members: Some(3), proprio: Some(crate::policy::Proprio::Pose), proprio_held: Some(true), ..Arm::default() });
+        let e = model_spec(&Arm { members: Some(3), proprio: Some(crate::policy::Proprio::Pose), proprio_held: Some(true), ..Arm::default() }, &none);
         assert_eq!((e.policy.members, e.policy.proprio_held), (3, true));
-        assert_eq!(describe(&Arm { members: Some(3), ..Arm::default() }, &Arm::default()), "an ensemble of 3 networks");
-        assert_eq!(describe(&Arm { proprio_held: Some(true), ..Arm::default() }, &Arm::default()), "proprioception only while the gripper is closed");
+        assert_eq!(describe(&Arm { members: Some(3), ..Arm::default() }, &Arm::default(), &none), "an ensemble of 3 networks");
+        let pose = Some(crate::policy::Proprio::Pose);
+        assert_eq!(describe(&Arm { proprio: pose, proprio_held: Some(true), ..Arm::default() }, &Arm { proprio: pose, ..Arm::default() }, &none), "proprioception only while the gripper is closed");
+    }
+
+    #[test]
+    fn a_tasks_policy_table_sets_the_proprioception_an_arm_does_not() {
+        use crate::policy::Proprio;
+        let pour = TaskPolicy { proprio: Some(Proprio::Pose), proprio_held: Some(true) };
+        let p = |a: Arm| {
+            let m = model_spec(&a, &pour);
+            (m.policy.proprio, m.policy.proprio_held)
+        };
+        assert_eq!(p(Arm::default()), (Proprio::Pose, true));
+        // A pinned `proprio = false` (the shipped specs' base) is no proprioception, held or not.
+        assert_eq!(p(Arm { proprio: Some(Proprio::Off), ..Arm::default() }), (Proprio::Off, false));
+        // An explicit proprio replaces the task's table whole: its held flag is the arm's.
+        assert_eq!(p(Arm { proprio: Some(Proprio::Rotation), ..Arm::default() }), (Proprio::Rotation, false));
+        assert_eq!(p(Arm { proprio: Some(Proprio::Rotation), proprio_held: Some(true), ..Arm::default() }), (Proprio::Rotation, true));
+        assert_eq!(p(Arm { proprio_held: Some(false), ..Arm::default() }), (Proprio::Pose, false));
+        // And the control's key stays what it was without a table.
+        assert_eq!(serde_json::to_string(&model_spec(&Arm { proprio: Some(Proprio::Off), ..Arm::default() }, &pour)).unwrap(), serde_json::to_string(&model_spec(&Arm::default(), &TaskPolicy::default())).unwrap());
     }
 }
