@@ -125,14 +125,14 @@ pub struct TaskPolicy {
 }
 
 impl TaskPolicy {
-    /// The proprioception a policy of this task reads, given an explicit `proprio` (and its
-    /// held flag) if one was asked for; held proprioception without any is no proprioception.
+    /// The proprioception a policy of this task reads, given an explicit `proprio` and held
+    /// flag where they were asked for. The table's own held flag lapses with its proprioception
+    /// (a sweep's `proprio = false` pin); an explicit held flag is kept as asked, so held
+    /// proprioception without any is refused when training starts, not dropped in silence.
     pub fn resolve(&self, proprio: Option<crate::policy::Proprio>, held: Option<bool>) -> (crate::policy::Proprio, bool) {
-        let (p, h) = match proprio {
-            Some(p) => (p, held.unwrap_or(false)),
-            None => (self.proprio.unwrap_or_default(), held.or(self.proprio_held).unwrap_or(false)),
-        };
-        (p, h && !p.is_off())
+        let p = proprio.or(self.proprio).unwrap_or_default();
+        let table_held = || proprio.is_none() && self.proprio_held == Some(true) && !p.is_off();
+        (p, held.unwrap_or_else(table_held))
     }
 }
 

@@ -342,6 +342,9 @@ mod tests {
         assert_eq!(p(Arm { proprio: Some(Proprio::Rotation), ..Arm::default() }), (Proprio::Rotation, false));
         assert_eq!(p(Arm { proprio: Some(Proprio::Rotation), proprio_held: Some(true), ..Arm::default() }), (Proprio::Rotation, true));
         assert_eq!(p(Arm { proprio_held: Some(false), ..Arm::default() }), (Proprio::Pose, false));
+        // An arm that holds back proprioception it does not read keeps the flag, for the
+        // trainer to refuse by name.
+        assert_eq!(model_spec(&Arm { proprio_held: Some(true), ..Arm::default() }, &TaskPolicy::default()).policy.proprio_held, true);
         // And the control's key stays what it was without a table.
         assert_eq!(serde_json::to_string(&model_spec(&Arm { proprio: Some(Proprio::Off), ..Arm::default() }, &pour)).unwrap(), serde_json::to_string(&model_spec(&Arm::default(), &TaskPolicy::default())).unwrap());
     }
