@@ -209,6 +209,11 @@ enum Command {
         /// Descriptor-net learning rate.
         #[arg(long, default_value_t = 3e-3)]
         descriptor_lr: f64,
+        /// Also write the affordance net every this many steps (a multiple of 10) to
+        /// <out>/checkpoints/, for choosing the schedule on validation renders
+        /// (scripts/affordance_schedule.sh); 0: only the final net.
+        #[arg(long, default_value_t = 0)]
+        save_every: usize,
     },
     /// Behaviour cloning: expert demonstrations → keypoint trajectories (the chosen perception
     /// backend on the rendered frames) → a gated keypoint policy, saved as <out>.{safetensors,json}.
@@ -513,11 +518,11 @@ fn run(cli: Cli) -> afford2act::Result<()> {
             let spec = keypoints::PerceptionSpec { perception, tracker, config };
             jobs::keypoints::run(jobs::keypoints::KeypointsArgs { task, scene, split, seed, instance, out, spec, eval, episodes, steps, results, validation })
         }
-        Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out, models, descriptor_steps, affordance_init, descriptor_init, descriptor_lr } => {
+        Command::TrainPerception { scene, per_task, steps, batch, crop, lr, seed, out, models, descriptor_steps, affordance_init, descriptor_init, descriptor_lr, save_every } => {
             let cfg = keypoints::learned::TrainConfig { steps, batch, crop, lr, seed, ..Default::default() };
             let dcfg = keypoints::learned::descriptors::DescriptorTrainConfig { steps: descriptor_steps, seed, lr: descriptor_lr, ..Default::default() };
             let init = jobs::train_perception::Init { affordance: affordance_init, descriptors: descriptor_init };
-            jobs::train_perception::run(&scene, per_task, models, &cfg, &dcfg, &init, &out)
+            jobs::train_perception::run(&scene, per_task, models, &cfg, &dcfg, &init, save_every, &out)
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),

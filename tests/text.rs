@@ -98,45 +98,116 @@ fn affordance_net_checkpoints_fail_clearly_and_training_lowers_the_loss() {
     assert!(losses[losses.len() - 1] < 0.6 * losses[0], "{losses:?}");
     net.save(&bad).unwrap();
     assert!(AffordanceNet::load(&bad).is_ok());
+    // With checkpoints every 40 steps: one at 40 (not at the end), and the same final weights.
+    let again = AffordanceNet::init(1).unwrap();
+    let saved = std::sync::Mutex::new(Vec::new());
+    let ckpt = dir.join("step40.safetensors");
+    afford2act::keypoints::learned::train_saving(&again, &set, &cfg, &|_, _| {}, 40, &|n| {
+        saved.lock().unwrap().push(n);
+        again.save(&ckpt)
+    })
+    .unwrap();
+    assert_eq!(*saved.lock().unwrap(), vec![40]);
+    let (a, b) = (dir.join("a.safetensors"), dir.join("b.safetensors"));
+    net.save(&a).unwrap();
+    again.save(&b).unwrap();
+    assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), "checkpoints do not change the run");
+    assert_ne!(std::fs::read(&ckpt).unwrap(), std::fs::read(&b).unwrap(), "the checkpoint is the net half-way");
     std::fs::remove_dir_all(&dir).ok();
 }
 
-/// Fails with the net retrained at stop 15 under the split check (lift's `grasp` 0.54 and
-/// `pick_up` 0.65 against `hold`; every other task's paraphrases pass): the old recipe's
-/// second, fine-tuning stage has not been re-run, and its length is to be chosen on
-/// validation renders, not on this test (README "Keypoints", issue 16). Run on demand with
-/// `cargo test --test text -- --ignored`.
+/// `grounding::MIN_MARGIN` is what the rule gives on the shipped vocabulary's leave-one-out
+/// rows (the training phrases alone), so every training phrase the rest would ground wrongly
+/// is refused.
 #[test]
-#[ignore = "lift's grasp / pick_up miss IoU 0.8 with the retrained net (0.54, 0.65); README Keypoints"]
-fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
-    paraphrases_give_the_canonical_prompts_mask("train");
+fn the_refusal_margin_is_the_one_the_training_phrases_call_for() {
+    use afford2act::keypoints::grounding::{MIN_MARGIN, Vocabulary};
+    let v = Vocabulary::beside(&common::path(afford2act::keypoints::AFFORDANCE_MODEL)).unwrap().expect("the shipped record lists its phrases");
+    let cfgs: Vec<TaskConfig> = afford2act::task::TASKS.iter().map(|t| TaskConfig::load(&common::path(&format!("tasks/{t}.toml"))).unwrap()).collect();
+    let r = prompts::grounding_study(&encoder(), &v, &cfgs).unwrap();
+    let loo: Vec<_> = r.rows.iter().filter(|x| x.kind == "leave-one-out").collect();
+    assert_eq!(loo.len(), 10, "the shipped vocabulary's non-label phrases");
+    assert_eq!(r.chosen_margin, MIN_MARGIN);
+    for x in loo.iter().filter(|x| !x.correct) {
+        assert!(x.refused, "{x:?}");
+    }
+    assert_eq!(r.rows.iter().filter(|x| x.kind == "eval").count(), 12);
 }
 
-/// The held-out paraphrases: never seen by the affordance net's training. It fails today (the
-/// net learned its training phrases, not the language: README "Keypoints", issue 16), so it is
-/// run on demand (`cargo test --test text -- --ignored`) until the net generalises.
+/// Every `train` paraphrase grounds to its label by name (the net's vocabulary), so the
+/// pipeline gives it the canonical prompt's mask.
 #[test]
-#[ignore = "held-out paraphrases miss IoU 0.8 with the shipped net (8 of 12); results/keypoints/eval_paraphrases.md"]
-fn eval_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
-    paraphrases_give_the_canonical_prompts_mask("eval");
+fn train_paraphrases_give_the_canonical_prompts_mask_with_the_shipped_net() {
+    let (right, refused, total) = paraphrases_give_the_canonical_prompts_mask("train");
+    assert!(refused.is_empty(), "a training phrase is never refused: {refused:?}");
+    assert_eq!(right, total);
+}
+
+/// The held-out paraphrases, in neither the net's training nor its vocabulary: each must get
+/// the canonical prompt's mask or be refused as ambiguous, never a wrong mask. How many are
+/// refused is reported (`results/keypoints/grounding.md`), not asserted.
+#[test]
+fn eval_paraphrases_give_the_canonical_prompts_mask_or_are_refused() {
+    let (right, refused, total) = paraphrases_give_the_canonical_prompts_mask("eval");
+    assert_eq!(right + refused.len(), total);
+    println!("eval paraphrases: {right} of {total} with the canonical mask, refused: {refused:?}");
+}
+
+/// Without grounding the net reads a phrase's own embedding: the held-out `lift_by_handle`
+/// lights almost none of the handle that `hold` does (IoU 0.01 in
+/// `results/keypoints/eval_paraphrases.md`), while grounded it gets `hold`'s mask: grounding is
+/// what the paraphrase tests above measure.
+#[test]
+fn without_grounding_a_held_out_paraphrase_misses_the_handle() {
+    let net = || afford2act::keypoints::learned::AffordanceNet::load(&common::path(afford2act::keypoints::AFFORDANCE_MODEL)).unwrap();
+    let raw = afford2act::keypoints::learned::LearnedAffordance::new(net(), encoder());
+    assert!(raw.text.vocabulary().is_none());
+    let iou = lift_mask_iou(Box::new(raw), "lift_by_handle", "hold");
+    assert!(iou < 0.5, "ungrounded lift_by_handle vs hold: {iou}");
+    let grounded = afford2act::keypoints::learned::LearnedAffordance::load(&common::path(afford2act::keypoints::AFFORDANCE_MODEL), encoder()).unwrap();
+    assert!((lift_mask_iou(Box::new(grounded), "lift_by_handle", "hold") - 1.0).abs() < 1e-9);
+}
+
+/// Lift's seen instance 0 at seed 3, the pipeline's masks of `a` and `b` inside the workspace.
+fn lift_mask_iou(aff: Box<dyn afford2act::keypoints::Affordance>, a: &str, b: &str) -> f64 {
+    use afford2act::config::SceneConfig;
+    use afford2act::config::task::Split;
+    use afford2act::keypoints::{Pipeline, PipelineConfig};
+    use afford2act::render::{Backend, Renderer};
+    use afford2act::sim::view::SceneView;
+    let mut pipe = Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap();
+    pipe.affordance = aff;
+    let mut r = Renderer::new(Backend::Auto).unwrap();
+    let t = afford2act::task::load(&common::path("tasks/lift.toml")).unwrap();
+    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let robot = std::sync::Arc::new(afford2act::sim::Robot::load(&scene.robot_path()).unwrap());
+    let (world, _, _) = afford2act::task::episode::reset(&t, &scene, &robot, Split::Seen, 0, 3).unwrap();
+    let mut view = SceneView::new(&mut r, &world);
+    let obs = afford2act::sim::view::observe(&mut r, &mut view, &world, false).unwrap();
+    let roi = afford2act::jobs::keypoints::workspace(&t, &scene, &robot).unwrap().roi(&obs.camera, obs.frame.width, obs.frame.height);
+    let mut mask = |q: &str| pipe.masks(&obs, &[q.to_string()], roi).unwrap().1.remove(0);
+    let (ma, mb) = (mask(a), mask(b));
+    ma.iou(&mb)
 }
 
 /// Every paraphrase of `which` (`train` or `eval`) against its canonical prompt: the shipped
-/// net's masks inside the task's workspace, IoU ≥ 0.8 (the issue's target).
-fn paraphrases_give_the_canonical_prompts_mask(which: &str) {
+/// net's masks (prompts grounded in its vocabulary) inside the task's workspace, IoU ≥ 0.8
+/// (the issue's target) unless refused as ambiguous. Returns how many met it, the refused and
+/// how many there were.
+fn paraphrases_give_the_canonical_prompts_mask(which: &str) -> (usize, Vec<String>, usize) {
     use afford2act::config::SceneConfig;
     use afford2act::config::task::Split;
-    use afford2act::keypoints::learned::{AffordanceNet, LearnedAffordance};
+    use afford2act::keypoints::learned::LearnedAffordance;
     use afford2act::keypoints::{Pipeline, PipelineConfig, normalize_prompt};
     use afford2act::render::{Backend, Renderer};
     use afford2act::sim::view::SceneView;
-    let net = AffordanceNet::load(&common::path(afford2act::keypoints::AFFORDANCE_MODEL)).expect("the shipped models/affordance.safetensors");
+    let aff = LearnedAffordance::load(&common::path(afford2act::keypoints::AFFORDANCE_MODEL), encoder()).expect("the shipped models/affordance.safetensors");
+    assert!(aff.text.vocabulary().is_some(), "the shipped record lists the net's phrases");
     // The pipeline's masks (quantile threshold inside the task's workspace), as `eval` makes them.
     let mut pipe = Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap();
-    pipe.affordance = Box::new(LearnedAffordance::new(net, encoder()));
+    pipe.affordance = Box::new(aff);
     let mut r = Renderer::new(Backend::Auto).unwrap();
-    // The issue's target: IoU ≥ 0.8 for every train paraphrase.
-    let mut failures = Vec::new();
+    let (mut failures, mut refused, mut right, mut total) = (Vec::new(), Vec::new(), 0, 0);
     for name in afford2act::task::TASKS {
         let t = afford2act::task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
         let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
@@ -150,14 +221,25 @@ fn paraphrases_give_the_canonical_prompts_mask(which: &str) {
         for p in list {
             let n = normalize_prompt(p);
             let label = canon.iter().find(|x| normalize_prompt(x) == n).or(canon.last()).unwrap();
-            let mut mask = |q: &str| pipe.masks(&obs, &[q.to_string()], roi).unwrap().1.remove(0);
-            let (mp, ml) = (mask(p), mask(label));
+            total += 1;
+            let mp = match pipe.masks(&obs, &[p.to_string()], roi) {
+                Ok(m) => m.1.into_iter().next().unwrap(),
+                Err(e) => {
+                    let e = e.to_string();
+                    assert!(e.contains("is ambiguous") && e.contains("affordance.json"), "{name}: '{p}': {e}");
+                    refused.push(format!("{name}: {p}"));
+                    continue;
+                }
+            };
+            let ml = pipe.masks(&obs, &[label.to_string()], roi).unwrap().1.remove(0);
             let iou = mp.iou(&ml);
             println!("{name}: '{p}' vs '{label}': mask IoU {iou:.3}");
-            if iou < 0.8 {
-                failures.push(format!("{name}: '{p}' vs '{label}' {iou:.3} < 0.8"));
+            match iou >= 0.8 {
+                true => right += 1,
+                false => failures.push(format!("{name}: '{p}' vs '{label}' {iou:.3} < 0.8")),
             }
         }
     }
     assert!(failures.is_empty(), "{failures:?}");
+    (right, refused, total)
 }

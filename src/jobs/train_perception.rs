@@ -12,7 +12,8 @@ use crate::config::SceneConfig;
 use crate::config::task::Split;
 use crate::error::{Error, Result};
 use crate::keypoints::learned::descriptors::{DescriptorNet, DescriptorTrainConfig};
-use crate::keypoints::learned::{AffordanceNet, Crops, Example, Render, TrainConfig, TrainRecord, train};
+use crate::keypoints::learned::{AffordanceNet, Crops, Example, Render, TrainConfig, TrainRecord, train_saving};
+use crate::keypoints::grounding::Phrase;
 use crate::keypoints::normalize_prompt;
 use crate::keypoints::oracle::OracleAffordance;
 use crate::keypoints::text::{TextEncoder, prompt_sentence};
@@ -32,8 +33,9 @@ fn label(task: &dyn Task, p: &str) -> String {
 /// `per_task` renders per task of its seen instances in `scene`, each with the ground-truth
 /// region of every task's affordance label, and every task's `train` paraphrases embedded.
 /// Also returns every object family in the renders (task objects and clutter), which the split
-/// check (`task::hygiene`) reads back from the models' records.
-pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, text: &TextEncoder, bar: &ProgressBar) -> Result<(Vec<String>, Crops, Vec<String>)> {
+/// check (`task::hygiene`) reads back from the models' records, and the phrases trained on
+/// with their labels (the net's vocabulary, `keypoints::grounding`).
+pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, text: &TextEncoder, bar: &ProgressBar) -> Result<Dataset> {
     let mut labels: Vec<String> = Vec::new();
     for t in tasks {
         for c in &t.config().prompts.canonical {
@@ -44,6 +46,7 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
         }
     }
     let mut prompts = Vec::new();
+    let mut phrases: Vec<Phrase> = labels.iter().map(|l| Phrase { phrase: l.clone(), label: l.clone() }).collect();
     for (ti, t) in tasks.iter().enumerate() {
         let train = &t.config().prompts.train;
         let emb = text.embed(&train.iter().map(|p| prompt_sentence(p)).collect::<Vec<_>>())?;
@@ -51,6 +54,10 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
             let l = label(t.as_ref(), p);
             let label = labels.iter().position(|x| *x == l).ok_or_else(|| Error::Runtime(format!("prompt '{p}' has no label")))?;
             prompts.push(Example { text: v, label, task: ti });
+            let phrase = normalize_prompt(p);
+            if !phrases.iter().any(|q| q.phrase == phrase) {
+                phrases.push(Phrase { phrase, label: l });
+            }
         }
     }
     let mut r = Renderer::new(Backend::Auto)?;
@@ -103,7 +110,14 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
             bar.inc(1);
         }
     }
-    Ok((labels, Crops { renders, prompts }, families.into_iter().collect()))
+    Ok(Dataset { labels, set: Crops { renders, prompts }, families: families.into_iter().collect(), phrases })
+}
+
+pub struct Dataset {
+    pub labels: Vec<String>,
+    pub set: Crops,
+    pub families: Vec<String>,
+    pub phrases: Vec<Phrase>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -118,6 +132,9 @@ pub struct ModelRecord {
     pub renders_per_task: usize,
     /// Every object family in the training renders (the split check's perception side).
     pub families: Vec<String>,
+    /// The phrases the affordance net was trained on and their labels: its vocabulary, in
+    /// which `--perception learned` grounds a prompt (`keypoints::grounding`).
+    pub phrases: Vec<Phrase>,
     pub render_seconds: f64,
     pub train: serde_json::Value,
     pub git_commit: String,
@@ -161,8 +178,13 @@ fn write_record(dir: &Path, stem: &str, record: &ModelRecord) -> Result<()> {
 ///
 /// `init` continues training from saved weights instead of a seeded initialisation
 /// (fine-tuning); their JSON record, where there is one beside them, is kept in the new record
-/// under `train.init`, so a chain of runs stays traceable.
-pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, init: &Init, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
+/// under `train.init`, so a chain of runs stays traceable. `save_every` > 0 also writes the
+/// affordance net every that many steps to `<dir>/checkpoints/affordance.step<n>.safetensors`
+/// (the candidates `scripts/affordance_schedule.sh` scores on validation renders).
+pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, init: &Init, save_every: usize, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
+    if save_every % 10 != 0 {
+        return Err(Error::Runtime(format!("--save-every {save_every}: must be a multiple of 10 (0: no checkpoints)")));
+    }
     // Loaded before any rendering, so a bad path fails at once (and before `dir` is written,
     // which may be where they came from).
     // Only for the models this run trains.
@@ -183,7 +205,7 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
     let text = TextEncoder::installed()?;
     let commit = crate::policy::checkpoint::git_commit();
     let t0 = std::time::Instant::now();
-    let (labels, set, families) = dataset(tasks, scene, robot, per_task, &text, bar)?;
+    let Dataset { labels, set, families, phrases } = dataset(tasks, scene, robot, per_task, &text, bar)?;
     let render_s = t0.elapsed().as_secs_f64();
     let base = |model: &str, architecture: String, parameters: usize, train: serde_json::Value| ModelRecord {
         model: model.into(),
@@ -195,6 +217,7 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
         labels: labels.clone(),
         renders_per_task: per_task,
         families: families.clone(),
+        phrases: phrases.clone(),
         render_seconds: render_s,
         train,
         git_commit: commit.clone(),
@@ -210,16 +233,25 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
             Some((net, from)) => (net, Some(from)),
             None => (AffordanceNet::init(cfg.seed)?, None),
         };
-        let losses = train(&net, &set, cfg, &|step, l| {
+        let ckpt = dir.join("checkpoints");
+        let save = |n: usize| -> Result<()> {
+            std::fs::create_dir_all(&ckpt).map_err(|e| Error::io(&ckpt, e))?;
+            net.save(&ckpt.join(format!("affordance.step{n:05}.safetensors")))
+        };
+        let progress = |step: usize, l: f32| {
             bar.set_message(format!("affordance net, loss {l:.3}"));
             bar.set_position((done + step) as u64);
-        })?;
+        };
+        let losses = train_saving(&net, &set, cfg, &progress, save_every, &save)?;
         done += cfg.steps;
         net.save(&dir.join("affordance.safetensors"))?;
         let rec = TrainRecord { config: *cfg, renders: set.renders.len(), prompts: set.prompts.len(), losses, seconds: t.elapsed().as_secs_f64() };
         let mut train = serde_json::to_value(rec).map_err(|e| Error::Runtime(e.to_string()))?;
         if let Some(from) = from {
             train["init"] = from;
+        }
+        if save_every > 0 {
+            train["checkpoints_every"] = save_every.into();
         }
         let r = base("affordance", format!("{unet}, FiLM from the MiniLM prompt embedding after every encoder stage, 1 logit per pixel"), net.parameters(), train);
         write_record(dir, "affordance", &r)?;
@@ -251,12 +283,12 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
 /// `train-perception`: the learned nets on renders of every shipped task's seen instances in
 /// `scene`, written to `out` with their training records.
 #[allow(clippy::too_many_arguments)]
-pub fn run(scene: &Path, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, init: &Init, out: &Path) -> Result<()> {
+pub fn run(scene: &Path, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, init: &Init, save_every: usize, out: &Path) -> Result<()> {
     let scene = SceneConfig::load(scene)?;
     let robot = Arc::new(Robot::load(&scene.robot_path())?);
     let tasks = crate::task::shipped_paths().iter().map(|p| crate::task::load(p)).collect::<Result<Vec<_>>>()?;
     let bar = crate::jobs::bar((tasks.len() * per_task) as u64, "renders");
-    let records = train_perception(&tasks, &scene, &robot, per_task, which, cfg, dcfg, init, out, &bar)?;
+    let records = train_perception(&tasks, &scene, &robot, per_task, which, cfg, dcfg, init, save_every, out, &bar)?;
     bar.finish_and_clear();
     for r in &records {
         let l: Vec<f32> = serde_json::from_value(r.train["losses"].clone()).unwrap_or_default();

@@ -7,6 +7,7 @@
 
 pub mod anchors;
 pub mod draw;
+pub mod grounding;
 pub mod hand;
 pub mod learned;
 pub mod mask;

@@ -65,7 +65,10 @@ pub struct OnnxAffordance {
 impl OnnxAffordance {
     pub fn load(path: &Path, text: TextEncoder) -> Result<Self> {
         let session = crate::onnx::session(path, &[Spec::new("rgb", &[1, 3, -1, -1]), Spec::new("text", &[1, TEXT_DIM as i64])], &[Spec::new("heatmap", &[1, 1, -1, -1])])?;
-        Ok(OnnxAffordance { session, path: path.to_path_buf(), text: PromptEmbeddings::new(text) })
+        // An export of our net lies beside its record (models/affordance.{onnx,json}), whose
+        // phrases ground the prompts as for the native net; a foreign model has none.
+        let text = PromptEmbeddings::new(text).with_vocabulary(crate::keypoints::grounding::Vocabulary::beside(path)?);
+        Ok(OnnxAffordance { session, path: path.to_path_buf(), text })
     }
 
     /// The heatmap of one crop and one embedding, at the crop's size.

@@ -20,7 +20,7 @@ type MakeTracker = fn(features: &str) -> Result<Box<dyn PointTracker>>;
 /// Affordance backends: prompt + frame → heatmap.
 pub const AFFORDANCES: &[(&str, MakeAffordance)] = &[
     ("oracle", || Ok(Box::new(oracle::OracleAffordance))),
-    ("learned", || Ok(Box::new(learned::LearnedAffordance::new(learned::AffordanceNet::load(&model(AFFORDANCE_MODEL)?)?, text::TextEncoder::installed()?)))),
+    ("learned", || Ok(Box::new(learned::LearnedAffordance::load(&model(AFFORDANCE_MODEL)?, text::TextEncoder::installed()?)?))),
     ("onnx", || Ok(Box::new(onnx::OnnxAffordance::load(&onnx_model(onnx::AFFORDANCE_ONNX)?, text::TextEncoder::installed()?)?))),
 ];
 
@@ -107,6 +107,17 @@ pub fn backends(perception: &str, tracker: &str) -> Result<(Box<dyn Affordance>,
     })?;
     let make_tracker = lookup(TRACKERS, "tracker", tracker)?;
     Ok(((lookup(AFFORDANCES, "affordance", aff)?)()?, (lookup(FEATURES, "features", feat)?)()?, make_tracker(feat)?))
+}
+
+/// The affordance model file `perception`'s affordance stage reads (learned or ONNX; none for
+/// the oracle): where its vocabulary is read from for grounding (`keypoints::grounding`).
+pub fn affordance_weights(perception: &str) -> Option<PathBuf> {
+    let &(_, aff, _) = PERCEPTION.iter().find(|(n, _, _)| *n == perception)?;
+    match aff {
+        "learned" => Some(PathBuf::from(AFFORDANCE_MODEL)),
+        "onnx" => onnx_model(onnx::AFFORDANCE_ONNX).ok(),
+        _ => None,
+    }
 }
 
 /// The weights files of the learned stages `perception` runs (none for the oracle): what a

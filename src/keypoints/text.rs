@@ -15,6 +15,7 @@ use candle_transformers::models::bert::{BertModel, Config};
 use tokenizers::{PaddingParams, Tokenizer};
 
 use crate::error::{Error, Result};
+use crate::keypoints::grounding::{Grounding, MIN_MARGIN, Vocabulary};
 
 pub const MODEL_ENV: &str = "AFFORD2ACT_MINILM";
 
@@ -100,19 +101,54 @@ impl TextEncoder {
 }
 
 /// The encoder with each prompt's embedding (of its template sentence) kept after the first
-/// use: what the affordance backends ask per prompt.
+/// use: what the affordance backends ask per prompt. With a vocabulary (the net's training
+/// phrases, `grounding`), a prompt is first grounded to one of the net's labels and stands for
+/// that label's embedding; without one it conditions the net as it is.
 pub struct PromptEmbeddings {
     pub encoder: TextEncoder,
     cache: std::collections::HashMap<String, Vec<f32>>,
+    vocabulary: Option<Vocabulary>,
 }
 
 impl PromptEmbeddings {
     pub fn new(encoder: TextEncoder) -> Self {
-        PromptEmbeddings { encoder, cache: Default::default() }
+        PromptEmbeddings { encoder, cache: Default::default(), vocabulary: None }
     }
 
-    /// The unit-norm embedding of `prompt`'s template sentence; an empty prompt is an error.
+    pub fn with_vocabulary(mut self, vocabulary: Option<Vocabulary>) -> Self {
+        self.vocabulary = vocabulary;
+        self
+    }
+
+    pub fn vocabulary(&self) -> Option<&Vocabulary> {
+        self.vocabulary.as_ref()
+    }
+
+    /// The embedding the net is conditioned on for `prompt`: its grounded label's with a
+    /// vocabulary, else its own. An empty or ambiguous prompt is an error.
     pub fn get(&mut self, prompt: &str) -> Result<Vec<f32>> {
+        match self.vocabulary.is_some() {
+            true => {
+                let g = self.ground(prompt)?;
+                self.raw(&g.label)
+            }
+            false => self.raw(prompt),
+        }
+    }
+
+    /// How `prompt` grounds in the vocabulary (an error without one).
+    pub fn ground(&mut self, prompt: &str) -> Result<Grounding> {
+        let phrases: Vec<String> = match &self.vocabulary {
+            Some(v) => v.phrases.iter().map(|p| p.phrase.clone()).collect(),
+            None => return Err(Error::Runtime(format!("prompt '{prompt}': this affordance net has no vocabulary to ground it in"))),
+        };
+        let e = self.raw(prompt)?;
+        let pe = phrases.iter().map(|p| self.raw(p)).collect::<Result<Vec<_>>>()?;
+        self.vocabulary.as_ref().expect("checked above").ground(prompt, &e, &pe, MIN_MARGIN)
+    }
+
+    /// The unit-norm embedding of `prompt`'s own template sentence; an empty prompt is an error.
+    pub fn raw(&mut self, prompt: &str) -> Result<Vec<f32>> {
         let key = super::normalize_prompt(prompt);
         if key.is_empty() {
             return Err(Error::Runtime(format!("prompt '{prompt}' is empty")));

@@ -43,7 +43,22 @@ fn plan_of(a: &SweepArgs) -> Result<(Plan, PathBuf, PathBuf)> {
     let phrases = a.prompts.as_deref().map(load_prompt_file).transpose()?.unwrap_or_default();
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results/sweeps").join(&spec.name));
     let models = a.models.clone().unwrap_or_else(|| PathBuf::from("results/sweeps/models"));
-    Ok((Plan::new(spec, a.seed, &phrases)?, out, models))
+    let mut plan = Plan::new(spec, a.seed, &phrases)?;
+    // Phrases the learned affordance's grounding refuses: their arms are not run.
+    let mut texts: HashMap<PathBuf, crate::keypoints::text::PromptEmbeddings> = HashMap::new();
+    let dropped = plan.drop_refused(&mut |m, phrase| {
+        let Some(weights) = crate::keypoints::registry::affordance_weights(&m.perception.perception) else { return Ok(None) };
+        let Some(vocabulary) = crate::keypoints::grounding::Vocabulary::beside(&weights)? else { return Ok(None) };
+        let text = match texts.entry(weights) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(e) => e.insert(crate::keypoints::text::PromptEmbeddings::new(crate::keypoints::text::TextEncoder::installed()?).with_vocabulary(Some(vocabulary))),
+        };
+        Ok(text.ground(phrase).err().map(|e| e.to_string()))
+    })?;
+    for d in &dropped {
+        eprintln!("sweep: arm not run, its phrase is refused by the affordance net's grounding: {d}");
+    }
+    Ok((plan, out, models))
 }
 
 /// Every policy the plan's arms run: `stems[task][model]`.

@@ -245,6 +245,32 @@ impl Plan {
     }
 
     /// Every episode, in the canonical order (task, arm, split, index).
+    /// Drops every arm one of whose test-time phrases `refused` turns down (the learned
+    /// affordance's grounding refuses an ambiguous phrase, and a robot that refuses its
+    /// instruction does not act: the arm has nothing to measure). One line per dropped arm.
+    pub fn drop_refused(&mut self, refused: &mut dyn FnMut(&ModelSpec, &str) -> Result<Option<String>>) -> Result<Vec<String>> {
+        let mut out = Vec::new();
+        for tp in &mut self.tasks {
+            let canonical = tp.setup.task.config().prompts.canonical.clone();
+            let mut keep = Vec::new();
+            for arm in std::mem::take(&mut tp.arms) {
+                let mut why = None;
+                for p in arm.prompts.iter().flatten().filter(|p| !canonical.contains(p)) {
+                    if let Some(w) = refused(&tp.models[arm.model], p)? {
+                        why = Some(w);
+                        break;
+                    }
+                }
+                match why {
+                    Some(w) => out.push(format!("{} / {}: {w}", tp.setup.task.config().name, arm.name)),
+                    None => keep.push(arm),
+                }
+            }
+            tp.arms = keep;
+        }
+        Ok(out)
+    }
+
     pub fn jobs(&self) -> Vec<Job> {
         let mut out = Vec::new();
         for (t, tp) in self.tasks.iter().enumerate() {
@@ -299,6 +325,31 @@ mod tests {
         }
         assert_eq!("2/5".parse::<Shard>(), Ok(Shard { index: 2, count: 5 }));
         assert!(Plan::new(SweepSpec::load(&p).unwrap(), Some(10), &[]).is_err(), "training seeds are refused");
+    }
+
+    #[test]
+    fn arms_whose_phrase_is_refused_are_dropped_and_named() {
+        let dir = std::env::temp_dir().join(format!("a2a_plan_refused_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("s.toml");
+        let root = std::env::current_dir().unwrap();
+        std::fs::write(&p, format!("name = \"s\"\ntasks = [\"{0}/tasks/kick.toml\"]\nepisodes = 2\n[base]\nperception = \"learned\"\n[[arms]]\nname = \"canonical\"\n[[arms]]\nname = \"eval\"\nprompt = \"eval\"\n", root.display())).unwrap();
+        let mut plan = Plan::new(SweepSpec::load(&p).unwrap(), None, &[]).unwrap();
+        let names = |p: &Plan| p.tasks[0].arms.iter().map(|a| a.name.clone()).collect::<Vec<_>>();
+        assert_eq!(names(&plan), ["canonical", "eval 1", "eval 2"], "kick's two eval paraphrases");
+        let mut asked = Vec::new();
+        let dropped = plan
+            .drop_refused(&mut |m, phrase| {
+                asked.push(phrase.to_string());
+                assert_eq!(m.perception.perception, "learned");
+                Ok((phrase == "nudge").then(|| "ambiguous".to_string()))
+            })
+            .unwrap();
+        assert_eq!(asked, ["hit_the_ball", "nudge"], "only the phrases that replace a canonical prompt");
+        assert_eq!(dropped, ["kick / eval 2: ambiguous"]);
+        assert_eq!(names(&plan), ["canonical", "eval 1"]);
+        assert_eq!(plan.jobs().len(), 2 * 3 * 2);
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

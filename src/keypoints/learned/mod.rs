@@ -19,7 +19,7 @@ use crate::keypoints::text::{PromptEmbeddings, TextEncoder};
 use crate::keypoints::{Affordance, Heatmap, Roi};
 use crate::nn::Params;
 
-pub use train::{Crops, Example, Render, TrainConfig, TrainRecord, train};
+pub use train::{Crops, Example, Render, TrainConfig, TrainRecord, train, train_saving};
 
 pub const TEXT_DIM: usize = 384;
 /// Channels at full, 1/2, 1/4 and 1/8 resolution.
@@ -246,15 +246,24 @@ pub(crate) fn on_region(width: u32, height: u32, rgb: &[u8], roi: Roi, per_pixel
 }
 
 /// The trained net as the pipeline's `Affordance`: prompts go through the template sentence
-/// and MiniLM (embeddings cached per prompt).
+/// and MiniLM (embeddings cached per prompt), grounded in the net's training phrases where its
+/// record lists them (`keypoints::grounding`).
 pub struct LearnedAffordance {
     pub net: AffordanceNet,
     pub text: PromptEmbeddings,
 }
 
 impl LearnedAffordance {
+    /// Prompts condition the net as they are (no grounding).
     pub fn new(net: AffordanceNet, text: TextEncoder) -> Self {
         LearnedAffordance { net, text: PromptEmbeddings::new(text) }
+    }
+
+    /// The net at `weights`, its prompts grounded in the vocabulary its record beside the
+    /// weights lists (none: as they are).
+    pub fn load(weights: &std::path::Path, text: TextEncoder) -> Result<Self> {
+        let net = AffordanceNet::load(weights)?;
+        Ok(LearnedAffordance { net, text: PromptEmbeddings::new(text).with_vocabulary(crate::keypoints::grounding::Vocabulary::beside(weights)?) })
     }
 
     pub fn embedding(&mut self, prompt: &str) -> Result<Vec<f32>> {

@@ -143,6 +143,13 @@ fn loss(logits: &Tensor, target: &Tensor, pos_weight: f64) -> candle_core::Resul
 /// AdamW with a cosine-decayed learning rate on seeded, augmented crops; calls `progress`
 /// and records the loss every 10 steps.
 pub fn train(net: &AffordanceNet, set: &Crops, cfg: &TrainConfig, progress: &dyn Fn(usize, f32)) -> Result<Vec<f32>> {
+    train_saving(net, set, cfg, progress, 0, &|_| Ok(()))
+}
+
+/// `train`, calling `save(n)` whenever the net has taken `n` updates, `n` a positive multiple
+/// of `every` short of the last (0: never): the checkpoints a schedule is chosen from on
+/// validation renders. The run is the same with or without them.
+pub fn train_saving(net: &AffordanceNet, set: &Crops, cfg: &TrainConfig, progress: &dyn Fn(usize, f32), every: usize, save: &dyn Fn(usize) -> Result<()>) -> Result<Vec<f32>> {
     if set.renders.is_empty() || set.prompts.is_empty() {
         return Err(Error::Runtime("affordance net: no training renders or prompts".into()));
     }
@@ -157,7 +164,11 @@ pub fn train(net: &AffordanceNet, set: &Crops, cfg: &TrainConfig, progress: &dyn
     let pos_weight = ((all - pos) as f64 / pos.max(1) as f64 / 8.0).clamp(1.0, 10.0);
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let dev = Device::Cpu;
-    super::optimise("affordance net", net.vars(), cfg.lr, cfg.steps, progress, |_| {
+    super::optimise("affordance net", net.vars(), cfg.lr, cfg.steps, progress, |step| {
+        // Before step `step`'s update the net has taken `step` of them.
+        if every > 0 && step > 0 && step % every == 0 {
+            save(step)?;
+        }
         let (mut img, mut tgt, mut txt) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..b {
             sample(set, cfg, &mut rng, &mut img, &mut tgt, &mut txt);
