@@ -10,7 +10,7 @@
 #   scripts/affordance_schedule.sh <run dir> <results dir> [start weights] [episodes]
 #
 # <run dir> holds checkpoints/affordance.step*.safetensors and the final affordance.safetensors
-# (named by its step count from affordance.json). Each candidate is scored in a scratch folder
+# (named by its step count from affordance.json; scored once it exists). Each candidate is scored in a scratch folder
 # whose models/affordance.safetensors is that candidate (the backends read models/ from the
 # working directory); the descriptor net is not used (oracle features).
 set -euo pipefail
@@ -18,14 +18,18 @@ run=$(realpath "$1"); out=$(realpath -m "$2"); start=${3:-}; episodes=${4:-10}
 root=$(cd "$(dirname "$0")/.." && pwd)
 bin=${AFFORD2ACT_BIN:-$root/target/release/afford2act}
 [ -x "$bin" ] || { echo "no binary at $bin (cargo build --release, or set AFFORD2ACT_BIN)" >&2; exit 1; }
-final_steps=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['train']['config']['steps'])" "$run/affordance.json")
 mkdir -p "$out"
 declare -a cands=()
 [ -n "$start" ] && cands+=("0:$(realpath "$start")")
 for f in "$run"/checkpoints/affordance.step*.safetensors; do
   n=$(basename "$f" .safetensors); n=${n#affordance.step}; cands+=("$((10#$n)):$f")
 done
-cands+=("$final_steps:$run/affordance.safetensors")
+# The final net once the run has finished (its record names its length); scoring can start on
+# the checkpoints while it trains.
+if [ -f "$run/affordance.json" ]; then
+  final_steps=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['train']['config']['steps'])" "$run/affordance.json")
+  cands+=("$final_steps:$run/affordance.safetensors")
+fi
 scratch=$(mktemp -d)
 trap 'rm -rf "$scratch"' EXIT
 for d in tasks scenes robots prompts; do ln -s "$root/$d" "$scratch/$d"; done
@@ -41,4 +45,8 @@ for c in "${cands[@]}"; do
       --steps 0 --episodes "$episodes" --results "$dest" > /dev/null)
   done
 done
-python3 "$root/scripts/affordance_schedule.py" "$out" "$run/affordance.json"
+if [ -f "$run/affordance.json" ]; then
+  python3 "$root/scripts/affordance_schedule.py" "$out" "$run/affordance.json"
+else
+  python3 "$root/scripts/affordance_schedule.py" "$out"
+fi

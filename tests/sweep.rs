@@ -124,3 +124,33 @@ fn every_shipped_spec_loads_and_plans() {
     }
     assert!(n >= 9, "the shipped specs are {n}");
 }
+
+/// The paraphrase sweep runs only the phrases the learned affordance backend accepts: the arms
+/// it drops are exactly those whose phrase `LearnedAffordance` refuses, and the rest run.
+#[test]
+fn the_paraphrase_sweep_drops_exactly_the_phrases_the_backend_refuses() {
+    use afford2act::config::sweep::SweepSpec;
+    use afford2act::jobs::sweep::plan::Plan;
+    use afford2act::keypoints::learned::LearnedAffordance;
+    let spec = || SweepSpec::load(std::path::Path::new("sweeps/paraphrase.toml")).unwrap();
+    let full = Plan::new(spec(), None, &[]).unwrap();
+    let mut aff = LearnedAffordance::load(std::path::Path::new(afford2act::keypoints::AFFORDANCE_MODEL), afford2act::keypoints::text::TextEncoder::installed().unwrap()).unwrap();
+    let mut refused = Vec::new();
+    let mut kept = 0;
+    for tp in &full.tasks {
+        let canonical = &tp.setup.task.config().prompts.canonical;
+        for arm in &tp.arms {
+            let phrases: Vec<&String> = arm.prompts.iter().flatten().filter(|p| !canonical.contains(p)).collect();
+            match phrases.iter().any(|p| aff.embedding(p).is_err()) {
+                true => refused.push(format!("{} / {}", tp.setup.task.config().name, arm.name)),
+                false => kept += 1,
+            }
+        }
+    }
+    let mut plan = Plan::new(spec(), None, &[]).unwrap();
+    let dropped = afford2act::jobs::sweep::drop_refused_phrases(&mut plan).unwrap();
+    let names: Vec<String> = dropped.iter().map(|d| d.split(':').next().unwrap().to_string()).collect();
+    assert_eq!(names, refused);
+    assert!(dropped.iter().all(|d| d.contains("is ambiguous")), "{dropped:?}");
+    assert_eq!(plan.tasks.iter().map(|t| t.arms.len()).sum::<usize>(), kept);
+}

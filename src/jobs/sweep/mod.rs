@@ -44,9 +44,17 @@ fn plan_of(a: &SweepArgs) -> Result<(Plan, PathBuf, PathBuf)> {
     let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results/sweeps").join(&spec.name));
     let models = a.models.clone().unwrap_or_else(|| PathBuf::from("results/sweeps/models"));
     let mut plan = Plan::new(spec, a.seed, &phrases)?;
-    // Phrases the learned affordance's grounding refuses: their arms are not run.
+    for d in drop_refused_phrases(&mut plan)? {
+        eprintln!("sweep: arm not run, its phrase is refused by the affordance net's grounding: {d}");
+    }
+    Ok((plan, out, models))
+}
+
+/// Drops the arms whose phrase the learned affordance's grounding refuses (`Plan::drop_refused`,
+/// `keypoints::grounding`), as the backend the arm's perception names would; one line each.
+pub fn drop_refused_phrases(plan: &mut Plan) -> Result<Vec<String>> {
     let mut texts: HashMap<PathBuf, crate::keypoints::text::PromptEmbeddings> = HashMap::new();
-    let dropped = plan.drop_refused(&mut |m, phrase| {
+    plan.drop_refused(&mut |m, phrase| {
         let Some(weights) = crate::keypoints::registry::affordance_weights(&m.perception.perception) else { return Ok(None) };
         let Some(vocabulary) = crate::keypoints::grounding::Vocabulary::beside(&weights)? else { return Ok(None) };
         let text = match texts.entry(weights) {
@@ -54,11 +62,7 @@ fn plan_of(a: &SweepArgs) -> Result<(Plan, PathBuf, PathBuf)> {
             std::collections::hash_map::Entry::Vacant(e) => e.insert(crate::keypoints::text::PromptEmbeddings::new(crate::keypoints::text::TextEncoder::installed()?).with_vocabulary(Some(vocabulary))),
         };
         Ok(text.ground(phrase).err().map(|e| e.to_string()))
-    })?;
-    for d in &dropped {
-        eprintln!("sweep: arm not run, its phrase is refused by the affordance net's grounding: {d}");
-    }
-    Ok((plan, out, models))
+    })
 }
 
 /// Every policy the plan's arms run: `stems[task][model]`.
