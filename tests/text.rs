@@ -170,24 +170,28 @@ fn without_grounding_a_held_out_paraphrase_misses_the_handle() {
 
 /// Lift's seen instance 0 at seed 3, the pipeline's masks of `a` and `b` inside the workspace.
 fn lift_mask_iou(aff: Box<dyn afford2act::keypoints::Affordance>, a: &str, b: &str) -> f64 {
-    use afford2act::config::SceneConfig;
-    use afford2act::config::task::Split;
     use afford2act::keypoints::{Pipeline, PipelineConfig};
-    use afford2act::render::{Backend, Renderer};
-    use afford2act::sim::view::SceneView;
     let mut pipe = Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap();
     pipe.affordance = aff;
-    let mut r = Renderer::new(Backend::Auto).unwrap();
-    let t = afford2act::task::load(&common::path("tasks/lift.toml")).unwrap();
-    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
-    let robot = std::sync::Arc::new(afford2act::sim::Robot::load(&scene.robot_path()).unwrap());
-    let (world, _, _) = afford2act::task::episode::reset(&t, &scene, &robot, Split::Seen, 0, 3).unwrap();
-    let mut view = SceneView::new(&mut r, &world);
-    let obs = afford2act::sim::view::observe(&mut r, &mut view, &world, false).unwrap();
-    let roi = afford2act::jobs::keypoints::workspace(&t, &scene, &robot).unwrap().roi(&obs.camera, obs.frame.width, obs.frame.height);
+    let mut r = afford2act::render::Renderer::new(afford2act::render::Backend::Auto).unwrap();
+    let (obs, roi, _) = first_frame(&mut r, "lift");
     let mut mask = |q: &str| pipe.masks(&obs, &[q.to_string()], roi).unwrap().1.remove(0);
     let (ma, mb) = (mask(a), mask(b));
     ma.iou(&mb)
+}
+
+/// `task`'s first frame on its seen instance 0 at seed 3, the task's workspace in it, and the task.
+fn first_frame(r: &mut afford2act::render::Renderer, task: &str) -> (afford2act::types::Observation, afford2act::keypoints::roi::Roi, std::sync::Arc<dyn afford2act::task::Task>) {
+    use afford2act::config::SceneConfig;
+    use afford2act::config::task::Split;
+    let t = afford2act::task::load(&common::path(&format!("tasks/{task}.toml"))).unwrap();
+    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let robot = std::sync::Arc::new(afford2act::sim::Robot::load(&scene.robot_path()).unwrap());
+    let (world, _, _) = afford2act::task::episode::reset(&t, &scene, &robot, Split::Seen, 0, 3).unwrap();
+    let mut view = afford2act::sim::view::SceneView::new(r, &world);
+    let obs = afford2act::sim::view::observe(r, &mut view, &world, false).unwrap();
+    let roi = afford2act::jobs::keypoints::workspace(&t, &scene, &robot).unwrap().roi(&obs.camera, obs.frame.width, obs.frame.height);
+    (obs, roi, t)
 }
 
 /// Every paraphrase of `which` (`train` or `eval`) against its canonical prompt: the shipped
@@ -195,12 +199,9 @@ fn lift_mask_iou(aff: Box<dyn afford2act::keypoints::Affordance>, a: &str, b: &s
 /// (the target) unless refused as ambiguous. Returns how many met it, the refused and
 /// how many there were.
 fn paraphrases_give_the_canonical_prompts_mask(which: &str) -> (usize, Vec<String>, usize) {
-    use afford2act::config::SceneConfig;
-    use afford2act::config::task::Split;
     use afford2act::keypoints::learned::LearnedAffordance;
     use afford2act::keypoints::{Pipeline, PipelineConfig, normalize_prompt};
     use afford2act::render::{Backend, Renderer};
-    use afford2act::sim::view::SceneView;
     let aff = LearnedAffordance::load(&common::path(afford2act::keypoints::AFFORDANCE_MODEL), encoder()).expect("the shipped models/affordance.safetensors");
     assert!(aff.text.vocabulary().is_some(), "the shipped record lists the net's phrases");
     // The pipeline's masks (quantile threshold inside the task's workspace), as `eval` makes them.
@@ -209,13 +210,7 @@ fn paraphrases_give_the_canonical_prompts_mask(which: &str) -> (usize, Vec<Strin
     let mut r = Renderer::new(Backend::Auto).unwrap();
     let (mut failures, mut refused, mut right, mut total) = (Vec::new(), Vec::new(), 0, 0);
     for name in afford2act::task::TASKS {
-        let t = afford2act::task::load(&common::path(&format!("tasks/{name}.toml"))).unwrap();
-        let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
-        let robot = std::sync::Arc::new(afford2act::sim::Robot::load(&scene.robot_path()).unwrap());
-        let (world, _, _) = afford2act::task::episode::reset(&t, &scene, &robot, Split::Seen, 0, 3).unwrap();
-        let mut view = SceneView::new(&mut r, &world);
-        let obs = afford2act::sim::view::observe(&mut r, &mut view, &world, false).unwrap();
-        let roi = afford2act::jobs::keypoints::workspace(&t, &scene, &robot).unwrap().roi(&obs.camera, obs.frame.width, obs.frame.height);
+        let (obs, roi, t) = first_frame(&mut r, name);
         let canon = &t.config().prompts.canonical;
         let list = if which == "train" { &t.config().prompts.train } else { &t.config().prompts.eval };
         for p in list {
