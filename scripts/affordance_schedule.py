@@ -55,9 +55,12 @@ def main():
         cell = lambda t: " / ".join(f"{r['cells'][f'{t}/{s}']:.2f}" for s in ("seen", "unseen", "novel"))
         mark = "**" if r is best else ""
         lines.append(f"| {mark}{r['step']}{mark} | " + " | ".join(cell(t) for t in TASKS) + f" | {mark}{r['score']:.3f}{mark} | {r['novel_mean']:.3f} |")
-    lines += ["", f"Chosen: step {best['step']} (mean {best['score']:.3f})."]
+    if record is None:
+        lines += ["", f"Best of the checkpoints scored so far: step {best['step']} (mean {best['score']:.3f}). The run has not finished (no final record beside its weights), so nothing is chosen yet."]
+    else:
+        lines += ["", f"Chosen: step {best['step']} (mean {best['score']:.3f})."]
     open(os.path.join(out, "choice.md"), "w").write("\n".join(lines) + "\n")
-    json.dump({"rule": "max mean mask IoU over six tasks x (seen, unseen), validation seeds; ties to fewer steps", "chosen_step": best["step"], "rows": rows}, open(os.path.join(out, "choice.json"), "w"), indent=1)
+    json.dump({"rule": "max mean mask IoU over six tasks x (seen, unseen), validation seeds; ties to fewer steps", "finished": record is not None, "best_step": best["step"], "rows": rows}, open(os.path.join(out, "choice.json"), "w"), indent=1)
     with open(os.path.join(out, "choice.csv"), "w") as f:
         f.write("step,task,split,mask_iou\n")
         for r in rows:
