@@ -164,7 +164,15 @@ fn without_grounding_a_held_out_paraphrase_misses_the_handle() {
     assert!(raw.text.vocabulary().is_none());
     let iou = lift_mask_iou(Box::new(raw), "lift_by_handle", "hold");
     assert!(iou < 0.5, "ungrounded lift_by_handle vs hold: {iou}");
-    let grounded = afford2act::keypoints::learned::LearnedAffordance::load(&common::path(afford2act::keypoints::AFFORDANCE_MODEL), encoder()).unwrap();
+    let mut grounded = afford2act::keypoints::learned::LearnedAffordance::load(&common::path(afford2act::keypoints::AFFORDANCE_MODEL), encoder()).unwrap();
+    // A canonical prompt conditions the net exactly as before grounding: the suites' learned
+    // rows are untouched by it.
+    let mut raw = afford2act::keypoints::learned::LearnedAffordance::new(net(), encoder());
+    for t in afford2act::task::TASKS {
+        for p in &TaskConfig::load(&common::path(&format!("tasks/{t}.toml"))).unwrap().prompts.canonical {
+            assert_eq!(grounded.embedding(p).unwrap(), raw.embedding(p).unwrap(), "{t}: {p}");
+        }
+    }
     assert!((lift_mask_iou(Box::new(grounded), "lift_by_handle", "hold") - 1.0).abs() < 1e-9);
 }
 
