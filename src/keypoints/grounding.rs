@@ -152,8 +152,9 @@ impl Vocabulary {
             .collect();
         let exact = self.phrases.iter().position(|p| p.phrase == key);
         let win = match exact {
-            Some(i) => labels.iter().position(|l| *l == self.phrases[i].label).expect("a phrase's label is a label"),
-            None => (0..best.len()).max_by(|&a, &b| best[a].1.total_cmp(&best[b].1)).expect("a non-empty vocabulary"),
+            // Every phrase's label is among `labels`, and a vocabulary is never empty (`new`).
+            Some(i) => labels.iter().position(|l| *l == self.phrases[i].label).unwrap_or(0),
+            None => (0..best.len()).max_by(|&a, &b| best[a].1.total_cmp(&best[b].1)).unwrap_or(0),
         };
         let runner = (0..best.len()).filter(|&i| i != win).max_by(|&a, &b| best[a].1.total_cmp(&best[b].1));
         let nearest = exact.unwrap_or(best[win].0);
@@ -166,8 +167,7 @@ impl Vocabulary {
             margin: runner.map_or(f32::INFINITY, |i| sims[nearest] - best[i].1),
             exact: exact.is_some(),
         };
-        if !g.exact && g.margin < min_margin {
-            let r = runner.expect("a margin below the bar has a runner-up");
+        if let Some(r) = runner.filter(|_| !g.exact && g.margin < min_margin) {
             return Err(Error::Runtime(format!(
                 "prompt '{prompt}' is ambiguous for the affordance net ({}): nearest '{}' (via '{}', cos {:.3}) and '{}' (via '{}', cos {:.3}), margin {:.3} < {min_margin}; name one of: {}",
                 self.source.display(),

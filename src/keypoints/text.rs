@@ -138,13 +138,17 @@ impl PromptEmbeddings {
 
     /// How `prompt` grounds in the vocabulary (an error without one).
     pub fn ground(&mut self, prompt: &str) -> Result<Grounding> {
-        let phrases: Vec<String> = match &self.vocabulary {
-            Some(v) => v.phrases.iter().map(|p| p.phrase.clone()).collect(),
-            None => return Err(Error::Runtime(format!("prompt '{prompt}': this affordance net has no vocabulary to ground it in"))),
+        let Some(vocabulary) = self.vocabulary.take() else {
+            return Err(Error::Runtime(format!("prompt '{prompt}': this affordance net has no vocabulary to ground it in")));
         };
-        let e = self.raw(prompt)?;
-        let pe = phrases.iter().map(|p| self.raw(p)).collect::<Result<Vec<_>>>()?;
-        self.vocabulary.as_ref().expect("checked above").ground(prompt, &e, &pe, MIN_MARGIN)
+        // Taken out while the cache is filled, put back whatever happens.
+        let grounded = (|| {
+            let e = self.raw(prompt)?;
+            let pe = vocabulary.phrases.iter().map(|p| self.raw(&p.phrase)).collect::<Result<Vec<_>>>()?;
+            vocabulary.ground(prompt, &e, &pe, MIN_MARGIN)
+        })();
+        self.vocabulary = Some(vocabulary);
+        grounded
     }
 
     /// The unit-norm embedding of `prompt`'s own template sentence; an empty prompt is an error.
