@@ -209,7 +209,7 @@ enum Command {
         /// Descriptor-net learning rate.
         #[arg(long, default_value_t = 3e-3)]
         descriptor_lr: f64,
-        /// Also write the affordance net every this many steps (a multiple of 10) to
+        /// Also write the affordance net every this many steps to
         /// <out>/checkpoints/, for choosing the schedule on validation renders
         /// (scripts/affordance_schedule.sh); 0: only the final net.
         #[arg(long, default_value_t = 0)]

@@ -22,6 +22,21 @@ pub struct Prompts {
     pub eval: Vec<String>,
 }
 
+impl Prompts {
+    /// The affordance a paraphrase stands for in this task, normalised: the canonical prompt it
+    /// is, else the task's last canonical prompt (its object's own; `hold` comes first where a
+    /// task has two). The perception training set and the prompt study label by this one rule.
+    pub fn label_of(&self, p: &str) -> String {
+        let n = normalize_prompt(p);
+        self.canonical.iter().map(|c| normalize_prompt(c)).find(|c| *c == n).or_else(|| self.canonical.last().map(|c| normalize_prompt(c))).unwrap_or(n)
+    }
+}
+
+/// `cut_with`, `Cut With ` and `cut with` are one prompt.
+pub fn normalize_prompt(p: &str) -> String {
+    p.trim().to_lowercase().split(|c: char| c == '_' || c.is_whitespace()).filter(|s| !s.is_empty()).collect::<Vec<_>>().join("_")
+}
+
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Instance {
@@ -245,5 +260,24 @@ impl TaskConfig {
             return Err(Error::invalid(p, "expert.approach_height", "needs [low, high] with 0 < low <= high"));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn prompts(canonical: &[&str]) -> Prompts {
+        let v = |s: &[&str]| s.iter().map(|x| x.to_string()).collect();
+        Prompts { canonical: v(canonical), train: v(&["scrub with"]), eval: Vec::new() }
+    }
+
+    #[test]
+    fn a_paraphrase_is_labelled_by_its_canonical_prompt_else_the_tasks_last() {
+        let p = prompts(&["hold", "sweep"]);
+        assert_eq!(p.label_of("Hold "), "hold");
+        assert_eq!(p.label_of("sweep"), "sweep");
+        assert_eq!(p.label_of("brush with"), "sweep");
+        assert_eq!(prompts(&["Cut With"]).label_of("slice"), "cut_with");
     }
 }

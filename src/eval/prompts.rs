@@ -42,9 +42,8 @@ pub fn labelled_prompts(tasks: &[TaskConfig]) -> (Vec<String>, Vec<(String, Stri
                 canonical.push(c.clone());
             }
         }
-        let last = t.prompts.canonical.last().expect("validated: at least one prompt");
         for p in t.prompts.train.iter().chain(&t.prompts.eval) {
-            let aff = if t.prompts.canonical.contains(p) { p.clone() } else { last.clone() };
+            let aff = t.prompts.label_of(p);
             if !pairs.iter().any(|(q, _)| q == p) && !canonical.contains(p) {
                 pairs.push((p.clone(), aff));
             }

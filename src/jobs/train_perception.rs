@@ -23,13 +23,6 @@ use crate::sim::view::{SceneView, observe};
 use crate::task::{Task, episode};
 
 
-/// The affordance a paraphrase stands for in its task (as `eval::prompts` labels them).
-fn label(task: &dyn Task, p: &str) -> String {
-    let c = &task.config().prompts.canonical;
-    let n = normalize_prompt(p);
-    c.iter().find(|x| normalize_prompt(x) == n).or(c.last()).map(|x| normalize_prompt(x)).unwrap_or(n)
-}
-
 /// `per_task` renders per task of its seen instances in `scene`, each with the ground-truth
 /// region of every task's affordance label, and every task's `train` paraphrases embedded.
 /// Also returns every object family in the renders (task objects and clutter), which the split
@@ -51,7 +44,7 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
         let train = &t.config().prompts.train;
         let emb = text.embed(&train.iter().map(|p| prompt_sentence(p)).collect::<Vec<_>>())?;
         for (p, v) in train.iter().zip(emb) {
-            let l = label(t.as_ref(), p);
+            let l = t.config().prompts.label_of(p);
             let label = labels.iter().position(|x| *x == l).ok_or_else(|| Error::Runtime(format!("prompt '{p}' has no label")))?;
             prompts.push(Example { text: v, label, task: ti });
             let phrase = normalize_prompt(p);
@@ -133,7 +126,9 @@ pub struct ModelRecord {
     /// Every object family in the training renders (the split check's perception side).
     pub families: Vec<String>,
     /// The phrases the affordance net was trained on and their labels: its vocabulary, in
-    /// which `--perception learned` grounds a prompt (`keypoints::grounding`).
+    /// which `--perception learned` grounds a prompt (`keypoints::grounding`). The affordance
+    /// record's only: the descriptor net is not prompted.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
     pub phrases: Vec<Phrase>,
     pub render_seconds: f64,
     pub train: serde_json::Value,
@@ -182,9 +177,6 @@ fn write_record(dir: &Path, stem: &str, record: &ModelRecord) -> Result<()> {
 /// affordance net every that many steps to `<dir>/checkpoints/affordance.step<n>.safetensors`
 /// (the candidates `scripts/affordance_schedule.sh` scores on validation renders).
 pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>, per_task: usize, which: Models, cfg: &TrainConfig, dcfg: &DescriptorTrainConfig, init: &Init, save_every: usize, dir: &Path, bar: &ProgressBar) -> Result<Vec<ModelRecord>> {
-    if save_every % 10 != 0 {
-        return Err(Error::Runtime(format!("--save-every {save_every}: must be a multiple of 10 (0: no checkpoints)")));
-    }
     // Loaded before any rendering, so a bad path fails at once (and before `dir` is written,
     // which may be where they came from).
     // Only for the models this run trains.
@@ -217,7 +209,7 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
         labels: labels.clone(),
         renders_per_task: per_task,
         families: families.clone(),
-        phrases: phrases.clone(),
+        phrases: Vec::new(),
         render_seconds: render_s,
         train,
         git_commit: commit.clone(),
@@ -253,7 +245,7 @@ pub fn train_perception(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Ar
         if save_every > 0 {
             train["checkpoints_every"] = save_every.into();
         }
-        let r = base("affordance", format!("{unet}, FiLM from the MiniLM prompt embedding after every encoder stage, 1 logit per pixel"), net.parameters(), train);
+        let r = ModelRecord { phrases: phrases.clone(), ..base("affordance", format!("{unet}, FiLM from the MiniLM prompt embedding after every encoder stage, 1 logit per pixel"), net.parameters(), train) };
         write_record(dir, "affordance", &r)?;
         out.push(r);
     }

@@ -48,10 +48,7 @@ pub trait DenseFeatures: Send {
     fn name(&self) -> &'static str;
 }
 
-/// `cut_with`, `Cut With ` and `cut with` are one prompt.
-pub fn normalize_prompt(p: &str) -> String {
-    p.trim().to_lowercase().split(|c: char| c == '_' || c.is_whitespace()).filter(|s| !s.is_empty()).collect::<Vec<_>>().join("_")
-}
+pub use crate::config::task::normalize_prompt;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PipelineConfig {
