@@ -10,6 +10,7 @@ use super::{Check, load_toml, resolve};
 use crate::error::{Error, Result};
 
 pub use crate::types::{Novelty, Split};
+use crate::types::normalize_prompt;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -30,11 +31,6 @@ impl Prompts {
         let n = normalize_prompt(p);
         self.canonical.iter().map(|c| normalize_prompt(c)).find(|c| *c == n).or_else(|| self.canonical.last().map(|c| normalize_prompt(c))).unwrap_or(n)
     }
-}
-
-/// `cut_with`, `Cut With ` and `cut with` are one prompt.
-pub fn normalize_prompt(p: &str) -> String {
-    p.trim().to_lowercase().split(|c: char| c == '_' || c.is_whitespace()).filter(|s| !s.is_empty()).collect::<Vec<_>>().join("_")
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]

@@ -48,7 +48,7 @@ pub trait DenseFeatures: Send {
     fn name(&self) -> &'static str;
 }
 
-pub use crate::config::task::normalize_prompt;
+pub use crate::types::normalize_prompt;
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PipelineConfig {

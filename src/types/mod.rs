@@ -335,6 +335,11 @@ impl<A: Agent + ?Sized> Agent for Box<A> {
     }
 }
 
+/// `cut_with`, `Cut With ` and `cut with` are one prompt.
+pub fn normalize_prompt(p: &str) -> String {
+    p.trim().to_lowercase().split(|c: char| c == '_' || c.is_whitespace()).filter(|s| !s.is_empty()).collect::<Vec<_>>().join("_")
+}
+
 #[cfg(test)]
 mod tests {
     use super::Rubric;
