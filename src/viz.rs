@@ -5,7 +5,10 @@
 
 use std::path::{Path, PathBuf};
 
-use rerun::{Color, ColorModel, Image, LineStrips2D, LineStrips3D, Points2D, RecordingStream, Scalars};
+use re_sdk::RecordingStream;
+use re_sdk_types::archetypes::{Image, LineStrips2D, LineStrips3D, Points2D, Scalars};
+use re_sdk_types::components::Color;
+use re_sdk_types::datatypes::{ChannelDatatype, ColorModel};
 
 use crate::error::{Error, Result};
 use crate::policy::KeypointAgent;
@@ -38,11 +41,11 @@ impl Recording {
         if let Some(d) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
         }
-        let rec = rerun::RecordingStreamBuilder::new("afford2act").save(path).map_err(|e| Error::Runtime(format!("{}: cannot write a rerun recording: {e}", path.display())))?;
+        let rec = re_sdk::RecordingStreamBuilder::new("afford2act").save(path).map_err(|e| Error::Runtime(format!("{}: cannot write a rerun recording: {e}", path.display())))?;
         Ok(Recording { rec, path: path.to_path_buf(), ee_path: Vec::new() })
     }
 
-    fn err(&self) -> impl Fn(rerun::RecordingStreamError) -> Error + '_ {
+    fn err(&self) -> impl Fn(re_sdk::RecordingStreamError) -> Error + '_ {
         move |e| Error::Runtime(format!("{}: {e}", self.path.display()))
     }
 
@@ -54,9 +57,9 @@ impl Recording {
         if let Some(first) = v.agent.first_frame() {
             for (i, (h, m)) in first.heatmaps.iter().zip(&first.masks).enumerate() {
                 let heat: Vec<u8> = h.data.iter().map(|&x| (x.clamp(0.0, 1.0) * 255.0) as u8).collect();
-                rec.log(format!("affordance/{i}/heatmap"), &Image::from_color_model_and_bytes(heat, [h.width, h.height], ColorModel::L, rerun::ChannelDatatype::U8)).map_err(self.err())?;
+                rec.log(format!("affordance/{i}/heatmap"), &Image::from_color_model_and_bytes(heat, [h.width, h.height], ColorModel::L, ChannelDatatype::U8)).map_err(self.err())?;
                 let mask: Vec<u8> = m.data.iter().map(|&b| if b { 255 } else { 0 }).collect();
-                rec.log(format!("affordance/{i}/mask"), &Image::from_color_model_and_bytes(mask, [m.width, m.height], ColorModel::L, rerun::ChannelDatatype::U8)).map_err(self.err())?;
+                rec.log(format!("affordance/{i}/mask"), &Image::from_color_model_and_bytes(mask, [m.width, m.height], ColorModel::L, ChannelDatatype::U8)).map_err(self.err())?;
             }
         }
         if let Some(kp) = v.agent.keypoints() {

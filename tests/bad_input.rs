@@ -1,7 +1,7 @@
 //! Broken URDF, robot and scene files give errors that name the file and the element or
 //! field; the CLI exits non-zero without panicking.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,7 +1,7 @@
 //! `deploy` end to end on the emulated robot: policy → RTDE → emulator → simulated scene →
 //! rendered frame → policy, compared with the simulator's own `eval` of the same episode.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

@@ -2,7 +2,7 @@
 //! every never-seen family is absent from every training set (the learned nets' renders
 //! included), and every task's novel split has a never-seen instance.
 
-mod common;
+use crate::common;
 
 use afford2act::config::SceneConfig;
 use afford2act::config::task::TaskConfig;

@@ -1,7 +1,7 @@
 //! The keypoint pipeline on rendered task scenes: oracle correspondence across poses and
 //! instances, tracking against exact tracks, clear errors, and the `keypoints` command.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

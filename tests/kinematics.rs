@@ -1,6 +1,6 @@
 //! Kinematics of the URDF chain against numbers computed independently of the code under test.
 
-mod common;
+use crate::common;
 
 use afford2act::math::{Iso, pose_error};
 use afford2act::sim::{IkParams, Robot};

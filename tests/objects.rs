@@ -1,7 +1,7 @@
 //! Every object family: named parts with affordances, stable on the table, rendered with
 //! per-part ids and canonical surface coordinates in [0, 1]^3.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

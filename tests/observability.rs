@@ -2,7 +2,7 @@
 //! observation, stand where the task put them, and join the object tokens, frame after frame.
 //! And the fix it pointed to that a real camera can run: tokens that remember the first frame.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

@@ -3,7 +3,7 @@
 //! the same keypoints; foreign models of another stride and channel count run through the
 //! contract (the pipeline upsamples them), and models that break it are refused by name.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

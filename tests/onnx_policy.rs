@@ -3,7 +3,7 @@
 //! closed-loop episode's actions agree step by step when both see the same observations, and
 //! a model that breaks the contract, a corrupt file or a missing one is refused by name.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,6 +1,6 @@
 //! Physics of the arm, the gripper and a grasp: real rapier steps, checked outcomes.
 
-mod common;
+use crate::common;
 
 use afford2act::config::SceneConfig;
 use afford2act::math::Iso;

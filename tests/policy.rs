@@ -2,7 +2,7 @@
 //! checkpoints are checked on load, a policy trained on a few lift demos lifts the mug in
 //! closed loop, episodes are reproducible at any thread count, NaN actions fail an episode.
 
-mod common;
+use crate::common;
 
 use std::sync::{Arc, OnceLock};
 

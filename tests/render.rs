@@ -1,7 +1,7 @@
 //! The offscreen renderer against geometry computed independently: ray casts, occlusion,
 //! determinism, lighting, and the default scene.
 
-mod common;
+use crate::common;
 
 use afford2act::config::SceneConfig;
 use afford2act::math::Iso;

@@ -1,6 +1,6 @@
 //! Tasks on real physics: experts succeed, rubrics order, idle scores nothing, determinism.
 
-mod common;
+use crate::common;
 
 use afford2act::config::task::Split;
 use afford2act::task::{self, ExpertAgent, episode};

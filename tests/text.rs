@@ -1,7 +1,7 @@
 //! The MiniLM prompt encoder (installed by scripts/setup.sh): embeddings, the template's effect
 //! on paraphrases, and clear errors for a missing or corrupt model.
 
-mod common;
+use crate::common;
 
 use afford2act::config::task::TaskConfig;
 use afford2act::eval::prompts;

@@ -1,7 +1,7 @@
 //! Scene variation knobs: reproducible, independent per factor, clutter placed legally, the
 //! distractor moving in view, and the experts unaffected.
 
-mod common;
+use crate::common;
 
 use std::sync::Arc;
 

@@ -120,14 +120,20 @@ impl Renderer {
             (Backend::Vulkan, _) => vec![wgpu::Backends::VULKAN],
             (Backend::Gl, _) => vec![wgpu::Backends::GL],
         };
-        if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-            // lavapipe warns on every start without it; a private temp dir is enough headless.
-            let dir = std::env::temp_dir().join(format!("afford2act-xdg-{}", std::process::id()));
-            if std::fs::create_dir_all(&dir).is_ok() {
-                // SAFETY: set once, before any renderer thread exists.
-                unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+        // lavapipe warns on every start without it; a private temp dir is enough headless.
+        // Once per process, under a lock: renderers are made on several threads at once
+        // (an evaluation's workers, the tests).
+        static XDG: std::sync::Once = std::sync::Once::new();
+        XDG.call_once(|| {
+            if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+                let dir = std::env::temp_dir().join(format!("afford2act-xdg-{}", std::process::id()));
+                if std::fs::create_dir_all(&dir).is_ok() {
+                    // SAFETY: the first renderer's set-up, before any Vulkan or GL instance of
+                    // this process reads the environment; later callers wait on the Once.
+                    unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };
+                }
             }
-        }
+        });
         let mut last_err = String::from("no backend available");
         for backends in &order {
             let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
