@@ -305,7 +305,7 @@ enum Command {
         #[arg(long, default_value = "results/eval")]
         out: PathBuf,
         /// Also write a rerun recording of the first episode of the first split (open it with
-        /// `rerun <file>`, viewer 0.36).
+        /// `rerun <file>`, viewer 0.36); needs a build with `--features rerun`.
         #[arg(long)]
         record: Option<PathBuf>,
         /// Run on the validation seeds (where training length and variants are chosen)

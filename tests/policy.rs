@@ -218,6 +218,7 @@ fn a_nan_action_fails_the_episode_without_a_crash() {
     assert!(r.steps > 5 && r.steps < 20, "stopped at step {}", r.steps);
 }
 
+#[cfg(feature = "rerun")]
 #[test]
 fn a_recorded_episode_is_a_rerun_file_with_every_step() {
     let (t, scene, robot) = setup();
@@ -243,6 +244,25 @@ fn a_recorded_episode_is_a_rerun_file_with_every_step() {
     assert!(bytes.starts_with(b"RRF2"), "{:?}", &bytes[..8]);
     assert!(bytes.len() > 5_000 * r.steps, "{} bytes for {} steps", bytes.len(), r.steps);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Without the `rerun` feature `eval --record` stops before any episode, naming the feature and
+/// the file, and writes nothing.
+#[cfg(not(feature = "rerun"))]
+#[test]
+fn without_the_rerun_feature_record_is_refused_before_any_episode() {
+    let dir = std::env::temp_dir().join(format!("a2a_norrd_{}", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
+        .args(["eval", "--checkpoint", common::path("results/quick/models/lift_gated").to_str().unwrap(), "--task", common::path("tasks/lift.toml").to_str().unwrap(), "--episodes", "1", "--out"])
+        .arg(dir.join("eval"))
+        .arg("--record")
+        .arg(dir.join("x.rrd"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("--record") && err.contains("x.rrd") && err.contains("--features rerun"), "{err}");
+    assert!(!dir.exists(), "nothing is written: {:?}", std::fs::read_dir(&dir).map(|d| d.count()));
 }
 
 #[test]

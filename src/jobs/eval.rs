@@ -95,6 +95,10 @@ pub struct EvalArgs {
 /// rerun recording of the first episode of the first split.
 pub fn run(a: &EvalArgs) -> Result<()> {
     let started = std::time::Instant::now();
+    if let Some(path) = &a.record {
+        // Before any episode runs: a build without the feature cannot write it.
+        crate::viz::available().map_err(|e| Error::Runtime(format!("--record {}: {e}", path.display())))?;
+    }
     let s = Setup::load(&a.task, a.scene.as_deref())?;
     let ckpt = Arc::new(Checkpoint::load(&a.checkpoint)?);
     if ckpt.meta.task != s.task.config().name {

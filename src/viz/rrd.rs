@@ -1,7 +1,4 @@
-//! Recordings for the rerun viewer (`rerun out.rrd`, viewer 0.36): per control step (timeline
-//! `step`) the camera frame, the keypoints with a ring whose radius follows the gate weight
-//! (the paper's Fig. 3), the end-effector path, the action and K_eff as time series; on the
-//! first step the affordance heatmap and mask per prompt.
+//! The rerun implementation of [`super::Recording`] (the `rerun` feature).
 
 use std::path::{Path, PathBuf};
 
@@ -10,18 +7,8 @@ use re_sdk_types::archetypes::{Image, LineStrips2D, LineStrips3D, Points2D, Scal
 use re_sdk_types::components::Color;
 use re_sdk_types::datatypes::{ChannelDatatype, ColorModel};
 
+use super::StepView;
 use crate::error::{Error, Result};
-use crate::policy::KeypointAgent;
-use crate::types::{Decision, Observation};
-
-/// What a recorder sees each step.
-pub struct StepView<'a> {
-    pub step: usize,
-    pub obs: &'a Observation,
-    pub decision: &'a Decision,
-    pub agent: &'a KeypointAgent,
-    pub tcp: [f64; 3],
-}
 
 pub struct Recording {
     rec: RecordingStream,
