@@ -466,8 +466,9 @@ enum Command {
         scene: Option<PathBuf>,
         #[arg(long)]
         out: Option<PathBuf>,
-        /// Compare the table with a reference table.json and fail if a success rate falls
-        /// below the reference's 95 % interval (the CI regression gate).
+        /// Compare the episodes with a reference table.json's (the `episodes.jsonl` beside it),
+        /// paired by seed and instance, and fail on a significant drop of success or of a
+        /// sub-goal (one-sided McNemar exact test, Holm-corrected; the CI regression gate).
         #[arg(long)]
         check: Option<PathBuf>,
         /// Fewer iterations (for CI smoke runs; the figures are noisier). Suites: sim, render, tasks.

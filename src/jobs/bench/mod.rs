@@ -208,7 +208,7 @@ pub fn run(a: &BenchArgs, progress: &dyn Progress) -> Result<()> {
         }
         Suite::Speed(f) => {
             if a.check.is_some() {
-                return Err(Error::Runtime("--check applies to the quick and paper suites".into()));
+                return Err(Error::Runtime("--check applies to the policy suites (quick, paper, gate)".into()));
             }
             let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results/bench"));
             let scene = crate::jobs::scene_or_default(a.scene.as_deref())?;
