@@ -260,6 +260,10 @@ enum Command {
         /// labels staying the expert's corrections (0 = none).
         #[arg(long, default_value_t = 0.0)]
         dart: f32,
+        /// Weight of the gate's concentration Σ w² (1 / K_eff) in the training loss: a gate
+        /// that collapses onto a few tokens pays for it (0 = the paper's loss).
+        #[arg(long, default_value_t = 0.0)]
+        gate_penalty: f32,
         /// Dropout on the policy's head MLP while training (0 = none).
         #[arg(long, default_value_t = 0.0)]
         dropout: f32,
@@ -527,12 +531,12 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, gate_penalty, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, ..Default::default() } };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, since_start, members, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
-            let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, ..Default::default() };
+            let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, gate_penalty, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, proprio, train, out })
         }
         Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {

@@ -2,7 +2,7 @@
 //! the gradients of candle's autograd, and central finite differences; and AdamW against
 //! candle's.
 
-use afford2act::policy::native::{self, AdamW, NativePolicy};
+use afford2act::policy::native::{self, AdamW, NativePolicy, Objective};
 use afford2act::policy::{KeypointPolicy, PolicyConfig};
 use candle_core::{Device, Tensor};
 use candle_nn::Optimizer;
@@ -105,7 +105,7 @@ fn gradients_match_candles_autograd_and_finite_differences() {
         let (reference, native) = model(&config, 20 + i as u64);
         let fw = native.forward(&c.tokens, &c.global, c.batch).unwrap();
         let mut grad = vec![0.0f32; native.weights.len()];
-        native.backward(&fw, &c.delta, &c.grip, 0.5, c.batch, &mut grad);
+        native.backward(&fw, &c.delta, &c.grip, Objective::bc(0.5), c.batch, &mut grad);
 
         let (loss, _, _) = candle_loss(&reference, &c);
         let store = loss.backward().unwrap();
@@ -268,7 +268,7 @@ fn head_dropout_gradients_match_finite_differences_with_the_masks_fixed() {
     let fw = run(&native);
     assert_ne!(fw.delta, native.forward(&c.tokens, &c.global, c.batch).unwrap().delta, "the masks change the output");
     let mut grad = vec![0.0f32; native.weights.len()];
-    native.backward(&fw, &c.delta, &c.grip, 0.5, c.batch, &mut grad);
+    native.backward(&fw, &c.delta, &c.grip, Objective::bc(0.5), c.batch, &mut grad);
     let eps = 1e-3f32;
     for name in ["embed.w", "mlp1.w", "mlp1.b", "mlp2.w", "mlp2.b", "delta.w", "grip.b"] {
         let range = native.layout.range(name);
@@ -341,4 +341,71 @@ fn an_ensembles_member_zero_is_the_single_network_and_the_others_train_apart() {
     none.config.members = 0;
     let err = train::train(&mut none, &norm, tr, val, &tc, &|_, _, _| {}).err().expect("0 members refused").to_string();
     assert!(err.contains("policy.members"), "{err}");
+}
+
+#[test]
+fn the_gate_penalty_gradient_matches_finite_differences() {
+    let config = PolicyConfig::default();
+    let c = case(config.clone(), 4, 41);
+    let (_, native) = model(&config, 42);
+    let fw = native.forward(&c.tokens, &c.global, c.batch).unwrap();
+    let obj = Objective { grip_weight: 0.5, gate_penalty: 0.8 };
+    let (mut with, mut without) = (vec![0.0f32; native.weights.len()], vec![0.0f32; native.weights.len()]);
+    native.backward(&fw, &c.delta, &c.grip, obj, c.batch, &mut with);
+    native.backward(&fw, &c.delta, &c.grip, Objective::bc(0.5), c.batch, &mut without);
+    // The penalty's value: the batch mean of Σ w², between 1/N (uniform) and 1.
+    let conc = native::gate_concentration_sum(&fw) / c.batch as f32;
+    assert!(conc > 1.0 / config.tokens() as f32 && conc < 1.0, "mean concentration {conc}");
+    let bc = native::loss(&fw, &c.delta, &c.grip, 0.5);
+    assert!((native::objective(&fw, &c.delta, &c.grip, obj) - bc - 0.8 * conc).abs() < 1e-6);
+    let eps = 1e-3f32;
+    let mut changed = 0;
+    for name in ["gate.w", "gate.b", "lnf.g", "embed.w", "index"] {
+        let Some((_, _, range)) = native.layout.entries.iter().find(|(n, _, _)| n == name).cloned() else { continue };
+        for k in [0, range.len() / 3, range.len() / 2, range.len() - 1] {
+            let at = range.start + k;
+            let mut p = native.clone();
+            p.weights[at] += eps;
+            let up = native::objective(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, obj) as f64;
+            p.weights[at] -= 2.0 * eps;
+            let down = native::objective(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, obj) as f64;
+            let fd = (up - down) / (2.0 * eps as f64);
+            let g = with[at] as f64;
+            assert!((fd - g).abs() <= 5e-3 + 2e-2 * g.abs(), "{name}[{k}]: backward {g:.6} vs finite difference {fd:.6}");
+            changed += usize::from((with[at] - without[at]).abs() > 1e-5);
+        }
+    }
+    assert!(changed > 4, "the penalty moved only {changed} of the checked gradients");
+    // Without the gate there is no concentration to penalise: the gradient is the loss's.
+    let uniform = PolicyConfig { gating: false, ..PolicyConfig::default() };
+    let (_, plain) = model(&uniform, 43);
+    let fw = plain.forward(&c.tokens, &c.global, c.batch).unwrap();
+    let (mut a, mut b) = (vec![0.0f32; plain.weights.len()], vec![0.0f32; plain.weights.len()]);
+    plain.backward(&fw, &c.delta, &c.grip, obj, c.batch, &mut a);
+    plain.backward(&fw, &c.delta, &c.grip, Objective::bc(0.5), c.batch, &mut b);
+    assert_eq!(a, b);
+}
+
+#[test]
+fn the_gate_penalty_spreads_the_trained_gate_and_the_policy_still_learns() {
+    use afford2act::policy::train::{self, TrainConfig};
+    // These demos' action reads token 0 and the end-effector tokens only: a gate free to
+    // concentrate does.
+    let config = PolicyConfig { chunk: 1, ..PolicyConfig::default() };
+    let all = demos(&config, 24, 30);
+    let (tr, val) = train::split_demos(&all, 0.25);
+    let norm = train::fit_normalizer(&config, tr).unwrap();
+    let c = case(config.clone(), 64, 51);
+    let k_eff = |gate_penalty: f32| {
+        let tc = TrainConfig { epochs: 30.0, checks: 3, gate_penalty, ..TrainConfig::default() };
+        let (w, s) = trained_on(2, &config, &norm, tr, val, &tc);
+        let net = NativePolicy { config: config.clone(), layout: native::Layout::new(&config), weights: w };
+        let fw = net.forward(&c.tokens, &c.global, c.batch).unwrap();
+        let mean = fw.gate.chunks(config.tokens()).map(afford2act::types::k_eff).sum::<f32>() / c.batch as f32;
+        (mean, s.losses[0].1, s.val_losses.last().unwrap().1)
+    };
+    let (free, initial, _) = k_eff(0.0);
+    let (spread, _, val) = k_eff(1.0);
+    assert!(spread > 1.3 * free, "K_eff {spread} with the penalty against {free} without");
+    assert!(val < 0.75 * initial, "with the penalty the validation loss {val} did not fall below 3/4 of the untrained loss {initial}");
 }

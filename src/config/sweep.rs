@@ -75,6 +75,9 @@ pub struct Arm {
     pub chunk: Option<usize>,
     /// DART noise (m) on the demonstrations' executed steps (train time).
     pub dart: Option<f32>,
+    /// Weight of the gate's concentration in the training loss (train time;
+    /// `TrainConfig::gate_penalty`).
+    pub gate_penalty: Option<f32>,
     /// Dropout on the policy's head MLP (train time).
     pub dropout: Option<f32>,
     /// Tokens also carry their displacement since the first frame (train time;
@@ -111,6 +114,7 @@ impl Arm {
             history: self.history.or(base.history),
             chunk: self.chunk.or(base.chunk),
             dart: self.dart.or(base.dart),
+            gate_penalty: self.gate_penalty.or(base.gate_penalty),
             dropout: self.dropout.or(base.dropout),
             since_start: self.since_start.or(base.since_start),
             proprio: self.proprio.or(base.proprio),
@@ -220,6 +224,9 @@ impl SweepSpec {
             if let Some(n) = a.dart {
                 c.range(&field("dart"), n as f64, 0.0, 0.05)?;
             }
+            if let Some(w) = a.gate_penalty {
+                c.range(&field("gate_penalty"), w as f64, 0.0, 100.0)?;
+            }
             if let Some(p) = a.dropout {
                 c.range(&field("dropout"), p as f64, 0.0, 0.9)?;
             }
@@ -272,6 +279,7 @@ mod tests {
         assert!(err("[[arms]]\nname = \"a\"\nk = 0\n").contains("arms[0].k"));
         assert!(err("[[arms]]\nname = \"a\"\n[[arms]]\nname = \"c\"\nchunk = 0\n").contains("arms[1].chunk"));
         assert!(err("[[arms]]\nname = \"a\"\ndart = -0.001\n").contains("arms[0].dart"));
+        assert!(err("[[arms]]\nname = \"a\"\ngate_penalty = -1\n").contains("arms[0].gate_penalty"));
         assert!(err("[[arms]]\nname = \"a\"\nhistory = 100\n").contains("arms[0].history"));
         assert!(err("[[arms]]\nname = \"a\"\nfoo = 1\n").contains("unknown field `foo`"));
         assert!(err("arms = []\n").contains("arms: needs at least the control arm"));

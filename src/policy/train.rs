@@ -58,6 +58,12 @@ pub struct TrainConfig {
     /// actions are executed. Left out of the file when 0 (older files and cache keys stay).
     #[serde(default, skip_serializing_if = "crate::policy::model::is_zero")]
     pub dart: f32,
+    /// Weight of the gate's concentration Σ_t w_t² (1 / K_eff, batch mean) added to the
+    /// training loss (`native::Objective`): a gate that puts its weight on a few tokens pays
+    /// for it. 0 is the paper's loss; left out of the file when 0 (older files and cache keys
+    /// stay). Without gating it has nothing to act on.
+    #[serde(default, skip_serializing_if = "crate::policy::model::is_zero")]
+    pub gate_penalty: f32,
     pub seed: u64,
 }
 
@@ -84,6 +90,7 @@ impl Default for TrainConfig {
             checks: default_checks(),
             keep_best: false,
             dart: 0.0,
+            gate_penalty: 0.0,
             seed: 0,
         }
     }
@@ -255,10 +262,12 @@ pub fn sample_index(demos: &[Demo]) -> Vec<(usize, usize)> {
 /// threads, and the chunks run in parallel.
 pub const CHUNK: usize = 32;
 
-/// One AdamW step of the native trainer on `b`: the loss before the step. With the policy's
-/// head dropout on, each gradient chunk draws its masks from `dropout_seed` and its index (so
-/// the step stays the same at any thread count).
-pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Batch, grip_weight: f32, dropout_seed: u64) -> Result<f32> {
+/// One AdamW step of the native trainer on `b` minimising `obj`: the behaviour-cloning loss
+/// before the step (without the gate penalty, so runs with and without it report the same
+/// quantity). With the policy's head dropout on, each gradient chunk draws its masks from
+/// `dropout_seed` and its index (so the step stays the same at any thread count).
+pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Batch, obj: native::Objective, dropout_seed: u64) -> Result<f32> {
+    let grip_weight = obj.grip_weight;
     use rayon::prelude::*;
     let per = net.config.tokens() * net.config.token_dim();
     let (g, ch) = (net.config.global_dim(), net.config.chunk());
@@ -274,7 +283,7 @@ pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Ba
             let (delta, grip) = (&b.delta[r.start * 6 * ch..r.end * 6 * ch], &b.grip[r.start * ch..r.end * ch]);
             let (sq, bce) = native::loss_sums(&fw, delta, grip);
             let mut part = vec![0.0f32; model.weights.len()];
-            model.backward(&fw, delta, grip, grip_weight, b.len, &mut part);
+            model.backward(&fw, delta, grip, obj, b.len, &mut part);
             Ok((sq, bce, part))
         })
         .collect::<Vec<_>>();
@@ -354,7 +363,7 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         // Cosine decay to a tenth: the last steps settle instead of bouncing.
         opt.lr = crate::nn::cosine_lr(tc.lr, s, steps, 0.1);
         let b = draw(&c, norm, train, &index, tc, &mut rng)?;
-        let l = step(&mut net, &mut opt, &mut grad, &b, tc.grip_weight, tc.seed.wrapping_add(1 + s as u64))?;
+        let l = step(&mut net, &mut opt, &mut grad, &b, native::Objective { grip_weight: tc.grip_weight, gate_penalty: tc.gate_penalty }, tc.seed.wrapping_add(1 + s as u64))?;
         if !l.is_finite() {
             return Err(Error::Runtime(format!("policy training: the loss became {l} at step {s}")));
         }

@@ -208,7 +208,8 @@ pub fn run(a: &BenchArgs, progress: &dyn Progress) -> Result<()> {
         }
         Suite::Speed(f) => {
             if a.check.is_some() {
-                return Err(Error::Runtime("--check applies to the policy suites (quick, paper, gate)".into()));
+                let policy: Vec<&str> = SUITES.iter().filter(|(_, s)| matches!(s, Suite::Policy(_))).map(|(n, _)| *n).collect();
+                return Err(Error::Runtime(format!("--check applies to the policy suites ({}), not to '{}'", policy.join(", "), a.suite)));
             }
             let out = a.out.clone().unwrap_or_else(|| PathBuf::from("results/bench"));
             let scene = crate::jobs::scene_or_default(a.scene.as_deref())?;
@@ -249,5 +250,12 @@ mod tests {
         assert_eq!(super::shown(37.94), "37.9");
         assert_eq!(super::shown(207.5), "207.5");
         assert_eq!(super::shown(0.0), "0.0");
+    }
+
+    #[test]
+    fn check_on_a_speed_suite_names_the_policy_suites_from_the_table() {
+        let a = super::BenchArgs { suite: "sim".into(), scene: None, out: None, check: Some("results/reference/table.json".into()), short: true };
+        let err = super::run(&a, &crate::jobs::Quiet).unwrap_err().to_string();
+        assert!(err.contains("policy suites (quick, paper, gate), not to 'sim'"), "{err}");
     }
 }

@@ -62,7 +62,7 @@ pub fn suite(short: bool) -> Result<Vec<Figure>> {
         let mut net = NativePolicy::from_params(&config, &reference.params)?;
         let mut opt = AdamW::new(net.weights.len(), tc.lr, tc.weight_decay);
         let mut grad = Vec::new();
-        let ms = pool.install(|| time(n, reps, || step(&mut net, &mut opt, &mut grad, &b, tc.grip_weight, 0).map(|_| ())))?;
+        let ms = pool.install(|| time(n, reps, || step(&mut net, &mut opt, &mut grad, &b, crate::policy::native::Objective::bc(tc.grip_weight), 0).map(|_| ())))?;
         figures.push(Figure::at_most(
             &format!("native_train_step_{threads}t_ms"),
             ms,
@@ -95,7 +95,7 @@ mod tests {
             let b = batch(&config, 40);
             let mut net = NativePolicy::from_params(&config, &KeypointPolicy::init(config.clone(), 0).unwrap().params).unwrap();
             let mut opt = AdamW::new(net.weights.len(), 1e-3, 0.0);
-            let loss = step(&mut net, &mut opt, &mut Vec::new(), &b, 0.5, 0).unwrap();
+            let loss = step(&mut net, &mut opt, &mut Vec::new(), &b, crate::policy::native::Objective::bc(0.5), 0).unwrap();
             assert!(loss.is_finite() && loss > 0.0, "{loss}");
         }
     }

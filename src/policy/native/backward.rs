@@ -56,10 +56,11 @@ fn grads<'a, const N: usize>(p: &NativePolicy, grad: &'a mut [f32], names: [&str
 }
 
 impl NativePolicy {
-    /// Accumulates into `grad` the gradient of `super::loss(fw, delta, grip, grip_weight)`,
-    /// with the means taken over `norm` samples (`fw.batch`, or the whole batch when `fw` is
-    /// one chunk of it).
-    pub fn backward(&self, fw: &Forward, delta: &[f32], grip: &[f32], grip_weight: f32, norm: usize, grad: &mut [f32]) {
+    /// Accumulates into `grad` the gradient of `super::objective(fw, delta, grip, obj)`, with
+    /// the means taken over `norm` samples (`fw.batch`, or the whole batch when `fw` is one
+    /// chunk of it).
+    pub fn backward(&self, fw: &Forward, delta: &[f32], grip: &[f32], obj: super::Objective, norm: usize, grad: &mut [f32]) {
+        let grip_weight = obj.grip_weight;
         let c = &self.config;
         let (b, n, d, hd, f) = (fw.batch, c.tokens(), c.d_model, c.mlp_hidden, c.token_dim());
         let rows = b * n;
@@ -119,9 +120,16 @@ impl NativePolicy {
             for bi in 0..b {
                 let (gr, dgr) = (&fw.gate[bi * n..][..n], &dgate[bi * n..][..n]);
                 let s = dot(gr, dgr);
+                // The penalty λ Σ w² / norm adds 2 λ w_t / norm to each weight's gradient; the
+                // softmax's Jacobian then gives w_t (2 λ (w_t - Σ w²)) / norm for its score.
+                let pen = 2.0 * obj.gate_penalty / norm as f32;
+                let conc = if pen != 0.0 { dot(gr, gr) } else { 0.0 };
                 for t in 0..n {
                     let r = bi * n + t;
-                    let ds = gr[t] * (dgr[t] - s);
+                    let mut ds = gr[t] * (dgr[t] - s);
+                    if pen != 0.0 {
+                        ds += pen * gr[t] * (gr[t] - conc);
+                    }
                     let zr = &fw.zf[r * d..][..d];
                     for j in 0..d {
                         dzf[r * d + j] += ds * wg[j];

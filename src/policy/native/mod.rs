@@ -319,6 +319,34 @@ impl NativePolicy {
     }
 }
 
+/// What training minimises: the behaviour-cloning loss (`loss`, its gripper term weighted by
+/// `grip_weight`) plus `gate_penalty` × the gate's mean concentration Σ_t w_t² (= 1 / K_eff,
+/// `gate_concentration`). The penalty (0: the paper's objective) pushes back against a gate
+/// that collapses onto a few tokens; the architecture is the same either way.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Objective {
+    pub grip_weight: f32,
+    pub gate_penalty: f32,
+}
+
+impl Objective {
+    /// The behaviour-cloning loss alone.
+    pub fn bc(grip_weight: f32) -> Self {
+        Objective { grip_weight, gate_penalty: 0.0 }
+    }
+}
+
+/// Σ over the batch of each sample's Σ_t w_t² (the gate's concentration; uniform weights give
+/// 1/N per sample, one token 1).
+pub fn gate_concentration_sum(fw: &Forward) -> f32 {
+    sum(&fw.gate.iter().map(|w| w * w).collect::<Vec<_>>())
+}
+
+/// `objective`'s value on a forward pass: `loss` plus the gate penalty on the batch mean.
+pub fn objective(fw: &Forward, delta: &[f32], grip: &[f32], o: Objective) -> f32 {
+    loss(fw, delta, grip, o.grip_weight) + o.gate_penalty * gate_concentration_sum(fw) / fw.batch.max(1) as f32
+}
+
 /// Behaviour-cloning loss on a forward pass: MSE on the normalised deltas plus `grip_weight`
 /// × BCE-with-logits on the gripper (soft targets), as `policy::train`'s candle loss.
 pub fn loss(fw: &Forward, delta: &[f32], grip: &[f32], grip_weight: f32) -> f32 {
