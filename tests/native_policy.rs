@@ -392,20 +392,24 @@ fn the_gate_penalty_spreads_the_trained_gate_and_the_policy_still_learns() {
     // These demos' action reads token 0 and the end-effector tokens only: a gate free to
     // concentrate does.
     let config = PolicyConfig { chunk: 1, ..PolicyConfig::default() };
-    let all = demos(&config, 24, 30);
+    let all = demos(&config, 40, 30);
     let (tr, val) = train::split_demos(&all, 0.25);
     let norm = train::fit_normalizer(&config, tr).unwrap();
     let c = case(config.clone(), 64, 51);
-    let k_eff = |gate_penalty: f32| {
-        let tc = TrainConfig { epochs: 30.0, checks: 3, gate_penalty, ..TrainConfig::default() };
+    let run = |gate_penalty: f32| {
+        let tc = TrainConfig { epochs: 40.0, checks: 4, gate_penalty, ..TrainConfig::default() };
         let (w, s) = trained_on(2, &config, &norm, tr, val, &tc);
         let net = NativePolicy { config: config.clone(), layout: native::Layout::new(&config), weights: w };
         let fw = net.forward(&c.tokens, &c.global, c.batch).unwrap();
-        let mean = fw.gate.chunks(config.tokens()).map(afford2act::types::k_eff).sum::<f32>() / c.batch as f32;
-        (mean, s.losses[0].1, s.val_losses.last().unwrap().1)
+        let k_eff = fw.gate.chunks(config.tokens()).map(afford2act::types::k_eff).sum::<f32>() / c.batch as f32;
+        (k_eff, s.losses[0].1, s.val_losses.last().unwrap().1)
     };
-    let (free, initial, _) = k_eff(0.0);
-    let (spread, _, val) = k_eff(1.0);
-    assert!(spread > 1.3 * free, "K_eff {spread} with the penalty against {free} without");
+    let (free, initial, _) = run(0.0);
+    let (mild, _, val) = run(0.1);
+    let (strong, _, _) = run(1.0);
+    // A stronger penalty spreads the gate further (a sign error in its gradient would
+    // concentrate it instead), and at the weight the validation sweep measured (0.1) the
+    // policy still learns as the other training tests ask.
+    assert!(free < mild && mild < strong, "K_eff {free} (no penalty), {mild} (0.1), {strong} (1.0)");
     assert!(val < 0.75 * initial, "with the penalty the validation loss {val} did not fall below 3/4 of the untrained loss {initial}");
 }
