@@ -136,6 +136,9 @@ enum Command {
         /// Object keypoints (the paper: 15; 4 end-effector points are added).
         #[arg(long, default_value_t = 15)]
         k: usize,
+        /// Keypoints on each of the task's target prompts (0 = none).
+        #[arg(long, default_value_t = 0)]
+        k_target: usize,
         /// Mask quantile q.
         #[arg(long, default_value_t = 0.9)]
         quantile: f32,
@@ -260,6 +263,10 @@ enum Command {
         /// labels staying the expert's corrections (0 = none).
         #[arg(long, default_value_t = 0.0)]
         dart: f32,
+        /// Keypoints on each of the task's target prompts (`[prompts] targets`: what the tool
+        /// acts on), joining the object tokens (0 = the paper's prompts only).
+        #[arg(long, default_value_t = 0)]
+        k_target: usize,
         /// Weight of the gate's concentration Σ w² (1 / K_eff) in the training loss: a gate
         /// that collapses onto a few tokens pays for it (0 = the paper's loss).
         #[arg(long, default_value_t = 0.0)]
@@ -518,8 +525,8 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         Command::Demos { task, scene, split, n, out, seed, keep_failures } => {
             jobs::demos::run(&jobs::demos::DemosArgs { task: &task, scene: scene.as_deref(), split, n, out: &out, seed, keep_failures })
         }
-        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, quantile, smooth, full_frame, eval, episodes, steps, results, validation } => {
-            let config = keypoints::PipelineConfig { k_object: k, quantile, smooth, strategy, full_frame, ..Default::default() };
+        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, k_target, quantile, smooth, full_frame, eval, episodes, steps, results, validation } => {
+            let config = keypoints::PipelineConfig { k_object: k, k_target, quantile, smooth, strategy, full_frame, ..Default::default() };
             let spec = keypoints::PerceptionSpec { perception, tracker, config };
             jobs::keypoints::run(jobs::keypoints::KeypointsArgs { task, scene, split, seed, instance, out, spec, eval, episodes, steps, results, validation })
         }
@@ -531,8 +538,8 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, gate_penalty, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
-            let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, ..Default::default() } };
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, k_target, gate_penalty, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
+            let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, k_target, ..Default::default() } };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, since_start, members, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));

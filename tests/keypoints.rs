@@ -75,6 +75,48 @@ fn oracle_correspondence_is_exact_on_a_reposed_instance_and_keeps_parts_across_i
 }
 
 #[test]
+fn target_keypoints_land_on_what_the_tool_acts_on_and_follow_it_to_a_new_instance() {
+    // Cut's target prompt "food": 4 anchors on the food after the knife's 15, and the matches on
+    // an unseen knife's scene stay on the food, read from the rendered part ids.
+    let (t, scene, robot) = setup("cut");
+    assert_eq!(t.config().prompts.targets, ["food"]);
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let on = |obs: &afford2act::types::Observation, p: [f32; 2]| {
+        let i = obs.frame.index(p[0] as u32, p[1] as u32);
+        let truth = obs.truth.as_ref().unwrap().part(obs.frame.instance_id[i], obs.frame.part_id[i]);
+        truth.map(|t| (t.family.clone(), t.affordances.contains(&"food".to_string())))
+    };
+    let mut plain = Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap();
+    let (base, _) = kpeval::reference(&t, &scene, &robot, &mut plain, &mut r).unwrap();
+    assert_eq!((base.anchors.len(), base.targets.len()), (15, 0), "k_target 0 is the paper's pipeline");
+    let mut pipe = Pipeline::oracle(PipelineConfig { k_target: 4, ..Default::default() }, "oracle").unwrap();
+    let (reference, ref_obs) = kpeval::reference(&t, &scene, &robot, &mut pipe, &mut r).unwrap();
+    assert_eq!(reference.anchors.len(), 19);
+    assert_eq!(reference.targets, ["food"]);
+    assert_eq!(reference.prompts, ["cut_with", "food"]);
+    for (k, a) in reference.anchors.iter().enumerate() {
+        let (family, food) = on(&ref_obs, a.pixel).expect("an anchor on an object part");
+        assert_eq!(food, k >= 15, "anchor {k} on {family}");
+        assert_eq!(a.prompt, if k >= 15 { "food" } else { "cut_with" });
+    }
+    let (world, _, _) = episode::reset(&t, &scene, &robot, Split::Unseen, 0, 5).unwrap();
+    let mut view = SceneView::new(&mut r, &world);
+    let obs = observe(&mut r, &mut view, &world, true).unwrap();
+    let first = pipe.start(&obs, &reference).unwrap();
+    assert_eq!(first.keypoints.points.len(), 19 + 4);
+    for (k, m) in first.matches.iter().enumerate() {
+        let (family, food) = on(&obs, m.pixel).expect("a match on an object part");
+        assert_eq!(food, k >= 15, "match {k} on {family}");
+    }
+    // The learned net knows only its training labels: "food" would ground to one of them, a
+    // part of the knife, so it is refused by name.
+    let spec = afford2act::keypoints::PerceptionSpec { perception: "learned".into(), tracker: "lk".into(), config: PipelineConfig { k_target: 4, ..Default::default() } };
+    let mut learned = spec.build().unwrap();
+    let err = kpeval::reference(&t, &scene, &robot, &mut learned, &mut r).err().expect("a target outside the net's labels").to_string();
+    assert!(err.contains("target prompt 'food' is not a label of the learned affordance backend") && err.contains("cut"), "{err}");
+}
+
+#[test]
 fn lucas_kanade_follows_the_exact_tracks_through_an_expert_episode() {
     let (t, scene, robot) = setup("kick");
     let mut pipe = Pipeline::oracle(PipelineConfig::default(), "lk").unwrap();

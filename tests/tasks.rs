@@ -175,6 +175,8 @@ fn malformed_task_files_name_file_and_field() {
         (text.replace("family = \"teapot\", seed = 1", "family = \"kettle\", seed = 1"), "objects.novel[0].family: unknown object family 'kettle'"),
         (text.replace("hold_seconds = 2.0", "hold_secs = 2.0"), "rubric.hold_seconds: missing"),
         (text.replace("eval = [\"grab_handle\"", "eval = [\"grasp\""), "prompts.eval"),
+        (text.replace("eval = [\"grab_handle\"", "targets = [\"grasp\"]\neval = [\"grab_handle\""), "prompts.targets[0]: 'grasp' is already one of the task's prompts"),
+        (text.replace("eval = [\"grab_handle\"", "targets = [\"mug\", \" \"]\neval = [\"grab_handle\""), "prompts.targets[1]: is empty"),
         (format!("{text}\n[policy]\nproprio_held = true\n"), "policy.proprio_held"),
         (format!("{text}\n[policy]\nproprio = \"elbow\"\n"), "proprio 'elbow' is not off, rotation or pose"),
         (format!("{text}\n[policy]\nmembers = 3\n"), "unknown field `members`"),

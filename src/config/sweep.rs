@@ -64,6 +64,9 @@ pub struct Arm {
     pub demos: Option<usize>,
     /// Object keypoints K (train time).
     pub k: Option<usize>,
+    /// Keypoints on each of the task's target prompts (train and test time;
+    /// `PipelineConfig::k_target`).
+    pub k_target: Option<usize>,
     pub gating: Option<bool>,
     /// `--perception` name (train and test time).
     pub perception: Option<String>,
@@ -107,6 +110,7 @@ impl Arm {
             prompt: self.prompt.clone().or_else(|| base.prompt.clone()),
             demos: self.demos.or(base.demos),
             k: self.k.or(base.k),
+            k_target: self.k_target.or(base.k_target),
             gating: self.gating.or(base.gating),
             perception: self.perception.clone().or_else(|| base.perception.clone()),
             tracker: self.tracker.clone().or_else(|| base.tracker.clone()),
@@ -212,6 +216,9 @@ impl SweepSpec {
             if let Some(k) = a.k {
                 c.range(&field("k"), k as f64, 1.0, 64.0)?;
             }
+            if let Some(k) = a.k_target {
+                c.range(&field("k_target"), k as f64, 0.0, 32.0)?;
+            }
             if let Some(e) = a.epochs {
                 c.positive(&field("epochs"), e as f64)?;
             }
@@ -280,6 +287,7 @@ mod tests {
         assert!(err("[[arms]]\nname = \"a\"\n[[arms]]\nname = \"c\"\nchunk = 0\n").contains("arms[1].chunk"));
         assert!(err("[[arms]]\nname = \"a\"\ndart = -0.001\n").contains("arms[0].dart"));
         assert!(err("[[arms]]\nname = \"a\"\ngate_penalty = -1\n").contains("arms[0].gate_penalty"));
+        assert!(err("[[arms]]\nname = \"a\"\nk_target = 40\n").contains("arms[0].k_target"));
         assert!(err("[[arms]]\nname = \"a\"\nhistory = 100\n").contains("arms[0].history"));
         assert!(err("[[arms]]\nname = \"a\"\nfoo = 1\n").contains("unknown field `foo`"));
         assert!(err("arms = []\n").contains("arms: needs at least the control arm"));

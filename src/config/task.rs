@@ -21,6 +21,13 @@ pub struct Prompts {
     pub train: Vec<String>,
     /// Held-out paraphrases for the prompt-robustness sweep (disjoint from `train`).
     pub eval: Vec<String>,
+    /// Target prompts: what the tool acts on (cut's food, pour's bowl, the goal zones), whose
+    /// keypoints join the object tokens when the pipeline asks for them
+    /// (`PipelineConfig::k_target`), an extension of the paper's per-task prompts. Each names a
+    /// part label that no canonical prompt or paraphrase of the task uses. Left out of the
+    /// file when empty.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub targets: Vec<String>,
 }
 
 impl Prompts {
@@ -197,6 +204,16 @@ impl TaskConfig {
         if let Some(x) = self.prompts.eval.iter().find(|x| self.prompts.train.contains(x)) {
             return Err(Error::invalid(p, "prompts.eval", format!("'{x}' is also in prompts.train; keep them apart")));
         }
+        let phrases: Vec<String> = self.prompts.canonical.iter().chain(&self.prompts.train).chain(&self.prompts.eval).map(|x| normalize_prompt(x)).collect();
+        for (i, t) in self.prompts.targets.iter().enumerate() {
+            let n = normalize_prompt(t);
+            if n.is_empty() {
+                return Err(Error::invalid(p, format!("prompts.targets[{i}]"), "is empty"));
+            }
+            if phrases.contains(&n) || self.prompts.targets[..i].iter().any(|u| normalize_prompt(u) == n) {
+                return Err(Error::invalid(p, format!("prompts.targets[{i}]"), format!("'{t}' is already one of the task's prompts; a target names a part no other prompt does")));
+            }
+        }
         for split in Split::ALL {
             let list = self.objects.get(split);
             let min = if split == Split::Novel { 2 } else { 3 };
@@ -265,7 +282,7 @@ mod tests {
 
     fn prompts(canonical: &[&str]) -> Prompts {
         let v = |s: &[&str]| s.iter().map(|x| x.to_string()).collect();
-        Prompts { canonical: v(canonical), train: v(&["scrub with"]), eval: Vec::new() }
+        Prompts { canonical: v(canonical), train: v(&["scrub with"]), eval: Vec::new(), targets: Vec::new() }
     }
 
     #[test]

@@ -74,13 +74,15 @@ pub const WORKSPACE_SEEDS: u64 = 4;
 pub const WORKSPACE_MARGIN: f64 = 0.03;
 
 /// The task's reference keypoints: the first frame of the first seen demonstration, with the
-/// task's workspace unless the pipeline is configured `full_frame`.
+/// task's workspace unless the pipeline is configured `full_frame`, and the task's target
+/// prompts when the pipeline asks for target keypoints (`PipelineConfig::k_target`).
 pub fn reference(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, renderer: &mut Renderer) -> Result<(Reference, Observation)> {
     let obs = first_obs(task, scene, robot, Split::Seen, 0, REFERENCE_SEED, renderer)?;
     // The detector's and segmenter's vocabulary: the category of the demonstrations.
     let category = &task.config().objects.seen.first().ok_or_else(|| Error::invalid(&task.config().source, "objects.seen", "needs an instance"))?.family;
     let ws = if pipe.config.full_frame { None } else { Some(workspace(task, scene, robot)?) };
-    Ok((pipe.reference(&obs, &task.config().prompts.canonical, category, ws)?, obs))
+    let p = &task.config().prompts;
+    Ok((pipe.reference(&obs, &p.canonical, &p.targets, category, ws)?, obs))
 }
 
 /// Draws the keypoints of one reset to `out` (PNG); returns the first-frame result.

@@ -40,6 +40,11 @@ pub trait Affordance: Send {
         prompts.iter().map(|p| self.predict(obs, p, roi)).collect()
     }
     fn name(&self) -> &'static str;
+    /// The labels a closed-vocabulary backend can light (a learned net: those it was trained
+    /// on, every other prompt grounding to one of them); `None` for an open vocabulary.
+    fn labels(&self) -> Option<Vec<String>> {
+        None
+    }
 }
 
 /// Frame → L2-normalised per-pixel descriptors, computed inside `roi` and zero outside.
@@ -76,11 +81,28 @@ pub struct PipelineConfig {
     /// benchmark row. Left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub privileged: bool,
+    /// Keypoints on each of the task's target prompts (`Prompts::targets`: what the tool acts
+    /// on), after the `k_object` on its canonical prompts; they are tracked and tokenised like
+    /// the others. 0 (the default) is the paper's pipeline: no targets. Left out of the file
+    /// when 0.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub k_target: usize,
+}
+
+fn is_zero(v: &usize) -> bool {
+    *v == 0
 }
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false }
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false, k_target: 0 }
+    }
+}
+
+impl PipelineConfig {
+    /// The object anchors a reference made with `targets` target prompts holds.
+    pub fn anchors(&self, targets: usize) -> usize {
+        self.k_object + self.k_target * targets
     }
 }
 
@@ -133,6 +155,10 @@ pub struct Reference {
     /// references made before it existed, which look at the whole frame.
     #[serde(default)]
     pub workspace: Option<Workspace>,
+    /// The target prompts among `prompts` (its last entries, `PipelineConfig::k_target`
+    /// anchors each); left out of the file when there are none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub targets: Vec<String>,
 }
 
 /// The keypoints of one step: K object points then the end-effector points, in pixels.
@@ -244,12 +270,27 @@ impl Pipeline {
     /// Reference anchors from the reference frame (first frame of the first seen demo);
     /// `category` is the target's family for the detector and segmenter strategies;
     /// `workspace`, where the task's objects stand, bounds the affordance stage (None: the
-    /// whole frame).
-    pub fn reference(&mut self, obs: &Observation, prompts: &[String], category: &str, workspace: Option<Workspace>) -> Result<Reference> {
+    /// whole frame). `targets` (the task's target prompts) get `config.k_target` anchors each
+    /// after the `config.k_object` on `prompts`; with `k_target` 0 they are ignored.
+    pub fn reference(&mut self, obs: &Observation, prompts: &[String], targets: &[String], category: &str, workspace: Option<Workspace>) -> Result<Reference> {
         if prompts.is_empty() {
             return Err(Error::Runtime("a task needs at least one prompt".into()));
         }
         let st = self.config.strategy;
+        let targets: &[String] = if self.config.k_target == 0 { &[] } else { targets };
+        if !targets.is_empty() && st != Strategy::Afford2act {
+            return Err(Error::Runtime(format!("target prompts ({}) need the afford2act strategy, not {}", targets.join(", "), st.name())));
+        }
+        // A closed vocabulary would ground a target to one of its own labels, a part of the
+        // tool: refused, not guessed.
+        if let Some(labels) = self.affordance.labels() {
+            if let Some(t) = targets.iter().find(|t| !labels.contains(&normalize_prompt(t))) {
+                return Err(Error::Runtime(format!("target prompt '{t}' is not a label of the {} affordance backend (it knows {}); target keypoints need a backend that lights it (the oracle)", self.affordance.name(), labels.join(", "))));
+            }
+        }
+        let n_prompts = prompts.len();
+        let all: Vec<String> = prompts.iter().chain(targets).cloned().collect();
+        let prompts = &all[..];
         let (w, h) = (obs.frame.width, obs.frame.height);
         let groups: Vec<(String, Mask)> = match st {
             Strategy::Afford2act | Strategy::HandPicked => prompts.iter().cloned().zip(self.masks(obs, prompts, Self::affordance_roi(obs, workspace.as_ref()))?.1).collect(),
@@ -267,7 +308,8 @@ impl Pipeline {
             let f = self.features.compute(obs, Self::feature_roi(&groups.iter().map(|g| &g.1).collect::<Vec<_>>(), w, h))?;
             let mut anchors = Vec::new();
             for (i, (g, m)) in groups.iter().enumerate() {
-                anchors.extend(select_anchors(&f, m, g, share(k, groups.len(), i), self.config.spatial)?);
+                let n = if i < n_prompts { share(k, groups.len().min(n_prompts), i) } else { self.config.k_target };
+                anchors.extend(select_anchors(&f, m, g, n, self.config.spatial)?);
             }
             anchors
         };
@@ -279,6 +321,7 @@ impl Pipeline {
             anchors,
             backend: format!("{}+{}", self.affordance.name(), self.features.name()),
             workspace,
+            targets: targets.to_vec(),
         })
     }
 
@@ -289,6 +332,9 @@ impl Pipeline {
     pub fn start(&mut self, obs: &Observation, reference: &Reference) -> Result<FirstFrame> {
         if reference.strategy != self.config.strategy {
             return Err(Error::Runtime(format!("the reference was made with {}, the pipeline runs {}", reference.strategy.name(), self.config.strategy.name())));
+        }
+        if reference.strategy == Strategy::Afford2act && reference.prompts.len() != reference.groups.len() {
+            return Err(Error::Runtime(format!("the reference has {} prompts for its {} keypoint groups", reference.prompts.len(), reference.groups.len())));
         }
         let mut times = StageTimes::default();
         let (w, h) = (obs.frame.width, obs.frame.height);

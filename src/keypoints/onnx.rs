@@ -116,6 +116,10 @@ impl Affordance for OnnxAffordance {
     fn name(&self) -> &'static str {
         "onnx"
     }
+
+    fn labels(&self) -> Option<Vec<String>> {
+        self.text.vocabulary().map(|v| v.labels().into_iter().map(String::from).collect())
+    }
 }
 
 pub struct OnnxFeatures {

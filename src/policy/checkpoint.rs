@@ -85,8 +85,10 @@ impl Checkpoint {
             let want = if privileged { "more than" } else { "as many as" };
             return Err(Error::invalid(&js, "policy.k_object", format!("is {}, but the reference holds {anchors} anchors (it needs {want} them)", c.k_object)));
         }
-        if meta.perception.config.k_object != anchors {
-            return Err(Error::invalid(&js, "perception.config.k_object", format!("is {}, the reference holds {anchors} anchors", meta.perception.config.k_object)));
+        let pc = &meta.perception.config;
+        if pc.anchors(meta.reference.targets.len()) != anchors {
+            let targets = meta.reference.targets.len();
+            return Err(Error::invalid(&js, "perception.config.k_object", format!("is {} (and {} on each of {targets} target prompts), the reference holds {anchors} anchors", pc.k_object, pc.k_target)));
         }
         let f = c.token_dim();
         if meta.normalizer.feature_mean.len() != f || meta.normalizer.feature_std.len() != f {

@@ -93,7 +93,10 @@ fn arm_checkpoints(plan: &Plan, stems: &[Vec<PathBuf>], needed: &[Job]) -> Resul
             Some(p) => {
                 // Its own copy (the weights are read-only; the reference's prompts differ).
                 let mut c = Checkpoint::load(stem)?;
-                c.meta.reference.prompts = p.clone();
+                // The phrases stand in for the canonical prompts; target prompts stay.
+                for (to, phrase) in c.meta.reference.prompts.iter_mut().zip(p) {
+                    to.clone_from(phrase);
+                }
                 Arc::new(c)
             }
         };

@@ -93,7 +93,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     let (proprio, proprio_held) = task.resolve(a.proprio, a.proprio_held);
     ModelSpec {
         demos: a.demos.unwrap_or(40),
-        perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), ..Default::default() } },
+        perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), k_target: a.k_target.unwrap_or(0), ..Default::default() } },
         policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), ..tc },
     }
@@ -180,6 +180,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if m.train.dart != c.train.dart {
         out.push(format!("DART noise {} mm", m.train.dart * 1e3));
+    }
+    if m.perception.config.k_target != c.perception.config.k_target {
+        out.push(format!("{} keypoints per target prompt", m.perception.config.k_target));
     }
     if m.train.gate_penalty != c.train.gate_penalty {
         out.push(format!("gate penalty {}", m.train.gate_penalty));
@@ -375,6 +378,10 @@ mod tests {
         assert!(serde_json::to_value(&c.train).unwrap().get("gate_penalty").is_none(), "{json}");
         assert_eq!(model_spec(&Arm { gate_penalty: Some(0.1), ..Arm::default() }, &none).train.gate_penalty, 0.1);
         assert_eq!(describe(&Arm { gate_penalty: Some(0.1), ..Arm::default() }, &Arm::default(), &none), "gate penalty 0.1");
+        // Target keypoints change the perception (train and test time); off, not in the key.
+        assert!(serde_json::to_value(&c.perception).unwrap()["config"].get("k_target").is_none(), "{json}");
+        assert_eq!(model_spec(&Arm { k_target: Some(4), ..Arm::default() }, &none).perception.config.k_target, 4);
+        assert_eq!(describe(&Arm { k_target: Some(4), ..Arm::default() }, &Arm::default(), &none), "4 keypoints per target prompt");
         // A single network and proprioception in every phase are left out of the key too.
         let key = serde_json::to_value(&model_spec(&Arm { members: Some(1), proprio_held: Some(false), ..Arm::default() }, &none).policy).unwrap();
         assert!(key.get("members").is_none() && key.get("proprio_held").is_none(), "{key}");

@@ -313,6 +313,10 @@ impl Affordance for LearnedAffordance {
     fn name(&self) -> &'static str {
         "learned"
     }
+
+    fn labels(&self) -> Option<Vec<String>> {
+        self.text.vocabulary().map(|v| v.labels().into_iter().map(String::from).collect())
+    }
 }
 
 #[cfg(test)]

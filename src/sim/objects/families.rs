@@ -190,7 +190,8 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
             ObjectSpec {
                 family: family.into(),
                 name,
-                parts: vec![part("body", &["contain"], body, c, 1500.0), part("rim", &["stir"], rim, c, 1500.0)],
+                // "bowl" names it as a target (`Prompts::targets`): "contain" is a vessel's too.
+                parts: vec![part("body", &["contain", "bowl"], body, c, 1500.0), part("rim", &["stir"], rim, c, 1500.0)],
                 friction: 0.9,
                 kind: BodyKind::Dynamic,
             }
@@ -295,7 +296,7 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
             ObjectSpec {
                 family: family.into(),
                 name,
-                parts: vec![part("body", &["cut"], vec![Geom::both(Prim::Box { half: h }, at(-h[0], 0.0, h[2]))], c, 600.0)],
+                parts: vec![part("body", &["cut", "food"], vec![Geom::both(Prim::Box { half: h }, at(-h[0], 0.0, h[2]))], c, 600.0)],
                 friction: 0.8,
                 kind: BodyKind::Dynamic,
             }
