@@ -267,6 +267,9 @@ enum Command {
         /// acts on), joining the object tokens (0 = the paper's prompts only).
         #[arg(long, default_value_t = 0)]
         k_target: usize,
+        /// Transformer layers over the keypoint tokens (the paper's small transformer: 1).
+        #[arg(long, default_value_t = 1)]
+        layers: usize,
         /// Weight of the gate's concentration Σ w² (1 / K_eff) in the training loss: a gate
         /// that collapses onto a few tokens pays for it (0 = the paper's loss).
         #[arg(long, default_value_t = 0.0)]
@@ -538,9 +541,9 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, k_target, gate_penalty, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, k_target, layers, gate_penalty, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, k_target, ..Default::default() } };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, history, chunk, dropout, since_start, members, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, gate_penalty, ..Default::default() };

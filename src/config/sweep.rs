@@ -68,6 +68,8 @@ pub struct Arm {
     /// `PipelineConfig::k_target`).
     pub k_target: Option<usize>,
     pub gating: Option<bool>,
+    /// Transformer layers over the keypoint tokens (train time; `PolicyConfig::layers`).
+    pub layers: Option<usize>,
     /// `--perception` name (train and test time).
     pub perception: Option<String>,
     pub tracker: Option<String>,
@@ -112,6 +114,7 @@ impl Arm {
             k: self.k.or(base.k),
             k_target: self.k_target.or(base.k_target),
             gating: self.gating.or(base.gating),
+            layers: self.layers.or(base.layers),
             perception: self.perception.clone().or_else(|| base.perception.clone()),
             tracker: self.tracker.clone().or_else(|| base.tracker.clone()),
             epochs: self.epochs.or(base.epochs),
@@ -216,6 +219,9 @@ impl SweepSpec {
             if let Some(k) = a.k {
                 c.range(&field("k"), k as f64, 1.0, 64.0)?;
             }
+            if let Some(l) = a.layers {
+                c.range(&field("layers"), l as f64, 1.0, 8.0)?;
+            }
             if let Some(k) = a.k_target {
                 c.range(&field("k_target"), k as f64, 0.0, 32.0)?;
             }
@@ -288,6 +294,7 @@ mod tests {
         assert!(err("[[arms]]\nname = \"a\"\ndart = -0.001\n").contains("arms[0].dart"));
         assert!(err("[[arms]]\nname = \"a\"\ngate_penalty = -1\n").contains("arms[0].gate_penalty"));
         assert!(err("[[arms]]\nname = \"a\"\nk_target = 40\n").contains("arms[0].k_target"));
+        assert!(err("[[arms]]\nname = \"a\"\nlayers = 0\n").contains("arms[0].layers"));
         assert!(err("[[arms]]\nname = \"a\"\nhistory = 100\n").contains("arms[0].history"));
         assert!(err("[[arms]]\nname = \"a\"\nfoo = 1\n").contains("unknown field `foo`"));
         assert!(err("arms = []\n").contains("arms: needs at least the control arm"));

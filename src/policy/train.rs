@@ -317,6 +317,9 @@ pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
     if policy.config.members == 0 || policy.config.members > 32 {
         return Err(Error::Runtime(format!("policy.members is {}: an ensemble holds 1 to 32 networks", policy.config.members)));
     }
+    if !(1..=8).contains(&policy.config.layers) {
+        return Err(Error::Runtime(format!("policy.layers is {}: the transformer holds 1 to 8 layers", policy.config.layers)));
+    }
     let m = policy.config.members();
     if m == 1 {
         return train_one(policy, norm, train, val, tc, progress);

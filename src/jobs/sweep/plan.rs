@@ -94,7 +94,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), k_target: a.k_target.unwrap_or(0), ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), ..tc },
     }
 }
@@ -180,6 +180,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if m.train.dart != c.train.dart {
         out.push(format!("DART noise {} mm", m.train.dart * 1e3));
+    }
+    if m.policy.layers != c.policy.layers {
+        out.push(format!("{} transformer layers", m.policy.layers));
     }
     if m.perception.config.k_target != c.perception.config.k_target {
         out.push(format!("{} keypoints per target prompt", m.perception.config.k_target));
@@ -382,6 +385,9 @@ mod tests {
         assert!(serde_json::to_value(&c.perception).unwrap()["config"].get("k_target").is_none(), "{json}");
         assert_eq!(model_spec(&Arm { k_target: Some(4), ..Arm::default() }, &none).perception.config.k_target, 4);
         assert_eq!(describe(&Arm { k_target: Some(4), ..Arm::default() }, &Arm::default(), &none), "4 keypoints per target prompt");
+        assert_eq!(model_spec(&Arm { layers: Some(2), ..Arm::default() }, &none).policy.layers, 2);
+        assert_eq!(model_spec(&Arm::default(), &none).policy.layers, PolicyConfig::default().layers);
+        assert_eq!(describe(&Arm { layers: Some(2), ..Arm::default() }, &Arm::default(), &none), "2 transformer layers");
         // A single network and proprioception in every phase are left out of the key too.
         let key = serde_json::to_value(&model_spec(&Arm { members: Some(1), proprio_held: Some(false), ..Arm::default() }, &none).policy).unwrap();
         assert!(key.get("members").is_none() && key.get("proprio_held").is_none(), "{key}");
