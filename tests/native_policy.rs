@@ -341,6 +341,11 @@ fn an_ensembles_member_zero_is_the_single_network_and_the_others_train_apart() {
     none.config.members = 0;
     let err = train::train(&mut none, &norm, tr, val, &tc, &|_, _, _| {}).err().expect("0 members refused").to_string();
     assert!(err.contains("policy.members"), "{err}");
+    // Nor a transformer of no layers.
+    let mut flat = KeypointPolicy::init(single.clone(), 1).unwrap();
+    flat.config.layers = 0;
+    let err = train::train(&mut flat, &norm, tr, val, &tc, &|_, _, _| {}).err().expect("0 layers refused").to_string();
+    assert!(err.contains("policy.layers is 0"), "{err}");
 }
 
 #[test]
