@@ -118,7 +118,7 @@ impl Affordance for OnnxAffordance {
     }
 
     fn labels(&self) -> Option<Vec<String>> {
-        self.text.vocabulary().map(|v| v.labels().into_iter().map(String::from).collect())
+        self.text.labels()
     }
 }
 

@@ -124,6 +124,11 @@ impl PromptEmbeddings {
         self.vocabulary.as_ref()
     }
 
+    /// The vocabulary's labels (`Affordance::labels` of the nets that ground in it).
+    pub fn labels(&self) -> Option<Vec<String>> {
+        self.vocabulary.as_ref().map(|v| v.labels().into_iter().map(String::from).collect())
+    }
+
     /// The embedding the net is conditioned on for `prompt`: its grounded label's with a
     /// vocabulary, else its own. An empty or ambiguous prompt is an error.
     pub fn get(&mut self, prompt: &str) -> Result<Vec<f32>> {

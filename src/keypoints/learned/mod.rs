@@ -315,7 +315,7 @@ impl Affordance for LearnedAffordance {
     }
 
     fn labels(&self) -> Option<Vec<String>> {
-        self.text.vocabulary().map(|v| v.labels().into_iter().map(String::from).collect())
+        self.text.labels()
     }
 }
 
