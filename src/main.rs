@@ -263,6 +263,14 @@ enum Command {
         /// labels staying the expert's corrections (0 = none).
         #[arg(long, default_value_t = 0.0)]
         dart: f32,
+        /// DAgger rounds after the first fit: the policy drives new training-seed episodes,
+        /// the scripted expert labels every state it visits, and the policy is refit on all
+        /// of it (0 = behaviour cloning on the demonstrations alone, the paper's).
+        #[arg(long, default_value_t = 0)]
+        dagger: usize,
+        /// Policy episodes per DAgger round (0 = as many as demonstrations).
+        #[arg(long, default_value_t = 0)]
+        dagger_episodes: usize,
         /// Keypoints on each of the task's target prompts (`[prompts] targets`: what the tool
         /// acts on), joining the object tokens (0 = the paper's prompts only).
         #[arg(long, default_value_t = 0)]
@@ -541,12 +549,12 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, k_target, layers, gate_penalty, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, proprio, proprio_held, members, privileged, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, k_target, ..Default::default() } };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
-            let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, gate_penalty, ..Default::default() };
+            let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, gate_penalty, dagger, dagger_episodes, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, proprio, train, out })
         }
         Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {

@@ -71,7 +71,7 @@ fn a_privileged_policy_trains_saves_loads_and_runs_an_episode() {
     let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
     let spec = PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig { privileged: true, ..Default::default() } };
     let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
-    let c = train::train_policy(&t, &scene, &robot, &spec, PolicyConfig::default(), &tc, 3, &ProgressBar::hidden(), &|_, _, _| {}).unwrap();
+    let c = train::train_policy(&t, &scene, &robot, &spec, PolicyConfig::default(), &tc, 3, &ProgressBar::hidden()).unwrap();
     // Lift's expert reads the mug's pose alone: two state points after the 15 anchors.
     assert_eq!((c.meta.reference.anchors.len(), c.meta.policy.k_object, c.meta.perception.config.k_object), (15, 17, 15));
     let dir = std::env::temp_dir().join(format!("a2a_privileged_{}", std::process::id()));
@@ -101,7 +101,7 @@ fn a_since_start_policy_remembers_its_own_episodes_first_frame_and_no_other() {
     let spec = PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig::default() };
     let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
     let pc = PolicyConfig { since_start: true, ..PolicyConfig::default() };
-    let c = train::train_policy(&t, &scene, &robot, &spec, pc.clone(), &tc, 3, &ProgressBar::hidden(), &|_, _, _| {}).unwrap();
+    let c = train::train_policy(&t, &scene, &robot, &spec, pc.clone(), &tc, 3, &ProgressBar::hidden()).unwrap();
     assert!(c.meta.policy.since_start && c.meta.normalizer.feature_mean.len() == pc.token_dim());
     let dir = std::env::temp_dir().join(format!("a2a_since_start_{}", std::process::id()));
     let stem = dir.join("lift");

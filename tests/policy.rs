@@ -37,7 +37,7 @@ fn trained() -> &'static (Arc<Checkpoint>, Vec<f32>) {
     CKPT.get_or_init(|| {
         let (t, scene, robot) = setup();
         let tc = TrainConfig::default();
-        let c = suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 16, &ProgressBar::hidden(), &|_, _, _| {}).unwrap();
+        let c = suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 16, &ProgressBar::hidden()).unwrap();
         let losses = c.meta.summary.losses.iter().map(|l| l.1).collect();
         (Arc::new(c), losses)
     })
@@ -141,7 +141,7 @@ fn the_same_seed_reproduces_an_episode_record_at_any_thread_count() {
 fn training_is_deterministic() {
     let (t, scene, robot) = setup();
     let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
-    let run = || suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 3, &ProgressBar::hidden(), &|_, _, _| {}).unwrap().meta.summary.losses;
+    let run = || suite::train_policy(&t, &scene, &robot, &perception(), PolicyConfig::default(), &tc, 3, &ProgressBar::hidden()).unwrap().meta.summary.losses;
     assert_eq!(run(), run());
 }
 

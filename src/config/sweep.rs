@@ -83,6 +83,11 @@ pub struct Arm {
     /// Weight of the gate's concentration in the training loss (train time;
     /// `TrainConfig::gate_penalty`).
     pub gate_penalty: Option<f32>,
+    /// DAgger rounds after the first fit (train time; `TrainConfig::dagger`).
+    pub dagger: Option<usize>,
+    /// Policy episodes per DAgger round (train time; `TrainConfig::dagger_episodes`, 0: as
+    /// many as demonstrations).
+    pub dagger_episodes: Option<usize>,
     /// Dropout on the policy's head MLP (train time).
     pub dropout: Option<f32>,
     /// Tokens also carry their displacement since the first frame (train time;
@@ -122,6 +127,8 @@ impl Arm {
             chunk: self.chunk.or(base.chunk),
             dart: self.dart.or(base.dart),
             gate_penalty: self.gate_penalty.or(base.gate_penalty),
+            dagger: self.dagger.or(base.dagger),
+            dagger_episodes: self.dagger_episodes.or(base.dagger_episodes),
             dropout: self.dropout.or(base.dropout),
             since_start: self.since_start.or(base.since_start),
             proprio: self.proprio.or(base.proprio),
@@ -240,6 +247,12 @@ impl SweepSpec {
             if let Some(w) = a.gate_penalty {
                 c.range(&field("gate_penalty"), w as f64, 0.0, 100.0)?;
             }
+            if let Some(r) = a.dagger {
+                c.range(&field("dagger"), r as f64, 0.0, 9.0)?;
+            }
+            if let Some(n) = a.dagger_episodes {
+                c.range(&field("dagger_episodes"), n as f64, 0.0, 10_000.0)?;
+            }
             if let Some(p) = a.dropout {
                 c.range(&field("dropout"), p as f64, 0.0, 0.9)?;
             }
@@ -293,6 +306,7 @@ mod tests {
         assert!(err("[[arms]]\nname = \"a\"\n[[arms]]\nname = \"c\"\nchunk = 0\n").contains("arms[1].chunk"));
         assert!(err("[[arms]]\nname = \"a\"\ndart = -0.001\n").contains("arms[0].dart"));
         assert!(err("[[arms]]\nname = \"a\"\ngate_penalty = -1\n").contains("arms[0].gate_penalty"));
+        assert!(err("[[arms]]\nname = \"a\"\ndagger = 10\n").contains("arms[0].dagger"));
         assert!(err("[[arms]]\nname = \"a\"\nk_target = 40\n").contains("arms[0].k_target"));
         assert!(err("[[arms]]\nname = \"a\"\nlayers = 0\n").contains("arms[0].layers"));
         assert!(err("[[arms]]\nname = \"a\"\nhistory = 100\n").contains("arms[0].history"));

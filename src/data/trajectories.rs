@@ -16,6 +16,8 @@ use crate::config::SceneConfig;
 use crate::config::task::Split;
 use crate::error::{Error, Result};
 use crate::keypoints::{PerceptionSpec, Pipeline, Reference};
+use crate::policy::Checkpoint;
+use crate::policy::agent::KeypointAgent;
 use crate::policy::features::KeypointFrame;
 use crate::policy::train::Demo;
 use crate::render::{Backend, Renderer};
@@ -41,6 +43,8 @@ struct Labeller<'a> {
     actions: Vec<[f32; 7]>,
     /// DART: noise on the executed translation (the label stays the expert's action).
     dart: Option<(Normal<f32>, ChaCha8Rng)>,
+    /// DAgger: the policy whose actions are executed (the label stays the expert's).
+    driver: Option<&'a mut KeypointAgent>,
 }
 
 impl Agent for Labeller<'_> {
@@ -51,10 +55,21 @@ impl Agent for Labeller<'_> {
     fn reset(&mut self) {
         self.frames.clear();
         self.actions.clear();
+        if let Some(d) = &mut self.driver {
+            d.reset();
+        }
     }
 
     fn act(&mut self, obs: &Observation, privileged: Option<&mut dyn Privileged>) -> Result<Decision> {
-        let kp = if self.frames.is_empty() { self.pipe.start(obs, self.reference)?.keypoints } else { self.pipe.step(obs)?.0 };
+        // Driven by a policy, the frames are its own keypoints (one perception pass a step).
+        let (kp, driven) = match &mut self.driver {
+            Some(d) => {
+                let a = d.act(obs, None)?.action;
+                (d.keypoints().cloned().ok_or_else(|| Error::Runtime("the driving policy gave no keypoints".into()))?, Some(a))
+            }
+            None if self.frames.is_empty() => (self.pipe.start(obs, self.reference)?.keypoints, None),
+            None => (self.pipe.step(obs)?.0, None),
+        };
         self.frames.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper, &obs.tcp));
         let action = match self.source {
             Source::Expert => privileged.ok_or_else(|| Error::Runtime("demonstrations need the simulator's expert".into()))?.expert_action()?,
@@ -65,6 +80,9 @@ impl Agent for Labeller<'_> {
             }
         };
         self.actions.push(action.to_array());
+        if let Some(a) = driven {
+            return Ok(Decision::new(a));
+        }
         let mut executed = action;
         if let Some((noise, rng)) = &mut self.dart {
             for v in &mut executed.ee_delta[..3] {
@@ -87,7 +105,7 @@ fn demo(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mu
     } else {
         None
     };
-    let mut agent = Labeller { pipe, reference, source: Source::Expert, frames: Vec::new(), actions: Vec::new(), dart: noise };
+    let mut agent = Labeller { pipe, reference, source: Source::Expert, frames: Vec::new(), actions: Vec::new(), dart: noise, driver: None };
     let r = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, index, seed), &mut ())?;
     Ok(r.record.success.then_some(Demo { seed, instance: r.record.instance, frames: agent.frames, actions: agent.actions }))
 }
@@ -106,6 +124,33 @@ pub fn collect(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, sp
     let init = || Renderer::new(Backend::Auto).and_then(|r| Ok((r, spec.build()?)));
     let out = crate::par::map_ordered((0..n).collect(), init, |(renderer, pipe), i| demo(task, scene, robot, pipe, reference, i % n_seen, seed0 + i as u64, dart, renderer), bar)?;
     Ok(out.into_iter().flatten().collect())
+}
+
+/// DAgger's data: `n` episodes on seeds `seed0..seed0 + n` (seen instances in turn) driven by
+/// the policy in `checkpoint`, every visited state labelled with the scripted expert's action
+/// there (the expert is stepped alongside, reading the simulator, so its label is its
+/// correction from where the policy took the scene). Every episode is kept, failed or not:
+/// the states a failing policy reaches are what the demonstrations lack.
+#[allow(clippy::too_many_arguments)]
+pub fn collect_on_policy(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, spec: &PerceptionSpec, checkpoint: &Arc<Checkpoint>, n: usize, seed0: u64, bar: &ProgressBar) -> Result<Vec<Demo>> {
+    let n_seen = task.config().objects.seen.len();
+    if n_seen == 0 {
+        return Err(Error::invalid(&task.config().source, "objects.seen", "needs an instance to demonstrate on"));
+    }
+    let reference = &checkpoint.meta.reference;
+    let init = || Renderer::new(Backend::Auto).and_then(|r| Ok((r, spec.build()?, KeypointAgent::new(checkpoint.clone())?)));
+    crate::par::map_ordered(
+        (0..n).collect(),
+        init,
+        |(renderer, pipe, driver), i| {
+            let (index, seed) = (i % n_seen, seed0 + i as u64);
+            let mut env = SimEnv::new(task.clone(), scene, robot.clone(), Some(renderer));
+            let mut agent = Labeller { pipe, reference, source: Source::Expert, frames: Vec::new(), actions: Vec::new(), dart: None, driver: Some(driver) };
+            let r = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, index, seed), &mut ())?;
+            Ok(Demo { seed, instance: r.record.instance, frames: agent.frames, actions: agent.actions })
+        },
+        bar,
+    )
 }
 
 /// Keypoint trajectories of recorded demonstrations (`afford2act demos` files in `dir`): each
@@ -153,7 +198,7 @@ fn replay(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &
     let (_, actions) = &ep.arrays["action"];
     let (_, tcp) = &ep.arrays["tcp"];
     let mut env = SimEnv::new(task.clone(), scene, robot.clone(), Some(renderer));
-    let mut agent = Labeller { pipe, reference, source: Source::Recorded(actions), frames: Vec::new(), actions: Vec::new(), dart: None };
+    let mut agent = Labeller { pipe, reference, source: Source::Recorded(actions), frames: Vec::new(), actions: Vec::new(), dart: None, driver: None };
     // Exactly the recorded steps: the recording ended where its episode did.
     let opts = RolloutOptions { max_steps: Some(m.steps), past_termination: true, ..RolloutOptions::new(m.split, index, m.seed) };
     rollout(&mut env, &mut agent, &opts, &mut ())?;

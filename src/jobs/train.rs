@@ -76,27 +76,77 @@ pub fn fit(task: &dyn Task, reference: &Reference, demos: &[Demo], perception: &
     Ok(Checkpoint { meta, policy: model })
 }
 
+/// Seeds of DAgger round `round` (1, 2, …): `[10000 · round, 10000 · round + n)`, inside the
+/// training range and clear of the demonstrations' seeds (0…) and of every other round's.
+pub fn dagger_seed0(round: usize, n: usize) -> Result<u64> {
+    let seed0 = 10_000 * round as u64;
+    if round == 0 || n > 10_000 || seed0 + n as u64 > crate::eval::protocol::TRAIN_DEMOS.end {
+        return Err(crate::Error::Runtime(format!("DAgger round {round} with {n} episodes: rounds are 1 to 9, at most 10000 episodes each (the training seeds)")));
+    }
+    Ok(seed0)
+}
+
+/// `fit`, then `tc.dagger` DAgger rounds: the current policy drives `tc.dagger_episodes`
+/// training-seed episodes (as many as `demos` when 0), the expert labels every visited state,
+/// and the policy is refit from scratch on all of it. The last round's policy is returned; its
+/// validation loss is measured on the same held-out expert demonstrations as the first fit's,
+/// since the policy's own episodes go first in the training set and the demonstrations' split
+/// takes its validation demos from the end.
+#[allow(clippy::too_many_arguments)]
+pub fn learn(
+    task: &Arc<dyn Task>,
+    scene: &SceneConfig,
+    robot: &Arc<Robot>,
+    reference: &Reference,
+    demos: &[Demo],
+    perception: &PerceptionSpec,
+    policy: PolicyConfig,
+    tc: &TrainConfig,
+    progress: &dyn crate::jobs::Progress,
+) -> Result<Checkpoint> {
+    let name = task.config().name.clone();
+    let fit_shown = |data: &[Demo], round: usize| {
+        let what = if round == 0 { format!("{name}: training") } else { format!("{name}: training, DAgger round {round}") };
+        let bar = progress.phase(&what, 1);
+        let ckpt = fit(task.as_ref(), reference, data, perception, policy.clone(), tc, &|s, steps, l| {
+            bar.set_length(steps as u64);
+            bar.set_position(s as u64 + 1);
+            bar.set_message(format!("{what} (loss {l:.3})"));
+        });
+        bar.finish_and_clear();
+        ckpt
+    };
+    let n = if tc.dagger_episodes > 0 { tc.dagger_episodes } else { demos.len() };
+    if tc.dagger > 0 {
+        // Refused before any training: the last round's seeds must fit the training range.
+        dagger_seed0(tc.dagger, n)?;
+    }
+    let mut ckpt = fit_shown(demos, 0)?;
+    let mut gathered: Vec<Demo> = Vec::new();
+    for round in 1..=tc.dagger {
+        let seed0 = dagger_seed0(round, n)?;
+        let bar = progress.phase(&format!("{name}: DAgger round {round}, {n} policy episodes"), n as u64);
+        let driver = Arc::new(ckpt);
+        gathered.extend(trajectories::collect_on_policy(task, scene, robot, perception, &driver, n, seed0, &bar)?);
+        bar.finish_and_clear();
+        let all: Vec<Demo> = gathered.iter().chain(demos).cloned().collect();
+        ckpt = fit_shown(&all, round)?;
+        ckpt.meta.summary.policy_episodes = gathered.len();
+    }
+    Ok(ckpt)
+}
+
 /// Writes the checkpoint and its loss curves beside it (`<stem>.losses.svg`).
 pub fn save(ckpt: &Checkpoint, path: &Path) -> Result<()> {
     ckpt.save(path)?;
     crate::eval::plots::losses(&path.with_extension("losses.svg"), &format!("{}: policy training", ckpt.meta.task), &ckpt.meta.summary)
 }
 
-/// `demonstrations` then `fit`.
+/// `demonstrations` then `learn` (quietly).
 #[allow(clippy::too_many_arguments)]
-pub fn train_policy(
-    task: &Arc<dyn Task>,
-    scene: &SceneConfig,
-    robot: &Arc<Robot>,
-    perception: &PerceptionSpec,
-    policy: PolicyConfig,
-    tc: &TrainConfig,
-    demos: usize,
-    demo_bar: &ProgressBar,
-    progress: &dyn Fn(usize, usize, f32),
-) -> Result<Checkpoint> {
+pub fn train_policy(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, policy: PolicyConfig, tc: &TrainConfig, demos: usize, demo_bar: &ProgressBar) -> Result<Checkpoint> {
     let (reference, all) = demonstrations(task, scene, robot, perception, demos, tc.dart, demo_bar)?;
-    fit(task.as_ref(), &reference, &all, perception, policy, tc, progress)
+    learn(task, scene, robot, &reference, &all, perception, policy, tc, &crate::jobs::Quiet)
 }
 
 pub struct TrainArgs {
@@ -122,22 +172,17 @@ pub fn run(a: &TrainArgs) -> Result<()> {
         None => demonstrations(&s.task, &s.scene, &s.robot, &a.perception, a.demos, a.train.dart, &dbar)?,
     };
     dbar.finish_and_clear();
-    let tbar = crate::jobs::bar(1, "training");
     let (proprio, proprio_held) = s.task.config().policy.resolve(a.proprio.0, a.proprio.1);
     let policy = PolicyConfig { proprio, proprio_held, ..a.policy.clone() };
-    let ckpt = fit(s.task.as_ref(), &reference, &data, &a.perception, policy, &a.train, &|step, steps, l| {
-        tbar.set_length(steps as u64);
-        tbar.set_position(step as u64 + 1);
-        tbar.set_message(format!("training (loss {l:.4})"));
-    })?;
-    tbar.finish_and_clear();
+    let ckpt = learn(&s.task, &s.scene, &s.robot, &reference, &data, &a.perception, policy, &a.train, &crate::jobs::Bars)?;
     save(&ckpt, &a.out)?;
     let m = &ckpt.meta.summary;
     println!(
-        "{}: {} train + {} validation demos, {} samples, {} parameters, {} steps in {:.1} s (kept step {}); loss {:.4} -> {:.4}{}; written to {}",
+        "{}: {} train + {} validation demos{}, {} samples, {} parameters, {} steps in {:.1} s (kept step {}); loss {:.4} -> {:.4}{}; written to {}",
         s.name(),
         m.train_demos,
         m.val_demos,
+        if m.policy_episodes > 0 { format!(" ({} of them policy episodes from {} DAgger rounds)", m.policy_episodes, a.train.dagger) } else { String::new() },
         m.samples,
         m.parameters,
         m.steps,

@@ -64,7 +64,20 @@ pub struct TrainConfig {
     /// stay). Without gating it has nothing to act on.
     #[serde(default, skip_serializing_if = "crate::policy::model::is_zero")]
     pub gate_penalty: f32,
+    /// DAgger (Ross et al., 2011) rounds after the first fit: each runs the current policy on
+    /// `dagger_episodes` new training-seed episodes, the scripted expert labelling every state
+    /// the policy visits, and refits on everything gathered so far. 0: behaviour cloning on
+    /// the demonstrations alone (the paper's). Left out of the file when 0.
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub dagger: usize,
+    /// Policy episodes per DAgger round (0: as many as demonstrations were collected).
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub dagger_episodes: usize,
     pub seed: u64,
+}
+
+fn is_zero_usize(v: &usize) -> bool {
+    *v == 0
 }
 
 fn default_epochs() -> f32 {
@@ -91,6 +104,8 @@ impl Default for TrainConfig {
             keep_best: false,
             dart: 0.0,
             gate_penalty: 0.0,
+            dagger: 0,
+            dagger_episodes: 0,
             seed: 0,
         }
     }
@@ -127,6 +142,10 @@ pub struct TrainSummary {
     /// the file for a single network.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub members: Vec<TrainSummary>,
+    /// Of `train_demos`, the DAgger rounds' policy-driven episodes (`TrainConfig::dagger`);
+    /// left out of the file without them.
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub policy_episodes: usize,
 }
 
 /// A batch's tensors: tokens `[B, N, F]`, gripper state `[B, 1]`, delta targets
@@ -402,5 +421,6 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         selected_step,
         seconds: start.elapsed().as_secs_f64(),
         members: Vec::new(),
+        policy_episodes: 0,
     })
 }

@@ -10,7 +10,7 @@ use std::time::Instant;
 use crate::config::task::Split;
 use crate::error::Result;
 use crate::eval::report::{self, Table};
-use crate::jobs::train::{demonstrations, fit};
+use crate::jobs::train::{demonstrations, learn};
 use crate::jobs::{Progress, Setup};
 use crate::keypoints::{PerceptionSpec, Reference};
 use crate::policy::PolicyConfig;
@@ -134,13 +134,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             };
             let (reference, demos) = (&data.0, &data.1);
             let variant = v.name.as_str();
-            let bar = progress.phase(&format!("{name}: training {variant}"), 1);
-            let ckpt = fit(task.as_ref(), reference, demos, &v.perception, suite_policy(task.config(), &suite.policy, v.gating), &suite.train, &|s, steps, l| {
-                bar.set_length(steps as u64);
-                bar.set_position(s as u64 + 1);
-                bar.set_message(format!("{name}: training {variant} (loss {l:.3})"));
-            })?;
-            bar.finish_and_clear();
+            let ckpt = learn(task, scene, robot, reference, demos, &v.perception, suite_policy(task.config(), &suite.policy, v.gating), &suite.train, progress)?;
             crate::jobs::train::save(&ckpt, &out.join("models").join(format!("{name}_{variant}")))?;
             let s = &ckpt.meta.summary;
             notes.push(format!(

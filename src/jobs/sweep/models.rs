@@ -11,7 +11,7 @@ use sha2::{Digest, Sha256};
 use crate::error::{Error, Result};
 use crate::jobs::Progress;
 use crate::jobs::sweep::plan::{ModelSpec, TaskPlan};
-use crate::jobs::train::{demonstrations, fit, save};
+use crate::jobs::train::{demonstrations, learn, save};
 use crate::policy::Checkpoint;
 
 /// The cache entry's stem: `<dir>/<task>-<first 16 hex digits of the hash>`.
@@ -47,13 +47,7 @@ pub fn ensure(stem: &Path, tp: &TaskPlan, m: &ModelSpec, retrain: bool, progress
     let bar = progress.phase(&format!("{name}: {} demonstrations", m.demos), m.demos as u64);
     let (reference, demos) = demonstrations(&tp.setup.task, &tp.setup.scene, &tp.setup.robot, &m.perception, m.demos, m.train.dart, &bar)?;
     bar.finish_and_clear();
-    let bar = progress.phase(&format!("{name}: training"), 1);
-    let ckpt = fit(tp.setup.task.as_ref(), &reference, &demos, &m.perception, m.policy.clone(), &m.train, &|s, steps, l| {
-        bar.set_length(steps as u64);
-        bar.set_position(s as u64 + 1);
-        bar.set_message(format!("{name}: training (loss {l:.3})"));
-    })?;
-    bar.finish_and_clear();
+    let ckpt = learn(&tp.setup.task, &tp.setup.scene, &tp.setup.robot, &reference, &demos, &m.perception, m.policy.clone(), &m.train, progress)?;
     let tmp = stem.with_file_name(format!("{}-tmp{}", stem.file_name().and_then(|n| n.to_str()).unwrap_or("model"), std::process::id()));
     save(&ckpt, &tmp)?;
     for ext in ["safetensors", "losses.svg", "json"] {

@@ -95,7 +95,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), k_target: a.k_target.unwrap_or(0), ..Default::default() } },
         policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
-        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), ..tc },
+        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), ..tc },
     }
 }
 
@@ -189,6 +189,10 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if m.train.gate_penalty != c.train.gate_penalty {
         out.push(format!("gate penalty {}", m.train.gate_penalty));
+    }
+    if (m.train.dagger, m.train.dagger_episodes) != (c.train.dagger, c.train.dagger_episodes) {
+        let per = if m.train.dagger_episodes > 0 { format!("{} policy episodes", m.train.dagger_episodes) } else { "as many policy episodes as demonstrations".into() };
+        out.push(format!("{} DAgger rounds of {per}", m.train.dagger));
     }
     if out.is_empty() { "the control".into() } else { out.join(", ") }
 }
@@ -381,6 +385,10 @@ mod tests {
         assert!(serde_json::to_value(&c.train).unwrap().get("gate_penalty").is_none(), "{json}");
         assert_eq!(model_spec(&Arm { gate_penalty: Some(0.1), ..Arm::default() }, &none).train.gate_penalty, 0.1);
         assert_eq!(describe(&Arm { gate_penalty: Some(0.1), ..Arm::default() }, &Arm::default(), &none), "gate penalty 0.1");
+        assert!(serde_json::to_value(&c.train).unwrap().get("dagger").is_none(), "{json}");
+        let d = Arm { dagger: Some(2), dagger_episodes: Some(20), ..Arm::default() };
+        assert_eq!((model_spec(&d, &none).train.dagger, model_spec(&d, &none).train.dagger_episodes), (2, 20));
+        assert_eq!(describe(&d, &Arm::default(), &none), "2 DAgger rounds of 20 policy episodes");
         // Target keypoints change the perception (train and test time); off, not in the key.
         assert!(serde_json::to_value(&c.perception).unwrap()["config"].get("k_target").is_none(), "{json}");
         assert_eq!(model_spec(&Arm { k_target: Some(4), ..Arm::default() }, &none).perception.config.k_target, 4);
