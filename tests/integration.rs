@@ -6,6 +6,7 @@
 mod common;
 
 mod bad_input;
+mod dagger;
 mod deploy;
 mod hygiene;
 mod keypoints;
