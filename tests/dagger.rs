@@ -95,3 +95,4 @@ fn learn_refits_on_the_policy_episodes_and_holds_out_the_same_number_of_demos() 
     let e = train::learn(&t, &scene, &robot, &reference, &demos, &spec, PolicyConfig::default(), &TrainConfig { dagger: 10, ..bc }, &Quiet).err().expect("refused").to_string();
     assert!(e.contains("DAgger round 10") && e.contains("training seeds"), "{e}");
 }
+

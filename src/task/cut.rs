@@ -170,7 +170,7 @@ impl Cut {
 impl Cut {
     fn act(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Action {
         let obj = world.object_pose(st.main);
-        if let Some(a) = ex.tool.pick(world, &obj, rng) {
+        if let Some(a) = ex.tool.pick(world, st.main, &obj, rng) {
             return a;
         }
         // The knife's x axis along the seam (blade plane = seam plane), edge down.

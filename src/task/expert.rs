@@ -121,7 +121,14 @@ impl ToolGrasp {
 
     /// Phases 0–2 (`grasp_phases`, closing along the tool's y) for the tool at `obj`; `None`
     /// once the gripper has closed on it (phase ≥ 3).
-    pub fn pick(&mut self, world: &World, obj: &Iso, rng: &mut ChaCha8Rng) -> Option<Action> {
+    /// `id` is the tool: closed on its hold part already while the expert still approaches
+    /// (only another agent driving the scene, as in DAgger, can do that: the expert's own
+    /// gripper is open then), the expert goes on from the grasp instead of labelling a
+    /// release.
+    pub fn pick(&mut self, world: &World, id: crate::sim::ObjectId, obj: &Iso, rng: &mut ChaCha8Rng) -> Option<Action> {
+        if self.phase < 2 && grasped(world, id, self.hold_part) {
+            self.phase = 3;
+        }
         if self.phase >= 3 {
             return None;
         }

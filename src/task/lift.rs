@@ -134,6 +134,11 @@ impl Lift {
         let grasp = obj * ex.grasp_local;
         let rot = grasp_rotation(world, obj.rotation * Vector3::y());
         let up: Vector3<f64> = Vector3::z();
+        // Closed on the handle while still approaching: another agent drives (DAgger), and
+        // the expert goes on from the grasp (its own gripper is open in phases 0 and 1).
+        if ex.phase < 2 && grasped(world, st.main, ex.hold_part) {
+            ex.phase = 3;
+        }
         if ex.phase < 3 {
             return grasp_phases(world, &mut ex.phase, &mut ex.wait, grasp, rot, ex.pregrasp, &ex.style, rng);
         }

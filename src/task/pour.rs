@@ -142,7 +142,7 @@ impl Pour {
         let bowl = world.object_pose(st.prop("bowl")).translation.vector;
         let obj = world.object_pose(st.main);
         let up: Vector3<f64> = Vector3::z();
-        if let Some(a) = ex.tool.pick(world, &obj, rng) {
+        if let Some(a) = ex.tool.pick(world, st.main, &obj, rng) {
             return a;
         }
         // Where the vessel should be: its heading kept, tilted about its own y by `tilt`,

@@ -108,7 +108,7 @@ impl Stir {
         let bowl = world.object_pose(st.prop("bowl")).translation.vector;
         let obj = world.object_pose(st.main);
         let up: Vector3<f64> = Vector3::z();
-        if let Some(a) = ex.tool.pick(world, &obj, rng) {
+        if let Some(a) = ex.tool.pick(world, st.main, &obj, rng) {
             return a;
         }
         // Desired tool pose: its heading kept, head dipped by `dip_deg` about the tool's

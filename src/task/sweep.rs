@@ -240,7 +240,7 @@ impl Sweep {
     fn act(&self, world: &World, st: &mut TaskState, ex: &mut Expert, rng: &mut ChaCha8Rng) -> Action {
         let zone = world.object_pose(st.prop("zone"));
         let obj = world.object_pose(st.main);
-        if let Some(a) = ex.tool.pick(world, &obj, rng) {
+        if let Some(a) = ex.tool.pick(world, st.main, &obj, rng) {
             return a;
         }
         // A brush knocked out of the hand is picked up again (the strokes resume after).
