@@ -1,6 +1,7 @@
 //! The policy end to end: gradients reach every parameter, the gate's ablation is uniform,
 //! checkpoints are checked on load, a policy trained on a few lift demos lifts the mug in
-//! closed loop, episodes are reproducible at any thread count, NaN actions fail an episode.
+//! closed loop, episodes are reproducible at any thread count, NaN actions fail an episode,
+//! DAgger's expert goes on from the policy's own grasp.
 
 use crate::common;
 
@@ -366,4 +367,25 @@ fn an_ensemble_acts_on_its_members_mean_and_survives_its_checkpoint() {
     let err = Checkpoint::load(&stem).err().expect("an ensemble file without member 1 refused").to_string();
     assert!(err.contains("lift.safetensors") && err.contains("m1.embed.w"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_dagger_expert_goes_on_from_the_policys_own_grasp() {
+    // The trained policy closes on the handle wherever its approach ends, often a centimetre
+    // from the expert's grasp point; the expert, whose own approach never reached its 3 mm
+    // tolerance, must not label "open, go to my grasp point" for the rest of the episode.
+    let (ckpt, _) = trained();
+    let (t, scene, robot) = setup();
+    let on = afford2act::data::trajectories::collect_on_policy(&t, &scene, &robot, &perception(), ckpt, 3, 10_000, &ProgressBar::hidden()).unwrap();
+    let mut held = 0;
+    for ep in &on {
+        let n = ep.frames.len();
+        // Held: the policy's gripper closed over the last 10 steps.
+        if n > 30 && ep.frames[n - 10..].iter().all(|f| f.gripper > 0.9) {
+            held += 1;
+            let open = ep.actions[n - 10..].iter().filter(|a| a[6] < 0.5).count();
+            assert_eq!(open, 0, "seed {}: the expert labels a release of the policy's grasp", ep.seed);
+        }
+    }
+    assert!(held >= 2, "the policy held the mug in {held} of 3 episodes");
 }
