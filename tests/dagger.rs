@@ -54,7 +54,7 @@ fn dagger_episodes_run_the_policys_actions_under_the_experts_labels() {
     let ckpt = Arc::new(train::fit(t.as_ref(), &reference, &demos, &spec, PolicyConfig::default(), &tc, &|_, _, _| {}).unwrap());
     let seed = train::dagger_seed0(1, 2).unwrap();
     assert_eq!(seed, 10_000);
-    let on = trajectories::collect_on_policy(&t, &scene, &robot, &spec, &ckpt, 2, seed, &bar).unwrap();
+    let on = trajectories::collect_on_policy(&t, &scene, &robot, &ckpt, 2, seed, &bar).unwrap();
     assert_eq!(on.len(), 2, "every episode is kept, failed or not");
     assert_eq!((on[0].seed, on[1].seed), (10_000, 10_001));
     // The policy alone on the same reset: the same number of steps (its actions were the

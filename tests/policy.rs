@@ -376,7 +376,7 @@ fn a_dagger_expert_goes_on_from_the_policys_own_grasp() {
     // tolerance, must not label "open, go to my grasp point" for the rest of the episode.
     let (ckpt, _) = trained();
     let (t, scene, robot) = setup();
-    let on = afford2act::data::trajectories::collect_on_policy(&t, &scene, &robot, &perception(), ckpt, 3, 10_000, &ProgressBar::hidden()).unwrap();
+    let on = afford2act::data::trajectories::collect_on_policy(&t, &scene, &robot, ckpt, 3, 10_000, &ProgressBar::hidden()).unwrap();
     let mut held = 0;
     for ep in &on {
         let n = ep.frames.len();

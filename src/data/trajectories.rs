@@ -35,40 +35,49 @@ enum Source<'a> {
 
 /// An agent that runs the pipeline on every frame and acts as its source does: the keypoint
 /// trajectory and the actions are the demonstration.
+/// Where the frames' keypoints come from.
+enum Eyes<'a> {
+    /// The labeller's own pipeline, matching `Reference` on the first frame.
+    Own(&'a mut Pipeline, &'a Reference),
+    /// DAgger: the driving policy's own keypoints (one perception pass a step); its actions
+    /// are the executed ones, the label stays the expert's.
+    Driver(&'a mut KeypointAgent),
+}
+
 struct Labeller<'a> {
-    pipe: &'a mut Pipeline,
-    reference: &'a Reference,
+    eyes: Eyes<'a>,
     source: Source<'a>,
     frames: Vec<KeypointFrame>,
     actions: Vec<[f32; 7]>,
     /// DART: noise on the executed translation (the label stays the expert's action).
     dart: Option<(Normal<f32>, ChaCha8Rng)>,
-    /// DAgger: the policy whose actions are executed (the label stays the expert's).
-    driver: Option<&'a mut KeypointAgent>,
 }
 
 impl Agent for Labeller<'_> {
     fn needs(&self) -> Needs {
-        Needs { frames: true, truth_first: true, truth_tracking: self.pipe.tracking_needs_truth(), privileged: matches!(self.source, Source::Expert) }
+        let truth_tracking = match &self.eyes {
+            Eyes::Own(p, _) => p.tracking_needs_truth(),
+            Eyes::Driver(d) => d.pipeline.tracking_needs_truth(),
+        };
+        Needs { frames: true, truth_first: true, truth_tracking, privileged: matches!(self.source, Source::Expert) }
     }
 
     fn reset(&mut self) {
         self.frames.clear();
         self.actions.clear();
-        if let Some(d) = &mut self.driver {
+        if let Eyes::Driver(d) = &mut self.eyes {
             d.reset();
         }
     }
 
     fn act(&mut self, obs: &Observation, privileged: Option<&mut dyn Privileged>) -> Result<Decision> {
-        // Driven by a policy, the frames are its own keypoints (one perception pass a step).
-        let (kp, driven) = match &mut self.driver {
-            Some(d) => {
+        let (kp, driven) = match &mut self.eyes {
+            Eyes::Driver(d) => {
                 let a = d.act(obs, None)?.action;
                 (d.keypoints().cloned().ok_or_else(|| Error::Runtime("the driving policy gave no keypoints".into()))?, Some(a))
             }
-            None if self.frames.is_empty() => (self.pipe.start(obs, self.reference)?.keypoints, None),
-            None => (self.pipe.step(obs)?.0, None),
+            Eyes::Own(pipe, reference) if self.frames.is_empty() => (pipe.start(obs, reference)?.keypoints, None),
+            Eyes::Own(pipe, _) => (pipe.step(obs)?.0, None),
         };
         self.frames.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper, &obs.tcp));
         let action = match self.source {
@@ -105,7 +114,7 @@ fn demo(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mu
     } else {
         None
     };
-    let mut agent = Labeller { pipe, reference, source: Source::Expert, frames: Vec::new(), actions: Vec::new(), dart: noise, driver: None };
+    let mut agent = Labeller { eyes: Eyes::Own(pipe, reference), source: Source::Expert, frames: Vec::new(), actions: Vec::new(), dart: noise };
     let r = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, index, seed), &mut ())?;
     Ok(r.record.success.then_some(Demo { seed, instance: r.record.instance, frames: agent.frames, actions: agent.actions }))
 }
@@ -127,25 +136,24 @@ pub fn collect(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, sp
 }
 
 /// DAgger's data: `n` episodes on seeds `seed0..seed0 + n` (seen instances in turn) driven by
-/// the policy in `checkpoint`, every visited state labelled with the scripted expert's action
+/// the policy in `checkpoint` (its keypoints, from its own perception, are the frames), every visited state labelled with the scripted expert's action
 /// there (the expert is stepped alongside, reading the simulator, so its label is its
 /// correction from where the policy took the scene). Every episode is kept, failed or not:
 /// the states a failing policy reaches are what the demonstrations lack.
 #[allow(clippy::too_many_arguments)]
-pub fn collect_on_policy(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, spec: &PerceptionSpec, checkpoint: &Arc<Checkpoint>, n: usize, seed0: u64, bar: &ProgressBar) -> Result<Vec<Demo>> {
+pub fn collect_on_policy(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, checkpoint: &Arc<Checkpoint>, n: usize, seed0: u64, bar: &ProgressBar) -> Result<Vec<Demo>> {
     let n_seen = task.config().objects.seen.len();
     if n_seen == 0 {
         return Err(Error::invalid(&task.config().source, "objects.seen", "needs an instance to demonstrate on"));
     }
-    let reference = &checkpoint.meta.reference;
-    let init = || Renderer::new(Backend::Auto).and_then(|r| Ok((r, spec.build()?, KeypointAgent::new(checkpoint.clone())?)));
+    let init = || Renderer::new(Backend::Auto).and_then(|r| Ok((r, KeypointAgent::new(checkpoint.clone())?)));
     crate::par::map_ordered(
         (0..n).collect(),
         init,
-        |(renderer, pipe, driver), i| {
+        |(renderer, driver), i| {
             let (index, seed) = (i % n_seen, seed0 + i as u64);
             let mut env = SimEnv::new(task.clone(), scene, robot.clone(), Some(renderer));
-            let mut agent = Labeller { pipe, reference, source: Source::Expert, frames: Vec::new(), actions: Vec::new(), dart: None, driver: Some(driver) };
+            let mut agent = Labeller { eyes: Eyes::Driver(driver), source: Source::Expert, frames: Vec::new(), actions: Vec::new(), dart: None };
             let r = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, index, seed), &mut ())?;
             Ok(Demo { seed, instance: r.record.instance, frames: agent.frames, actions: agent.actions })
         },
@@ -198,7 +206,7 @@ fn replay(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &
     let (_, actions) = &ep.arrays["action"];
     let (_, tcp) = &ep.arrays["tcp"];
     let mut env = SimEnv::new(task.clone(), scene, robot.clone(), Some(renderer));
-    let mut agent = Labeller { pipe, reference, source: Source::Recorded(actions), frames: Vec::new(), actions: Vec::new(), dart: None, driver: None };
+    let mut agent = Labeller { eyes: Eyes::Own(pipe, reference), source: Source::Recorded(actions), frames: Vec::new(), actions: Vec::new(), dart: None };
     // Exactly the recorded steps: the recording ended where its episode did.
     let opts = RolloutOptions { max_steps: Some(m.steps), past_termination: true, ..RolloutOptions::new(m.split, index, m.seed) };
     rollout(&mut env, &mut agent, &opts, &mut ())?;

@@ -127,7 +127,7 @@ pub fn learn(
         let seed0 = dagger_seed0(round, n)?;
         let bar = progress.phase(&format!("{name}: DAgger round {round}, {n} policy episodes"), n as u64);
         let driver = Arc::new(ckpt);
-        gathered.extend(trajectories::collect_on_policy(task, scene, robot, perception, &driver, n, seed0, &bar)?);
+        gathered.extend(trajectories::collect_on_policy(task, scene, robot, &driver, n, seed0, &bar)?);
         bar.finish_and_clear();
         let all: Vec<Demo> = gathered.iter().chain(demos).cloned().collect();
         ckpt = fit_shown(&all, round)?;
