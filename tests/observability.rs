@@ -31,7 +31,7 @@ fn the_privileged_pipeline_adds_the_experts_state_points_as_object_tokens() {
     let k = reference.anchors.len();
     let (zone_distance, pile_radius) = (t.config().param("zone_distance"), t.config().param("pile_radius"));
     let mut env = SimEnv::new(t, &scene, robot, Some(&mut r));
-    let needs = Needs { frames: true, truth_first: true, truth_tracking: true, privileged: false };
+    let needs = Needs { frames: true, truth_first: true, truth_tracking: true, ..Needs::default() };
     let step = env.reset(300_007, &ResetOptions { split: Split::Seen, instance: 0, needs }).unwrap();
     let obs = &step.observation;
     let state = obs.truth.as_ref().unwrap().state.clone();

@@ -93,6 +93,8 @@ pub struct Arm {
     /// Tokens also carry their displacement since the first frame (train time;
     /// `PolicyConfig::since_start`).
     pub since_start: Option<bool>,
+    /// Tokens also carry their keypoints' depth (train time; `PolicyConfig::depth`).
+    pub depth: Option<bool>,
     /// What the head also reads of the TCP pose: `"rotation"`, or `true` for the pose (train
     /// time; `PolicyConfig::proprio`).
     pub proprio: Option<crate::policy::Proprio>,
@@ -131,6 +133,7 @@ impl Arm {
             dagger_episodes: self.dagger_episodes.or(base.dagger_episodes),
             dropout: self.dropout.or(base.dropout),
             since_start: self.since_start.or(base.since_start),
+            depth: self.depth.or(base.depth),
             proprio: self.proprio.or(base.proprio),
             proprio_held: self.proprio_held.or(base.proprio_held),
             members: self.members.or(base.members),

@@ -59,7 +59,9 @@ impl Agent for Labeller<'_> {
             Eyes::Own(p, _) => p.tracking_needs_truth(),
             Eyes::Driver(d) => d.pipeline.tracking_needs_truth(),
         };
-        Needs { frames: true, truth_first: true, truth_tracking, privileged: matches!(self.source, Source::Expert) }
+        // Depth with every frame whatever the policy to come reads: the keypoint trajectory is
+        // the same either way (the colour image is), and a `depth` policy can train on it.
+        Needs { frames: true, truth_first: true, truth_tracking, privileged: matches!(self.source, Source::Expert), depth: true }
     }
 
     fn reset(&mut self) {
@@ -79,7 +81,7 @@ impl Agent for Labeller<'_> {
             Eyes::Own(pipe, reference) if self.frames.is_empty() => (pipe.start(obs, reference)?.keypoints, None),
             Eyes::Own(pipe, _) => (pipe.step(obs)?.0, None),
         };
-        self.frames.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper, &obs.tcp));
+        self.frames.push(KeypointFrame::observed(&kp, obs));
         let action = match self.source {
             Source::Expert => privileged.ok_or_else(|| Error::Runtime("demonstrations need the simulator's expert".into()))?.expert_action()?,
             Source::Recorded(a) => {

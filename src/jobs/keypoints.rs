@@ -29,7 +29,7 @@ pub const REFERENCE_SEED: u64 = 0;
 fn first_obs(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, split: Split, index: usize, seed: u64, renderer: &mut Renderer) -> Result<Observation> {
     let (world, _, _) = episode::reset(task, scene, robot, split, index, seed)?;
     let mut view = SceneView::new(renderer, &world);
-    observe(renderer, &mut view, &world, true)
+    observe(renderer, &mut view, &world, true, false)
 }
 
 /// Where the task's objects stand: the union of the boxes round every object the task's reset
@@ -220,7 +220,7 @@ pub fn evaluate(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, p
     };
     let anchor_parts: Vec<Option<Landing>> = reference.anchors.iter().map(|a| landing(&ref_obs, anchor_px(a))).collect();
     let prompts = &task.config().prompts.canonical;
-    let every_frame = Needs { frames: true, truth_first: true, truth_tracking: true, privileged: false };
+    let every_frame = Needs { frames: true, truth_first: true, truth_tracking: true, ..Needs::default() };
     let mut splits = Vec::new();
     for split in Split::ALL {
         let n_inst = task.config().objects.get(split).len();

@@ -63,7 +63,7 @@ pub fn dataset(tasks: &[Arc<dyn Task>], scene: &SceneConfig, robot: &Arc<Robot>,
             let (world, ep, _) = episode::reset(t, scene, robot, Split::Seen, e % n, crate::eval::protocol::TRAIN_PERCEPTION.seed(e))?;
             families.extend(world.objects().map(|(_, s)| s.family.clone()));
             let mut view = SceneView::new(&mut r, &world);
-            let obs = observe(&mut r, &mut view, &world, true)?;
+            let obs = observe(&mut r, &mut view, &world, true, false)?;
             let f = &obs.frame;
             // A label no part in view carries is an empty target (a negative for that prompt).
             let masks = labels.iter().map(|l| OracleAffordance::region(&obs, l).map(|h| h.data.iter().map(|&v| v > 0.5).collect()).unwrap_or_else(|_| vec![false; f.rgb.len() / 3])).collect();

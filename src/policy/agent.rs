@@ -83,7 +83,7 @@ impl Agent for KeypointAgent {
     fn needs(&self) -> Needs {
         // The first frame always renders ground truth (the oracle backends and the embedded
         // detector and segmenter read it there); tracking only for the exact-track oracle.
-        Needs { frames: true, truth_first: true, truth_tracking: self.pipeline.tracking_needs_truth(), privileged: false }
+        Needs { frames: true, truth_first: true, truth_tracking: self.pipeline.tracking_needs_truth(), privileged: false, depth: self.checkpoint.policy.config.depth }
     }
 
     fn reset(&mut self) {
@@ -105,7 +105,7 @@ impl Agent for KeypointAgent {
         let perception_ms = t.elapsed().as_secs_f64() * 1e3;
         let t = Instant::now();
         let c: &PolicyConfig = &self.checkpoint.policy.config;
-        self.history.push(KeypointFrame::new(&kp, obs.frame.width, obs.frame.height, obs.gripper, &obs.tcp));
+        self.history.push(KeypointFrame::observed(&kp, obs));
         if self.history.len() > c.history.max(1) {
             self.history.remove(0);
         }

@@ -9,6 +9,7 @@ use crate::keypoints::Keypoints;
 use crate::math::Iso;
 use crate::policy::PolicyConfig;
 use crate::policy::model::PROPRIO_DIM;
+use crate::types::Observation;
 
 /// One step's keypoints as the policy sees them, plus the commanded gripper state.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -22,6 +23,10 @@ pub struct KeypointFrame {
     /// rotation's first two columns. Absent in frames recorded before it existed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tcp: Option<[f32; PROPRIO_DIM]>,
+    /// Each keypoint's metric depth along the optical axis (m), where the frame had a depth
+    /// image (`PolicyConfig::depth` reads it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<Vec<f32>>,
 }
 
 impl KeypointFrame {
@@ -34,8 +39,52 @@ impl KeypointFrame {
             visible: kp.visible.clone(),
             gripper: gripper as f32,
             tcp: Some([t.x, t.y, t.z, r[(0, 0)], r[(1, 0)], r[(2, 0)], r[(0, 1)], r[(1, 1)], r[(2, 1)]].map(|v| v as f32)),
+            depth: None,
         }
     }
+
+    /// The frame of `kp` in `obs`, with the keypoints' depth when the frame has a depth image.
+    pub fn observed(kp: &Keypoints, obs: &Observation) -> Self {
+        let mut f = Self::new(kp, obs.frame.width, obs.frame.height, obs.gripper, &obs.tcp);
+        if !obs.frame.depth.is_empty() {
+            f.depth = Some(keypoint_depth(kp, obs));
+        }
+        f
+    }
+}
+
+/// Depth (m) of each keypoint in `obs`: an object point's from the depth image (the nearest
+/// pixel with a surface within two pixels; a point off every surface gets the mean of those
+/// found), an end-effector point's from its forward-kinematics position.
+fn keypoint_depth(kp: &Keypoints, obs: &Observation) -> Vec<f32> {
+    let (w, h) = (obs.frame.width as i64, obs.frame.height as i64);
+    let at = |p: [f32; 2]| -> Option<f32> {
+        let (cu, cv) = (p[0].floor() as i64, p[1].floor() as i64);
+        let mut best: Option<(i64, f32)> = None;
+        for dv in -2..=2i64 {
+            for du in -2..=2i64 {
+                let (u, v) = (cu + du, cv + dv);
+                if u < 0 || v < 0 || u >= w || v >= h {
+                    continue;
+                }
+                let d = obs.frame.depth[(v * w + u) as usize];
+                let r = du * du + dv * dv;
+                if d > 0.0 && best.is_none_or(|(b, _)| r < b) {
+                    best = Some((r, d));
+                }
+            }
+        }
+        best.map(|(_, d)| d)
+    };
+    let n = kp.n_object.min(kp.points.len());
+    let found: Vec<Option<f32>> = kp.points[..n].iter().map(|p| at(*p)).collect();
+    let valid: Vec<f32> = found.iter().flatten().copied().collect();
+    let ee: Vec<f32> = obs.ee_points.iter().map(|p| obs.camera.project(p).map(|q| q.depth as f32).unwrap_or(0.0)).collect();
+    let fallback = if valid.is_empty() { ee.iter().sum::<f32>() / ee.len().max(1) as f32 } else { valid.iter().sum::<f32>() / valid.len() as f32 };
+    let mut out: Vec<f32> = found.into_iter().map(|d| d.unwrap_or(fallback)).collect();
+    out.extend(ee.iter().copied().take(kp.points.len() - n));
+    out.resize(kp.points.len(), fallback);
+    out
 }
 
 /// The head's global input for `frame`: the commanded gripper state, then with
@@ -74,6 +123,11 @@ pub fn token_features(config: &PolicyConfig, start: &KeypointFrame, hist: &[&Key
             return Err(Error::Runtime(format!("the policy was built for K = {} + {} keypoints, the pipeline gave {}", config.k_object, config.n_ee, f.points.len())));
         }
     }
+    let depth = match (config.depth, &cur.depth) {
+        (false, _) => None,
+        (true, Some(d)) if d.len() == n => Some(d.as_slice()),
+        (true, _) => return Err(Error::Runtime("the policy reads its keypoints' depth (`depth`) and this keypoint frame has none: the camera gave no depth image".into())),
+    };
     let back = |h: usize| hist[hist.len().saturating_sub(1 + h)];
     let ee = &cur.points[config.k_object..];
     let c = if ee.is_empty() { [0.0, 0.0] } else { [ee.iter().map(|p| p[0]).sum::<f32>() / ee.len() as f32, ee.iter().map(|p| p[1]).sum::<f32>() / ee.len() as f32] };
@@ -94,6 +148,11 @@ pub fn token_features(config: &PolicyConfig, start: &KeypointFrame, hist: &[&Key
         }
         if config.confidence {
             out.extend([cur.confidence[i], cur.visible[i] as u8 as f32]);
+        }
+        if let Some(d) = depth {
+            let ee = &d[config.k_object..];
+            let c = if ee.is_empty() { 0.0 } else { ee.iter().sum::<f32>() / ee.len() as f32 };
+            out.extend([d[i], d[i] - c]);
         }
     }
     Ok(out)
@@ -170,7 +229,7 @@ mod tests {
 
     fn frame(points: Vec<[f32; 2]>) -> KeypointFrame {
         let n = points.len();
-        KeypointFrame { points, confidence: vec![0.5; n], visible: vec![true; n], gripper: 0.0, tcp: None }
+        KeypointFrame { points, confidence: vec![0.5; n], visible: vec![true; n], gripper: 0.0, tcp: None, depth: None }
     }
 
     #[test]

@@ -72,6 +72,14 @@ pub struct PolicyConfig {
     /// `i` prefixes them with `m{i}.`.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub members: usize,
+    /// Each token also carries its keypoint's metric depth along the camera's optical axis, and
+    /// that depth relative to the end-effector points' mean (object points from the depth
+    /// image at the keypoint, end-effector points from forward kinematics). From one low
+    /// external view a centimetre towards the camera moves a point on the table by under a
+    /// pixel; a depth camera resolves it. The paper's tokens are 2D; left out of the file when
+    /// off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub depth: bool,
 }
 
 /// Proprioception for the head, in the base frame, standardised with the training
@@ -167,7 +175,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1 }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: false }
     }
 }
 
@@ -178,7 +186,7 @@ impl PolicyConfig {
 
     /// Features per token (see `features::token_features`).
     pub fn token_dim(&self) -> usize {
-        2 + 2 * (self.history.max(1) - 1) + if self.since_start { 2 } else { 0 } + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 }
+        2 + 2 * (self.history.max(1) - 1) + if self.since_start { 2 } else { 0 } + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 } + if self.depth { 2 } else { 0 }
     }
 
     /// Networks in the ensemble (at least 1).

@@ -158,6 +158,10 @@ pub struct Batch {
     pub len: usize,
 }
 
+/// Metres of depth error per pixel of keypoint noise (`TrainConfig::noise_px`) for `depth`
+/// policies.
+const DEPTH_PER_PX: f32 = 0.004;
+
 fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: Option<(&TrainConfig, &mut ChaCha8Rng)>, b: &mut Batch) -> Result<()> {
     let h = config.history.max(1);
     let mut hist: Vec<KeypointFrame> = (0..h).map(|k| demo.frames[t.saturating_sub(h - 1 - k)].clone()).collect();
@@ -172,8 +176,14 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
             let lost = rng.random::<f32>() < tc.dropout;
             let scale = if lost { 5.0 } else { 1.0 };
             let off = [scale * normal.sample(rng), scale * normal.sample(rng)];
+            // A depth reading errs with the pixel it is read at: about 4 mm a pixel at the
+            // workspace's distance. Drawn only for depth policies (the others' draws stay).
+            let dz = if config.depth { scale * DEPTH_PER_PX * tc.noise_px * normal.sample(rng) / sigma.max(1e-9) } else { 0.0 };
             for f in hist.iter_mut().chain(start.as_mut()) {
                 f.points[i] = [f.points[i][0] + off[0], f.points[i][1] + off[1]];
+                if let Some(d) = f.depth.as_mut().and_then(|d| d.get_mut(i)) {
+                    *d += dz;
+                }
                 if lost {
                     f.visible[i] = false;
                     f.confidence[i] = 0.0;

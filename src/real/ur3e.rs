@@ -371,6 +371,9 @@ impl Ur3eEnv {
 impl Env for Ur3eEnv {
     fn reset(&mut self, _seed: u64, options: &ResetOptions) -> Result<Step> {
         self.needs = options.needs;
+        if options.needs.depth {
+            return Err(Error::Runtime(format!("camera {}: the policy reads its keypoints' depth (a `depth` policy), and this robot's camera gives colour only", self.source.name())));
+        }
         let observation = self.observe(options.needs.truth_first)?;
         Ok(Step { observation, terminated: false, truncated: false, info: Info { step: self.step as usize, ..Info::default() } })
     }

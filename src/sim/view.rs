@@ -161,10 +161,16 @@ pub fn unrendered(world: &World) -> Observation {
 
 /// Renders the world's camera and assembles the observation; `truth` also renders the
 /// ground-truth buffers and fills `Observation::truth`.
-pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, truth: bool) -> Result<Observation> {
+pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, truth: bool, depth: bool) -> Result<Observation> {
     view.sync_objects(renderer, world);
     let camera = world.scene().camera.camera();
-    let frame = renderer.render(&view.render_scene(world), &camera, truth)?;
+    let mut frame = renderer.render(&view.render_scene(world), &camera, truth || depth)?;
+    if !truth {
+        // A depth camera's frame: the ids and surface coordinates are ground truth.
+        frame.instance_id = Vec::new();
+        frame.part_id = Vec::new();
+        frame.surface_coord = Vec::new();
+    }
     let truth = truth.then(|| GroundTruth {
         parts: world
             .objects()

@@ -85,7 +85,7 @@ impl<'a> SimEnv<'a> {
         let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: no episode (reset first)".into()))?;
         match (self.renderer.as_deref_mut(), ep.view.as_mut()) {
             (Some(r), Some(v)) => {
-                let mut obs = view::observe(r, v, &ep.world, truth)?;
+                let mut obs = view::observe(r, v, &ep.world, truth, ep.needs.depth)?;
                 if let Some(t) = obs.truth.as_mut() {
                     t.state = ep.task.expert_reads(&ep.world);
                 }

@@ -242,6 +242,9 @@ pub struct Needs {
     pub truth_tracking: bool,
     /// The privileged channel (`Env::privileged`): scripted experts only.
     pub privileged: bool,
+    /// Metric depth with every frame, as a depth camera gives it (`Frame::depth`, none of the
+    /// ground-truth ids): for policies whose tokens carry their keypoints' depth.
+    pub depth: bool,
 }
 
 /// Which episode to start: the instance of a split, and what the agent needs observed. A real
