@@ -210,6 +210,19 @@ fn a_stalled_agent_is_stopped_by_the_watchdog() {
 }
 
 #[test]
+fn a_policy_that_reads_depth_is_refused_by_a_colour_camera_before_anything_moves() {
+    use afford2act::types::{Env, ResetOptions};
+    let s = sim_robot();
+    let mut env = connect(&s, false);
+    let needs = Needs { frames: true, depth: true, ..Needs::default() };
+    let e = env.reset(0, &ResetOptions { split: Split::Seen, instance: 0, needs }).err().expect("a colour camera gave depth").to_string();
+    assert!(e.contains("depth") && e.contains("colour only"), "{e}");
+    assert_eq!(s.report().steps, 0);
+    // The same robot serves a colour policy.
+    assert!(env.reset(0, &ResetOptions { split: Split::Seen, instance: 0, needs: Needs { depth: false, ..needs } }).is_ok());
+}
+
+#[test]
 fn a_real_camera_needs_a_calibration_and_a_policy_without_ground_truth() {
     let dir = std::env::temp_dir().join(format!("a2a_replay_gt_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();

@@ -7,6 +7,7 @@ mod common;
 
 mod bad_input;
 mod dagger;
+mod depth;
 mod deploy;
 mod hygiene;
 mod keypoints;

@@ -43,7 +43,7 @@ fn oracle_correspondence_is_exact_on_a_reposed_instance_and_keeps_parts_across_i
     for (split, seed, max_err) in [(Split::Seen, 17u64, 0.1f32), (Split::Unseen, 5, 0.2)] {
         let (world, _, _) = episode::reset(&t, &scene, &robot, split, 0, seed).unwrap();
         let mut view = SceneView::new(&mut r, &world);
-        let obs = observe(&mut r, &mut view, &world, true).unwrap();
+        let obs = observe(&mut r, &mut view, &world, true, false).unwrap();
         let first = pipe.start(&obs, &reference).unwrap();
         let dist = |a: &[f32; 3], b: &[f32; 3]| a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f32>().sqrt();
         let mut errs = Vec::new();
@@ -101,7 +101,7 @@ fn target_keypoints_land_on_what_the_tool_acts_on_and_follow_it_to_a_new_instanc
     }
     let (world, _, _) = episode::reset(&t, &scene, &robot, Split::Unseen, 0, 5).unwrap();
     let mut view = SceneView::new(&mut r, &world);
-    let obs = observe(&mut r, &mut view, &world, true).unwrap();
+    let obs = observe(&mut r, &mut view, &world, true, false).unwrap();
     let first = pipe.start(&obs, &reference).unwrap();
     assert_eq!(first.keypoints.points.len(), 19 + 4);
     for (k, m) in first.matches.iter().enumerate() {
@@ -136,7 +136,7 @@ fn a_prompt_no_part_carries_is_a_clear_error() {
     let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
     let (world, _, _) = episode::reset(&t, &scene, &robot, Split::Seen, 0, 1).unwrap();
     let mut view = SceneView::new(&mut r, &world);
-    let obs = observe(&mut r, &mut view, &world, true).unwrap();
+    let obs = observe(&mut r, &mut view, &world, true, false).unwrap();
     let e = OracleAffordance::region(&obs, "fly_with").unwrap_err().to_string();
     assert!(e.contains("fly_with"), "{e}");
     let mut no_truth = obs.clone();
@@ -204,7 +204,7 @@ fn the_task_workspace_holds_every_instances_affordance_parts_and_cuts_the_robot_
                 let seed = 31 * i as u64 + 7;
                 let (world, _, _) = episode::reset(&t, &scene, &robot, split, i, seed).unwrap();
                 let mut view = SceneView::new(&mut r, &world);
-                let obs = observe(&mut r, &mut view, &world, true).unwrap();
+                let obs = observe(&mut r, &mut view, &world, true, false).unwrap();
                 let (w, h) = (obs.frame.width, obs.frame.height);
                 let roi = ws.roi(&obs.camera, w, h);
                 // The region is a real crop: the gripper hangs above it at reset.

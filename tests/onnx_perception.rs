@@ -40,7 +40,7 @@ fn frames() -> Vec<(String, Observation)> {
         let (t, scene, robot) = common::setup(name);
         let (world, _, _) = episode::reset(&t, &scene, &robot, split, 0, seed).unwrap();
         let mut view = SceneView::new(&mut r, &world);
-        out.push((name.to_string(), observe(&mut r, &mut view, &world, true).unwrap()));
+        out.push((name.to_string(), observe(&mut r, &mut view, &world, true, false).unwrap()));
     }
     out
 }
@@ -91,7 +91,7 @@ fn onnx_heatmaps_features_and_keypoints_equal_the_candle_nets() {
     assert_eq!(px(&ra), px(&rb), "reference anchors");
     let (world, _, _) = episode::reset(&t, &scene, &robot, Split::Unseen, 1, 9).unwrap();
     let mut view = SceneView::new(&mut r, &world);
-    let obs = observe(&mut r, &mut view, &world, true).unwrap();
+    let obs = observe(&mut r, &mut view, &world, true, false).unwrap();
     let ma: Vec<[f32; 2]> = learned.start(&obs, &ra).unwrap().matches.iter().map(|m| m.pixel).collect();
     let mb: Vec<[f32; 2]> = onnx.start(&obs, &ra).unwrap().matches.iter().map(|m| m.pixel).collect();
     assert_eq!(ma, mb, "first-frame matches");

@@ -197,7 +197,7 @@ fn first_frame(r: &mut afford2act::render::Renderer, task: &str) -> (afford2act:
     let robot = std::sync::Arc::new(afford2act::sim::Robot::load(&scene.robot_path()).unwrap());
     let (world, _, _) = afford2act::task::episode::reset(&t, &scene, &robot, Split::Seen, 0, 3).unwrap();
     let mut view = afford2act::sim::view::SceneView::new(r, &world);
-    let obs = afford2act::sim::view::observe(r, &mut view, &world, false).unwrap();
+    let obs = afford2act::sim::view::observe(r, &mut view, &world, false, false).unwrap();
     let roi = afford2act::jobs::keypoints::workspace(&t, &scene, &robot).unwrap().roi(&obs.camera, obs.frame.width, obs.frame.height);
     (obs, roi, t)
 }

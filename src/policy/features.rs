@@ -278,6 +278,45 @@ mod tests {
     }
 
     #[test]
+    fn depth_tokens_read_the_depth_image_at_each_keypoint_and_forward_kinematics_for_the_hand() {
+        use crate::keypoints::Keypoints;
+        use crate::types::{Camera, Frame, Intrinsics, Observation};
+        use nalgebra::Point3;
+        // An 8 x 8 depth image with surfaces at pixel (2, 3) (0.7 m) and (6, 6) (0.9 m).
+        let mut depth = vec![0.0f32; 64];
+        depth[3 * 8 + 2] = 0.7;
+        depth[6 * 8 + 6] = 0.9;
+        let frame = Frame { width: 8, height: 8, rgb: vec![0; 192], depth, ..Frame::empty() };
+        let camera = Camera { intrinsics: Intrinsics { width: 8, height: 8, fx: 8.0, fy: 8.0, cx: 4.0, cy: 4.0 }, pose: crate::math::Iso::identity(), near: 0.05, far: 5.0 };
+        // The hand's point 0.5 m in front of the camera (its optical axis is the base z here).
+        let obs = Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, gripper_position: 0.0, ee_points: vec![Point3::new(0.0, 0.0, 0.5)], t: 0.0, truth: None };
+        // On the surface; one pixel off it (the nearest surface within two pixels); on the far
+        // one; off every surface (the mean of those found); then the hand's point.
+        let pts = vec![[2.5, 3.5], [3.9, 3.2], [6.5, 6.5], [0.2, 7.5], [4.0, 4.0]];
+        let kp = Keypoints { points: pts, confidence: vec![1.0; 5], visible: vec![true; 5], n_object: 4 };
+        let f = KeypointFrame::observed(&kp, &obs);
+        let d = f.depth.clone().unwrap();
+        let want = [0.7, 0.7, 0.9, (0.7 + 0.7 + 0.9) / 3.0, 0.5];
+        assert!(d.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6), "{d:?}");
+        // The token's last two features: the depth, and the depth from the hand's.
+        let c = PolicyConfig { k_object: 4, n_ee: 1, history: 1, depth: true, ..PolicyConfig::default() };
+        let row = token_features(&c, &f, &[&f]).unwrap();
+        assert_eq!(row.len(), 5 * c.token_dim());
+        let tail = |i: usize| &row[(i + 1) * c.token_dim() - 2..(i + 1) * c.token_dim()];
+        assert!((tail(2)[0] - 0.9).abs() < 1e-6 && (tail(2)[1] - 0.4).abs() < 1e-6, "{:?}", tail(2));
+        assert!(tail(4).iter().zip([0.5, 0.0]).all(|(a, b)| (a - b).abs() < 1e-6));
+        // A colour-only frame has no depth, and a depth policy refuses it.
+        let rgb = Observation { frame: Frame { depth: Vec::new(), ..obs.frame.clone() }, ..obs.clone() };
+        let g = KeypointFrame::observed(&kp, &rgb);
+        assert!(g.depth.is_none());
+        let e = token_features(&c, &g, &[&g]).unwrap_err().to_string();
+        assert!(e.contains("depth"), "{e}");
+        // The 2D policy reads the same frame as before.
+        let flat = PolicyConfig { depth: false, ..c.clone() };
+        assert_eq!(token_features(&flat, &f, &[&f]).unwrap(), token_features(&flat, &g, &[&g]).unwrap());
+    }
+
+    #[test]
     fn a_token_carries_its_displacement_since_the_first_frame_when_asked() {
         let c = PolicyConfig { k_object: 1, n_ee: 1, history: 2, since_start: true, ..PolicyConfig::default() };
         assert_eq!(c.token_dim(), PolicyConfig { since_start: false, ..c.clone() }.token_dim() + 2);
