@@ -289,10 +289,10 @@ enum Command {
         /// (where a task places a prop relative to the object, that says where the prop is).
         #[arg(long)]
         since_start: bool,
-        /// Each token also carries its keypoint's depth from a depth camera (the simulated
-        /// camera's depth image; a colour-only real camera refuses such a policy).
+        /// The paper's 2D tokens: without it each token also carries its keypoint's depth from a
+        /// depth camera (the default; a colour-only camera refuses such a policy).
         #[arg(long)]
-        depth: bool,
+        no_depth: bool,
         /// What the head also reads of the robot's TCP: off, rotation, or pose (position and
         /// rotation; base frame). Not given: the task file's `[policy]` table, else off.
         #[arg(long)]
@@ -553,9 +553,9 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, depth, proprio, proprio_held, members, privileged, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, proprio, proprio_held, members, privileged, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, k_target, ..Default::default() } };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, depth, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, depth: !no_depth, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, gate_penalty, dagger, dagger_episodes, ..Default::default() };

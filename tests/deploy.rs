@@ -210,16 +210,26 @@ fn a_stalled_agent_is_stopped_by_the_watchdog() {
 }
 
 #[test]
-fn a_policy_that_reads_depth_is_refused_by_a_colour_camera_before_anything_moves() {
+fn the_emulated_camera_gives_depth_and_a_colour_camera_refuses_a_depth_policy() {
+    use afford2act::real::camera::{FrameSource, ReplaySource};
     use afford2act::types::{Env, ResetOptions};
     let s = sim_robot();
     let mut env = connect(&s, false);
     let needs = Needs { frames: true, depth: true, ..Needs::default() };
-    let e = env.reset(0, &ResetOptions { split: Split::Seen, instance: 0, needs }).err().expect("a colour camera gave depth").to_string();
-    assert!(e.contains("depth") && e.contains("colour only"), "{e}");
-    assert_eq!(s.report().steps, 0);
-    // The same robot serves a colour policy.
-    assert!(env.reset(0, &ResetOptions { split: Split::Seen, instance: 0, needs: Needs { depth: false, ..needs } }).is_ok());
+    let o = env.reset(0, &ResetOptions { split: Split::Seen, instance: 0, needs }).unwrap().observation;
+    assert_eq!(o.frame.depth.len(), (o.frame.width * o.frame.height) as usize);
+    assert!(o.truth.is_none() && o.frame.instance_id.is_empty(), "a depth frame carried ground truth");
+    let o = env.reset(0, &ResetOptions { split: Split::Seen, instance: 0, needs: Needs { depth: false, ..needs } }).unwrap().observation;
+    assert!(o.frame.depth.is_empty());
+    // A replayed (colour) camera: refused on the first frame, naming what is missing.
+    let dir = std::env::temp_dir().join(format!("a2a_replay_depth_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    afford2act::render::frame::write_png(&dir.join("f0.png"), 8, 8, png::ColorType::Rgb, &[90u8; 3 * 64]).unwrap();
+    let mut replay = ReplaySource::open(&dir).unwrap();
+    let e = replay.grab(false, true).err().expect("a colour camera gave depth").to_string();
+    assert!(e.contains("colour only") && e.contains("--no-depth"), "{e}");
+    assert!(replay.grab(false, false).is_ok());
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]

@@ -76,8 +76,10 @@ pub struct PolicyConfig {
     /// that depth relative to the end-effector points' mean (object points from the depth
     /// image at the keypoint, end-effector points from forward kinematics). From one low
     /// external view a centimetre towards the camera moves a point on the table by under a
-    /// pixel; a depth camera resolves it. The paper's tokens are 2D; left out of the file when
-    /// off.
+    /// pixel; a depth camera resolves it. The paper's tokens are 2D. The default since stop 36:
+    /// it won on the validation seeds (`results/validation/depth/`). Left out of the file when
+    /// off, and a file without it is read as off, so checkpoints and cache keys of 2D
+    /// policies stay as they were.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub depth: bool,
 }
@@ -175,7 +177,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: false }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true }
     }
 }
 

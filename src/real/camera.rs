@@ -17,9 +17,15 @@ use crate::error::{Error, Result};
 use crate::math::Iso;
 use crate::types::{Camera, Frame, Intrinsics};
 
+/// What a colour-only camera answers a policy that reads depth.
+pub fn colour_only(camera: &str) -> Error {
+    Error::Runtime(format!("camera {camera} gives colour only, and the policy reads its keypoints' depth (a `depth` policy, the default): use a depth camera, or a policy trained with `--no-depth`"))
+}
+
 pub trait FrameSource: Send {
-    /// The next frame; `truth` asks for ground truth, which only a simulated camera has.
-    fn grab(&mut self, truth: bool) -> Result<(Frame, Option<GroundTruth>)>;
+    /// The next frame; `truth` asks for ground truth, which only a simulated camera has, and
+    /// `depth` for a depth image beside the colour one (`Frame::depth`).
+    fn grab(&mut self, truth: bool, depth: bool) -> Result<(Frame, Option<GroundTruth>)>;
     fn name(&self) -> String;
 }
 
@@ -140,7 +146,10 @@ pub fn read_png(path: &Path) -> Result<Frame> {
 }
 
 impl FrameSource for ReplaySource {
-    fn grab(&mut self, _truth: bool) -> Result<(Frame, Option<GroundTruth>)> {
+    fn grab(&mut self, _truth: bool, depth: bool) -> Result<(Frame, Option<GroundTruth>)> {
+        if depth {
+            return Err(colour_only(&self.name()));
+        }
         if self.next >= self.files.len() {
             if self.strict {
                 return Err(Error::Runtime(format!("replay: the {} frames ran out", self.files.len())));

@@ -53,7 +53,8 @@ pub struct SimReport {
     pub error: Option<String>,
 }
 
-type FrameRequest = (bool, Sender<Result<(Frame, Option<GroundTruth>)>>);
+/// (ground truth, depth, where the frame goes).
+type FrameRequest = (bool, bool, Sender<Result<(Frame, Option<GroundTruth>)>>);
 
 pub struct SimRobot {
     pub rtde: SocketAddr,
@@ -147,8 +148,8 @@ fn controller(cfg: SimRobotConfig, emu: Handle, grip: Arc<GripperEmulator>, repo
     let mut applied = 0i32;
     while !stop.load(Ordering::Relaxed) {
         match requests.recv_timeout(Duration::from_micros(300)) {
-            Ok((truth, reply)) => {
-                let _ = reply.send(env.observe(truth).map(|o| (o.frame, o.truth)));
+            Ok((truth, depth, reply)) => {
+                let _ = reply.send(env.observe_with(truth, depth).map(|o| (o.frame, o.truth)));
                 continue;
             }
             Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
@@ -186,9 +187,9 @@ pub struct SimCamera {
 }
 
 impl FrameSource for SimCamera {
-    fn grab(&mut self, truth: bool) -> Result<(Frame, Option<GroundTruth>)> {
+    fn grab(&mut self, truth: bool, depth: bool) -> Result<(Frame, Option<GroundTruth>)> {
         let (tx, rx) = channel();
-        self.requests.send((truth, tx)).map_err(|_| Error::Runtime("sim camera: the emulated scene has stopped".into()))?;
+        self.requests.send((truth, depth, tx)).map_err(|_| Error::Runtime("sim camera: the emulated scene has stopped".into()))?;
         rx.recv_timeout(Duration::from_secs(30)).map_err(|_| Error::Runtime("sim camera: no frame from the emulated scene".into()))?
     }
 

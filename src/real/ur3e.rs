@@ -307,7 +307,7 @@ impl Ur3eEnv {
         if !self.opts.dry_run && s.program_state == 2 {
             return Err(Error::Runtime(format!("robot at {}: the control program stopped the arm (watchdog or stop)", self.opts.host)));
         }
-        let (frame, truth) = self.source.grab(truth)?;
+        let (frame, truth) = self.source.grab(truth, self.needs.depth)?;
         let k = &self.camera.intrinsics;
         if (frame.width, frame.height) != (k.width, k.height) {
             return Err(Error::Runtime(format!("camera {}: a {}x{} frame, but the calibration is for {}x{}", self.source.name(), frame.width, frame.height, k.width, k.height)));
@@ -371,9 +371,6 @@ impl Ur3eEnv {
 impl Env for Ur3eEnv {
     fn reset(&mut self, _seed: u64, options: &ResetOptions) -> Result<Step> {
         self.needs = options.needs;
-        if options.needs.depth {
-            return Err(Error::Runtime(format!("camera {}: the policy reads its keypoints' depth (a `depth` policy), and this robot's camera gives colour only", self.source.name())));
-        }
         let observation = self.observe(options.needs.truth_first)?;
         Ok(Step { observation, terminated: false, truncated: false, info: Info { step: self.step as usize, ..Info::default() } })
     }

@@ -68,7 +68,10 @@ fn convert(format: PixelFormat, w: usize, h: usize, stride: usize, data: &[u8]) 
 }
 
 impl FrameSource for V4l2Source {
-    fn grab(&mut self, _truth: bool) -> Result<(Frame, Option<GroundTruth>)> {
+    fn grab(&mut self, _truth: bool, depth: bool) -> Result<(Frame, Option<GroundTruth>)> {
+        if depth {
+            return Err(crate::real::camera::colour_only(&self.path.display().to_string()));
+        }
         let (w, h, stride, format) = (self.width as usize, self.height as usize, self.stride, self.format);
         let rgb = self
             .stream

@@ -80,12 +80,19 @@ impl<'a> SimEnv<'a> {
         ep.task.evaluate(&ep.world)
     }
 
-    /// Renders the current frame (and ground truth with `truth`); an error without a renderer.
+    /// Renders the current frame (and ground truth with `truth`, depth when the episode's agent
+    /// asked for it); an error without a renderer.
     pub fn observe(&mut self, truth: bool) -> Result<Observation> {
+        let depth = self.ep.as_ref().is_some_and(|e| e.needs.depth);
+        self.observe_with(truth, depth)
+    }
+
+    /// `observe` with the depth image asked for or not (the emulated robot's camera).
+    pub fn observe_with(&mut self, truth: bool, depth: bool) -> Result<Observation> {
         let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: no episode (reset first)".into()))?;
         match (self.renderer.as_deref_mut(), ep.view.as_mut()) {
             (Some(r), Some(v)) => {
-                let mut obs = view::observe(r, v, &ep.world, truth, ep.needs.depth)?;
+                let mut obs = view::observe(r, v, &ep.world, truth, depth)?;
                 if let Some(t) = obs.truth.as_mut() {
                     t.state = ep.task.expert_reads(&ep.world);
                 }
