@@ -56,7 +56,7 @@ fn a_depth_policy_trains_on_recorded_depth_and_acts_from_depth_frames() {
     let policy = PolicyConfig { depth: true, ..PolicyConfig::default() };
     let tc = TrainConfig { steps: 40, ..TrainConfig::default() };
     let ckpt = train::fit(t.as_ref(), &reference, &demos, &spec, policy.clone(), &tc, &|_, _, _| {}).unwrap();
-    assert_eq!(ckpt.policy.config.token_dim(), PolicyConfig::default().token_dim() + 2);
+    assert_eq!(ckpt.policy.config.token_dim(), PolicyConfig { depth: false, ..PolicyConfig::default() }.token_dim() + 2);
     let l = &ckpt.meta.summary.losses;
     assert!(l.last().unwrap().1 < l[0].1, "{l:?}");
     let dir = std::env::temp_dir().join(format!("afford2act-test-{}-depth", std::process::id()));

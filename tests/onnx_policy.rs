@@ -169,7 +169,7 @@ fn models_that_break_the_contract_or_the_file_are_refused_by_name() {
     // The graph of a K = 15 policy against a K = 10 architecture: the token count differs.
     let k10 = afford2act::policy::PolicyConfig { k_object: 10, ..ckpt.policy.config.clone() };
     let err = OnnxPolicy::load(&onnx, &k10).err().expect("refused").to_string();
-    assert!(err.contains("lift.onnx") && err.contains("input 'tokens'") && err.contains("expected [?, 14, 8]"), "{err}");
+    assert!(err.contains("lift.onnx") && err.contains("input 'tokens'") && err.contains("expected [?, 14, 10]"), "{err}");
     let corrupt = dir.join("corrupt.onnx");
     std::fs::write(&corrupt, b"\x08\x07not a model").unwrap();
     let err = OnnxPolicy::load(&corrupt, &ckpt.policy.config).err().expect("refused").to_string();

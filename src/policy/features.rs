@@ -318,7 +318,7 @@ mod tests {
 
     #[test]
     fn a_token_carries_its_displacement_since_the_first_frame_when_asked() {
-        let c = PolicyConfig { k_object: 1, n_ee: 1, history: 2, since_start: true, ..PolicyConfig::default() };
+        let c = PolicyConfig { k_object: 1, n_ee: 1, history: 2, since_start: true, depth: false, ..PolicyConfig::default() };
         assert_eq!(c.token_dim(), PolicyConfig { since_start: false, ..c.clone() }.token_dim() + 2);
         let (start, prev, cur) = (frame(vec![[0.1, 0.2], [0.0, 0.0]]), frame(vec![[0.3, 0.2], [0.5, 0.5]]), frame(vec![[0.4, -0.1], [0.5, 0.7]]));
         let row = token_features(&c, &start, &[&prev, &cur]).unwrap();
