@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Times one AdamW training step of the gated keypoint transformer in PyTorch on the CPU: the
-same architecture as `src/policy/model.rs` (default PolicyConfig: K = 15 + 4 tokens of 8
-features, d_model 64, 2 heads, 1 pre-norm layer with a 2×d feed-forward, the softmax gate, an
+same architecture as `src/policy/model.rs` (default PolicyConfig: K = 15 + 4 tokens of 10
+features since stop 36's depth tokens, `--feat 8` the 2D tokens the committed figure was
+measured with, d_model 64, 2 heads, 1 pre-norm layer with a 2×d feed-forward, the softmax gate, an
 MLP of 128, delta and gripper heads over a 10-step action chunk; 69,447 parameters) at batch
 128, MSE + 0.5 BCE. `--chunk 1` is the single-step head (61,320 parameters).
 
@@ -68,10 +69,11 @@ def main():
     ap.add_argument("--warmup", type=int, default=30)
     # The default PolicyConfig's 10-step action chunk (1 = the paper's single-step head).
     ap.add_argument("--chunk", type=int, default=10)
+    ap.add_argument("--feat", type=int, default=10)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
-    model = Policy(chunk=a.chunk)
+    model = Policy(feat=a.feat, chunk=a.chunk)
     params = sum(p.numel() for p in model.parameters())
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-4)
     tokens = torch.randn(a.batch, 19, 8)
