@@ -33,8 +33,6 @@ enum Source<'a> {
     Recorded(&'a [f32]),
 }
 
-/// An agent that runs the pipeline on every frame and acts as its source does: the keypoint
-/// trajectory and the actions are the demonstration.
 /// Where the frames' keypoints come from.
 enum Eyes<'a> {
     /// The labeller's own pipeline, matching `Reference` on the first frame.
@@ -44,6 +42,8 @@ enum Eyes<'a> {
     Driver(&'a mut KeypointAgent),
 }
 
+/// An agent that runs the pipeline on every frame and acts as its source does: the keypoint
+/// trajectory and the actions are the demonstration.
 struct Labeller<'a> {
     eyes: Eyes<'a>,
     source: Source<'a>,

@@ -160,7 +160,8 @@ pub fn unrendered(world: &World) -> Observation {
 }
 
 /// Renders the world's camera and assembles the observation; `truth` also renders the
-/// ground-truth buffers and fills `Observation::truth`.
+/// ground-truth buffers and fills `Observation::truth`, `depth` keeps only the depth buffer
+/// (a depth camera's frame, no ground truth).
 pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, truth: bool, depth: bool) -> Result<Observation> {
     view.sync_objects(renderer, world);
     let camera = world.scene().camera.camera();
