@@ -74,6 +74,13 @@ impl Params {
         Params { vars: parts.into_iter().flat_map(|p| p.vars).collect() }
     }
 
+    /// Sets the parameter `name` to zeros (after `init`, so the other tensors keep their
+    /// draws from the stream).
+    pub fn zero(&mut self, name: &str) -> Result<()> {
+        let (_, v) = self.vars.iter().find(|(n, _)| n == name).ok_or_else(|| Error::Runtime(format!("model has no parameter {name}")))?;
+        v.set(&v.as_tensor().zeros_like().map_err(err(name))?).map_err(err(name))
+    }
+
     /// A parameter by name; the names are the model's own fixed list.
     pub fn get(&self, name: &str) -> &Tensor {
         self.vars.iter().find(|(n, _)| n == name).map(|(_, v)| v.as_tensor()).unwrap_or_else(|| panic!("model has no parameter {name}"))

@@ -95,6 +95,9 @@ pub struct Arm {
     pub since_start: Option<bool>,
     /// Tokens also carry their keypoints' depth (train time; `PolicyConfig::depth`).
     pub depth: Option<bool>,
+    /// The gate's weight starts at zero, i.e. uniform token weights (train time;
+    /// `PolicyConfig::gate_zero_init`).
+    pub gate_zero_init: Option<bool>,
     /// What the head also reads of the TCP pose: `"rotation"`, or `true` for the pose (train
     /// time; `PolicyConfig::proprio`).
     pub proprio: Option<crate::policy::Proprio>,
@@ -134,6 +137,7 @@ impl Arm {
             dropout: self.dropout.or(base.dropout),
             since_start: self.since_start.or(base.since_start),
             depth: self.depth.or(base.depth),
+            gate_zero_init: self.gate_zero_init.or(base.gate_zero_init),
             proprio: self.proprio.or(base.proprio),
             proprio_held: self.proprio_held.or(base.proprio_held),
             members: self.members.or(base.members),

@@ -82,6 +82,14 @@ pub struct PolicyConfig {
     /// policies stay as they were.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub depth: bool,
+    /// The gate's weight `w_g` starts at zero, so training starts from uniform token weights
+    /// (the ablation's pooling) and the gate leaves them only where the loss pulls it. With
+    /// `w_g` drawn like the other weights, the scores start with about unit spread over
+    /// LayerNormed tokens, which already concentrates the softmax on about 7 of 19 tokens by
+    /// content before anything is learned. Training only (a trained model reads it from its
+    /// weights); kept in the file for provenance and left out when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub gate_zero_init: bool,
 }
 
 /// Proprioception for the head, in the base frame, standardised with the training
@@ -177,7 +185,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: false }
     }
 }
 
@@ -271,7 +279,7 @@ impl KeypointPolicy {
     /// N(0, 0.1²).
     pub fn init(config: PolicyConfig, seed: u64) -> Result<Self> {
         // One stream for every member: member 0's draws are the single network's.
-        let params = Params::init(&config.all_shapes(), seed, |name, shape| {
+        let mut params = Params::init(&config.all_shapes(), seed, |name, shape| {
             if name.ends_with(".g") {
                 -1.0
             } else if name.ends_with(".b") {
@@ -282,6 +290,11 @@ impl KeypointPolicy {
                 (1.0 / shape[1] as f32).sqrt()
             }
         })?;
+        if config.gate_zero_init && config.gating {
+            for i in 0..config.members() {
+                params.zero(&member_name(i, "gate.w"))?;
+            }
+        }
         Ok(KeypointPolicy { config, params })
     }
 
