@@ -85,8 +85,8 @@ pub struct PolicyConfig {
     /// The gate's weight `w_g` starts at zero, so training starts from uniform token weights
     /// (the ablation's pooling) and the gate leaves them only where the loss pulls it. With
     /// `w_g` drawn like the other weights, the scores start with about unit spread over
-    /// LayerNormed tokens, which already concentrates the softmax on about 7 of 19 tokens by
-    /// content before anything is learned. Training only (a trained model reads it from its
+    /// LayerNormed tokens, which already concentrates the softmax (K_eff about 9.6 of 19 for
+    /// independent unit-spread scores) by content before anything is learned. Training only (a trained model reads it from its
     /// weights); kept in the file for provenance and left out when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub gate_zero_init: bool,
