@@ -293,9 +293,10 @@ enum Command {
         /// depth camera (the default; a colour-only camera refuses such a policy).
         #[arg(long)]
         no_depth: bool,
-        /// The gate's weight starts at zero (uniform token weights at the first step).
+        /// The gate's weight drawn at random like the other weights (before stop 37); without
+        /// it the weight starts at zero, i.e. uniform token weights at the first step.
         #[arg(long)]
-        gate_zero_init: bool,
+        gate_random_init: bool,
         /// What the head also reads of the robot's TCP: off, rotation, or pose (position and
         /// rotation; base frame). Not given: the task file's `[policy]` table, else off.
         #[arg(long)]
@@ -556,9 +557,9 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, gate_zero_init, proprio, proprio_held, members, privileged, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, gate_random_init, proprio, proprio_held, members, privileged, perception, tracker, out } => {
             let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, k_target, ..Default::default() } };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, depth: !no_depth, gate_zero_init: gate_zero_init || afford2act::policy::PolicyConfig::default().gate_zero_init, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, depth: !no_depth, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, gate_penalty, dagger, dagger_episodes, ..Default::default() };

@@ -86,8 +86,11 @@ pub struct PolicyConfig {
     /// (the ablation's pooling) and the gate leaves them only where the loss pulls it. With
     /// `w_g` drawn like the other weights, the scores start with about unit spread over
     /// LayerNormed tokens, which already concentrates the softmax (K_eff about 9.6 of 19 for
-    /// independent unit-spread scores) by content before anything is learned. Training only (a trained model reads it from its
-    /// weights); kept in the file for provenance and left out when off.
+    /// independent unit-spread scores) by content before anything is learned. The default since
+    /// stop 37: it won on the validation seeds (`results/validation/gate_zero_init/`).
+    /// Training only (a trained model reads it from its weights); kept in the file for
+    /// provenance and left out when off, so checkpoints and cache keys of random-start
+    /// policies stay as they were.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub gate_zero_init: bool,
 }
@@ -185,7 +188,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: false }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true }
     }
 }
 
@@ -374,6 +377,36 @@ mod tests {
         let old: PolicyConfig = serde_json::from_value(json).unwrap();
         assert_eq!(old.chunk, 1);
         assert_eq!(old.shapes().iter().find(|s| s.0 == "delta.w").unwrap().1, vec![6, 128]);
+    }
+
+    #[test]
+    fn the_zero_start_gate_weights_tokens_uniformly_and_leaves_every_other_draw_alone() {
+        use super::KeypointPolicy;
+        use candle_core::{Device, Tensor};
+        let zero = PolicyConfig { members: 2, ..PolicyConfig::default() };
+        assert!(zero.gate_zero_init, "the default since stop 37");
+        let random = PolicyConfig { gate_zero_init: false, ..zero.clone() };
+        let (a, b) = (KeypointPolicy::init(zero.clone(), 7).unwrap(), KeypointPolicy::init(random.clone(), 7).unwrap());
+        for (name, t) in a.params.iter() {
+            let (x, y) = (t.flatten_all().unwrap().to_vec1::<f32>().unwrap(), b.params.get(name).flatten_all().unwrap().to_vec1::<f32>().unwrap());
+            if name.ends_with("gate.w") {
+                assert!(x.iter().all(|v| *v == 0.0), "{name}");
+                assert!(y.iter().any(|v| *v != 0.0), "{name} is drawn in the random start");
+            } else {
+                assert_eq!(x, y, "{name}");
+            }
+        }
+        // Uniform weights at the first step whatever the tokens say; the random start's are not.
+        let n = zero.tokens();
+        let tokens = Tensor::randn(0f32, 1.0, (3, n, zero.token_dim()), &Device::Cpu).unwrap();
+        let global = Tensor::zeros((3, 1), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let gate = |p: &KeypointPolicy| p.forward(&tokens, &global).unwrap().gate.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert!(gate(&a).iter().all(|w| (w - 1.0 / n as f32).abs() < 1e-6));
+        assert!(gate(&b).iter().any(|w| (w - 1.0 / n as f32).abs() > 1e-3));
+        // Left out of the file when off, so random-start checkpoints and cache keys read as before.
+        assert!(serde_json::to_value(&random).unwrap().get("gate_zero_init").is_none());
+        let back: PolicyConfig = serde_json::from_value(serde_json::to_value(&zero).unwrap()).unwrap();
+        assert_eq!(back, zero);
     }
 
     #[test]
