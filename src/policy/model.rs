@@ -88,9 +88,9 @@ pub struct PolicyConfig {
     /// LayerNormed tokens, which already concentrates the softmax (K_eff about 9.6 of 19 for
     /// independent unit-spread scores) by content before anything is learned. The default since
     /// stop 37: it won on the validation seeds (`results/validation/gate_zero_init/`).
-    /// Training only (a trained model reads it from its weights); kept in the file for
-    /// provenance and left out when off, so checkpoints and cache keys of random-start
-    /// policies stay as they were.
+    /// No effect without the gate. Training only (a trained model reads it from its
+    /// weights); kept in the file for provenance and left out when off, so checkpoints and
+    /// cache keys of random-start policies stay as they were.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub gate_zero_init: bool,
 }
