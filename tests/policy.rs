@@ -81,8 +81,9 @@ fn gating_off_is_uniform_and_k_eff_is_k() {
         assert!(row.iter().all(|&v| (v - 1.0 / 19.0).abs() < 1e-6));
         assert!((k_eff(row) - 19.0).abs() < 1e-3);
     }
-    // With the gate, weights are a distribution that depends on the input.
-    let p = KeypointPolicy::init(PolicyConfig::default(), 1).unwrap();
+    // With the gate, weights are a distribution that depends on the input (once its weight is
+    // not zero: the default zero start is uniform at the first step, see `policy::model`).
+    let p = KeypointPolicy::init(PolicyConfig { gate_zero_init: false, ..PolicyConfig::default() }, 1).unwrap();
     let w = p.forward(&x, &g).unwrap().gate.to_vec2::<f32>().unwrap();
     assert!((w[0].iter().sum::<f32>() - 1.0).abs() < 1e-5);
     assert!(w[0].iter().zip(&w[0][1..]).any(|(a, b)| (a - b).abs() > 1e-6));
