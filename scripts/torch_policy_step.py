@@ -3,8 +3,8 @@
 same architecture as `src/policy/model.rs` (default PolicyConfig: K = 15 + 4 tokens of 10
 features since stop 36's depth tokens, `--feat 8` the 2D tokens the committed figure was
 measured with, d_model 64, 2 heads, 1 pre-norm layer with a 2×d feed-forward, the softmax gate, an
-MLP of 128, delta and gripper heads over a 10-step action chunk; 69,447 parameters) at batch
-128, MSE + 0.5 BCE. `--chunk 1` is the single-step head (61,320 parameters).
+MLP of 128, delta and gripper heads over a 10-step action chunk; 69,575 parameters, 69,447
+with `--feat 8`) at batch 128, MSE + 0.5 BCE. `--chunk 1` is the single-step head (61,320 parameters).
 
 It is the reference figure of issue 17 ("at most PyTorch's time per step"), printed as JSON for
 `scripts/policy_step_vs_torch.sh`. Optional and never run in CI: it needs torch, installed in
@@ -76,7 +76,7 @@ def main():
     model = Policy(feat=a.feat, chunk=a.chunk)
     params = sum(p.numel() for p in model.parameters())
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3, weight_decay=1e-4)
-    tokens = torch.randn(a.batch, 19, 8)
+    tokens = torch.randn(a.batch, 19, a.feat)
     glob = (torch.rand(a.batch, 1) > 0.5).float()
     delta = torch.randn(a.batch, 6 * a.chunk)
     grip = torch.rand(a.batch, a.chunk)
