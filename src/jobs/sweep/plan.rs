@@ -391,6 +391,12 @@ mod tests {
         assert!(serde_json::to_value(&c.train).unwrap().get("gate_penalty").is_none(), "{json}");
         assert_eq!(model_spec(&Arm { gate_penalty: Some(0.1), ..Arm::default() }, &none).train.gate_penalty, 0.1);
         assert_eq!(describe(&Arm { gate_penalty: Some(0.1), ..Arm::default() }, &Arm::default(), &none), "gate penalty 0.1");
+        // The gate's zero start is the default; an arm pinning the random start leaves it out
+        // of the key (as the specs made before stop 37 do).
+        assert!(model_spec(&Arm::default(), &none).policy.gate_zero_init);
+        let random = model_spec(&Arm { gate_zero_init: Some(false), ..Arm::default() }, &none);
+        assert!(serde_json::to_value(&random.policy).unwrap().get("gate_zero_init").is_none());
+        assert_eq!(describe(&Arm { gate_zero_init: Some(true), ..Arm::default() }, &Arm { gate_zero_init: Some(false), ..Arm::default() }, &none), "the gate starts uniform (zero weight)");
         assert!(serde_json::to_value(&c.train).unwrap().get("dagger").is_none(), "{json}");
         let d = Arm { dagger: Some(2), dagger_episodes: Some(20), ..Arm::default() };
         assert_eq!((model_spec(&d, &none).train.dagger, model_spec(&d, &none).train.dagger_episodes), (2, 20));
