@@ -279,7 +279,8 @@ pub struct KeypointPolicy {
 
 impl KeypointPolicy {
     /// Seeded init: weights N(0, 1/fan_in), biases 0, LayerNorm gains 1, index embedding
-    /// N(0, 0.1²).
+    /// N(0, 0.1²); with `gate_zero_init` the gate's weight is then zeroed (drawn first, so the
+    /// stream and every other tensor stay the random start's).
     pub fn init(config: PolicyConfig, seed: u64) -> Result<Self> {
         // One stream for every member: member 0's draws are the single network's.
         let mut params = Params::init(&config.all_shapes(), seed, |name, shape| {
