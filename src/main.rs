@@ -313,6 +313,10 @@ enum Command {
         /// crumbs) join the object tokens (simulation only).
         #[arg(long)]
         privileged: bool,
+        /// With --privileged, only the object's pose ("object") or only the other state
+        /// points ("others").
+        #[arg(long, requires = "privileged")]
+        privileged_subset: Option<keypoints::PrivilegedSubset>,
         #[arg(long, default_value = "oracle")]
         perception: String,
         #[arg(long, default_value = "lk")]
@@ -557,8 +561,8 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, gate_random_init, proprio, proprio_held, members, privileged, perception, tracker, out } => {
-            let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, k_target, ..Default::default() } };
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
+            let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, k_target, ..Default::default() } };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, depth: !no_depth, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));

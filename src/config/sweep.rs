@@ -109,6 +109,9 @@ pub struct Arm {
     /// The observability diagnostic: the expert's state points join the tokens (train and
     /// test time; `PipelineConfig::privileged`).
     pub privileged: Option<bool>,
+    /// With `privileged`, only the object's pose (`"object"`) or only the other state points
+    /// (`"others"`; `PipelineConfig::privileged_subset`).
+    pub privileged_subset: Option<crate::keypoints::PrivilegedSubset>,
 }
 
 impl Arm {
@@ -142,6 +145,7 @@ impl Arm {
             proprio_held: self.proprio_held.or(base.proprio_held),
             members: self.members.or(base.members),
             privileged: self.privileged.or(base.privileged),
+            privileged_subset: self.privileged_subset.or(base.privileged_subset),
         }
     }
 

@@ -81,6 +81,11 @@ pub struct PipelineConfig {
     /// benchmark row. Left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub privileged: bool,
+    /// With `privileged`, only part of the expert's state points (the diagnostic's split of
+    /// what the privileged learner needs); `None`, all of them. Left out of the file when
+    /// `None`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub privileged_subset: Option<PrivilegedSubset>,
     /// Keypoints on each of the task's target prompts (`Prompts::targets`: what the tool acts
     /// on), after the `k_object` on its canonical prompts; they are tracked and tokenised like
     /// the others. 0 (the default) is the paper's pipeline: no targets. Left out of the file
@@ -89,13 +94,45 @@ pub struct PipelineConfig {
     pub k_target: usize,
 }
 
+/// A part of the expert's state points (`TaskSpec::expert_reads`): the task's object's pose
+/// (the first two points, its centre and a point along its x axis) or everything else (the
+/// props' poses and what a task adds, such as sweep's crumbs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PrivilegedSubset {
+    Object,
+    Others,
+}
+
+impl PrivilegedSubset {
+    /// The points of `state` this subset keeps.
+    pub fn select<T>(self, state: &[T]) -> &[T] {
+        let split = state.len().min(2);
+        match self {
+            PrivilegedSubset::Object => &state[..split],
+            PrivilegedSubset::Others => &state[split..],
+        }
+    }
+}
+
+impl std::str::FromStr for PrivilegedSubset {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "object" => Ok(PrivilegedSubset::Object),
+            "others" => Ok(PrivilegedSubset::Others),
+            _ => Err(format!("unknown privileged subset {s:?} (expected \"object\" or \"others\")")),
+        }
+    }
+}
+
 fn is_zero(v: &usize) -> bool {
     *v == 0
 }
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false, k_target: 0 }
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false, privileged_subset: None, k_target: 0 }
     }
 }
 
@@ -409,10 +446,14 @@ impl Pipeline {
             return Ok(s);
         }
         let truth = obs.truth.as_ref().ok_or_else(|| Error::Runtime("privileged perception needs the simulator's ground truth with every frame".into()))?;
-        if truth.state.is_empty() {
-            return Err(Error::Runtime("privileged perception: the environment gave no task state points".into()));
+        let points = match self.config.privileged_subset {
+            Some(part) => part.select(&truth.state),
+            None => &truth.state[..],
+        };
+        if points.is_empty() {
+            return Err(Error::Runtime(format!("privileged perception: the environment gave no task state points{}", self.config.privileged_subset.map(|p| format!(" in the {p:?} subset")).unwrap_or_default())));
         }
-        push_projected(obs, &truth.state, &mut s);
+        push_projected(obs, points, &mut s);
         Ok(s)
     }
 }

@@ -93,7 +93,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     let (proprio, proprio_held) = task.resolve(a.proprio, a.proprio_held);
     ModelSpec {
         demos: a.demos.unwrap_or(40),
-        perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), k_target: a.k_target.unwrap_or(0), ..Default::default() } },
+        perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target: a.k_target.unwrap_or(0), ..Default::default() } },
         policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), depth: a.depth.unwrap_or(pc.depth), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), ..tc },
     }
@@ -183,6 +183,13 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if m.perception.config.privileged != c.perception.config.privileged {
         out.push(if m.perception.config.privileged { "privileged state tokens".into() } else { "keypoints only".into() });
+    }
+    if m.perception.config.privileged_subset != c.perception.config.privileged_subset {
+        out.push(match m.perception.config.privileged_subset {
+            Some(crate::keypoints::PrivilegedSubset::Object) => "only the object's privileged pose".into(),
+            Some(crate::keypoints::PrivilegedSubset::Others) => "only the privileged points beyond the object's pose".into(),
+            None => "all privileged state points".into(),
+        });
     }
     if m.train.dart != c.train.dart {
         out.push(format!("DART noise {} mm", m.train.dart * 1e3));
