@@ -513,6 +513,22 @@ mod tests {
     }
 
     #[test]
+    fn a_privileged_subset_keeps_the_objects_pose_or_the_rest() {
+        let state = [0, 1, 2, 3, 4, 5];
+        assert_eq!(PrivilegedSubset::Object.select(&state), &[0, 1]);
+        assert_eq!(PrivilegedSubset::Others.select(&state), &[2, 3, 4, 5]);
+        assert!(PrivilegedSubset::Others.select(&state[..2]).is_empty());
+        assert_eq!("others".parse::<PrivilegedSubset>(), Ok(PrivilegedSubset::Others));
+        assert!("knife".parse::<PrivilegedSubset>().unwrap_err().contains("\"knife\""));
+        // Off, the field is not written, so the checkpoints and cache keys made before it read
+        // as they did; on, it round-trips.
+        assert!(!serde_json::to_string(&PipelineConfig::default()).unwrap().contains("subset"));
+        let c = PipelineConfig { privileged: true, privileged_subset: Some(PrivilegedSubset::Object), ..Default::default() };
+        let back: PipelineConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back.privileged_subset, Some(PrivilegedSubset::Object));
+    }
+
+    #[test]
     fn the_mask_is_looked_for_inside_the_region_only() {
         let (w, h) = (32u32, 32u32);
         let frame = Frame { width: w, height: h, rgb: vec![0; (3 * w * h) as usize], depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };

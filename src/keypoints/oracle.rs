@@ -23,7 +23,7 @@ impl OracleAffordance {
     pub fn region(obs: &Observation, prompt: &str) -> Result<Heatmap> {
         let gt = truth(obs)?;
         let label = normalize_prompt(prompt);
-        if !gt.parts.iter().any(|p| p.affordances.iter().any(|a| normalize_prompt(a) == label)) {
+        if !gt.parts.iter().any(|p| p.names(&label)) {
             return Err(Error::Runtime(format!("prompt '{prompt}': no object part in the scene is labelled '{label}'")));
         }
         let f = &obs.frame;
@@ -34,7 +34,8 @@ impl OracleAffordance {
             .instance_id
             .iter()
             .zip(&f.part_id)
-            .map(|(&i, &p)| gt.part(i, p).is_some_and(|t| t.affordances.iter().any(|a| normalize_prompt(a) == label)) as u8 as f32)
+            .enumerate()
+            .map(|(k, (&i, &p))| gt.part(i, p).is_some_and(|t| t.affords(&label, f.surface_coord.get(k).copied())) as u8 as f32)
             .collect();
         Heatmap::new(f.width, f.height, data)
     }

@@ -184,6 +184,7 @@ pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, tru
                     family: spec.family.clone(),
                     part: p.name.clone(),
                     affordances: p.affordances.clone(),
+                    regions: p.regions.clone(),
                     pose,
                 })
             })

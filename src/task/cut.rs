@@ -23,12 +23,16 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::ImpulseJointHandle;
 
 use crate::config::task::TaskConfig;
-use crate::types::Action;
+use crate::types::{Action, AffordanceRegion};
 use crate::error::Result;
 use crate::sim::objects::ObjectSpec;
 use crate::sim::{ObjectId, World};
 use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing, tool_grasp_point};
 use crate::task::{TaskSpec, TaskState, prop, required_part, sample_xy};
+
+/// The seam band's width as a share of a food half's length across the seam (about 8 mm, two to
+/// three pixels of the default camera).
+const SEAM_BAND: f32 = 0.8;
 
 pub struct Cut {
     cfg: TaskConfig,
@@ -97,6 +101,12 @@ impl TaskSpec for Cut {
         let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
         let mut a = (*food_spec).clone();
         a.name = "food_a".into();
+        // Where to cut, for the oracle's target prompt: the band of the first half's top along
+        // the seam (its +x face, canonical x = 1). On one half only: the halves are mirror
+        // copies whose canonical coordinates coincide, so points on both would match either.
+        for part in &mut a.parts {
+            part.regions.push(AffordanceRegion { label: "seam".into(), axis: 0, from: SEAM_BAND, to: 1.0 });
+        }
         let mut b = (*food_spec).clone();
         b.name = "food_b".into();
         let ha = world.add_resting(Arc::new(a), x, y, yaw, 0.0)?;

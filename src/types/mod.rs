@@ -106,8 +106,40 @@ pub struct PartTruth {
     pub family: String,
     pub part: String,
     pub affordances: Vec<String>,
+    /// Affordances that hold on only part of the part's surface.
+    pub regions: Vec<AffordanceRegion>,
     /// The object's pose in the base frame.
     pub pose: Iso,
+}
+
+impl PartTruth {
+    /// Whether the affordance `label` (normalised) holds at the surface point `coord` of this
+    /// part (`Frame::surface_coord`).
+    pub fn affords(&self, label: &str, coord: Option<[f32; 3]>) -> bool {
+        self.affordances.iter().any(|a| normalize_prompt(a) == label) || self.regions.iter().any(|r| normalize_prompt(&r.label) == label && coord.is_some_and(|c| r.contains(c)))
+    }
+
+    /// Whether any of this part's surface carries `label` (normalised).
+    pub fn names(&self, label: &str) -> bool {
+        self.affordances.iter().chain(self.regions.iter().map(|r| &r.label)).any(|a| normalize_prompt(a) == label)
+    }
+}
+
+/// An affordance on the band of a part's surface where the canonical coordinate on `axis`
+/// (`Frame::surface_coord`, normalised to [0, 1] over the part) lies in `[from, to]`: the
+/// strip along cut's seam, say, which is a face's edge rather than a whole part.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AffordanceRegion {
+    pub label: String,
+    pub axis: usize,
+    pub from: f32,
+    pub to: f32,
+}
+
+impl AffordanceRegion {
+    pub fn contains(&self, coord: [f32; 3]) -> bool {
+        coord.get(self.axis).is_some_and(|&v| v >= self.from && v <= self.to)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Default)]

@@ -393,6 +393,10 @@ mod tests {
         assert_eq!((m.policy.chunk, m.policy.history, m.train.dart), (10, 10, 0.003));
         assert_eq!(describe(&Arm { chunk: Some(10), ..Arm::default() }, &Arm { chunk: Some(1), ..Arm::default() }, &none), "chunk 10 (temporal ensemble)");
         assert_eq!(describe(&Arm { privileged: Some(true), ..Arm::default() }, &Arm::default(), &none), "privileged state tokens");
+        let knife = Arm { privileged: Some(true), privileged_subset: Some(crate::keypoints::PrivilegedSubset::Object), ..Arm::default() };
+        assert_eq!(describe(&knife, &Arm { privileged: Some(true), ..Arm::default() }, &none), "only the object's privileged pose");
+        let spec = serde_json::to_string(&model_spec(&knife, &none)).unwrap();
+        assert!(spec.contains("\"privileged_subset\":\"object\""), "{spec}");
         assert_eq!(describe(&Arm { dart: Some(0.003), ..Arm::default() }, &Arm::default(), &none), "DART noise 3 mm");
         // The gate penalty trains its own policy; off, it stays out of the key.
         assert!(serde_json::to_value(&c.train).unwrap().get("gate_penalty").is_none(), "{json}");

@@ -24,7 +24,7 @@ fn rot(x: f64, y: f64, z: f64, axis: Vector3<f64>, angle: f64) -> Iso {
 }
 
 fn part(name: &str, affordances: &[&str], geoms: Vec<Geom>, color: [f32; 3], density: f64) -> Part {
-    Part { name: name.into(), affordances: affordances.iter().map(|s| s.to_string()).collect(), geoms, color, density }
+    Part { name: name.into(), affordances: affordances.iter().map(|s| s.to_string()).collect(), regions: Vec::new(), geoms, color, density }
 }
 
 fn colour(rng: &mut ChaCha8Rng, palette: &[[f32; 3]]) -> [f32; 3] {

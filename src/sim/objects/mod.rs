@@ -59,6 +59,9 @@ impl Geom {
 pub struct Part {
     pub name: String,
     pub affordances: Vec<String>,
+    /// Affordances on a band of the part's surface only (the oracle's regions; render and
+    /// physics never read them).
+    pub regions: Vec<crate::types::AffordanceRegion>,
     pub geoms: Vec<Geom>,
     pub color: [f32; 3],
     /// kg/m^3 of this part's collision volume.
@@ -147,7 +150,7 @@ impl ObjectSpec {
         ObjectSpec {
             family: "primitive".into(),
             name: o.name.clone(),
-            parts: vec![Part { name: "body".into(), affordances: vec!["hold".into()], geoms: vec![Geom::both(prim, Iso::identity())], color: o.color, density }],
+            parts: vec![Part { name: "body".into(), affordances: vec!["hold".into()], regions: Vec::new(), geoms: vec![Geom::both(prim, Iso::identity())], color: o.color, density }],
             friction: o.friction,
             kind: BodyKind::Dynamic,
         }
