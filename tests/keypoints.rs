@@ -75,16 +75,24 @@ fn oracle_correspondence_is_exact_on_a_reposed_instance_and_keeps_parts_across_i
 }
 
 #[test]
-fn target_keypoints_land_on_what_the_tool_acts_on_and_follow_it_to_a_new_instance() {
-    // Cut's target prompt "food": 4 anchors on the food after the knife's 15, and the matches on
-    // an unseen knife's scene stay on the food, read from the rendered part ids.
+fn target_keypoints_land_on_the_seam_and_follow_it_to_a_new_instance() {
+    // Cut's target prompt "seam": 4 anchors after the knife's 15, on the band of the first food
+    // half along the seam; the matches on an unseen knife's scene stay there. Checked in metric
+    // space: each point, lifted with the depth buffer, lies within 1 cm of the seam plane (the
+    // first half's local x = 0, from its pose) and on the food's top.
     let (t, scene, robot) = setup("cut");
-    assert_eq!(t.config().prompts.targets, ["food"]);
+    assert_eq!(t.config().prompts.targets, ["seam"]);
     let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
-    let on = |obs: &afford2act::types::Observation, p: [f32; 2]| {
-        let i = obs.frame.index(p[0] as u32, p[1] as u32);
-        let truth = obs.truth.as_ref().unwrap().part(obs.frame.instance_id[i], obs.frame.part_id[i]);
-        truth.map(|t| (t.family.clone(), t.affordances.contains(&"food".to_string())))
+    // (object, distance from the seam plane, height above the table) of the surface at `p`.
+    let at = |obs: &afford2act::types::Observation, p: [f32; 2]| {
+        let f = &obs.frame;
+        let i = f.index(p[0] as u32, p[1] as u32);
+        let truth = obs.truth.as_ref().unwrap();
+        let part = truth.part(f.instance_id[i], f.part_id[i])?;
+        let seam = truth.parts.iter().find(|q| q.object == "food_a").expect("the first food half").pose;
+        let world = obs.camera.unproject(p[0] as f64, p[1] as f64, f.depth[i] as f64);
+        let local = seam.inverse_transform_point(&world);
+        Some((part.object.clone(), local.x.abs(), world.z))
     };
     let mut plain = Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap();
     let (base, _) = kpeval::reference(&t, &scene, &robot, &mut plain, &mut r).unwrap();
@@ -92,12 +100,20 @@ fn target_keypoints_land_on_what_the_tool_acts_on_and_follow_it_to_a_new_instanc
     let mut pipe = Pipeline::oracle(PipelineConfig { k_target: 4, ..Default::default() }, "oracle").unwrap();
     let (reference, ref_obs) = kpeval::reference(&t, &scene, &robot, &mut pipe, &mut r).unwrap();
     assert_eq!(reference.anchors.len(), 19);
-    assert_eq!(reference.targets, ["food"]);
-    assert_eq!(reference.prompts, ["cut_with", "food"]);
+    assert_eq!(reference.targets, ["seam"]);
+    assert_eq!(reference.prompts, ["cut_with", "seam"]);
+    let check = |obs: &afford2act::types::Observation, k: usize, p: [f32; 2], what: &str| {
+        let (object, off, z) = at(obs, p).unwrap_or_else(|| panic!("{what} {k} off every object"));
+        if k >= 15 {
+            assert_eq!(object, "food_a", "{what} {k}");
+            assert!(off < 0.01 && z > 0.03, "{what} {k}: {off} m from the seam plane, {z} m high");
+        } else {
+            assert!(!object.starts_with("food"), "{what} {k} on {object}");
+        }
+    };
     for (k, a) in reference.anchors.iter().enumerate() {
-        let (family, food) = on(&ref_obs, a.pixel).expect("an anchor on an object part");
-        assert_eq!(food, k >= 15, "anchor {k} on {family}");
-        assert_eq!(a.prompt, if k >= 15 { "food" } else { "cut_with" });
+        check(&ref_obs, k, a.pixel, "anchor");
+        assert_eq!(a.prompt, if k >= 15 { "seam" } else { "cut_with" });
     }
     let (world, _, _) = episode::reset(&t, &scene, &robot, Split::Unseen, 0, 5).unwrap();
     let mut view = SceneView::new(&mut r, &world);
@@ -105,15 +121,14 @@ fn target_keypoints_land_on_what_the_tool_acts_on_and_follow_it_to_a_new_instanc
     let first = pipe.start(&obs, &reference).unwrap();
     assert_eq!(first.keypoints.points.len(), 19 + 4);
     for (k, m) in first.matches.iter().enumerate() {
-        let (family, food) = on(&obs, m.pixel).expect("a match on an object part");
-        assert_eq!(food, k >= 15, "match {k} on {family}");
+        check(&obs, k, m.pixel, "match");
     }
-    // The learned net knows only its training labels: "food" would ground to one of them, a
-    // part of the knife, so it is refused by name.
+    // The learned net knows only its training labels, and "seam" is none of them: refused by
+    // name rather than grounded to a part of the knife.
     let spec = afford2act::keypoints::PerceptionSpec { perception: "learned".into(), tracker: "lk".into(), config: PipelineConfig { k_target: 4, ..Default::default() } };
     let mut learned = spec.build().unwrap();
     let err = kpeval::reference(&t, &scene, &robot, &mut learned, &mut r).err().expect("a target outside the net's labels").to_string();
-    assert!(err.contains("target prompt 'food' is not a label of the learned affordance backend") && err.contains("cut"), "{err}");
+    assert!(err.contains("target prompt 'seam' is not a label of the learned affordance backend") && err.contains("cut"), "{err}");
 }
 
 #[test]

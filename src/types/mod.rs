@@ -377,7 +377,19 @@ pub fn normalize_prompt(p: &str) -> String {
 
 #[cfg(test)]
 mod tests {
-    use super::Rubric;
+    use super::{AffordanceRegion, PartTruth, Rubric};
+
+    #[test]
+    fn a_region_affordance_holds_only_on_its_band_of_the_part() {
+        let band = AffordanceRegion { label: "Seam".into(), axis: 0, from: 0.8, to: 1.0 };
+        let part = PartTruth { instance_id: 16, part_id: 1, object: "food_a".into(), family: "food".into(), part: "body".into(), affordances: vec!["food".into()], regions: vec![band], pose: crate::math::Iso::identity() };
+        // The whole-part label holds everywhere, the band's only where x is in [0.8, 1].
+        assert!(part.affords("food", Some([0.1, 0.5, 0.5])));
+        assert!(part.affords("seam", Some([0.9, 0.2, 1.0])) && part.affords("seam", Some([0.8, 0.0, 0.0])));
+        assert!(!part.affords("seam", Some([0.79, 0.5, 1.0])));
+        assert!(!part.affords("seam", None), "no surface coordinate, no band");
+        assert!(part.names("seam") && part.names("food") && !part.names("cut_with"));
+    }
 
     #[test]
     fn sub_goals_count_only_after_every_earlier_one() {
