@@ -37,6 +37,9 @@ pub const TRACKERS: &[(&str, MakeTracker)] = &[
     ("lk", |features| lucas_kanade(features, LkParams::default())),
     // The ablation of the in-hand prior.
     ("lk-nohand", |features| lucas_kanade(features, LkParams { hand_radius: 0.0, ..LkParams::default() })),
+    // Occlusion by depth: a free point does not follow a surface that comes nearer the camera
+    // than it by more than 1 cm (needs the depth image; without one it is "lk").
+    ("lk-depth", |features| lucas_kanade(features, LkParams { occlusion_depth: 0.01, ..LkParams::default() })),
 ];
 
 /// `--perception` names: which affordance and which feature backend each runs. The

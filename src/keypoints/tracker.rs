@@ -147,12 +147,25 @@ pub struct LkParams {
     /// In hand, a track farther than this (px) from where the hand puts the point followed the
     /// background, and the hand's placement is kept.
     pub hand_tolerance: f32,
+    /// With a depth image: a point not in hand whose track lands on a surface nearer the
+    /// camera than where it was last confirmed by more than this (m) is occluded (an arm or a
+    /// tool passing over it) and is not moved onto the occluder; 0 turns the check off.
+    pub occlusion_depth: f32,
 }
 
 impl Default for LkParams {
     fn default() -> Self {
-        LkParams { levels: 3, radius: 5, iterations: 12, fb_threshold: 1.0, hand_radius: 24.0, hand_tolerance: 1.0 }
+        LkParams { levels: 3, radius: 5, iterations: 12, fb_threshold: 1.0, hand_radius: 24.0, hand_tolerance: 1.0, occlusion_depth: 0.0 }
     }
+}
+
+/// The depth (m) of the frame's surface under `p`, `None` off the frame or off every surface.
+fn depth_at(depth: &[f32], width: usize, height: usize, p: [f32; 2]) -> Option<f32> {
+    let (x, y) = (p[0].floor(), p[1].floor());
+    if x < 0.0 || y < 0.0 || x as usize >= width || y as usize >= height {
+        return None;
+    }
+    depth.get(y as usize * width + x as usize).copied().filter(|&d| d > 0.0)
 }
 
 /// One pyramid level: the image and its gradients.
@@ -237,11 +250,15 @@ pub struct LucasKanade {
     in_hand: Vec<bool>,
     /// Each in-hand point's place in the TCP frame.
     anchors: Vec<Option<nalgebra::Point3<f64>>>,
+    /// The next frame's depth image (`occlusion_depth`), and each point's depth where it was
+    /// last confirmed (None: unknown, e.g. while carried).
+    depth: Option<Vec<f32>>,
+    confirmed_depth: Vec<Option<f32>>,
 }
 
 impl LucasKanade {
     pub fn new(params: LkParams) -> Self {
-        LucasKanade { params, prev: Vec::new(), state: TrackState { points: Vec::new(), visible: Vec::new(), confidence: Vec::new() }, groups: Vec::new(), hand: None, in_hand: Vec::new(), anchors: Vec::new() }
+        LucasKanade { params, prev: Vec::new(), state: TrackState { points: Vec::new(), visible: Vec::new(), confidence: Vec::new() }, groups: Vec::new(), hand: None, in_hand: Vec::new(), anchors: Vec::new(), depth: None, confirmed_depth: Vec::new() }
     }
 
     /// One step on grey images (what `track` does after converting the frame), without the
@@ -284,6 +301,8 @@ impl LucasKanade {
             self.update_in_hand(hd);
         }
         let n = self.state.points.len();
+        let depth_frame = self.depth.take();
+        let depth = depth_frame.as_deref();
         let mut pts = self.state.points.clone();
         let mut vis = vec![false; n];
         let mut conf = vec![0.0; n];
@@ -299,7 +318,17 @@ impl LucasKanade {
             // In hand, a track far from where the hand puts the point followed the background
             // (a blade's window is mostly table), not the object.
             let with_hand = carried[i].is_none_or(|c| (fwd[0] - c[0]).hypot(fwd[1] - c[1]) <= self.params.hand_tolerance);
+            // Something came between the camera and a free point: the track followed the
+            // occluder's texture, not the point.
+            let now = depth.and_then(|d| depth_at(d, nb[0].img.width, nb[0].img.height, fwd));
+            let occluded = carried[i].is_none() && self.params.occlusion_depth > 0.0 && matches!((now, self.confirmed_depth.get(i).copied().flatten()), (Some(d), Some(r)) if d < r - self.params.occlusion_depth);
+            if occluded {
+                continue;
+            }
             if fb <= self.params.fb_threshold && inside && with_hand {
+                if carried[i].is_none() && now.is_some() && i < self.confirmed_depth.len() {
+                    self.confirmed_depth[i] = now;
+                }
                 pts[i] = fwd;
                 vis[i] = true;
                 conf[i] = (1.0 - fb / self.params.fb_threshold).clamp(0.05, 1.0);
@@ -312,6 +341,9 @@ impl LucasKanade {
         // A point in hand the image did not confirm is where the kinematics put it: known, at a
         // lower confidence than a confirmed track.
         for i in 0..n {
+            if carried[i].is_some() && i < self.confirmed_depth.len() {
+                self.confirmed_depth[i] = None;
+            }
             if let (Some(c), false) = (carried[i], vis[i]) {
                 pts[i] = c;
                 vis[i] = true;
@@ -356,6 +388,7 @@ impl LucasKanade {
         self.in_hand = vec![false; self.groups.iter().max().map_or(0, |g| g + 1)];
         self.anchors = vec![None; points.len()];
         self.hand = None;
+        self.confirmed_depth = vec![None; points.len()];
         self.state = TrackState { points: points.to_vec(), visible: vec![true; points.len()], confidence: vec![1.0; points.len()] };
     }
 }
@@ -364,6 +397,10 @@ impl PointTracker for LucasKanade {
     fn init(&mut self, obs: &crate::types::Observation, points: &[[f32; 2]], groups: &[usize]) -> Result<()> {
         self.start(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?, points, groups);
         self.hand = Some(Hand::of(obs));
+        if self.params.occlusion_depth > 0.0 && !obs.frame.depth.is_empty() {
+            let (w, h) = (obs.frame.width as usize, obs.frame.height as usize);
+            self.confirmed_depth = points.iter().map(|&p| depth_at(&obs.frame.depth, w, h, p)).collect();
+        }
         Ok(())
     }
 
@@ -371,11 +408,19 @@ impl PointTracker for LucasKanade {
         if self.prev.is_empty() {
             return Err(Error::Runtime("tracker used before init".into()));
         }
+        if self.params.occlusion_depth > 0.0 && !obs.frame.depth.is_empty() {
+            self.depth = Some(obs.frame.depth.clone());
+        }
         Ok(self.step_with(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?, Some(Hand::of(obs))))
     }
 
     fn name(&self) -> &'static str {
-        if self.params.hand_radius > 0.0 { "lucas-kanade" } else { "lucas-kanade-nohand" }
+        match (self.params.hand_radius > 0.0, self.params.occlusion_depth > 0.0) {
+            (true, false) => "lucas-kanade",
+            (false, false) => "lucas-kanade-nohand",
+            (true, true) => "lucas-kanade-depth",
+            (false, true) => "lucas-kanade-nohand-depth",
+        }
     }
 }
 
