@@ -471,6 +471,50 @@ mod tests {
     }
 
     #[test]
+    fn a_free_point_does_not_follow_an_occluder_that_the_depth_image_shows_nearer() {
+        // A still table at 1 m; from the second frame a textured occluder 10 cm nearer covers
+        // the point, then slides 3 px right. Plain Lucas-Kanade follows the occluder's texture;
+        // with the depth check the point stays where the table is, reported unseen, and is
+        // tracked again once the occluder has gone.
+        let (w, h) = (120usize, 120usize);
+        let table = texture(w, h, 0.0, 0.0);
+        // The frame with the occluder's left edge at x0 (it spans 40 x 40 px round the point).
+        let frame = |x0: f32| {
+            let occ = texture(w, h, 37.0 + x0, 11.0);
+            let mut img = table.clone();
+            let mut depth = vec![1.0f32; w * h];
+            for y in 40..80 {
+                for x in 0..w {
+                    if (x as f32) >= x0 && (x as f32) < x0 + 40.0 {
+                        img.data[y * w + x] = occ.data[y * w + x];
+                        depth[y * w + x] = 0.9;
+                    }
+                }
+            }
+            (img, depth)
+        };
+        let p = [60.0f32, 60.0];
+        let run = |occlusion_depth: f32| {
+            let mut lk = LucasKanade::new(LkParams { occlusion_depth, ..LkParams::default() });
+            lk.start(table.clone(), &[p], &[0]);
+            lk.confirmed_depth = vec![Some(1.0)];
+            let mut states = Vec::new();
+            for (img, depth) in [frame(40.0), frame(43.0), (table.clone(), vec![1.0; w * h])] {
+                lk.depth = Some(depth);
+                states.push(lk.step(img));
+            }
+            states
+        };
+        let plain = run(0.0);
+        assert!(plain[1].points[0][0] - p[0] > 2.0, "plain LK follows the occluder: {:?}", plain[1].points[0]);
+        let held = run(0.01);
+        for s in &held[..2] {
+            assert!(!s.visible[0] && (s.points[0][0] - p[0]).abs() < 1e-6 && (s.points[0][1] - p[1]).abs() < 1e-6, "{s:?}");
+        }
+        assert!(held[2].visible[0] && (held[2].points[0][0] - p[0]).abs() < 0.2 && (held[2].points[0][1] - p[1]).abs() < 0.2, "{:?}", held[2]);
+    }
+
+    #[test]
     fn a_point_in_hand_follows_the_hand_not_the_background_it_is_drawn_on() {
         use crate::math::Iso;
         use crate::types::{Camera, Intrinsics};
