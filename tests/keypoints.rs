@@ -79,7 +79,7 @@ fn target_keypoints_land_on_the_seam_and_follow_it_to_a_new_instance() {
     // Cut's target prompt "seam": 4 anchors after the knife's 15, on the band of the first food
     // half along the seam; the matches on an unseen knife's scene stay there. Checked in metric
     // space: each point, lifted with the depth buffer, lies within 1 cm of the seam plane (the
-    // first half's local x = 0, from its pose) and on the food's top.
+    // first half's local x = 0, from its pose), on the food (its top or a side), not the table.
     let (t, scene, robot) = setup("cut");
     assert_eq!(t.config().prompts.targets, ["seam"]);
     let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
@@ -106,7 +106,7 @@ fn target_keypoints_land_on_the_seam_and_follow_it_to_a_new_instance() {
         let (object, off, z) = at(obs, p).unwrap_or_else(|| panic!("{what} {k} off every object"));
         if k >= 15 {
             assert_eq!(object, "food_a", "{what} {k}");
-            assert!(off < 0.01 && z > 0.03, "{what} {k}: {off} m from the seam plane, {z} m high");
+            assert!(off < 0.01 && z > 0.005, "{what} {k}: {off} m from the seam plane, {z} m high");
         } else {
             assert!(!object.starts_with("food"), "{what} {k} on {object}");
         }

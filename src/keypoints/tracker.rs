@@ -499,7 +499,7 @@ mod tests {
             lk.start(table.clone(), &[p], &[0]);
             lk.confirmed_depth = vec![Some(1.0)];
             let mut states = Vec::new();
-            for (img, depth) in [frame(40.0), frame(43.0), (table.clone(), vec![1.0; w * h])] {
+            for (img, depth) in [frame(40.0), frame(43.0), (table.clone(), vec![1.0; w * h]), (table.clone(), vec![1.0; w * h])] {
                 lk.depth = Some(depth);
                 states.push(lk.step(img));
             }
@@ -511,7 +511,9 @@ mod tests {
         for s in &held[..2] {
             assert!(!s.visible[0] && (s.points[0][0] - p[0]).abs() < 1e-6 && (s.points[0][1] - p[1]).abs() < 1e-6, "{s:?}");
         }
-        assert!(held[2].visible[0] && (held[2].points[0][0] - p[0]).abs() < 0.2 && (held[2].points[0][1] - p[1]).abs() < 0.2, "{:?}", held[2]);
+        // The frame the occluder leaves in cannot be matched to the one it covered; the next
+        // one, table to table, is.
+        assert!(held[3].visible[0] && (held[3].points[0][0] - p[0]).abs() < 0.2 && (held[3].points[0][1] - p[1]).abs() < 0.2, "{:?}", held[3]);
     }
 
     #[test]

@@ -101,8 +101,8 @@ impl TaskSpec for Cut {
         let rot = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
         let mut a = (*food_spec).clone();
         a.name = "food_a".into();
-        // Where to cut, for the oracle's target prompt: the band of the first half's top along
-        // the seam (its +x face, canonical x = 1). On one half only: the halves are mirror
+        // Where to cut, for the oracle's target prompt: the band of the first half's surface
+        // along the seam (its +x face, canonical x = 1), on the top and the sides. On one half only: the halves are mirror
         // copies whose canonical coordinates coincide, so points on both would match either.
         for part in &mut a.parts {
             part.regions.push(AffordanceRegion { label: "seam".into(), axis: 0, from: SEAM_BAND, to: 1.0 });
