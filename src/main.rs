@@ -272,9 +272,10 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         dagger_episodes: usize,
         /// Keypoints on each of the task's target prompts (`[prompts] targets`: what the tool
-        /// acts on), joining the object tokens (0 = the paper's prompts only).
-        #[arg(long, default_value_t = 0)]
-        k_target: usize,
+        /// acts on), joining the object tokens (0 = the paper's prompts only; without it, the
+        /// task file's `[policy] k_target` on oracle perception, else 0).
+        #[arg(long)]
+        k_target: Option<usize>,
         /// Transformer layers over the keypoint tokens (the paper's small transformer: 1).
         #[arg(long, default_value_t = 1)]
         layers: usize,
@@ -319,8 +320,10 @@ enum Command {
         privileged_subset: Option<keypoints::PrivilegedSubset>,
         #[arg(long, default_value = "oracle")]
         perception: String,
-        #[arg(long, default_value = "lk")]
-        tracker: String,
+        /// The point tracker (see `keypoints --tracker`); without it, the task file's
+        /// `[policy] tracker` on oracle perception, else `lk`.
+        #[arg(long)]
+        tracker: Option<String>,
         #[arg(long)]
         out: PathBuf,
     },
@@ -562,12 +565,14 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
         Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
-            let perception = keypoints::PerceptionSpec { perception, tracker, config: keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, k_target, ..Default::default() } };
+            // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
+            let targets = (tracker, k_target);
+            let perception = keypoints::PerceptionSpec { perception, tracker: String::new(), config: keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, ..Default::default() } };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, depth: !no_depth, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, gate_penalty, dagger, dagger_episodes, ..Default::default() };
-            jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, policy, proprio, train, out })
+            jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, targets, policy, proprio, train, out })
         }
         Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {
             let runtime = policy_runtime.resolve(&checkpoint, policy_onnx);

@@ -180,6 +180,8 @@ fn malformed_task_files_name_file_and_field() {
         (format!("{text}\n[policy]\nproprio_held = true\n"), "policy.proprio_held"),
         (format!("{text}\n[policy]\nproprio = \"elbow\"\n"), "proprio 'elbow' is not off, rotation or pose"),
         (format!("{text}\n[policy]\nmembers = 3\n"), "unknown field `members`"),
+        (format!("{text}\n[policy]\ntracker = \"klt\"\n"), "policy.tracker: unknown tracker 'klt'"),
+        (format!("{text}\n[policy]\nk_target = 4\n"), "policy.k_target: is 4, and prompts.targets names no target prompt"),
     ] {
         assert_ne!(edit, text, "edit for '{expect}' changed nothing");
         let p = dir.join("task.toml");

@@ -131,8 +131,10 @@ pub struct TaskConfig {
 }
 
 /// A task's `[policy]` table: the proprioception its policy reads (`PolicyConfig::proprio`
-/// and `proprio_held`). A `train --proprio` or a sweep arm's (or base's) `proprio` replaces
-/// both, so an explicit choice is never mixed with the task's.
+/// and `proprio_held`), and the keypoints on its target prompts with their tracker. A
+/// `train --proprio` or a sweep arm's (or base's) `proprio` replaces both proprioception
+/// fields, and an explicit `--tracker` or `--k-target` both target fields, so an explicit
+/// choice is never mixed with the task's.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TaskPolicy {
@@ -140,6 +142,14 @@ pub struct TaskPolicy {
     pub proprio: Option<crate::policy::Proprio>,
     #[serde(default)]
     pub proprio_held: Option<bool>,
+    /// Keypoints on each target prompt (`PipelineConfig::k_target`). They are applied only
+    /// where the perception's affordance stage lights target prompts (the oracle); the learned
+    /// net has no target labels, so its policies keep the paper's prompts and `lk`.
+    #[serde(default)]
+    pub k_target: Option<usize>,
+    /// The point tracker (a `--tracker` name) of the policies that take `k_target`.
+    #[serde(default)]
+    pub tracker: Option<String>,
 }
 
 impl TaskPolicy {
@@ -152,7 +162,30 @@ impl TaskPolicy {
         let table_held = || proprio.is_none() && self.proprio_held == Some(true) && !p.is_off();
         (p, held.unwrap_or_else(table_held))
     }
+
+    /// The tracker and target keypoints of a policy on `perception`, given an explicit
+    /// tracker and `k_target` where they were asked for: either one replaces the table's pair
+    /// (the other then takes its default, `lk` or 0); without either, the table's pair where
+    /// `perception` lights target prompts, else the defaults.
+    pub fn targets(&self, perception: &str, tracker: Option<&str>, k_target: Option<usize>) -> (String, usize) {
+        if tracker.is_some() || k_target.is_some() {
+            return (tracker.unwrap_or(DEFAULT_TRACKER).to_string(), k_target.unwrap_or(0));
+        }
+        if !crate::keypoints::registry::lights_targets(perception) {
+            return (DEFAULT_TRACKER.to_string(), 0);
+        }
+        (self.tracker.clone().unwrap_or_else(|| DEFAULT_TRACKER.to_string()), self.k_target.unwrap_or(0))
+    }
+
+    /// `spec` with this table's tracker and target keypoints (no explicit choice made).
+    pub fn perception(&self, spec: &crate::keypoints::PerceptionSpec) -> crate::keypoints::PerceptionSpec {
+        let (tracker, k_target) = self.targets(&spec.perception, None, None);
+        crate::keypoints::PerceptionSpec { tracker, config: crate::keypoints::PipelineConfig { k_target, ..spec.config.clone() }, ..spec.clone() }
+    }
 }
+
+/// The tracker a policy runs unless a task or a choice names another.
+pub const DEFAULT_TRACKER: &str = "lk";
 
 impl TaskConfig {
     pub fn load(path: &Path) -> Result<Self> {
@@ -194,6 +227,20 @@ impl TaskConfig {
         let c = Check { path: p };
         if self.policy.proprio_held == Some(true) && self.policy.proprio.is_none_or(|v| v.is_off()) {
             return Err(Error::invalid(p, "policy.proprio_held", "is true, and policy.proprio names no proprioception to hold back (set it to \"rotation\" or true)"));
+        }
+        if let Some(t) = &self.policy.tracker {
+            let known: Vec<&str> = crate::keypoints::registry::TRACKERS.iter().map(|(n, _)| *n).collect();
+            if !known.contains(&t.as_str()) {
+                return Err(Error::invalid(p, "policy.tracker", format!("unknown tracker '{t}' (known: {})", known.join(", "))));
+            }
+        }
+        if let Some(k) = self.policy.k_target {
+            if k > 32 {
+                return Err(Error::invalid(p, "policy.k_target", format!("is {k}; at most 32 keypoints per target prompt")));
+            }
+            if k > 0 && self.prompts.targets.is_empty() {
+                return Err(Error::invalid(p, "policy.k_target", format!("is {k}, and prompts.targets names no target prompt to put them on")));
+            }
         }
         if self.horizon == 0 || self.horizon > 10_000 {
             return Err(Error::invalid(p, "horizon", "must be in 1..=10000 control steps"));
@@ -283,6 +330,24 @@ mod tests {
     fn prompts(canonical: &[&str]) -> Prompts {
         let v = |s: &[&str]| s.iter().map(|x| x.to_string()).collect();
         Prompts { canonical: v(canonical), train: v(&["scrub with"]), eval: Vec::new(), targets: Vec::new() }
+    }
+
+    #[test]
+    fn a_tasks_target_keypoints_apply_on_the_oracle_unless_a_choice_replaces_both() {
+        let t = TaskPolicy { k_target: Some(4), tracker: Some("lk-depth".into()), ..TaskPolicy::default() };
+        let s = |x: &str| x.to_string();
+        assert_eq!(t.targets("oracle", None, None), (s("lk-depth"), 4));
+        // The learned net lights no target prompt: the paper's prompts and the default tracker.
+        assert_eq!(t.targets("learned", None, None), (s("lk"), 0));
+        assert_eq!(t.targets("learned-affordance", None, None), (s("lk"), 0));
+        assert_eq!(t.targets("learned-features", None, None), (s("lk-depth"), 4));
+        // Either explicit choice replaces the pair.
+        assert_eq!(t.targets("oracle", Some("oracle"), None), (s("oracle"), 0));
+        assert_eq!(t.targets("oracle", None, Some(2)), (s("lk"), 2));
+        assert_eq!(TaskPolicy::default().targets("oracle", None, None), (s("lk"), 0));
+        let spec = crate::keypoints::PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: Default::default() };
+        let got = t.perception(&spec);
+        assert_eq!((got.tracker.as_str(), got.config.k_target, got.config.k_object), ("lk-depth", 4, spec.config.k_object));
     }
 
     #[test]

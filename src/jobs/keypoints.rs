@@ -20,7 +20,7 @@ use crate::render::{Backend, Renderer};
 use crate::sim::Robot;
 use crate::sim::view::{SceneView, observe};
 use crate::task::{ExpertAgent, SimEnv, Task, episode};
-use crate::types::{Decision, Hooks, Needs, Observation, RolloutOptions, Step, rollout};
+use crate::types::{Decision, Hooks, Needs, Observation, PartTruth, RolloutOptions, Step, rollout};
 
 /// Demonstration seeds start at 0: the reference frame is the first frame of seen demo 0.
 pub const REFERENCE_SEED: u64 = 0;
@@ -97,20 +97,26 @@ pub fn picture(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pi
     Ok(first)
 }
 
-/// What a keypoint landed on: the object family, the part and its labels, and the canonical
-/// coordinate there (ground truth).
+/// What a keypoint landed on: the part (its object's family, its name and labels) and the
+/// canonical coordinate there (ground truth).
 struct Landing {
-    family: String,
-    part: String,
-    affordances: Vec<String>,
+    truth: PartTruth,
     coord: [f32; 3],
+}
+
+impl Landing {
+    /// Whether `prompt` holds here: a label of the whole part, or of the band of its surface
+    /// the point is on (cut's seam).
+    fn affords(&self, prompt: &str) -> bool {
+        self.truth.affords(&normalize_prompt(prompt), Some(self.coord))
+    }
 }
 
 /// The same functional part: a part of the same name, or, on an object of another category
 /// (a novel instance names its parts its own way: a can's body, a ball), a part carrying the
 /// anchor's prompt.
 fn same_part(anchor: &Landing, prompt: &str, m: &Landing) -> bool {
-    anchor.part == m.part || (anchor.family != m.family && m.affordances.iter().any(|a| normalize_prompt(a) == normalize_prompt(prompt)))
+    anchor.truth.part == m.truth.part || (anchor.truth.family != m.truth.family && m.affords(prompt))
 }
 
 fn landing(obs: &Observation, p: [f32; 2]) -> Option<Landing> {
@@ -120,7 +126,7 @@ fn landing(obs: &Observation, p: [f32; 2]) -> Option<Landing> {
     }
     let i = f.index(p[0] as u32, p[1] as u32);
     let t = obs.truth.as_ref()?.part(f.instance_id[i], f.part_id[i])?;
-    Some(Landing { family: t.family.clone(), part: t.part.clone(), affordances: t.affordances.clone(), coord: f.surface_coord[i] })
+    Some(Landing { truth: t.clone(), coord: f.surface_coord[i] })
 }
 
 /// What one split's episodes measured.
@@ -165,7 +171,7 @@ impl Probe<'_> {
         for (k, m) in first.matches.iter().enumerate() {
             self.tally.total += 1;
             let l = landing(obs, m.pixel);
-            if m.confidence > 0.0 && l.as_ref().is_some_and(|l| l.affordances.iter().any(|a| self.prompts.iter().any(|p| normalize_prompt(a) == normalize_prompt(p)))) {
+            if m.confidence > 0.0 && l.as_ref().is_some_and(|l| self.prompts.iter().any(|p| l.affords(p))) {
                 self.tally.on_aff += 1;
             }
             if let (Some(a), Some(l)) = (&self.anchor_parts[k], l) {
@@ -308,4 +314,26 @@ pub fn run(a: KeypointsArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Landing, same_part};
+    use crate::types::{AffordanceRegion, PartTruth};
+
+    fn part(family: &str, name: &str, affordances: &[&str], regions: Vec<AffordanceRegion>) -> PartTruth {
+        PartTruth { instance_id: 1, part_id: 1, object: family.into(), family: family.into(), part: name.into(), affordances: affordances.iter().map(|a| a.to_string()).collect(), regions, pose: crate::math::Iso::identity() }
+    }
+
+    #[test]
+    fn a_keypoint_on_a_band_prompt_scores_on_the_band_only() {
+        let seam = || vec![AffordanceRegion { label: "seam".into(), axis: 0, from: 0.8, to: 1.0 }];
+        let on = Landing { truth: part("food", "body", &["food"], seam()), coord: [0.9, 0.5, 1.0] };
+        let off = Landing { truth: part("food", "body", &["food"], seam()), coord: [0.3, 0.5, 1.0] };
+        assert!(on.affords("Seam") && !off.affords("seam"));
+        assert!(on.affords("food") && off.affords("food"));
+        // Across categories the same functional part is the one carrying the prompt, here the band.
+        let anchor = Landing { truth: part("bread", "loaf", &[], seam()), coord: [0.9, 0.5, 1.0] };
+        assert!(same_part(&anchor, "seam", &on) && !same_part(&anchor, "seam", &off));
+    }
 }

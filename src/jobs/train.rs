@@ -154,7 +154,11 @@ pub struct TrainArgs {
     pub scene: Option<PathBuf>,
     pub demos: usize,
     pub demos_dir: Option<PathBuf>,
+    /// Its `tracker` and `config.k_target` are replaced by the task file's `[policy]` table
+    /// resolved against `targets` (`TaskPolicy::targets`).
     pub perception: PerceptionSpec,
+    /// The explicit `--tracker` and `--k-target`, where given.
+    pub targets: (Option<String>, Option<usize>),
     /// `policy`'s proprioception is replaced by the task file's `[policy]` table resolved
     /// against these explicit choices (`TaskPolicy::resolve`).
     pub policy: PolicyConfig,
@@ -166,15 +170,17 @@ pub struct TrainArgs {
 /// `train`: demonstrations, then `fit`, then the checkpoint at `out`.
 pub fn run(a: &TrainArgs) -> Result<()> {
     let s = crate::jobs::Setup::load(&a.task, a.scene.as_deref())?;
+    let (tracker, k_target) = s.task.config().policy.targets(&a.perception.perception, a.targets.0.as_deref(), a.targets.1);
+    let perception = PerceptionSpec { tracker, config: crate::keypoints::PipelineConfig { k_target, ..a.perception.config }, ..a.perception.clone() };
     let dbar = crate::jobs::bar(a.demos as u64, "demonstrations");
     let (reference, data) = match &a.demos_dir {
-        Some(dir) => recorded_demonstrations(&s.task, &s.scene, &s.robot, &a.perception, dir, &dbar)?,
-        None => demonstrations(&s.task, &s.scene, &s.robot, &a.perception, a.demos, a.train.dart, &dbar)?,
+        Some(dir) => recorded_demonstrations(&s.task, &s.scene, &s.robot, &perception, dir, &dbar)?,
+        None => demonstrations(&s.task, &s.scene, &s.robot, &perception, a.demos, a.train.dart, &dbar)?,
     };
     dbar.finish_and_clear();
     let (proprio, proprio_held) = s.task.config().policy.resolve(a.proprio.0, a.proprio.1);
     let policy = PolicyConfig { proprio, proprio_held, ..a.policy.clone() };
-    let ckpt = learn(&s.task, &s.scene, &s.robot, &reference, &data, &a.perception, policy, &a.train, &crate::jobs::Bars)?;
+    let ckpt = learn(&s.task, &s.scene, &s.robot, &reference, &data, &perception, policy, &a.train, &crate::jobs::Bars)?;
     save(&ckpt, &a.out)?;
     let m = &ckpt.meta.summary;
     println!(

@@ -112,6 +112,12 @@ pub fn backends(perception: &str, tracker: &str) -> Result<(Box<dyn Affordance>,
     Ok(((lookup(AFFORDANCES, "affordance", aff)?)()?, (lookup(FEATURES, "features", feat)?)()?, make_tracker(feat)?))
 }
 
+/// Whether `perception`'s affordance stage lights any part label, target prompts included (the
+/// oracle's); the learned and ONNX nets know only their training labels.
+pub fn lights_targets(perception: &str) -> bool {
+    PERCEPTION.iter().any(|&(n, aff, _)| n == perception && aff == "oracle")
+}
+
 /// The affordance model file `perception`'s affordance stage reads (learned or ONNX; none for
 /// the oracle): where its vocabulary is read from for grounding (`keypoints::grounding`).
 pub fn affordance_weights(perception: &str) -> Option<PathBuf> {

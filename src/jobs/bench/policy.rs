@@ -114,6 +114,8 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
     report::write_records(out, &[])?;
     let mut records = Vec::new();
     let mut notes = Vec::new();
+    // Where a task's [policy] table changes a variant's perception.
+    let mut overrides: Vec<String> = Vec::new();
     for path in &suite.tasks {
         let setup = Setup::load(path, scene)?;
         let Setup { task, scene, robot } = &setup;
@@ -121,12 +123,21 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
         // Demonstrations once per front end: the variants on one share them.
         let mut collected: Vec<(String, Arc<(Reference, Vec<Demo>)>)> = Vec::new();
         for v in &suite.variants {
-            let key = format!("{}/{}", v.perception.perception, v.perception.tracker);
+            // The task's own target keypoints and tracker (its `[policy]` table), where the
+            // variant's perception lights target prompts.
+            let spec = task.config().policy.perception(&v.perception);
+            if spec != v.perception {
+                let note = format!("{name}'s {}: tracker `{}`, {} keypoints per target prompt ({})", v.perception.perception, spec.tracker, spec.config.k_target, task.config().prompts.targets.join(", "));
+                if !overrides.contains(&note) {
+                    overrides.push(note);
+                }
+            }
+            let key = format!("{}/{}/{}", spec.perception, spec.tracker, spec.config.k_target);
             let data = match collected.iter().find(|(k, _)| *k == key) {
                 Some((_, d)) => d.clone(),
                 None => {
                     let bar = progress.phase(&format!("{name}: demonstrations ({key})"), suite.demos as u64);
-                    let d = Arc::new(demonstrations(task, scene, robot, &v.perception, suite.demos, suite.train.dart, &bar)?);
+                    let d = Arc::new(demonstrations(task, scene, robot, &spec, suite.demos, suite.train.dart, &bar)?);
                     bar.finish_and_clear();
                     collected.push((key, d.clone()));
                     d
@@ -134,7 +145,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             };
             let (reference, demos) = (&data.0, &data.1);
             let variant = v.name.as_str();
-            let ckpt = learn(task, scene, robot, reference, demos, &v.perception, suite_policy(task.config(), &suite.policy, v.gating), &suite.train, progress)?;
+            let ckpt = learn(task, scene, robot, reference, demos, &spec, suite_policy(task.config(), &suite.policy, v.gating), &suite.train, progress)?;
             crate::jobs::train::save(&ckpt, &out.join("models").join(format!("{name}_{variant}")))?;
             let s = &ckpt.meta.summary;
             notes.push(format!(
@@ -151,7 +162,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             records.extend(res.into_iter().map(|r| r.record));
         }
     }
-    let perception = suite.variants.iter().map(|v| format!("{}: affordance and features `{}`, tracker `{}`", v.name, v.perception.perception, v.perception.tracker)).collect::<Vec<_>>().join("; ") + " (oracle = ground truth, an upper bound)";
+    let perception = suite.variants.iter().map(|v| format!("{}: affordance and features `{}`, tracker `{}`", v.name, v.perception.perception, v.perception.tracker)).collect::<Vec<_>>().join("; ") + " (oracle = ground truth, an upper bound)" + &overrides.iter().map(|o| format!("; {o} (its [policy] table)")).collect::<String>();
     let table = Table::of(suite.name.clone(), perception, start.elapsed().as_secs_f64(), notes, &records);
     report::write(out, &table)?;
     Ok(table)

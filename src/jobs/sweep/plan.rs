@@ -91,9 +91,11 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     let k = a.k.unwrap_or(PolicyConfig::default().k_object);
     let (tc, pc) = (TrainConfig::default(), PolicyConfig::default());
     let (proprio, proprio_held) = task.resolve(a.proprio, a.proprio_held);
+    let perception = a.perception.clone().unwrap_or_else(|| "oracle".into());
+    let (tracker, k_target) = task.targets(&perception, a.tracker.as_deref(), a.k_target);
     ModelSpec {
         demos: a.demos.unwrap_or(40),
-        perception: PerceptionSpec { perception: a.perception.clone().unwrap_or_else(|| "oracle".into()), tracker: a.tracker.clone().unwrap_or_else(|| "lk".into()), config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target: a.k_target.unwrap_or(0), ..Default::default() } },
+        perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, ..Default::default() } },
         policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), depth: a.depth.unwrap_or(pc.depth), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), ..tc },
     }
@@ -432,7 +434,7 @@ mod tests {
     #[test]
     fn a_tasks_policy_table_sets_the_proprioception_an_arm_does_not() {
         use crate::policy::Proprio;
-        let pour = TaskPolicy { proprio: Some(Proprio::Pose), proprio_held: Some(true) };
+        let pour = TaskPolicy { proprio: Some(Proprio::Pose), proprio_held: Some(true), ..TaskPolicy::default() };
         let p = |a: Arm| {
             let m = model_spec(&a, &pour);
             (m.policy.proprio, m.policy.proprio_held)
@@ -449,5 +451,20 @@ mod tests {
         assert_eq!(model_spec(&Arm { proprio_held: Some(true), ..Arm::default() }, &TaskPolicy::default()).policy.proprio_held, true);
         // And the control's key stays what it was without a table.
         assert_eq!(serde_json::to_string(&model_spec(&Arm { proprio: Some(Proprio::Off), ..Arm::default() }, &pour)).unwrap(), serde_json::to_string(&model_spec(&Arm::default(), &TaskPolicy::default())).unwrap());
+    }
+
+    #[test]
+    fn a_tasks_target_keypoints_reach_the_oracle_arms_only() {
+        let cut = TaskPolicy { k_target: Some(4), tracker: Some("lk-depth".into()), ..TaskPolicy::default() };
+        let t = |a: Arm| {
+            let m = model_spec(&a, &cut);
+            (m.perception.tracker, m.perception.config.k_target)
+        };
+        assert_eq!(t(Arm::default()), ("lk-depth".to_string(), 4));
+        assert_eq!(t(Arm { perception: Some("learned".into()), ..Arm::default() }), ("lk".to_string(), 0));
+        // An arm pinning the paper's prompts (the shipped control) is the control it was.
+        assert_eq!(t(Arm { k_target: Some(0), tracker: Some("lk".into()), ..Arm::default() }), ("lk".to_string(), 0));
+        let pinned = Arm { k_target: Some(0), ..Arm::default() };
+        assert_eq!(serde_json::to_string(&model_spec(&pinned, &cut)).unwrap(), serde_json::to_string(&model_spec(&Arm::default(), &TaskPolicy::default())).unwrap());
     }
 }
