@@ -250,15 +250,14 @@ pub struct LucasKanade {
     in_hand: Vec<bool>,
     /// Each in-hand point's place in the TCP frame.
     anchors: Vec<Option<nalgebra::Point3<f64>>>,
-    /// The next frame's depth image (`occlusion_depth`), and each point's depth where it was
-    /// last confirmed (None: unknown, e.g. while carried).
-    depth: Option<Vec<f32>>,
+    /// Each point's depth where it was last confirmed (`occlusion_depth`; None: unknown, e.g.
+    /// while carried).
     confirmed_depth: Vec<Option<f32>>,
 }
 
 impl LucasKanade {
     pub fn new(params: LkParams) -> Self {
-        LucasKanade { params, prev: Vec::new(), state: TrackState { points: Vec::new(), visible: Vec::new(), confidence: Vec::new() }, groups: Vec::new(), hand: None, in_hand: Vec::new(), anchors: Vec::new(), depth: None, confirmed_depth: Vec::new() }
+        LucasKanade { params, prev: Vec::new(), state: TrackState { points: Vec::new(), visible: Vec::new(), confidence: Vec::new() }, groups: Vec::new(), hand: None, in_hand: Vec::new(), anchors: Vec::new(), confirmed_depth: Vec::new() }
     }
 
     /// One step on grey images (what `track` does after converting the frame), without the
@@ -295,14 +294,17 @@ impl LucasKanade {
 
     /// One step with the gripper as this frame shows it (None: no in-hand prior).
     pub fn step_with(&mut self, next: Gray, hand: Option<Hand>) -> TrackState {
+        self.step_seeing(next, hand, None)
+    }
+
+    /// `step_with` given the frame's depth image too (read by the occlusion check).
+    fn step_seeing(&mut self, next: Gray, hand: Option<Hand>, depth: Option<&[f32]>) -> TrackState {
         let nb = pyramid(next, self.params.levels);
         let (w, h) = (nb[0].img.width as f32, nb[0].img.height as f32);
         if let Some(hd) = &hand {
             self.update_in_hand(hd);
         }
         let n = self.state.points.len();
-        let depth_frame = self.depth.take();
-        let depth = depth_frame.as_deref();
         let mut pts = self.state.points.clone();
         let mut vis = vec![false; n];
         let mut conf = vec![0.0; n];
@@ -408,10 +410,8 @@ impl PointTracker for LucasKanade {
         if self.prev.is_empty() {
             return Err(Error::Runtime("tracker used before init".into()));
         }
-        if self.params.occlusion_depth > 0.0 && !obs.frame.depth.is_empty() {
-            self.depth = Some(obs.frame.depth.clone());
-        }
-        Ok(self.step_with(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?, Some(Hand::of(obs))))
+        let depth = (self.params.occlusion_depth > 0.0 && !obs.frame.depth.is_empty()).then_some(&obs.frame.depth[..]);
+        Ok(self.step_seeing(Gray::from_rgb(obs.frame.width, obs.frame.height, &obs.frame.rgb)?, Some(Hand::of(obs)), depth))
     }
 
     fn name(&self) -> &'static str {
@@ -500,8 +500,7 @@ mod tests {
             lk.confirmed_depth = vec![Some(1.0)];
             let mut states = Vec::new();
             for (img, depth) in [frame(40.0), frame(43.0), (table.clone(), vec![1.0; w * h]), (table.clone(), vec![1.0; w * h])] {
-                lk.depth = Some(depth);
-                states.push(lk.step(img));
+                states.push(lk.step_seeing(img, None, Some(&depth)));
             }
             states
         };
