@@ -567,12 +567,12 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
             // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
             let targets = (tracker, k_target);
-            let perception = keypoints::PerceptionSpec { perception, tracker: String::new(), config: keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, ..Default::default() } };
+            let pipeline = keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, ..Default::default() };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, depth: !no_depth, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, gate_penalty, dagger, dagger_episodes, ..Default::default() };
-            jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, targets, policy, proprio, train, out })
+            jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, pipeline, targets, policy, proprio, train, out })
         }
         Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {
             let runtime = policy_runtime.resolve(&checkpoint, policy_onnx);

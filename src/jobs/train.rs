@@ -154,10 +154,11 @@ pub struct TrainArgs {
     pub scene: Option<PathBuf>,
     pub demos: usize,
     pub demos_dir: Option<PathBuf>,
-    /// Its `tracker` and `config.k_target` are replaced by the task file's `[policy]` table
-    /// resolved against `targets` (`TaskPolicy::targets`).
-    pub perception: PerceptionSpec,
-    /// The explicit `--tracker` and `--k-target`, where given.
+    /// The `--perception` name, and the pipeline settings but for `k_target`.
+    pub perception: String,
+    pub pipeline: crate::keypoints::PipelineConfig,
+    /// The explicit `--tracker` and `--k-target`, where given; the task file's `[policy]`
+    /// table decides the rest (`TaskPolicy::targets`).
     pub targets: (Option<String>, Option<usize>),
     /// `policy`'s proprioception is replaced by the task file's `[policy]` table resolved
     /// against these explicit choices (`TaskPolicy::resolve`).
@@ -170,8 +171,8 @@ pub struct TrainArgs {
 /// `train`: demonstrations, then `fit`, then the checkpoint at `out`.
 pub fn run(a: &TrainArgs) -> Result<()> {
     let s = crate::jobs::Setup::load(&a.task, a.scene.as_deref())?;
-    let (tracker, k_target) = s.task.config().policy.targets(&a.perception.perception, a.targets.0.as_deref(), a.targets.1);
-    let perception = PerceptionSpec { tracker, config: crate::keypoints::PipelineConfig { k_target, ..a.perception.config }, ..a.perception.clone() };
+    let (tracker, k_target) = s.task.config().policy.targets(&a.perception, a.targets.0.as_deref(), a.targets.1);
+    let perception = PerceptionSpec { perception: a.perception.clone(), tracker, config: crate::keypoints::PipelineConfig { k_target, ..a.pipeline } };
     let dbar = crate::jobs::bar(a.demos as u64, "demonstrations");
     let (reference, data) = match &a.demos_dir {
         Some(dir) => recorded_demonstrations(&s.task, &s.scene, &s.robot, &perception, dir, &dbar)?,

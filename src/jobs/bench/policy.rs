@@ -42,7 +42,7 @@ pub struct Variant {
 
 impl Variant {
     fn new(name: &str, gating: bool, perception: &str) -> Self {
-        Variant { name: name.into(), gating, perception: PerceptionSpec { perception: perception.into(), tracker: "lk".into(), config: Default::default() } }
+        Variant { name: name.into(), gating, perception: PerceptionSpec { perception: perception.into(), tracker: crate::config::task::DEFAULT_TRACKER.into(), config: Default::default() } }
     }
 
     /// The oracle front end (ground-truth masks and features, an upper bound), gated.
