@@ -88,6 +88,10 @@ enum Command {
         /// Keep failed expert episodes too (marked `success: false`).
         #[arg(long)]
         keep_failures: bool,
+        /// Control steps each episode goes on after its goal is reached (as `train
+        /// --demo-tail`; 0 = it ends at the goal).
+        #[arg(long, default_value_t = 0)]
+        tail: usize,
     },
     /// Scripted-expert success per split over N seeds; writes results/experts/<task>.{json,md}.
     Experts {
@@ -263,6 +267,10 @@ enum Command {
         /// labels staying the expert's corrections (0 = none).
         #[arg(long, default_value_t = 0.0)]
         dart: f32,
+        /// Control steps each demonstration goes on after its goal is reached (the expert
+        /// finishing its motion, within the horizon; 0 = it ends at the goal).
+        #[arg(long, default_value_t = 0)]
+        demo_tail: usize,
         /// DAgger rounds after the first fit: the policy drives new training-seed episodes,
         /// the scripted expert labels every state it visits, and the policy is refit on all
         /// of it (0 = behaviour cloning on the demonstrations alone, the paper's).
@@ -548,8 +556,8 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         Command::Render { scene, seed, out, buffers, backend, settle, task, split, instance, expert_steps } => {
             jobs::render::run(&jobs::render::RenderArgs { scene, seed, out, buffers, backend, settle, task, split, instance, expert_steps })
         }
-        Command::Demos { task, scene, split, n, out, seed, keep_failures } => {
-            jobs::demos::run(&jobs::demos::DemosArgs { task: &task, scene: scene.as_deref(), split, n, out: &out, seed, keep_failures })
+        Command::Demos { task, scene, split, n, out, seed, keep_failures, tail } => {
+            jobs::demos::run(&jobs::demos::DemosArgs { task: &task, scene: scene.as_deref(), split, n, out: &out, seed, keep_failures, tail })
         }
         Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, k_target, quantile, smooth, full_frame, eval, episodes, steps, results, validation } => {
             let config = keypoints::PipelineConfig { k_object: k, k_target, quantile, smooth, strategy, full_frame, ..Default::default() };
@@ -564,14 +572,14 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
             // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
             let targets = (tracker, k_target);
             let pipeline = keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, ..Default::default() };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, depth: !no_depth, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
-            let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, gate_penalty, dagger, dagger_episodes, ..Default::default() };
+            let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, demo_tail, gate_penalty, dagger, dagger_episodes, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, pipeline, targets, policy, proprio, train, out })
         }
         Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {

@@ -48,7 +48,7 @@ impl Agent for Executed {
 fn dagger_episodes_run_the_policys_actions_under_the_experts_labels() {
     let (t, scene, robot, spec) = setup();
     let bar = ProgressBar::hidden();
-    let (reference, demos) = train::demonstrations(&t, &scene, &robot, &spec, 3, 0.0, &bar).unwrap();
+    let (reference, demos) = train::demonstrations(&t, &scene, &robot, &spec, 3, &TrainConfig::default(), &bar).unwrap();
     // A barely trained policy: its actions are far from the expert's.
     let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
     let ckpt = Arc::new(train::fit(t.as_ref(), &reference, &demos, &spec, PolicyConfig::default(), &tc, &|_, _, _| {}).unwrap());
@@ -71,7 +71,7 @@ fn dagger_episodes_run_the_policys_actions_under_the_experts_labels() {
     // The labels are the expert's: at the reset, before the policy has moved anything, the
     // label equals the expert demonstration's first action on that seed; later the scene the
     // policy made differs from the expert's own.
-    let expert = trajectories::collect(&t, &scene, &robot, &spec, &reference, 1, seed, 0.0, &bar).unwrap();
+    let expert = trajectories::collect(&t, &scene, &robot, &spec, &reference, 1, seed, &TrainConfig::default(), &bar).unwrap();
     assert_eq!(expert[0].actions[0], on[0].actions[0]);
     assert_eq!(expert[0].frames[0], on[0].frames[0]);
     assert_ne!(expert[0].frames[5], on[0].frames[5]);
@@ -81,7 +81,7 @@ fn dagger_episodes_run_the_policys_actions_under_the_experts_labels() {
 fn learn_refits_on_the_policy_episodes_and_holds_out_the_same_number_of_demos() {
     let (t, scene, robot, spec) = setup();
     let bar = ProgressBar::hidden();
-    let (reference, demos) = train::demonstrations(&t, &scene, &robot, &spec, 4, 0.0, &bar).unwrap();
+    let (reference, demos) = train::demonstrations(&t, &scene, &robot, &spec, 4, &TrainConfig::default(), &bar).unwrap();
     let bc = TrainConfig { steps: 20, ..TrainConfig::default() };
     let plain = train::learn(&t, &scene, &robot, &reference, &demos, &spec, PolicyConfig::default(), &bc, &Quiet).unwrap();
     let tc = TrainConfig { dagger: 1, dagger_episodes: 3, ..bc.clone() };

@@ -50,7 +50,7 @@ fn a_depth_camera_frame_has_metric_depth_and_no_ground_truth() {
 fn a_depth_policy_trains_on_recorded_depth_and_acts_from_depth_frames() {
     let (t, scene, robot) = setup();
     let spec = PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig::default() };
-    let (reference, demos) = train::demonstrations(&t, &scene, &robot, &spec, 4, 0.0, &ProgressBar::hidden()).unwrap();
+    let (reference, demos) = train::demonstrations(&t, &scene, &robot, &spec, 4, &TrainConfig::default(), &ProgressBar::hidden()).unwrap();
     // Every frame after the first is tracked on colour alone; its depth is the depth camera's.
     assert!(demos.iter().all(|d| d.frames.iter().all(|f| f.depth.as_ref().is_some_and(|z| z.len() == f.points.len()))));
     let policy = PolicyConfig { depth: true, ..PolicyConfig::default() };

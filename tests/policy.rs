@@ -277,7 +277,7 @@ fn recorded_demos_replay_to_the_same_keypoint_trajectories() {
         .unwrap();
     assert!(st.success());
     let bar = ProgressBar::hidden();
-    let (reference, live) = suite::demonstrations(&t, &scene, &robot, &perception(), 2, 0.0, &bar).unwrap();
+    let (reference, live) = suite::demonstrations(&t, &scene, &robot, &perception(), 2, &TrainConfig::default(), &bar).unwrap();
     let (_, replayed) = suite::recorded_demonstrations(&t, &scene, &robot, &perception(), &dir, &bar).unwrap();
     assert_eq!(reference.anchors.len(), 15);
     assert_eq!(live.len(), 2);
@@ -293,7 +293,7 @@ fn recorded_demos_replay_to_the_same_keypoint_trajectories() {
 fn dart_demos_run_perturbed_and_are_labelled_with_the_experts_corrections() {
     let (t, scene, robot) = setup();
     let bar = ProgressBar::hidden();
-    let demos = |dart: f32| suite::demonstrations(&t, &scene, &robot, &perception(), 2, dart, &bar).unwrap().1;
+    let demos = |dart: f32| suite::demonstrations(&t, &scene, &robot, &perception(), 2, &TrainConfig { dart, ..TrainConfig::default() }, &bar).unwrap().1;
     let (clean, noisy) = (demos(0.0), demos(0.004));
     assert_eq!(serde_json::to_string(&noisy).unwrap(), serde_json::to_string(&demos(0.004)).unwrap(), "DART noise is seeded by the episode");
     assert_eq!(noisy.len(), 2, "the expert corrects 4 mm perturbations and still lifts the mug");
@@ -306,8 +306,24 @@ fn dart_demos_run_perturbed_and_are_labelled_with_the_experts_corrections() {
         // ... and the labels are the expert's answers from there, not the clean demo's.
         assert_ne!(c.actions[1..5], n.actions[1..5], "seed {}: the labels ignore the perturbation", c.seed);
     }
-    let e = suite::demonstrations(&t, &scene, &robot, &perception(), 2, f32::NAN, &bar).err().unwrap().to_string();
+    let e = suite::demonstrations(&t, &scene, &robot, &perception(), 2, &TrainConfig { dart: f32::NAN, ..TrainConfig::default() }, &bar).err().unwrap().to_string();
     assert!(e.contains("DART"), "{e}");
+}
+
+#[test]
+fn a_demo_tail_records_the_expert_past_its_goal_and_changes_nothing_before() {
+    let (t, scene, robot) = setup();
+    let bar = ProgressBar::hidden();
+    let demos = |demo_tail: usize| suite::demonstrations(&t, &scene, &robot, &perception(), 2, &TrainConfig { demo_tail, ..TrainConfig::default() }, &bar).unwrap().1;
+    let (short, long) = (demos(0), demos(12));
+    let horizon = t.config().horizon;
+    assert_eq!(short.len(), 2);
+    for (s, l) in short.iter().zip(&long) {
+        assert!(s.actions.len() < horizon, "seed {}: the untailed demo ends at its goal, before the horizon", s.seed);
+        assert_eq!(l.actions.len(), (s.actions.len() + 12).min(horizon), "seed {}", s.seed);
+        assert_eq!(l.frames.len(), l.actions.len());
+        assert_eq!(serde_json::to_string(&l.actions[..s.actions.len()]).unwrap(), serde_json::to_string(&s.actions).unwrap(), "seed {}: the steps up to the goal are the same", s.seed);
+    }
 }
 
 /// Keeps its agent's first action and ends the episode at the second step.

@@ -80,6 +80,8 @@ pub struct Arm {
     pub chunk: Option<usize>,
     /// DART noise (m) on the demonstrations' executed steps (train time).
     pub dart: Option<f32>,
+    /// Steps each demonstration goes on after its goal (train time; `TrainConfig::demo_tail`).
+    pub demo_tail: Option<usize>,
     /// Weight of the gate's concentration in the training loss (train time;
     /// `TrainConfig::gate_penalty`).
     pub gate_penalty: Option<f32>,
@@ -134,6 +136,7 @@ impl Arm {
             history: self.history.or(base.history),
             chunk: self.chunk.or(base.chunk),
             dart: self.dart.or(base.dart),
+            demo_tail: self.demo_tail.or(base.demo_tail),
             gate_penalty: self.gate_penalty.or(base.gate_penalty),
             dagger: self.dagger.or(base.dagger),
             dagger_episodes: self.dagger_episodes.or(base.dagger_episodes),
@@ -255,6 +258,9 @@ impl SweepSpec {
             if let Some(n) = a.dart {
                 c.range(&field("dart"), n as f64, 0.0, 0.05)?;
             }
+            if let Some(n) = a.demo_tail {
+                c.range(&field("demo_tail"), n as f64, 0.0, 1000.0)?;
+            }
             if let Some(w) = a.gate_penalty {
                 c.range(&field("gate_penalty"), w as f64, 0.0, 100.0)?;
             }
@@ -317,6 +323,7 @@ mod tests {
         assert!(err("[[arms]]\nname = \"a\"\n[[arms]]\nname = \"c\"\nchunk = 0\n").contains("arms[1].chunk"));
         assert!(err("[[arms]]\nname = \"a\"\ndart = -0.001\n").contains("arms[0].dart"));
         assert!(err("[[arms]]\nname = \"a\"\ngate_penalty = -1\n").contains("arms[0].gate_penalty"));
+        assert!(err("[[arms]]\nname = \"a\"\ndemo_tail = 5000\n").contains("arms[0].demo_tail"));
         assert!(err("[[arms]]\nname = \"a\"\ndagger = 10\n").contains("arms[0].dagger"));
         assert!(err("[[arms]]\nname = \"a\"\nk_target = 40\n").contains("arms[0].k_target"));
         assert!(err("[[arms]]\nname = \"a\"\nlayers = 0\n").contains("arms[0].layers"));

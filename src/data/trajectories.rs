@@ -19,7 +19,7 @@ use crate::keypoints::{PerceptionSpec, Pipeline, Reference};
 use crate::policy::Checkpoint;
 use crate::policy::agent::KeypointAgent;
 use crate::policy::features::KeypointFrame;
-use crate::policy::train::Demo;
+use crate::policy::train::{Demo, TrainConfig};
 use crate::render::{Backend, Renderer};
 use crate::sim::Robot;
 use crate::task::{SimEnv, Task};
@@ -108,7 +108,8 @@ impl Agent for Labeller<'_> {
 /// when the expert failed (failed demonstrations are not imitated). `dart` > 0 perturbs the
 /// executed steps (seeded from the episode's seed).
 #[allow(clippy::too_many_arguments)]
-fn demo(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, reference: &Reference, index: usize, seed: u64, dart: f32, renderer: &mut Renderer) -> Result<Option<Demo>> {
+fn demo(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mut Pipeline, reference: &Reference, index: usize, seed: u64, tc: &TrainConfig, renderer: &mut Renderer) -> Result<Option<Demo>> {
+    let dart = tc.dart;
     let mut env = SimEnv::new(task.clone(), scene, robot.clone(), Some(renderer));
     let noise = if dart > 0.0 {
         let n = Normal::new(0.0f32, dart).map_err(|e| Error::Runtime(format!("DART noise {dart}: {e}")))?;
@@ -117,14 +118,16 @@ fn demo(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, pipe: &mu
         None
     };
     let mut agent = Labeller { eyes: Eyes::Own(pipe, reference), source: Source::Expert, frames: Vec::new(), actions: Vec::new(), dart: noise };
-    let r = rollout(&mut env, &mut agent, &RolloutOptions::new(Split::Seen, index, seed), &mut ())?;
+    let opts = RolloutOptions { tail: tc.demo_tail, ..RolloutOptions::new(Split::Seen, index, seed) };
+    let r = rollout(&mut env, &mut agent, &opts, &mut ())?;
     Ok(r.record.success.then_some(Demo { seed, instance: r.record.instance, frames: agent.frames, actions: agent.actions }))
 }
 
-/// `n` demonstrations on seeds `seed0..seed0 + n` (seen instances in turn), with DART noise
-/// `dart` (m, 0 for none); returns the successful ones in seed order.
+/// `n` demonstrations on seeds `seed0..seed0 + n` (seen instances in turn), recorded as `tc`
+/// asks (its DART noise and tail); returns the successful ones in seed order.
 #[allow(clippy::too_many_arguments)]
-pub fn collect(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, spec: &PerceptionSpec, reference: &Reference, n: usize, seed0: u64, dart: f32, bar: &ProgressBar) -> Result<Vec<Demo>> {
+pub fn collect(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, spec: &PerceptionSpec, reference: &Reference, n: usize, seed0: u64, tc: &TrainConfig, bar: &ProgressBar) -> Result<Vec<Demo>> {
+    let dart = tc.dart;
     if !(dart.is_finite() && dart >= 0.0) {
         return Err(Error::Runtime(format!("DART noise must be a finite standard deviation ≥ 0 m, got {dart}")));
     }
@@ -133,7 +136,7 @@ pub fn collect(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, sp
         return Err(Error::invalid(&task.config().source, "objects.seen", "needs an instance to demonstrate on"));
     }
     let init = || Renderer::new(Backend::Auto).and_then(|r| Ok((r, spec.build()?)));
-    let out = crate::par::map_ordered((0..n).collect(), init, |(renderer, pipe), i| demo(task, scene, robot, pipe, reference, i % n_seen, seed0 + i as u64, dart, renderer), bar)?;
+    let out = crate::par::map_ordered((0..n).collect(), init, |(renderer, pipe), i| demo(task, scene, robot, pipe, reference, i % n_seen, seed0 + i as u64, tc, renderer), bar)?;
     Ok(out.into_iter().flatten().collect())
 }
 

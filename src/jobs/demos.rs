@@ -19,6 +19,8 @@ pub struct DemosArgs<'a> {
     pub out: &'a Path,
     pub seed: u64,
     pub keep_failures: bool,
+    /// Steps recorded after the goal is reached (`RolloutOptions::tail`).
+    pub tail: usize,
 }
 
 /// Records the episodes; returns (seed, success) per episode in seed order.
@@ -29,7 +31,7 @@ pub fn record(a: &DemosArgs, bar: &indicatif::ProgressBar) -> Result<Vec<(u64, b
         let seed = a.seed + i as u64;
         let mut env = s.env(None);
         let mut steps = RecordSteps::default();
-        let r = rollout(&mut env, &mut ExpertAgent::new(), &RolloutOptions::new(a.split, i % k.max(1), seed).variant("expert"), &mut steps)?.record;
+        let r = rollout(&mut env, &mut ExpertAgent::new(), &RolloutOptions { tail: a.tail, ..RolloutOptions::new(a.split, i % k.max(1), seed).variant("expert") }, &mut steps)?.record;
         if r.success || a.keep_failures {
             let meta = EpisodeMeta {
                 format: data::FORMAT,

@@ -26,10 +26,10 @@ fn task_reference(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>,
 
 /// The task's reference keypoints (first frame of seen demo 0) and `demos` expert
 /// demonstrations (seeds 0…) as keypoint trajectories from `perception` on the rendered frames.
-pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, demos: usize, dart: f32, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
+pub fn demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, demos: usize, tc: &TrainConfig, bar: &ProgressBar) -> Result<(Reference, Vec<Demo>)> {
     crate::task::hygiene::check_training(task.config(), scene, &crate::keypoints::registry::learned_models(&perception.perception))?;
     let reference = task_reference(task, scene, robot, perception)?;
-    let all = trajectories::collect(task, scene, robot, perception, &reference, demos, 0, dart, bar)?;
+    let all = trajectories::collect(task, scene, robot, perception, &reference, demos, 0, tc, bar)?;
     if all.is_empty() {
         return Err(crate::Error::Runtime(format!("{}: none of the {demos} expert demonstrations succeeded", task.config().name)));
     }
@@ -145,7 +145,7 @@ pub fn save(ckpt: &Checkpoint, path: &Path) -> Result<()> {
 /// `demonstrations` then `learn` (quietly).
 #[allow(clippy::too_many_arguments)]
 pub fn train_policy(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, perception: &PerceptionSpec, policy: PolicyConfig, tc: &TrainConfig, demos: usize, demo_bar: &ProgressBar) -> Result<Checkpoint> {
-    let (reference, all) = demonstrations(task, scene, robot, perception, demos, tc.dart, demo_bar)?;
+    let (reference, all) = demonstrations(task, scene, robot, perception, demos, tc, demo_bar)?;
     learn(task, scene, robot, &reference, &all, perception, policy, tc, &crate::jobs::Quiet)
 }
 
@@ -176,7 +176,7 @@ pub fn run(a: &TrainArgs) -> Result<()> {
     let dbar = crate::jobs::bar(a.demos as u64, "demonstrations");
     let (reference, data) = match &a.demos_dir {
         Some(dir) => recorded_demonstrations(&s.task, &s.scene, &s.robot, &perception, dir, &dbar)?,
-        None => demonstrations(&s.task, &s.scene, &s.robot, &perception, a.demos, a.train.dart, &dbar)?,
+        None => demonstrations(&s.task, &s.scene, &s.robot, &perception, a.demos, &a.train, &dbar)?,
     };
     dbar.finish_and_clear();
     let (proprio, proprio_held) = s.task.config().policy.resolve(a.proprio.0, a.proprio.1);

@@ -58,6 +58,13 @@ pub struct TrainConfig {
     /// actions are executed. Left out of the file when 0 (older files and cache keys stay).
     #[serde(default, skip_serializing_if = "crate::policy::model::is_zero")]
     pub dart: f32,
+    /// Control steps a demonstration goes on after its goal was reached (the scripted expert
+    /// finishing its motion), within the horizon. 0: it ends the step the rubric completes,
+    /// and the action chunk's targets past the end are "stay where you are", so a policy
+    /// that cannot see when the goal is reached (sweep's crumbs crossing the zone's edge)
+    /// learns to slow down where it was most often reached. Left out of the file when 0.
+    #[serde(default, skip_serializing_if = "is_zero_usize")]
+    pub demo_tail: usize,
     /// Weight of the gate's concentration Σ_t w_t² (1 / K_eff, batch mean) added to the
     /// training loss (`native::Objective`): a gate that puts its weight on a few tokens pays
     /// for it. 0 is the paper's loss; left out of the file when 0 (older files and cache keys
@@ -103,6 +110,7 @@ impl Default for TrainConfig {
             checks: default_checks(),
             keep_best: false,
             dart: 0.0,
+            demo_tail: 0,
             gate_penalty: 0.0,
             dagger: 0,
             dagger_episodes: 0,

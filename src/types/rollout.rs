@@ -31,13 +31,17 @@ pub struct RolloutOptions {
     pub max_steps: Option<usize>,
     /// Keep stepping after the episode terminated (metrics that follow the whole motion).
     pub past_termination: bool,
+    /// Steps taken after the goal was reached before the episode ends (within the horizon):
+    /// a demonstration that finishes its motion instead of stopping the instant the rubric
+    /// fires (`TrainConfig::demo_tail`). 0 ends at the goal.
+    pub tail: usize,
     pub on_error: OnError,
 }
 
 impl RolloutOptions {
     /// Instance `instance` of `split` from `seed`; what is observed is the agent's `needs`.
     pub fn new(split: Split, instance: usize, seed: u64) -> Self {
-        RolloutOptions { reset: ResetOptions { split, instance, needs: super::Needs::default() }, seed, variant: String::new(), max_steps: None, past_termination: false, on_error: OnError::Propagate }
+        RolloutOptions { reset: ResetOptions { split, instance, needs: super::Needs::default() }, seed, variant: String::new(), max_steps: None, past_termination: false, tail: 0, on_error: OnError::Propagate }
     }
 
     pub fn variant(mut self, v: &str) -> Self {
@@ -149,7 +153,10 @@ where
             render += current.info.render_ms;
             rubric = current.info.rubric.clone();
             let limit = opts.max_steps.unwrap_or(usize::MAX);
-            while steps < limit && (opts.past_termination || !(current.terminated || current.truncated)) && !hooks.stop(env) {
+            // Steps since the goal was reached (the step that reached it is the first).
+            let mut after = current.terminated as usize;
+            let ended = |s: &Step, after: usize| s.truncated || (s.terminated && after > opts.tail);
+            while steps < limit && (opts.past_termination || !ended(&current, after)) && !hooks.stop(env) {
                 let privileged = if needs.privileged { env.privileged() } else { None };
                 let d = match agent.act(&current.observation, privileged) {
                     Ok(d) => d,
@@ -182,6 +189,7 @@ where
                         physics += (wall - next.info.render_ms).max(0.0);
                         rubric = next.info.rubric.clone();
                         hooks.stepped(env, &next, &d)?;
+                        after += next.terminated as usize;
                         current = next;
                     }
                     Err(e) => {
@@ -353,6 +361,18 @@ mod tests {
         let o = RolloutOptions { max_steps: Some(4), past_termination: true, ..opts() };
         let r = rollout(&mut line(), &mut mover(1.0), &o, &mut ()).unwrap().record;
         assert_eq!((r.steps, r.success), (4, true));
+    }
+
+    #[test]
+    fn a_tail_keeps_stepping_after_the_goal_within_the_horizon() {
+        // The goal (x ≥ 3) is reached at step 3 (x = 3.0); one step of tail ends at 4.
+        let o = RolloutOptions { tail: 1, ..opts() };
+        let r = rollout(&mut line(), &mut mover(1.0), &o, &mut ()).unwrap().record;
+        assert_eq!((r.steps, r.success, r.first_step.clone()), (4, true, vec![Some(1), Some(3)]));
+        // The horizon (5 steps) still ends the episode: 1.5 a step reaches the goal at step 2.
+        let o = RolloutOptions { tail: 10, ..opts() };
+        let r = rollout(&mut line(), &mut mover(1.5), &o, &mut ()).unwrap().record;
+        assert_eq!((r.steps, r.success, r.first_step[1]), (5, true, Some(2)));
     }
 
     #[test]

@@ -137,7 +137,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
                 Some((_, d)) => d.clone(),
                 None => {
                     let bar = progress.phase(&format!("{name}: demonstrations ({key})"), suite.demos as u64);
-                    let d = Arc::new(demonstrations(task, scene, robot, &spec, suite.demos, suite.train.dart, &bar)?);
+                    let d = Arc::new(demonstrations(task, scene, robot, &spec, suite.demos, &suite.train, &bar)?);
                     bar.finish_and_clear();
                     collected.push((key, d.clone()));
                     d

@@ -193,7 +193,7 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
     let name = t.config().name.clone();
     let spec = crate::keypoints::PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: Default::default() };
     let start = Instant::now();
-    let (reference, data) = suite::demonstrations(&t, &scene, &robot, &spec, demos, 0.0, &indicatif::ProgressBar::hidden())?;
+    let (reference, data) = suite::demonstrations(&t, &scene, &robot, &spec, demos, &crate::policy::train::TrainConfig::default(), &indicatif::ProgressBar::hidden())?;
     let collect = start.elapsed().as_secs_f64();
     let steps: usize = data.iter().map(|d| d.frames.len()).sum();
     let tc = TrainConfig::default();

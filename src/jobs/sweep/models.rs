@@ -45,7 +45,7 @@ pub fn ensure(stem: &Path, tp: &TaskPlan, m: &ModelSpec, retrain: bool, progress
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     let name = tp.setup.name().to_string();
     let bar = progress.phase(&format!("{name}: {} demonstrations", m.demos), m.demos as u64);
-    let (reference, demos) = demonstrations(&tp.setup.task, &tp.setup.scene, &tp.setup.robot, &m.perception, m.demos, m.train.dart, &bar)?;
+    let (reference, demos) = demonstrations(&tp.setup.task, &tp.setup.scene, &tp.setup.robot, &m.perception, m.demos, &m.train, &bar)?;
     bar.finish_and_clear();
     let ckpt = learn(&tp.setup.task, &tp.setup.scene, &tp.setup.robot, &reference, &demos, &m.perception, m.policy.clone(), &m.train, progress)?;
     let tmp = stem.with_file_name(format!("{}-tmp{}", stem.file_name().and_then(|n| n.to_str()).unwrap_or("model"), std::process::id()));

@@ -97,7 +97,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, ..Default::default() } },
         policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), depth: a.depth.unwrap_or(pc.depth), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
-        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), ..tc },
+        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), ..tc },
     }
 }
 
@@ -195,6 +195,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if m.train.dart != c.train.dart {
         out.push(format!("DART noise {} mm", m.train.dart * 1e3));
+    }
+    if m.train.demo_tail != c.train.demo_tail {
+        out.push(format!("demonstrations {} steps past the goal", m.train.demo_tail));
     }
     if m.policy.layers != c.policy.layers {
         out.push(format!("{} transformer layers", m.policy.layers));
