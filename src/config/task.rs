@@ -229,9 +229,8 @@ impl TaskConfig {
             return Err(Error::invalid(p, "policy.proprio_held", "is true, and policy.proprio names no proprioception to hold back (set it to \"rotation\" or true)"));
         }
         if let Some(t) = &self.policy.tracker {
-            let known: Vec<&str> = crate::keypoints::registry::TRACKERS.iter().map(|(n, _)| *n).collect();
-            if !known.contains(&t.as_str()) {
-                return Err(Error::invalid(p, "policy.tracker", format!("unknown tracker '{t}' (known: {})", known.join(", "))));
+            if let Err(known) = crate::keypoints::registry::check_tracker(t) {
+                return Err(Error::invalid(p, "policy.tracker", format!("unknown tracker '{t}' (known: {known})")));
             }
         }
         if let Some(k) = self.policy.k_target {

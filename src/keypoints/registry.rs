@@ -88,6 +88,12 @@ fn names<T>(list: &[(&str, T)]) -> String {
     list.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", ")
 }
 
+/// Whether `TRACKERS` has `name`; the error is the list of the known ones (for a file's
+/// field to name).
+pub fn check_tracker(name: &str) -> std::result::Result<(), String> {
+    lookup(TRACKERS, "tracker", name).map(|_| ()).map_err(|_| names(TRACKERS))
+}
+
 fn lookup<T: Copy>(list: &[(&str, T)], what: &str, name: &str) -> Result<T> {
     list.iter().find(|(n, _)| *n == name).map(|(_, f)| *f).ok_or_else(|| Error::Runtime(format!("unknown {what} '{name}' (expected {})", names(list))))
 }
