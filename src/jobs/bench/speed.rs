@@ -192,11 +192,11 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
     let robot = std::sync::Arc::new(Robot::load(&scene.robot_path())?);
     let name = t.config().name.clone();
     let spec = crate::keypoints::PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: Default::default() };
+    let tc = TrainConfig::default();
     let start = Instant::now();
-    let (reference, data) = suite::demonstrations(&t, &scene, &robot, &spec, demos, &crate::policy::train::TrainConfig::default(), &indicatif::ProgressBar::hidden())?;
+    let (reference, data) = suite::demonstrations(&t, &scene, &robot, &spec, demos, &tc, &indicatif::ProgressBar::hidden())?;
     let collect = start.elapsed().as_secs_f64();
     let steps: usize = data.iter().map(|d| d.frames.len()).sum();
-    let tc = TrainConfig::default();
     let start = Instant::now();
     let ckpt = suite::fit(t.as_ref(), &reference, &data, &spec, PolicyConfig::default(), &tc, &|_, _, _| {})?;
     let train = start.elapsed().as_secs_f64();
