@@ -307,7 +307,7 @@ pub fn build(family: &str, seed: u64) -> Option<ObjectSpec> {
             ObjectSpec {
                 family: family.into(),
                 name,
-                parts: vec![part("crumb", &[], vec![Geom::both(Prim::Box { half: h }, at(0.0, 0.0, h[2]))], colour(r, BRIGHT), 500.0)],
+                parts: vec![part("crumb", &["debris"], vec![Geom::both(Prim::Box { half: h }, at(0.0, 0.0, h[2]))], colour(r, BRIGHT), 500.0)],
                 friction: 0.5,
                 kind: BodyKind::Dynamic,
             }
