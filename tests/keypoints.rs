@@ -132,6 +132,44 @@ fn target_keypoints_land_on_the_seam_and_follow_it_to_a_new_instance() {
 }
 
 #[test]
+fn sweep_target_keypoints_land_on_the_zone_and_on_the_crumbs() {
+    // Sweep's target prompts: the goal zone and the crumbs (`debris`), 4 anchors each after the
+    // brush's 15. Every anchor and every match on an unseen brush's scene lies on the object its
+    // prompt names: the zone prop for 15..19, one of the crumbs for 19..23, never the brush.
+    let (t, scene, robot) = setup("sweep");
+    assert_eq!(t.config().prompts.targets, ["goal", "debris"]);
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let mut pipe = Pipeline::oracle(PipelineConfig { k_target: 4, ..Default::default() }, "oracle").unwrap();
+    let (reference, ref_obs) = kpeval::reference(&t, &scene, &robot, &mut pipe, &mut r).unwrap();
+    assert_eq!(reference.anchors.len(), 23);
+    assert_eq!(reference.prompts, ["hold", "sweep", "goal", "debris"]);
+    let object_at = |obs: &afford2act::types::Observation, p: [f32; 2]| {
+        let f = &obs.frame;
+        let i = f.index(p[0] as u32, p[1] as u32);
+        obs.truth.as_ref().unwrap().part(f.instance_id[i], f.part_id[i]).map(|t| t.object.clone())
+    };
+    let check = |obs: &afford2act::types::Observation, k: usize, p: [f32; 2], what: &str| {
+        let object = object_at(obs, p).unwrap_or_else(|| panic!("{what} {k} off every object"));
+        match k {
+            0..15 => assert!(!object.starts_with("crumb") && !object.contains("zone"), "{what} {k} on {object}"),
+            15..19 => assert!(object.contains("zone"), "{what} {k} on {object}, not the zone"),
+            _ => assert!(object.starts_with("crumb_"), "{what} {k} on {object}, not a crumb"),
+        }
+    };
+    for (k, a) in reference.anchors.iter().enumerate() {
+        check(&ref_obs, k, a.pixel, "anchor");
+    }
+    let (world, _, _) = episode::reset(&t, &scene, &robot, Split::Unseen, 1, 7).unwrap();
+    let mut view = SceneView::new(&mut r, &world);
+    let obs = observe(&mut r, &mut view, &world, true, false).unwrap();
+    let first = pipe.start(&obs, &reference).unwrap();
+    assert_eq!(first.keypoints.points.len(), 23 + 4);
+    for (k, m) in first.matches.iter().enumerate() {
+        check(&obs, k, m.pixel, "match");
+    }
+}
+
+#[test]
 fn lucas_kanade_follows_the_exact_tracks_through_an_expert_episode() {
     let (t, scene, robot) = setup("kick");
     let mut pipe = Pipeline::oracle(PipelineConfig::default(), "lk").unwrap();
