@@ -298,6 +298,10 @@ enum Command {
         /// (where a task places a prop relative to the object, that says where the prop is).
         #[arg(long)]
         since_start: bool,
+        /// The head also reads the episode's step count (where the expert repeats a motion
+        /// from similar keypoints, it says which repetition the robot is in).
+        #[arg(long)]
+        clock: bool,
         /// The paper's 2D tokens: without it each token also carries its keypoint's depth from a
         /// depth camera (the default; a colour-only camera refuses such a policy).
         #[arg(long)]
@@ -572,11 +576,11 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, no_depth, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, clock, no_depth, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
             // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
             let targets = (tracker, k_target);
             let pipeline = keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, ..Default::default() };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, members, depth: !no_depth, gate_zero_init: !gate_random_init, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, clock, members, depth: !no_depth, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, demo_tail, gate_penalty, dagger, dagger_episodes, ..Default::default() };

@@ -1,6 +1,7 @@
 //! The observability diagnostic's privileged input: the points the expert reads reach the
 //! observation, stand where the task put them, and join the object tokens, frame after frame.
-//! And the fix it pointed to that a real camera can run: tokens that remember the first frame.
+//! And fixes a real robot can run: tokens that remember the first frame, a head that reads the
+//! episode's clock.
 
 use crate::common;
 
@@ -117,6 +118,38 @@ fn a_since_start_policy_remembers_its_own_episodes_first_frame_and_no_other() {
     let fresh = rollout(&mut env, &mut KeypointAgent::new(loaded).unwrap(), &opts(300_022), &mut ()).unwrap().record;
     assert!(a.error.is_none() && fresh.error.is_none() && fresh.steps > 10, "{:?} / {:?}", a.error, fresh.error);
     // A start frame carried over from the last episode would change every token, and so the gates.
+    assert_eq!(after_a, fresh);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_clock_policy_reads_its_step_count_from_zero_in_every_episode() {
+    let t = task::load(&common::path("tasks/lift.toml")).unwrap();
+    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
+    let spec = PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig::default() };
+    let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
+    let pc = PolicyConfig { clock: true, ..PolicyConfig::default() };
+    let c = train::train_policy(&t, &scene, &robot, &spec, pc.clone(), &tc, 3, &ProgressBar::hidden()).unwrap();
+    // The head reads one more global input, standardised with the demonstrations' steps: their
+    // mean is past the first step and they spread over many.
+    let n = &c.meta.normalizer;
+    assert_eq!((pc.global_dim(), n.proprio_mean.len()), (2, 1));
+    assert!(n.proprio_mean[0] > 5.0 && n.proprio_std[0] > 3.0, "clock statistics {:?} {:?}", n.proprio_mean, n.proprio_std);
+    let dir = std::env::temp_dir().join(format!("a2a_clock_{}", std::process::id()));
+    let stem = dir.join("lift");
+    train::save(&c, &stem).unwrap();
+    let loaded = Arc::new(Checkpoint::load(&stem).unwrap());
+    assert!(loaded.meta.policy.clock, "the option survives the checkpoint");
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let mut env = SimEnv::new(t, &scene, robot, Some(&mut r));
+    let opts = |seed| RolloutOptions::new(Split::Seen, 1, seed).variant("clock");
+    let mut agent = KeypointAgent::new(loaded.clone()).unwrap();
+    let a = rollout(&mut env, &mut agent, &opts(300_023), &mut ()).unwrap().record;
+    let after_a = rollout(&mut env, &mut agent, &opts(300_024), &mut ()).unwrap().record;
+    let fresh = rollout(&mut env, &mut KeypointAgent::new(loaded).unwrap(), &opts(300_024), &mut ()).unwrap().record;
+    assert!(a.error.is_none() && fresh.error.is_none() && fresh.steps > 10, "{:?} / {:?}", a.error, fresh.error);
+    // A clock carried over from the last episode would shift every decision, and so the gates.
     assert_eq!(after_a, fresh);
     let _ = std::fs::remove_dir_all(&dir);
 }

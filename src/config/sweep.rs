@@ -95,6 +95,8 @@ pub struct Arm {
     /// Tokens also carry their displacement since the first frame (train time;
     /// `PolicyConfig::since_start`).
     pub since_start: Option<bool>,
+    /// The head also reads the episode's step count (train time; `PolicyConfig::clock`).
+    pub clock: Option<bool>,
     /// Tokens also carry their keypoints' depth (train time; `PolicyConfig::depth`).
     pub depth: Option<bool>,
     /// The gate's weight starts at zero, i.e. uniform token weights (train time;
@@ -142,6 +144,7 @@ impl Arm {
             dagger_episodes: self.dagger_episodes.or(base.dagger_episodes),
             dropout: self.dropout.or(base.dropout),
             since_start: self.since_start.or(base.since_start),
+            clock: self.clock.or(base.clock),
             depth: self.depth.or(base.depth),
             gate_zero_init: self.gate_zero_init.or(base.gate_zero_init),
             proprio: self.proprio.or(base.proprio),

@@ -41,6 +41,8 @@ pub struct KeypointAgent {
     ensemble: Ensemble,
     keypoints: Option<Keypoints>,
     first: Option<FirstFrame>,
+    /// Decisions made since the episode began (for `PolicyConfig::clock`).
+    steps: usize,
 }
 
 impl KeypointAgent {
@@ -65,7 +67,7 @@ impl KeypointAgent {
             Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, c)?)),
         };
         let ensemble = Ensemble::new(checkpoint.policy.config.chunk());
-        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), start: None, ensemble, keypoints: None, first: None })
+        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), start: None, ensemble, keypoints: None, first: None, steps: 0 })
     }
 
     /// The keypoints of the last decision (for recordings).
@@ -92,6 +94,7 @@ impl Agent for KeypointAgent {
         self.ensemble.reset();
         self.keypoints = None;
         self.first = None;
+        self.steps = 0;
     }
 
     fn act(&mut self, obs: &Observation, _: Option<&mut dyn Privileged>) -> Result<Decision> {
@@ -114,7 +117,8 @@ impl Agent for KeypointAgent {
         let mut row = token_features(c, start, &hist)?;
         let norm = &self.checkpoint.meta.normalizer;
         norm.features(&mut row);
-        let global = standard_global(c, norm, hist[hist.len() - 1])?;
+        let global = standard_global(c, norm, hist[hist.len() - 1], self.steps)?;
+        self.steps += 1;
         let sigmoid = |g: &f32| 1.0 / (1.0 + libm::expf(-g));
         let (delta, closing, gate): (Vec<f32>, Vec<f32>, Vec<f32>) = match &mut self.net {
             Engine::Native(nets) => {

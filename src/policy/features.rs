@@ -8,7 +8,7 @@ use crate::error::{Error, Result};
 use crate::keypoints::Keypoints;
 use crate::math::Iso;
 use crate::policy::PolicyConfig;
-use crate::policy::model::PROPRIO_DIM;
+use crate::policy::model::{CLOCK_CLIP, PROPRIO_DIM};
 use crate::types::Observation;
 
 /// One step's keypoints as the policy sees them, plus the commanded gripper state.
@@ -87,25 +87,35 @@ fn keypoint_depth(kp: &Keypoints, obs: &Observation) -> Vec<f32> {
     out
 }
 
-/// The head's global input for `frame`: the commanded gripper state, then with
-/// `config.proprio` the TCP pose (un-normalised; `Normalizer::global` standardises it).
-pub fn global_features(config: &PolicyConfig, frame: &KeypointFrame) -> Result<Vec<f32>> {
+/// The head's global input for `frame`, the episode's control step `step` (0 at its first
+/// decision): the commanded gripper state, then with `config.proprio` the TCP pose, then with
+/// `config.clock` the step (un-normalised; `Normalizer::global` standardises all but the
+/// gripper).
+pub fn global_features(config: &PolicyConfig, frame: &KeypointFrame, step: usize) -> Result<Vec<f32>> {
     let mut g = vec![frame.gripper];
     if !config.proprio.is_off() {
         let tcp = frame.tcp.ok_or_else(|| Error::Runtime("the policy reads the TCP pose (proprio) and this keypoint frame has none: re-record the demonstrations".into()))?;
         g.extend(&tcp[PROPRIO_DIM - config.proprio.dim()..]);
     }
+    if config.clock {
+        g.push(step as f32);
+    }
     Ok(g)
 }
 
-/// The head's global input for `frame` as the network reads it: `global_features`
-/// standardised, with the proprioceptive part zeroed (the training mean) while the gripper is
-/// commanded open when `config.proprio_held`.
-pub fn standard_global(config: &PolicyConfig, norm: &Normalizer, frame: &KeypointFrame) -> Result<Vec<f32>> {
-    let mut g = global_features(config, frame)?;
+/// The head's global input for `frame` at `step` as the network reads it: `global_features`
+/// standardised, the clock clipped at `CLOCK_CLIP`, and the proprioceptive part zeroed (the
+/// training mean) while the gripper is commanded open when `config.proprio_held`.
+pub fn standard_global(config: &PolicyConfig, norm: &Normalizer, frame: &KeypointFrame, step: usize) -> Result<Vec<f32>> {
+    let mut g = global_features(config, frame, step)?;
     norm.global(&mut g);
+    if config.clock {
+        if let Some(c) = g.last_mut() {
+            *c = c.min(CLOCK_CLIP);
+        }
+    }
     if config.proprio_held && frame.gripper < 0.5 {
-        g[1..].fill(0.0);
+        g[1..1 + config.proprio.dim()].fill(0.0);
     }
     Ok(g)
 }
@@ -165,8 +175,9 @@ pub struct Normalizer {
     pub feature_std: Vec<f32>,
     pub action_mean: [f32; 6],
     pub action_std: [f32; 6],
-    /// Mean and std of the proprioceptive global features (`PolicyConfig::proprio`); empty
-    /// without them (the gripper command, already in [0, 1], is read as it is).
+    /// Mean and std of the global features after the gripper command: the proprioception
+    /// (`PolicyConfig::proprio`), then the clock (`PolicyConfig::clock`); empty without them
+    /// (the gripper command, already in [0, 1], is read as it is).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub proprio_mean: Vec<f32>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -195,11 +206,12 @@ impl Normalizer {
         let f = config.token_dim();
         let (feature_mean, feature_std) = mean_std(features.iter().flat_map(|r| r.chunks(f).map(|c| c.to_vec())), f, 1e-3);
         let (am, asd) = mean_std(actions.iter().map(|a| a[..6].to_vec()), 6, 1e-4);
-        let (proprio_mean, proprio_std) = if !config.proprio.is_off() { mean_std(globals.iter().map(|g| g[1..].to_vec()), config.proprio.dim(), 1e-3) } else { (Vec::new(), Vec::new()) };
+        let rest = config.global_dim() - 1;
+        let (proprio_mean, proprio_std) = if rest > 0 { mean_std(globals.iter().map(|g| g[1..].to_vec()), rest, 1e-3) } else { (Vec::new(), Vec::new()) };
         Normalizer { feature_mean, feature_std, action_mean: std::array::from_fn(|k| am[k]), action_std: std::array::from_fn(|k| asd[k]), proprio_mean, proprio_std }
     }
 
-    /// Standardises a global row's proprioceptive part in place (nothing without one).
+    /// Standardises a global row's part after the gripper in place (nothing without one).
     pub fn global(&self, row: &mut [f32]) {
         for ((v, m), s) in row.iter_mut().skip(1).zip(&self.proprio_mean).zip(&self.proprio_std) {
             *v = (*v - m) / s;
@@ -244,14 +256,14 @@ mod tests {
         let f = KeypointFrame::new(&kp, 224, 224, 1.0, &tcp);
         assert_eq!(f.points, vec![[0.0, -0.5]]);
         let c = PolicyConfig { proprio: Proprio::Pose, ..PolicyConfig::default() };
-        let g = global_features(&c, &f).unwrap();
+        let g = global_features(&c, &f, 0).unwrap();
         let want = [1.0, 0.1, -0.2, 0.3, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0];
         assert!(g.len() == c.global_dim() && g.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-6), "{g:?}");
-        assert_eq!(global_features(&PolicyConfig::default(), &f).unwrap(), vec![1.0]);
+        assert_eq!(global_features(&PolicyConfig::default(), &f, 0).unwrap(), vec![1.0]);
         let rot = PolicyConfig { proprio: Proprio::Rotation, ..PolicyConfig::default() };
-        assert!(global_features(&rot, &f).unwrap().iter().zip([1.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0]).all(|(a, b)| (a - b).abs() < 1e-6));
+        assert!(global_features(&rot, &f, 0).unwrap().iter().zip([1.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0]).all(|(a, b)| (a - b).abs() < 1e-6));
         // A frame recorded without the pose is refused, not read as zeros.
-        assert!(global_features(&c, &KeypointFrame { tcp: None, ..f.clone() }).is_err());
+        assert!(global_features(&c, &KeypointFrame { tcp: None, ..f.clone() }, 0).is_err());
         // Standardised with the training rows' statistics, the gripper command left as it is.
         let rows = [g.clone(), g.iter().enumerate().map(|(i, v)| if i == 0 { 0.0 } else { v + 2.0 }).collect()];
         let n = Normalizer::fit(&c, &[vec![0.0; c.token_dim()]], &rows, &[[0.0; 7]]);
@@ -270,11 +282,34 @@ mod tests {
         // Training rows at 1 and 3: mean 2, std 1.
         let rows = [vec![0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], vec![1.0, 3.0, 3.0, 3.0, 3.0, 3.0, 3.0]];
         let n = Normalizer::fit(&c, &[vec![0.0; c.token_dim()]], &rows, &[[0.0; 7]]);
-        assert_eq!(standard_global(&c, &n, &tcp(1.0, 3.0)).unwrap(), vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
-        assert_eq!(standard_global(&c, &n, &tcp(0.2, 3.0)).unwrap(), vec![0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(standard_global(&c, &n, &tcp(1.0, 3.0), 0).unwrap(), vec![1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(standard_global(&c, &n, &tcp(0.2, 3.0), 0).unwrap(), vec![0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
         // Without the option the open gripper's pose is read.
         let every = PolicyConfig { proprio_held: false, ..c.clone() };
-        assert_eq!(standard_global(&every, &n, &tcp(0.2, 3.0)).unwrap(), vec![0.2, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(standard_global(&every, &n, &tcp(0.2, 3.0), 0).unwrap(), vec![0.2, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+    }
+
+    #[test]
+    fn the_clock_is_the_standardised_step_clipped_and_never_held_back() {
+        use crate::policy::features::{Normalizer, global_features, standard_global};
+        use crate::policy::model::{CLOCK_CLIP, Proprio};
+        let c = PolicyConfig { clock: true, ..PolicyConfig::default() };
+        let f = frame(vec![[0.0, 0.0]]);
+        assert_eq!((c.global_dim(), global_features(&c, &f, 7).unwrap()), (2, vec![0.0, 7.0]));
+        // Training steps 10 and 30: mean 20, std 10.
+        let rows = [vec![0.0, 10.0], vec![1.0, 30.0]];
+        let n = Normalizer::fit(&c, &[vec![0.0; c.token_dim()]], &rows, &[[0.0; 7]]);
+        assert_eq!((n.proprio_mean.clone(), n.proprio_std.clone()), (vec![20.0], vec![10.0]));
+        assert_eq!(standard_global(&c, &n, &f, 35).unwrap(), vec![0.0, 1.5]);
+        // Step 90 is 7 std past the mean: read as the ceiling.
+        assert_eq!(standard_global(&c, &n, &f, 90).unwrap(), vec![0.0, CLOCK_CLIP]);
+        // After the proprioception, and not zeroed with it while the gripper is open.
+        let held = PolicyConfig { proprio: Proprio::Rotation, proprio_held: true, ..c.clone() };
+        let fh = KeypointFrame { gripper: 0.0, tcp: Some([1.0; 9]), ..f.clone() };
+        let rows = [global_features(&held, &fh, 10).unwrap(), global_features(&held, &KeypointFrame { tcp: Some([3.0; 9]), ..fh.clone() }, 30).unwrap()];
+        let n = Normalizer::fit(&held, &[vec![0.0; held.token_dim()]], &rows, &[[0.0; 7]]);
+        let g = standard_global(&held, &n, &fh, 30).unwrap();
+        assert_eq!((g.len(), g[1..7].iter().all(|v| *v == 0.0), g[7]), (8, true, 1.0), "{g:?}");
     }
 
     #[test]

@@ -93,7 +93,19 @@ pub struct PolicyConfig {
     /// cache keys of random-start policies stay as they were.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub gate_zero_init: bool,
+    /// The head also reads the episode's clock: the control steps since the episode began,
+    /// standardised with the training demonstrations' statistics and clipped at
+    /// `CLOCK_CLIP` standard deviations. Where an expert repeats a motion from similar
+    /// keypoints (sweep's strokes, stir's turns), the keypoints alone do not say which
+    /// repetition the robot is in; its own step count does, on the real robot too. The
+    /// paper's input has no clock; left out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub clock: bool,
 }
+
+/// The standardised clock's ceiling: an episode that runs longer than the demonstrations reads
+/// as the demonstrations' late steps, not as an input the head never saw.
+pub const CLOCK_CLIP: f32 = 3.0;
 
 /// Proprioception for the head, in the base frame, standardised with the training
 /// demonstrations' statistics: `Rotation` the first two columns of the TCP's rotation (6
@@ -188,7 +200,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true, clock: false }
     }
 }
 
@@ -219,10 +231,11 @@ impl PolicyConfig {
         self.chunk.max(1)
     }
 
-    /// Global features appended to `h`: the commanded gripper state, and with `proprio` the
-    /// TCP's position and two rotation columns (see `features::global_features`).
+    /// Global features appended to `h`: the commanded gripper state, with `proprio` the TCP's
+    /// position and two rotation columns, and with `clock` the step count (see
+    /// `features::global_features`).
     pub fn global_dim(&self) -> usize {
-        1 + self.proprio.dim()
+        1 + self.proprio.dim() + self.clock as usize
     }
 
     pub fn shapes(&self) -> Vec<(String, Vec<usize>)> {

@@ -203,7 +203,7 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
     let mut row = token_features(config, start.as_ref().unwrap_or(&demo.frames[0]), &refs)?;
     norm.features(&mut row);
     b.tokens.extend(row);
-    b.global.extend(standard_global(config, norm, &demo.frames[t])?);
+    b.global.extend(standard_global(config, norm, &demo.frames[t], t)?);
     for k in 0..config.chunk() {
         let (delta, grip) = chunk_target(demo, t + k);
         b.delta.extend(norm.action(&delta));
@@ -268,7 +268,7 @@ pub fn fit_normalizer(config: &PolicyConfig, demos: &[Demo]) -> Result<Normalize
         for t in 0..d.frames.len() {
             let hist: Vec<&KeypointFrame> = (0..h).map(|k| &d.frames[t.saturating_sub(h - 1 - k)]).collect();
             rows.push(token_features(config, &d.frames[0], &hist)?);
-            globals.push(global_features(config, &d.frames[t])?);
+            globals.push(global_features(config, &d.frames[t], t)?);
             actions.push(d.actions[t]);
         }
     }
