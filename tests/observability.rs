@@ -94,62 +94,52 @@ fn a_privileged_policy_trains_saves_loads_and_runs_an_episode() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-#[test]
-fn a_since_start_policy_remembers_its_own_episodes_first_frame_and_no_other() {
+/// Trains a lift policy with `pc` (3 demos, 20 steps), saves and loads it, and returns the
+/// trained checkpoint, the loaded one, and an episode on seed B after one on seed A beside a
+/// fresh agent's on B: what an option that keeps per-episode state must make equal.
+fn trained_and_replayed(pc: PolicyConfig, tag: &str, seeds: (u64, u64)) -> (Checkpoint, Arc<Checkpoint>, [afford2act::types::EpisodeRecord; 3]) {
     let t = task::load(&common::path("tasks/lift.toml")).unwrap();
     let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
     let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
     let spec = PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig::default() };
     let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
-    let pc = PolicyConfig { since_start: true, ..PolicyConfig::default() };
-    let c = train::train_policy(&t, &scene, &robot, &spec, pc.clone(), &tc, 3, &ProgressBar::hidden()).unwrap();
-    assert!(c.meta.policy.since_start && c.meta.normalizer.feature_mean.len() == pc.token_dim());
-    let dir = std::env::temp_dir().join(format!("a2a_since_start_{}", std::process::id()));
+    let c = train::train_policy(&t, &scene, &robot, &spec, pc, &tc, 3, &ProgressBar::hidden()).unwrap();
+    let dir = std::env::temp_dir().join(format!("a2a_{tag}_{}", std::process::id()));
     let stem = dir.join("lift");
     train::save(&c, &stem).unwrap();
     let loaded = Arc::new(Checkpoint::load(&stem).unwrap());
-    assert!(loaded.meta.policy.since_start, "the option survives the checkpoint");
+    let _ = std::fs::remove_dir_all(&dir);
     let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
     let mut env = SimEnv::new(t, &scene, robot, Some(&mut r));
-    let opts = |seed| RolloutOptions::new(Split::Seen, 1, seed).variant("since start");
+    let opts = |seed| RolloutOptions::new(Split::Seen, 1, seed).variant(tag);
     let mut agent = KeypointAgent::new(loaded.clone()).unwrap();
-    let a = rollout(&mut env, &mut agent, &opts(300_021), &mut ()).unwrap().record;
-    let after_a = rollout(&mut env, &mut agent, &opts(300_022), &mut ()).unwrap().record;
-    let fresh = rollout(&mut env, &mut KeypointAgent::new(loaded).unwrap(), &opts(300_022), &mut ()).unwrap().record;
+    let a = rollout(&mut env, &mut agent, &opts(seeds.0), &mut ()).unwrap().record;
+    let after_a = rollout(&mut env, &mut agent, &opts(seeds.1), &mut ()).unwrap().record;
+    let fresh = rollout(&mut env, &mut KeypointAgent::new(loaded.clone()).unwrap(), &opts(seeds.1), &mut ()).unwrap().record;
     assert!(a.error.is_none() && fresh.error.is_none() && fresh.steps > 10, "{:?} / {:?}", a.error, fresh.error);
+    (c, loaded, [a, after_a, fresh])
+}
+
+#[test]
+fn a_since_start_policy_remembers_its_own_episodes_first_frame_and_no_other() {
+    let pc = PolicyConfig { since_start: true, ..PolicyConfig::default() };
+    let (c, loaded, [_, after_a, fresh]) = trained_and_replayed(pc.clone(), "since_start", (300_021, 300_022));
+    assert!(c.meta.policy.since_start && c.meta.normalizer.feature_mean.len() == pc.token_dim());
+    assert!(loaded.meta.policy.since_start, "the option survives the checkpoint");
     // A start frame carried over from the last episode would change every token, and so the gates.
     assert_eq!(after_a, fresh);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
 fn a_clock_policy_reads_its_step_count_from_zero_in_every_episode() {
-    let t = task::load(&common::path("tasks/lift.toml")).unwrap();
-    let scene = SceneConfig::load(&t.config().scene_path()).unwrap();
-    let robot = Arc::new(Robot::load(&scene.robot_path()).unwrap());
-    let spec = PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig::default() };
-    let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
     let pc = PolicyConfig { clock: true, ..PolicyConfig::default() };
-    let c = train::train_policy(&t, &scene, &robot, &spec, pc.clone(), &tc, 3, &ProgressBar::hidden()).unwrap();
+    let (c, loaded, [_, after_a, fresh]) = trained_and_replayed(pc.clone(), "clock", (300_023, 300_024));
     // The head reads one more global input, standardised with the demonstrations' steps: their
     // mean is past the first step and they spread over many.
     let n = &c.meta.normalizer;
     assert_eq!((pc.global_dim(), n.proprio_mean.len()), (2, 1));
     assert!(n.proprio_mean[0] > 5.0 && n.proprio_std[0] > 3.0, "clock statistics {:?} {:?}", n.proprio_mean, n.proprio_std);
-    let dir = std::env::temp_dir().join(format!("a2a_clock_{}", std::process::id()));
-    let stem = dir.join("lift");
-    train::save(&c, &stem).unwrap();
-    let loaded = Arc::new(Checkpoint::load(&stem).unwrap());
     assert!(loaded.meta.policy.clock, "the option survives the checkpoint");
-    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
-    let mut env = SimEnv::new(t, &scene, robot, Some(&mut r));
-    let opts = |seed| RolloutOptions::new(Split::Seen, 1, seed).variant("clock");
-    let mut agent = KeypointAgent::new(loaded.clone()).unwrap();
-    let a = rollout(&mut env, &mut agent, &opts(300_023), &mut ()).unwrap().record;
-    let after_a = rollout(&mut env, &mut agent, &opts(300_024), &mut ()).unwrap().record;
-    let fresh = rollout(&mut env, &mut KeypointAgent::new(loaded).unwrap(), &opts(300_024), &mut ()).unwrap().record;
-    assert!(a.error.is_none() && fresh.error.is_none() && fresh.steps > 10, "{:?} / {:?}", a.error, fresh.error);
     // A clock carried over from the last episode would shift every decision, and so the gates.
     assert_eq!(after_a, fresh);
-    let _ = std::fs::remove_dir_all(&dir);
 }
