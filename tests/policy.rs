@@ -176,6 +176,12 @@ fn truncated_or_mismatched_checkpoints_are_clear_errors() {
     std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
     let e = Checkpoint::load(&stem).err().expect("proprio without statistics refused").to_string();
     assert!(e.contains("lift.json") && e.contains("normalizer.proprio_mean"), "{e}");
+    // A head said to read the clock, without its statistics.
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["policy"]["clock"] = true.into();
+    std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
+    let e = Checkpoint::load(&stem).err().expect("a clock without statistics refused").to_string();
+    assert!(e.contains("lift.json") && e.contains("normalizer.proprio_mean") && e.contains("clock"), "{e}");
     // Held-phase proprioception on a head that reads none.
     let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
     v["policy"]["proprio_held"] = true.into();

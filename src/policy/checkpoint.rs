@@ -102,7 +102,7 @@ impl Checkpoint {
         }
         let g = c.global_dim() - 1;
         if meta.normalizer.proprio_mean.len() != g || meta.normalizer.proprio_std.len() != g {
-            return Err(Error::invalid(&js, "normalizer.proprio_mean", format!("has {} entries, the head reads {g} proprioceptive inputs", meta.normalizer.proprio_mean.len())));
+            return Err(Error::invalid(&js, "normalizer.proprio_mean", format!("has {} entries, the head reads {g} inputs after the gripper (proprioception, then the clock)", meta.normalizer.proprio_mean.len())));
         }
         let params = Params::load(&st, &c.all_shapes())?;
         Ok(Checkpoint { policy: KeypointPolicy { config: c.clone(), params }, meta })
