@@ -219,3 +219,73 @@ fn agents_get_what_they_need_or_a_clear_error() {
     let e = rollout(&mut env, &mut ExpertAgent::new(), &RolloutOptions::new(Split::Seen, 99, 1), &mut ()).unwrap_err().to_string();
     assert!(e.contains("lift.toml") && e.contains("objects.seen"), "{e}");
 }
+
+#[test]
+fn a_cut_expert_labels_from_where_another_agent_carried_the_knife() {
+    // DAgger's labels: a policy that lifts the knife only 4.5 cm over the food and carries it
+    // straight over the seam never reaches the expert's hover or its high travel waypoint. The
+    // expert must read its phase from the blade and say "come down" from there (and then cut),
+    // not "back up to my hover" for the rest of the episode.
+    use afford2act::types::Action;
+    use nalgebra::{Point3, Vector3};
+    let (t, scene, robot) = setup("cut");
+    let (mut world, mut ep, mut rng) = episode::reset(&t, &scene, &robot, Split::Seen, 0, 5).unwrap();
+    let (knife, food) = (ep.state().main, ep.state().prop("food_a"));
+    let spec = world.object_spec(knife).clone();
+    let (c, h) = spec.part_box(spec.parts_with("cut_with")[0]);
+    let edge_local = Point3::new(c.x, c.y, c.z - h[2]);
+    let (_, fh) = world.object_spec(food).part_box(0);
+    let top = 2.0 * fh[2];
+    let rest_z = world.object_com(knife).z;
+    let step = |world: &mut afford2act::sim::World, ep: &mut Box<dyn task::TaskEpisode>, a: &Action| {
+        world.control_step(a).unwrap();
+        ep.after_step(world);
+    };
+    // The expert grasps and starts its lift (phase 3: the hover is fixed).
+    let mut n = 0;
+    while world.object_com(knife).z < rest_z + 0.01 {
+        let a = ep.expert(&world, &mut rng).unwrap();
+        step(&mut world, &mut ep, &a);
+        n += 1;
+        assert!(n < 120, "the expert did not lift the knife");
+    }
+    // Another agent: straight up to 4.5 cm over the food top, then across to over the seam,
+    // while the expert labels every state (as DAgger queries it).
+    let centre = world.object_pose(food).translation.vector;
+    let goal_z = top + 0.045;
+    let mut leg = 0;
+    for _ in 0..200 {
+        let e = world.object_pose(knife) * edge_local;
+        let target = if leg == 0 { Point3::new(e.x, e.y, goal_z) } else { Point3::new(centre.x, centre.y, goal_z) };
+        let mut dp: Vector3<f64> = target - e;
+        if dp.norm() < 0.003 {
+            if leg == 1 {
+                break;
+            }
+            leg = 1;
+        }
+        if dp.norm() > 0.005 {
+            dp *= 0.005 / dp.norm();
+        }
+        let _ = ep.expert(&world, &mut rng).unwrap();
+        step(&mut world, &mut ep, &Action { ee_delta: [dp.x as f32, dp.y as f32, dp.z as f32, 0.0, 0.0, 0.0], gripper: 1.0 });
+    }
+    let e = world.object_pose(knife) * edge_local;
+    assert!((e.coords.xy() - centre.xy()).norm() < 0.005 && (e.z - goal_z).abs() < 0.005, "the carry ended at {e:?}, not over the seam");
+    let a = ep.expert(&world, &mut rng).unwrap();
+    assert!(a.gripper > 0.5, "a release labelled: {a:?}");
+    assert!(a.ee_delta[2] < -0.001, "the expert's label climbs back instead of coming down: {a:?}");
+    // From there the expert's own labels finish the cut.
+    step(&mut world, &mut ep, &a);
+    let mut above = false;
+    for _ in 0..150 {
+        let a = ep.expert(&world, &mut rng).unwrap();
+        step(&mut world, &mut ep, &a);
+        let conds = ep.evaluate(&world).unwrap();
+        above |= conds[2];
+        if conds[4] {
+            break;
+        }
+    }
+    assert!(above && ep.evaluate(&world).unwrap()[4], "the expert did not cut from the carried state (over the food: {above})");
+}

@@ -25,6 +25,7 @@ use rapier3d::prelude::ImpulseJointHandle;
 use crate::config::task::TaskConfig;
 use crate::types::{Action, AffordanceRegion};
 use crate::error::Result;
+use crate::math::Iso;
 use crate::sim::objects::ObjectSpec;
 use crate::sim::{ObjectId, World};
 use crate::task::expert::{Style, ToolGrasp, grasped, move_held, pose_placing, tool_grasp_point};
@@ -56,7 +57,15 @@ pub struct Expert {
     broken_held: bool,
     /// Where the blade pushes the cut half to (fixed when the bond breaks).
     push: Option<Point3<f64>>,
+    /// The blade edge's horizontal distance to the seam's centre it must beat by
+    /// `RESYNC_TRAVEL` for `resync` to skip the hover (fixed at the hover's first step).
+    lift_from: Option<f64>,
 }
+
+/// How much nearer the food than the hover point (or than where it was when the hover began)
+/// a carried blade must be for `resync` to read it as travelling: far past the hover's 15 mm
+/// tolerance, so the expert's own hover never trips it.
+const RESYNC_TRAVEL: f64 = 0.04;
 
 
 impl Cut {
@@ -136,6 +145,7 @@ impl TaskSpec for Cut {
                 hover: None,
                 broken_held: false,
                 push: None,
+                lift_from: None,
             }))
     }
 
@@ -183,6 +193,7 @@ impl Cut {
         if let Some(a) = ex.tool.pick(world, st.main, &obj, rng) {
             return a;
         }
+        self.resync(world, st, ex, &obj);
         // The knife's x axis along the seam (blade plane = seam plane), edge down.
         let seam = world.object_pose(ex.halves[0]);
         let along = seam.rotation * Vector3::y();
@@ -214,6 +225,35 @@ impl Cut {
             ex.tool.phase += 1;
         }
         a
+    }
+
+    /// Reads the phase after the grasp from where the blade is, for episodes another agent
+    /// drives (DAgger's labels): a waypoint phase ends only when its own target is reached,
+    /// and a policy that carries the knife straight to the food, or lower than the expert
+    /// would, never reaches it, so the expert would label
+    /// "back to my waypoint" for the rest of the episode. Each rule fires only well past where
+    /// its phase ends on the expert's own path (the tolerances bound the TCP, and the blade's
+    /// edge, 10–15 cm away, also moves with the 0.05 rad rotation tolerance), so expert-driven
+    /// episodes, and with them every demonstration and table, are unchanged: checked on 270
+    /// of them, byte for byte. No rule reads the blade's offset from the seam: the expert's
+    /// own descent starts up to 18 mm off it and corrects on the way down.
+    fn resync(&self, world: &World, st: &TaskState, ex: &mut Expert, obj: &Iso) {
+        let (_, _, edge) = self.blade_vs_seam(world, st, ex);
+        let centre = world.object_pose(ex.halves[0]).translation.vector.xy();
+        let from_seam = (edge.coords.xy() - centre).norm();
+        let travel = ex.food_top + 0.1;
+        ex.tool.phase = match ex.tool.phase {
+            // Carried toward the food without the hover: travel on.
+            3 => {
+                let hover = *ex.hover.get_or_insert(Point3::new(obj.translation.x, obj.translation.y, travel));
+                let from = *ex.lift_from.get_or_insert(from_seam.min((hover.coords.xy() - centre).norm()));
+                if from_seam < from - RESYNC_TRAVEL { 4 } else { 3 }
+            }
+            // Already low near the seam: come down from here instead of climbing back.
+            4 if from_seam < 0.02 && edge.z < travel - 0.03 => 5,
+            5 if from_seam < 0.008 && edge.z < ex.food_top + 0.008 => 6,
+            p => p,
+        };
     }
 
     fn conditions(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Vec<bool> {
