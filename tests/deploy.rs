@@ -210,7 +210,7 @@ fn a_stalled_agent_is_stopped_by_the_watchdog() {
 }
 
 #[test]
-fn the_emulated_camera_gives_depth_and_a_colour_camera_refuses_a_depth_policy() {
+fn the_emulated_camera_gives_depth_and_a_replayed_one_reads_it_from_depth_images() {
     use afford2act::real::camera::{FrameSource, ReplaySource};
     use afford2act::types::{Env, ResetOptions};
     let s = sim_robot();
@@ -221,14 +221,23 @@ fn the_emulated_camera_gives_depth_and_a_colour_camera_refuses_a_depth_policy() 
     assert!(o.truth.is_none() && o.frame.instance_id.is_empty(), "a depth frame carried ground truth");
     let o = env.reset(0, &ResetOptions { split: Split::Seen, instance: 0, needs: Needs { depth: false, ..needs } }).unwrap().observation;
     assert!(o.frame.depth.is_empty());
-    // A replayed (colour) camera: refused on the first frame, naming what is missing.
+    // A replayed camera without depth images: refused on the first frame, naming what is
+    // missing. With the emulated camera's depth saved beside the frame (as `render --buffers`
+    // writes it), the replay gives that depth back to the millimetre.
     let dir = std::env::temp_dir().join(format!("a2a_replay_depth_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    afford2act::render::frame::write_png(&dir.join("f0.png"), 8, 8, png::ColorType::Rgb, &[90u8; 3 * 64]).unwrap();
+    let f = &o.frame;
+    f.save_rgb(&dir.join("f0.png")).unwrap();
     let mut replay = ReplaySource::open(&dir).unwrap();
-    let e = replay.grab(false, true).err().expect("a colour camera gave depth").to_string();
-    assert!(e.contains("colour only") && e.contains("--no-depth"), "{e}");
+    let e = replay.grab(false, true).err().expect("a colour-only replay gave depth").to_string();
+    assert!(e.contains("f0.depth.png") && e.contains("--no-depth"), "{e}");
     assert!(replay.grab(false, false).is_ok());
+    let o = env.reset(0, &ResetOptions { split: Split::Seen, instance: 0, needs }).unwrap().observation;
+    afford2act::types::frame::write_depth_png(&dir.join("f0.depth.png"), o.frame.width, o.frame.height, &o.frame.depth).unwrap();
+    let (back, _) = ReplaySource::open(&dir).unwrap().grab(false, true).unwrap();
+    assert_eq!(back.depth.len(), o.frame.depth.len());
+    let worst = back.depth.iter().zip(&o.frame.depth).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 0.0005 + 1e-6, "replayed depth off by {worst} m");
     std::fs::remove_dir_all(&dir).ok();
 }
 

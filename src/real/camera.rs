@@ -4,8 +4,8 @@
 //! exactly as in simulation.
 //!
 //! Sources: `replay:<dir>` (the PNG files of a directory in name order, for tests and offline
-//! runs), `sim` (the emulated scene's renderer, `real::sim_robot`), `v4l2:<device>` (a live
-//! camera, `real::v4l2`).
+//! runs; with `<name>.depth.png` beside a frame, its aligned depth), `sim` (the emulated
+//! scene's renderer, `real::sim_robot`), `v4l2:<device>` (a live camera, `real::v4l2`).
 
 use std::path::{Path, PathBuf};
 
@@ -15,6 +15,7 @@ use crate::config::{Check, load_toml};
 use crate::types::GroundTruth;
 use crate::error::{Error, Result};
 use crate::math::Iso;
+use crate::types::frame::read_depth_png;
 use crate::types::{Camera, Frame, Intrinsics};
 
 /// What a colour-only camera answers a policy that reads depth.
@@ -97,7 +98,11 @@ impl Calibration {
 }
 
 /// The PNG images of a directory, in file-name order; the last one repeats once they run out
-/// (a still scene), unless `strict`.
+/// (a still scene), unless `strict`. A frame `X.png` may have its depth beside it in
+/// `X.depth.png`: 16-bit grayscale in millimetres along the optical axis, 0 where the sensor
+/// has no reading, registered to the colour image pixel for pixel (what a RealSense's
+/// depth-aligned-to-colour stream gives, and ROS's `aligned_depth_to_color` images saved as
+/// PNG). A policy that reads depth needs it for every frame it replays.
 pub struct ReplaySource {
     files: Vec<PathBuf>,
     next: usize,
@@ -107,7 +112,7 @@ pub struct ReplaySource {
 impl ReplaySource {
     pub fn open(dir: &Path) -> Result<Self> {
         let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-        let mut files: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png"))).collect();
+        let mut files: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")) && depth_path(p).is_some()).collect();
         files.sort();
         if files.is_empty() {
             return Err(Error::Runtime(format!("{}: no .png frames to replay", dir.display())));
@@ -122,6 +127,16 @@ impl ReplaySource {
     pub fn is_empty(&self) -> bool {
         self.files.is_empty()
     }
+}
+
+/// Where the depth of colour frame `colour` lies (`X.png` → `X.depth.png`); `None` for a path
+/// that is itself a depth image.
+fn depth_path(colour: &Path) -> Option<PathBuf> {
+    let stem = colour.file_stem()?.to_str()?;
+    if stem.to_ascii_lowercase().ends_with(".depth") {
+        return None;
+    }
+    Some(colour.with_file_name(format!("{stem}.depth.png")))
 }
 
 /// Reads an 8-bit RGB or RGBA PNG as a frame without buffers.
@@ -147,16 +162,21 @@ pub fn read_png(path: &Path) -> Result<Frame> {
 
 impl FrameSource for ReplaySource {
     fn grab(&mut self, _truth: bool, depth: bool) -> Result<(Frame, Option<GroundTruth>)> {
-        if depth {
-            return Err(colour_only(&self.name()));
-        }
         if self.next >= self.files.len() {
             if self.strict {
                 return Err(Error::Runtime(format!("replay: the {} frames ran out", self.files.len())));
             }
             self.next = self.files.len() - 1;
         }
-        let f = read_png(&self.files[self.next])?;
+        let path = &self.files[self.next];
+        let mut f = read_png(path)?;
+        if depth {
+            let d = depth_path(path).expect("depth images are not listed as frames");
+            if !d.exists() {
+                return Err(Error::Runtime(format!("{}: the policy reads its keypoints' depth (a `depth` policy, the default) and this frame has no depth image beside it ({}, 16-bit millimetres registered to the colour image); record one, or use a policy trained with `--no-depth`", path.display(), d.display())));
+            }
+            f.depth = read_depth_png(&d, f.width, f.height)?;
+        }
         self.next += 1;
         Ok((f, None))
     }
@@ -188,6 +208,38 @@ mod tests {
         std::fs::write(&p, "translation = [0.0, 0.0, 1.0]\nrotation_wxyz = [1.0, 0.0, 0.0, 0.0]\n[intrinsics]\nwidth = 224\n").unwrap();
         let e = Calibration::load(&p).unwrap_err().to_string();
         assert!(e.contains("cam.toml") && e.contains("height"), "{e}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn replayed_frames_carry_their_depth_images_and_bad_ones_are_named() {
+        let dir = std::env::temp_dir().join(format!("a2a_replay_depth_png_{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        crate::types::frame::write_png(&dir.join("f0.png"), 4, 3, png::ColorType::Rgb, &[90u8; 3 * 12]).unwrap();
+        crate::types::frame::write_png(&dir.join("f1.png"), 4, 3, png::ColorType::Rgb, &[60u8; 3 * 12]).unwrap();
+        // Depth in metres, with no reading (0) at one pixel; a millimetre apart per pixel.
+        let depth: Vec<f32> = (0..12).map(|i| if i == 5 { 0.0 } else { 0.6 + 0.001 * i as f32 }).collect();
+        crate::types::frame::write_depth_png(&dir.join("f0.depth.png"), 4, 3, &depth).unwrap();
+        let mut src = ReplaySource::open(&dir).unwrap();
+        assert_eq!(src.len(), 2, "a depth image is not a frame of its own");
+        let (f, _) = src.grab(false, true).unwrap();
+        assert_eq!(f.depth.len(), 12);
+        for (got, want) in f.depth.iter().zip(&depth) {
+            assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        }
+        // The second frame has none: named, with the file it looked for.
+        let e = src.grab(false, true).unwrap_err().to_string();
+        assert!(e.contains("f1.png") && e.contains("f1.depth.png") && e.contains("--no-depth"), "{e}");
+        // A colour-only request never reads depth.
+        let mut src = ReplaySource::open(&dir).unwrap();
+        assert!(src.grab(false, false).unwrap().0.depth.is_empty());
+        // An 8-bit depth image, and one of another size, are refused naming the file.
+        crate::types::frame::write_png(&dir.join("f1.depth.png"), 4, 3, png::ColorType::Grayscale, &[9u8; 12]).unwrap();
+        let e = read_depth_png(&dir.join("f1.depth.png"), 4, 3).unwrap_err().to_string();
+        assert!(e.contains("f1.depth.png") && e.contains("16-bit"), "{e}");
+        crate::types::frame::write_depth_png(&dir.join("f1.depth.png"), 3, 4, &depth).unwrap();
+        let e = read_depth_png(&dir.join("f1.depth.png"), 4, 3).unwrap_err().to_string();
+        assert!(e.contains("f1.depth.png") && e.contains("3x4") && e.contains("registered"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

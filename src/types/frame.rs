@@ -42,7 +42,8 @@ impl Frame {
         write_png(path, self.width, self.height, png::ColorType::Rgb, &self.rgb)
     }
 
-    /// Depth as grey (near = bright), instance and part ids as distinct colours.
+    /// Depth as grey (near = bright), instance and part ids as distinct colours, for viewing;
+    /// and the metric depth as `<stem>.depth.png` (16-bit millimetres), the replay format.
     pub fn save_buffers(&self, stem: &Path) -> Result<Vec<std::path::PathBuf>> {
         if !self.has_buffers() {
             return Err(Error::Runtime("frame was rendered without buffers".into()));
@@ -67,6 +68,10 @@ impl Frame {
             write_png(&p, self.width, self.height, kind, &data)?;
             out.push(p);
         }
+        // The metric depth as a replayed camera reads it (`real::camera::ReplaySource`).
+        let p = stem.with_extension("depth.png");
+        write_depth_png(&p, self.width, self.height, &self.depth)?;
+        out.push(p);
         Ok(out)
     }
 }
@@ -91,4 +96,35 @@ pub fn write_png(path: &Path, width: u32, height: u32, color: png::ColorType, da
     let mut w = enc.write_header().map_err(|e| Error::Runtime(format!("{}: {e}", path.display())))?;
     w.write_image_data(data).map_err(|e| Error::Runtime(format!("{}: {e}", path.display())))?;
     Ok(())
+}
+
+/// Reads a 16-bit grayscale depth PNG in millimetres as metres, checking it against the
+/// colour frame's size.
+pub fn read_depth_png(path: &Path, width: u32, height: u32) -> Result<Vec<f32>> {
+    let bad = |m: String| Error::Parse { path: path.to_path_buf(), message: m };
+    let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut reader = png::Decoder::new(std::io::BufReader::new(file)).read_info().map_err(|e| bad(format!("not a readable PNG ({e})")))?;
+    let (ct, bits) = reader.output_color_type();
+    if ct != png::ColorType::Grayscale || bits != png::BitDepth::Sixteen {
+        return Err(bad(format!("a depth image must be 16-bit grayscale in millimetres, this one is {bits:?}-bit {ct:?}")));
+    }
+    let mut buf = vec![0u8; reader.output_buffer_size().ok_or_else(|| bad("image too large".into()))?];
+    let info = reader.next_frame(&mut buf).map_err(|e| bad(format!("not a readable PNG ({e})")))?;
+    if (info.width, info.height) != (width, height) {
+        return Err(bad(format!("the depth image is {}x{} and its colour frame {width}x{height}: it must be registered to the colour image", info.width, info.height)));
+    }
+    // PNG stores 16-bit samples big-endian.
+    Ok(buf[..2 * (width * height) as usize].chunks(2).map(|c| u16::from_be_bytes([c[0], c[1]]) as f32 * 1e-3).collect())
+}
+
+/// Writes `depth` (m, 0 for no reading) as a 16-bit millimetre PNG, as `ReplaySource` reads it
+/// (depths past 65.535 m are clipped).
+pub fn write_depth_png(path: &Path, width: u32, height: u32, depth: &[f32]) -> Result<()> {
+    let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+    enc.set_color(png::ColorType::Grayscale);
+    enc.set_depth(png::BitDepth::Sixteen);
+    let data: Vec<u8> = depth.iter().flat_map(|&d| ((d.max(0.0) * 1000.0).round().min(65535.0) as u16).to_be_bytes()).collect();
+    let fail = |e: png::EncodingError| Error::Runtime(format!("{}: {e}", path.display()));
+    enc.write_header().map_err(fail)?.write_image_data(&data).map_err(fail)
 }
