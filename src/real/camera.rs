@@ -112,7 +112,7 @@ pub struct ReplaySource {
 impl ReplaySource {
     pub fn open(dir: &Path) -> Result<Self> {
         let rd = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
-        let mut files: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")) && depth_path(p).is_some()).collect();
+        let mut files: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")) && !is_depth_image(p)).collect();
         files.sort();
         if files.is_empty() {
             return Err(Error::Runtime(format!("{}: no .png frames to replay", dir.display())));
@@ -129,14 +129,9 @@ impl ReplaySource {
     }
 }
 
-/// Where the depth of colour frame `colour` lies (`X.png` → `X.depth.png`); `None` for a path
-/// that is itself a depth image.
-fn depth_path(colour: &Path) -> Option<PathBuf> {
-    let stem = colour.file_stem()?.to_str()?;
-    if stem.to_ascii_lowercase().ends_with(".depth") {
-        return None;
-    }
-    Some(colour.with_file_name(format!("{stem}.depth.png")))
+/// Whether `path` is a depth image (`X.depth.png`, read with its frame `X.png`), not a frame.
+fn is_depth_image(path: &Path) -> bool {
+    path.file_stem().and_then(|s| s.to_str()).is_some_and(|s| s.to_ascii_lowercase().ends_with(".depth"))
 }
 
 /// Reads an 8-bit RGB or RGBA PNG as a frame without buffers.
@@ -171,7 +166,7 @@ impl FrameSource for ReplaySource {
         let path = &self.files[self.next];
         let mut f = read_png(path)?;
         if depth {
-            let d = depth_path(path).expect("depth images are not listed as frames");
+            let d = path.with_extension("depth.png");
             if !d.exists() {
                 return Err(Error::Runtime(format!("{}: the policy reads its keypoints' depth (a `depth` policy, the default) and this frame has no depth image beside it ({}, 16-bit millimetres registered to the colour image); record one, or use a policy trained with `--no-depth`", path.display(), d.display())));
             }
