@@ -417,8 +417,10 @@ enum Command {
         #[arg(long, default_value = "127.0.0.1")]
         robot: String,
         /// `sim`: start the emulated robot with the task's scene on --robot (loopback) and use
-        /// its renderer; `replay:<dir>`: the PNG frames of a directory; `v4l2:<device>`: a
-        /// live V4L2/UVC camera.
+        /// its renderer; `replay:<dir>`: the PNG frames of a directory (with `X.depth.png`
+        /// beside `X.png`, its registered depth); `v4l2:<device>`: a live V4L2/UVC camera;
+        /// `v4l2:<colour>+<depth>`: with a depth camera's Z16 node, registered to the colour
+        /// image by the calibration's `[depth]` table.
         #[arg(long, default_value = "sim")]
         camera: String,
         /// Camera calibration (intrinsics, camera pose in the base); needed for real cameras.

@@ -257,6 +257,17 @@ fn a_real_camera_needs_a_calibration_and_a_policy_without_ground_truth() {
     cfg.camera = "v4l2:/dev/video-afford2act-missing".into();
     let e = deploy(&cfg).err().expect("no such camera").to_string();
     assert!(e.contains("/dev/video-afford2act-missing"), "{e}");
+    // A depth node needs the calibration's [depth] table, named with the file; with one, the
+    // missing colour device is named.
+    cfg.camera = "v4l2:/dev/video-afford2act-missing+/dev/video-afford2act-depth".into();
+    let e = deploy(&cfg).err().expect("no depth table").to_string();
+    assert!(e.contains("camera_default.toml") && e.contains("depth") && e.contains("intrinsics"), "{e}");
+    let with_depth = dir.join("calib.toml");
+    let table = "\n[depth]\ntranslation = [-0.015, 0.0, 0.0]\nrotation_wxyz = [1.0, 0.0, 0.0, 0.0]\n[depth.intrinsics]\nwidth = 160\nheight = 120\nfx = 130.0\nfy = 130.0\ncx = 80.0\ncy = 60.0\n";
+    std::fs::write(&with_depth, std::fs::read_to_string(common::path("robots/camera_default.toml")).unwrap() + table).unwrap();
+    cfg.calibration = Some(with_depth);
+    let e = deploy(&cfg).err().expect("no such camera").to_string();
+    assert!(e.contains("/dev/video-afford2act-missing") && !e.contains("calib.toml"), "{e}");
     cfg.camera = "gige:cam0".into();
     let e = deploy(&cfg).err().expect("unknown camera").to_string();
     assert!(e.contains("expected sim, replay:<dir> or v4l2:<device>"), "{e}");

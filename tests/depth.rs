@@ -74,3 +74,78 @@ fn a_depth_policy_trains_on_recorded_depth_and_acts_from_depth_frames() {
     assert!(rec.steps > 10);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A live depth camera's depth node is registered to the colour image by its calibration
+/// (`real::depth`). Checked against the renderer: the default scene seen by a depth sensor
+/// beside the colour camera (5 cm aside, 3 cm down, turned 3° on two axes), with its own
+/// resolution and a wider field of view, its depth saved in millimetres as the sensor gives it.
+/// Each registered pixel carries the depth of one depth pixel whose footprint covers it (about
+/// 1.6 colour pixels across here), so it must be a depth the colour camera itself sees within 2
+/// pixels (and half a millimetre of rounding); only the silhouettes, where the two viewpoints
+/// see different surfaces, may miss. A registration that ignores the extrinsics must fail it.
+#[test]
+fn a_depth_sensor_beside_the_colour_camera_registers_to_its_depth() {
+    use afford2act::math::Iso;
+    use afford2act::real::depth::DepthCalibration;
+    use afford2act::render::{Camera, Intrinsics};
+    use afford2act::sim::World;
+    use afford2act::sim::view::SceneView;
+    use nalgebra::{Translation3, UnitQuaternion};
+    let scene = SceneConfig::load(&common::path("scenes/default.toml")).unwrap();
+    let world = World::from_scene(&scene).unwrap();
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let view = SceneView::new(&mut r, &world);
+    let rs = view.render_scene(&world);
+    let colour = scene.camera.camera();
+    let turn = 3f64.to_radians();
+    let depth_in_colour = Iso::from_parts(Translation3::new(-0.05, 0.03, 0.002), UnitQuaternion::from_euler_angles(turn, turn, 0.0));
+    let sensor = Camera { intrinsics: Intrinsics::from_vfov(160, 128, 65.0), pose: colour.pose * depth_in_colour, ..colour };
+    let truth = r.render(&rs, &colour, true).unwrap().depth;
+    let raw: Vec<u16> = r.render(&rs, &sensor, true).unwrap().depth.iter().map(|&z| (z * 1000.0).round() as u16).collect();
+    let (w, h) = (colour.intrinsics.width as i64, colour.intrinsics.height as i64);
+    // Where the sensor sees what the colour camera sees (its surface point not hidden from the
+    // sensor) away from silhouettes (no depth step within 2 pixels, where the depth a sensor
+    // pixel reports can be another surface's): there registration must leave no hole.
+    let range = |x: i64, y: i64| {
+        let ts = (-2..=2).flat_map(|dy| (-2..=2).map(move |dx| (x + dx, y + dy))).filter(|(nx, ny)| (0..w).contains(nx) && (0..h).contains(ny)).map(|(nx, ny)| truth[(ny * w + nx) as usize]);
+        ts.fold((f32::MAX, 0f32), |(lo, hi), t| (lo.min(t), hi.max(t)))
+    };
+    let visible: Vec<bool> = (0..w * h)
+        .map(|i| {
+            let t = truth[i as usize] as f64;
+            let (lo, hi) = range(i % w, i / w);
+            if lo <= 0.0 || ((hi - lo) as f64) > 0.1 * t {
+                return false;
+            }
+            let p = colour.unproject((i % w) as f64 + 0.5, (i / w) as f64 + 0.5, t);
+            let q = sensor.project(&p);
+            let px = q.and_then(|q| q.pixel(sensor.intrinsics.width, sensor.intrinsics.height).map(|(u, v)| (q.depth, raw[(v * sensor.intrinsics.width + u) as usize])));
+            px.is_some_and(|(d, r)| (r as f64 * 0.001 - d).abs() < 0.01 + 0.02 * d)
+        })
+        .collect();
+    let seen = visible.iter().filter(|v| **v).count();
+    assert!(seen > visible.len() / 2, "the sensor sees {seen} of the colour camera's {} pixels", visible.len());
+    // The share of the visible colour pixels left without a depth, and of the pixels that got
+    // one, the share whose depth the colour camera sees within 2 pixels.
+    let agreement = |cal: &DepthCalibration| {
+        let got = cal.register(&raw, &colour.intrinsics).unwrap();
+        let (mut have, mut near, mut holes) = (0usize, 0usize, 0usize);
+        for y in 0..h {
+            for x in 0..w {
+                let g = got[(y * w + x) as usize];
+                if g == 0.0 {
+                    holes += usize::from(visible[(y * w + x) as usize]);
+                    continue;
+                }
+                have += 1;
+                let (lo, hi) = range(x, y);
+                near += usize::from(g >= lo - 0.0005 && g <= hi + 0.0005);
+            }
+        }
+        (holes as f64 / seen as f64, near as f64 / have.max(1) as f64)
+    };
+    let (holes, share) = agreement(&DepthCalibration::from_pose(sensor.intrinsics, &depth_in_colour, 0.001));
+    assert!(holes < 0.002 && share > 0.97, "registered: {:.2} % of the pixels the sensor sees left empty, {:.1} % of the filled ones seen within 2 px", 100.0 * holes, 100.0 * share);
+    let (holes, share) = agreement(&DepthCalibration::from_pose(sensor.intrinsics, &Iso::identity(), 0.001));
+    assert!(share < 0.8, "without the extrinsics: {:.2} % empty, {:.1} % seen within 2 px", 100.0 * holes, 100.0 * share);
+}

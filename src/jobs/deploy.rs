@@ -145,14 +145,38 @@ impl DeployOutcome {
     }
 }
 
+/// `--camera v4l2:<colour>[+<depth>]`: the colour node, and a depth node registered to it by
+/// the calibration's `[depth]` table (`calib_path`, named when the table is missing).
+fn v4l2_source(devs: &str, calib: &crate::real::camera::Calibration, calib_path: &std::path::Path) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
+    let (colour, depth) = match devs.split_once('+') {
+        Some((c, d)) => (c, Some(d)),
+        None => (devs, None),
+    };
+    let depth = match depth {
+        Some(d) => {
+            let table = calib.depth.clone().ok_or_else(|| {
+                crate::error::Error::invalid(calib_path, "depth", format!("missing: --camera v4l2:{devs} reads a depth node, and registering it to the colour image needs the depth sensor's intrinsics and its pose in the colour camera's frame"))
+            })?;
+            Some((d, table))
+        }
+        None => None,
+    };
+    open_v4l2(colour, depth, &calib.intrinsics)
+}
+
 #[cfg(target_os = "linux")]
-fn v4l2_source(dev: &str, cam: &crate::types::Camera) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
-    Ok(Box::new(crate::real::v4l2::V4l2Source::open(std::path::Path::new(dev), cam.intrinsics.width, cam.intrinsics.height)?))
+fn open_v4l2(colour: &str, depth: Option<(&str, crate::real::depth::DepthCalibration)>, k: &crate::types::Intrinsics) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
+    use std::path::Path;
+    let src = crate::real::v4l2::V4l2Source::open(Path::new(colour), k.width, k.height)?;
+    Ok(Box::new(match depth {
+        Some((d, table)) => src.with_depth(Path::new(d), table, *k)?,
+        None => src,
+    }))
 }
 
 #[cfg(not(target_os = "linux"))]
-fn v4l2_source(dev: &str, _: &crate::types::Camera) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
-    Err(crate::error::Error::Runtime(format!("--camera v4l2:{dev}: V4L2 exists on Linux only")))
+fn open_v4l2(colour: &str, _: Option<(&str, crate::real::depth::DepthCalibration)>, _: &crate::types::Intrinsics) -> crate::error::Result<Box<dyn crate::real::camera::FrameSource>> {
+    Err(crate::error::Error::Runtime(format!("--camera v4l2:{colour}: V4L2 exists on Linux only")))
 }
 
 /// Loads the policy, connects (starting the emulated robot for `--camera sim`), runs one
@@ -199,10 +223,10 @@ pub fn deploy(cfg: &DeployConfig) -> crate::error::Result<DeployOutcome> {
         (None, Box::new(crate::real::camera::ReplaySource::open(std::path::Path::new(dir))?), crate::real::camera::Calibration::load(calib)?.camera())
     } else if let Some(dev) = cfg.camera.strip_prefix("v4l2:") {
         let calib = cfg.calibration.as_ref().ok_or_else(|| Error::Runtime(format!("--camera {}: a real camera needs --calibration <file.toml>", cfg.camera)))?;
-        let cam = crate::real::camera::Calibration::load(calib)?.camera();
-        (None, v4l2_source(dev, &cam)?, cam)
+        let cal = crate::real::camera::Calibration::load(calib)?;
+        (None, v4l2_source(dev, &cal, calib)?, cal.camera())
     } else {
-        return Err(Error::Runtime(format!("--camera {}: expected sim, replay:<dir> or v4l2:<device>", cfg.camera)));
+        return Err(Error::Runtime(format!("--camera {}: expected sim, replay:<dir> or v4l2:<device>[+<depth device>]", cfg.camera)));
     };
     if ckpt.meta.perception.reads_truth() && sim.is_none() {
         return Err(Error::Runtime(format!("{}: its perception backend ({}) reads simulator ground truth; on a real camera use a learned-perception policy", cfg.checkpoint.display(), ckpt.meta.perception.perception)));

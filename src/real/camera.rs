@@ -12,9 +12,9 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Check, load_toml};
+use crate::real::depth::{DepthCalibration, check_intrinsics, check_pose, pose};
 use crate::types::GroundTruth;
 use crate::error::{Error, Result};
-use crate::math::Iso;
 use crate::types::frame::read_depth_png;
 use crate::types::{Camera, Frame, Intrinsics};
 
@@ -31,7 +31,8 @@ pub trait FrameSource: Send {
 }
 
 /// A calibration file: the camera pose in the robot base (OpenCV axes) and, in its
-/// `[intrinsics]` table, the pinhole model (`width, height, fx, fy, cx, cy` in pixels).
+/// `[intrinsics]` table, the pinhole model (`width, height, fx, fy, cx, cy` in pixels); for a
+/// live depth camera, a `[depth]` table (`real::depth::DepthCalibration`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Calibration {
@@ -44,6 +45,9 @@ pub struct Calibration {
     #[serde(default = "far")]
     pub far: f64,
     pub intrinsics: Intrinsics,
+    /// A depth sensor beside the colour camera (`v4l2:<colour>+<depth>`), registered to it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<DepthCalibration>,
 }
 
 fn near() -> f64 {
@@ -58,25 +62,18 @@ impl Calibration {
     pub fn from_camera(c: &Camera) -> Self {
         let q = c.pose.rotation;
         let t = c.pose.translation.vector;
-        Calibration { translation: [t.x, t.y, t.z], rotation_wxyz: [q.w, q.i, q.j, q.k], near: c.near, far: c.far, intrinsics: c.intrinsics }
+        Calibration { translation: [t.x, t.y, t.z], rotation_wxyz: [q.w, q.i, q.j, q.k], near: c.near, far: c.far, intrinsics: c.intrinsics, depth: None }
     }
 
     pub fn load(path: &Path) -> Result<Self> {
         let c: Calibration = load_toml(path)?;
         let ck = Check { path };
-        let k = &c.intrinsics;
-        for (f, v) in [("intrinsics.fx", k.fx), ("intrinsics.fy", k.fy), ("near", c.near), ("far", c.far)] {
-            ck.positive(f, v)?;
-        }
-        if k.width == 0 || k.height == 0 {
-            return Err(Error::invalid(path, "intrinsics.width", "image size must be positive"));
-        }
-        ck.finite("intrinsics.cx", &[k.cx, k.cy])?;
-        ck.finite("translation", &c.translation)?;
-        ck.finite("rotation_wxyz", &c.rotation_wxyz)?;
-        let n = c.rotation_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
-        if (n - 1.0).abs() > 1e-3 {
-            return Err(Error::invalid(path, "rotation_wxyz", format!("must be a unit quaternion, its norm is {n:.4}")));
+        check_intrinsics(path, "", &c.intrinsics)?;
+        ck.positive("near", c.near)?;
+        ck.positive("far", c.far)?;
+        check_pose(path, "", &c.translation, &c.rotation_wxyz)?;
+        if let Some(d) = &c.depth {
+            d.check(path)?;
         }
         if c.far <= c.near {
             return Err(Error::invalid(path, "far", "must exceed near"));
@@ -90,10 +87,7 @@ impl Calibration {
     }
 
     pub fn camera(&self) -> Camera {
-        let [w, x, y, z] = self.rotation_wxyz;
-        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z));
-        let pose = Iso::from_parts(nalgebra::Translation3::new(self.translation[0], self.translation[1], self.translation[2]), q);
-        Camera { intrinsics: self.intrinsics, pose, near: self.near, far: self.far }
+        Camera { intrinsics: self.intrinsics, pose: pose(&self.translation, &self.rotation_wxyz), near: self.near, far: self.far }
     }
 }
 
@@ -184,6 +178,7 @@ impl FrameSource for ReplaySource {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::math::Iso;
 
     #[test]
     fn calibration_round_trips_and_bad_fields_are_named() {
@@ -203,6 +198,19 @@ mod tests {
         std::fs::write(&p, "translation = [0.0, 0.0, 1.0]\nrotation_wxyz = [1.0, 0.0, 0.0, 0.0]\n[intrinsics]\nwidth = 224\n").unwrap();
         let e = Calibration::load(&p).unwrap_err().to_string();
         assert!(e.contains("cam.toml") && e.contains("height"), "{e}");
+        // A depth sensor's table round-trips, and its bad fields are named under `depth.`.
+        let mut with = Calibration::from_camera(&cam);
+        let beside = Iso::from_parts(nalgebra::Translation3::new(-0.015, 0.0, 0.001), nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.01, 0.0));
+        with.depth = Some(DepthCalibration::from_pose(Intrinsics::from_vfov(160, 120, 58.0), &beside, 0.001));
+        with.save(&p).unwrap();
+        assert_eq!(Calibration::load(&p).unwrap(), with);
+        let good = std::fs::read_to_string(&p).unwrap();
+        for (from, to, field) in [("scale = 0.001", "scale = 0.0", "depth.scale"), ("rotation_wxyz = [0.99", "rotation_wxyz = [0.5", "depth.rotation_wxyz"), ("width = 160", "width = 0", "depth.intrinsics.width")] {
+            assert!(good.contains(from), "{good}");
+            std::fs::write(&p, good.replacen(from, to, 1)).unwrap();
+            let e = Calibration::load(&p).unwrap_err().to_string();
+            assert!(e.contains("cam.toml") && e.contains(field), "{field}: {e}");
+        }
         std::fs::remove_dir_all(&dir).ok();
     }
 

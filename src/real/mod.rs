@@ -2,11 +2,13 @@
 //! (`vars`), a client (`client`), an emulated controller (`emulator`) that speaks the protocol
 //! on loopback, the control program and its watchdog (`script`), the safety checks every
 //! command passes (`safety`), the gripper socket (`gripper`), camera frame sources (`camera`,
-//! `v4l2`), the UR3e as an `Env` (`ur3e`) and the emulated robot with the simulated scene
-//! behind it (`sim_robot`). The `deploy` and `rtde-sim` verbs are in `jobs/`.
+//! `v4l2`), a depth sensor's registration to the colour image (`depth`), the UR3e as an `Env`
+//! (`ur3e`) and the emulated robot with the simulated scene behind it (`sim_robot`). The
+//! `deploy` and `rtde-sim` verbs are in `jobs/`.
 
 pub mod camera;
 pub mod client;
+pub mod depth;
 pub mod emulator;
 pub mod gripper;
 pub mod rtde;
