@@ -120,7 +120,8 @@ impl DepthCalibration {
                     }
                 }
             }
-            sum / n.max(1) as f64
+            // The pixel itself always counts; the guard keeps a corner off the sensor's origin.
+            if n == 0 { z } else { sum / n as f64 }
         };
         for v in 0..h {
             for u in 0..w {
