@@ -89,7 +89,9 @@ fn z16(w: usize, h: usize, stride: usize, data: &[u8]) -> Option<Vec<u16>> {
 }
 
 impl DepthStream {
-    fn grab(&mut self) -> Result<Vec<f32>> {
+    /// The next depth image, registered to the colour image when `register` (else dropped,
+    /// empty).
+    fn grab(&mut self, register: bool) -> Result<Vec<f32>> {
         let k = &self.calibration.intrinsics;
         let (w, h, stride) = (k.width as usize, k.height as usize, self.stride);
         let raw = self
@@ -97,6 +99,9 @@ impl DepthStream {
             .dequeue(|buf| Ok(z16(w, h, stride, &buf)))
             .map_err(|e| Error::Runtime(format!("depth camera {}: no frame: {e}", self.path.display())))?
             .ok_or_else(|| Error::Runtime(format!("depth camera {}: a frame shorter than {w}x{h}", self.path.display())))?;
+        if !register {
+            return Ok(Vec::new());
+        }
         self.calibration.register(&raw, &self.colour)
     }
 }
@@ -138,11 +143,10 @@ impl FrameSource for V4l2Source {
             .map_err(|e| Error::Runtime(format!("camera {}: no frame: {e}", self.path.display())))?
             .ok_or_else(|| Error::Runtime(format!("camera {}: a frame shorter than {w}x{h}", self.path.display())))?;
         // The depth node is drained on every frame, so its buffers keep pace with the colour's.
-        let registered = match &mut self.depth {
-            Some(d) => d.grab()?,
+        let depth = match &mut self.depth {
+            Some(d) => d.grab(depth)?,
             None => Vec::new(),
         };
-        let depth = if depth { registered } else { Vec::new() };
         Ok((Frame { width: self.width, height: self.height, rgb, depth, instance_id: Vec::new(), part_id: Vec::new(), surface_coord: Vec::new() }, None))
     }
 
