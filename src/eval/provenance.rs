@@ -3,6 +3,9 @@
 //! render adapter and driver, and the versions of the crates that compute the numbers.
 //! Training results differ between CPUs whose kernels take different SIMD paths (an AVX-512
 //! Xeon against an AVX2 EPYC), so a record compares bit for bit only on the same CPU family.
+//! The learned nets' results also differed between two VMs that report the same model name and
+//! SIMD set (stop 44), so the CPU's family, model and stepping and its cache sizes (which
+//! `gemm` sizes its blocking from) are recorded too.
 
 use std::collections::BTreeMap;
 
@@ -36,6 +39,13 @@ pub struct Provenance {
     pub cores: usize,
     /// The SIMD extensions the CPU reports (the widest is what the matrix kernels use).
     pub simd: Vec<String>,
+    /// `family F model M stepping S` from `/proc/cpuinfo` (empty where unknown, and in records
+    /// written before stop 44).
+    #[serde(default)]
+    pub cpu_id: String,
+    /// The first core's cache sizes (`L1d 48K L2 1024K L3 32768K`; empty where unknown).
+    #[serde(default)]
+    pub caches: String,
     pub os: String,
     pub profile: String,
     /// The wgpu adapter and driver that rendered the frames (`none` where nothing rendered).
@@ -45,10 +55,40 @@ pub struct Provenance {
 }
 
 impl Provenance {
-    /// The same CPU model, SIMD set and render adapter: records should then match bit for bit.
+    /// The same CPU model, SIMD set and render adapter, and where both records know them the
+    /// same CPU id and caches: records should then match bit for bit.
     pub fn same_platform(&self, other: &Provenance) -> bool {
-        self.cpu == other.cpu && self.simd == other.simd && self.adapter == other.adapter
+        let agree = |a: &str, b: &str| a.is_empty() || b.is_empty() || a == b;
+        self.cpu == other.cpu && self.simd == other.simd && self.adapter == other.adapter && agree(&self.cpu_id, &other.cpu_id) && agree(&self.caches, &other.caches)
     }
+}
+
+/// `family F model M stepping S` of the first CPU in a `/proc/cpuinfo` text (empty if absent).
+pub fn cpu_id(cpuinfo: &str) -> String {
+    let field = |name: &str| cpuinfo.lines().find(|l| l.split(':').next().is_some_and(|k| k.trim() == name)).and_then(|l| l.split(':').nth(1)).map(|v| v.trim().to_string());
+    match (field("cpu family"), field("model"), field("stepping")) {
+        (Some(f), Some(m), Some(st)) => format!("family {f} model {m} stepping {st}"),
+        _ => String::new(),
+    }
+}
+
+/// The data and unified cache sizes of one CPU's `cache` directory in sysfs (`index*/level`,
+/// `type`, `size`), by level: `L1d 48K L2 1024K L3 32768K` (empty if none is readable).
+pub fn caches(dir: &std::path::Path) -> String {
+    let read = |p: std::path::PathBuf| std::fs::read_to_string(p).ok().map(|s| s.trim().to_string());
+    let mut found: Vec<(String, String)> = Vec::new();
+    for i in 0..8 {
+        let d = dir.join(format!("index{i}"));
+        let (Some(level), Some(kind), Some(size)) = (read(d.join("level")), read(d.join("type")), read(d.join("size"))) else { continue };
+        let name = match kind.as_str() {
+            "Data" => format!("L{level}d"),
+            "Unified" => format!("L{level}"),
+            _ => continue,
+        };
+        found.push((name, size));
+    }
+    found.sort();
+    found.iter().map(|(n, s)| format!("{n} {s}")).collect::<Vec<_>>().join(" ")
 }
 
 /// The SIMD features this CPU offers, of those the numeric kernels dispatch on.
@@ -114,6 +154,8 @@ pub fn current(adapter: Option<String>) -> Provenance {
         cpu: m.cpu,
         cores: m.cores,
         simd: simd_features(),
+        cpu_id: std::fs::read_to_string("/proc/cpuinfo").map(|s| cpu_id(&s)).unwrap_or_default(),
+        caches: caches(std::path::Path::new("/sys/devices/system/cpu/cpu0/cache")),
         os: m.os,
         profile: m.profile,
         adapter: adapter.unwrap_or_else(|| "none".into()),
@@ -130,11 +172,13 @@ impl Provenance {
     /// One line for Markdown reports.
     pub fn line(&self) -> String {
         format!(
-            "commit {}, {} ({} cores; {}), {} build, renderer {}, {}",
+            "commit {}, {}{} ({} cores; {}{}), {} build, renderer {}, {}",
             self.commit,
             self.cpu,
+            if self.cpu_id.is_empty() { String::new() } else { format!(", {}", self.cpu_id) },
             self.cores,
             self.simd.join(" "),
+            if self.caches.is_empty() { String::new() } else { format!("; {}", self.caches) },
             self.profile,
             self.adapter,
             self.crates.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
@@ -144,6 +188,34 @@ impl Provenance {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    #[test]
+    fn the_cpu_id_and_caches_are_read_and_tell_two_vms_of_one_name_apart() {
+        let info = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\nstepping\t: 1\n\nprocessor\t: 1\ncpu family\t: 26\n";
+        assert_eq!(cpu_id(info), "family 26 model 2 stepping 1");
+        assert_eq!(cpu_id("model name : AMD EPYC\n"), "");
+        let dir = std::env::temp_dir().join(format!("a2a_caches_{}", std::process::id()));
+        for (i, level, kind, size) in [(0, "1", "Data", "48K"), (1, "1", "Instruction", "32K"), (2, "2", "Unified", "1024K"), (3, "3", "Unified", "32768K")] {
+            let d = dir.join(format!("index{i}"));
+            std::fs::create_dir_all(&d).unwrap();
+            for (f, v) in [("level", level), ("type", kind), ("size", size)] {
+                std::fs::write(d.join(f), format!("{v}\n")).unwrap();
+            }
+        }
+        assert_eq!(caches(&dir), "L1d 48K L2 1024K L3 32768K");
+        assert_eq!(caches(&dir.join("missing")), "");
+        std::fs::remove_dir_all(&dir).ok();
+        // Two records of one model name and SIMD set: apart when their ids or caches are known
+        // and differ; records that predate the fields compare by name as before.
+        let a = Provenance { cpu: "AMD EPYC".into(), simd: vec!["avx2".into()], adapter: "llvmpipe".into(), cpu_id: "family 26 model 2 stepping 1".into(), caches: "L2 1024K".into(), ..Provenance::default() };
+        let b = Provenance { cpu_id: "family 25 model 17 stepping 1".into(), ..a.clone() };
+        let c = Provenance { caches: "L2 512K".into(), ..a.clone() };
+        let old = Provenance { cpu_id: String::new(), caches: String::new(), ..a.clone() };
+        assert!(a.same_platform(&a.clone()) && !a.same_platform(&b) && !a.same_platform(&c));
+        assert!(a.same_platform(&old) && old.same_platform(&b));
+        assert!(a.line().contains("family 26 model 2 stepping 1") && a.line().contains("L2 1024K"));
+    }
     #[test]
     fn crate_versions_come_from_the_lock_file() {
         let v = super::crate_versions();
