@@ -3,9 +3,9 @@
 //! render adapter and driver, and the versions of the crates that compute the numbers.
 //! Training results differ between CPUs whose kernels take different SIMD paths (an AVX-512
 //! Xeon against an AVX2 EPYC), so a record compares bit for bit only on the same CPU family.
-//! The learned nets' results also differed between two VMs that report the same model name and
-//! SIMD set (stop 44), so the CPU's family, model and stepping and its cache sizes (which
-//! `gemm` sizes its blocking from) are recorded too.
+//! The model name alone does not identify a CPU (VMs named "AMD EPYC" have been AVX2-only and
+//! AVX-512 parts), so the CPU's family, model and stepping and its cache sizes (which `gemm`
+//! sizes its blocking from) are recorded too.
 
 use std::collections::BTreeMap;
 
@@ -191,7 +191,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_cpu_id_and_caches_are_read_and_tell_two_vms_of_one_name_apart() {
+    fn the_cpu_id_and_caches_are_read_and_tell_two_cpus_of_one_name_apart() {
         let info = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\nstepping\t: 1\n\nprocessor\t: 1\ncpu family\t: 26\n";
         assert_eq!(cpu_id(info), "family 26 model 2 stepping 1");
         assert_eq!(cpu_id("model name : AMD EPYC\n"), "");
