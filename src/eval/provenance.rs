@@ -20,12 +20,13 @@ pub struct Machine {
 }
 
 pub fn machine() -> Machine {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
-        .unwrap_or_else(|| "unknown".into());
+    machine_from(&std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default())
+}
+
+/// The machine, its CPU's name read from a `/proc/cpuinfo` text.
+fn machine_from(cpuinfo: &str) -> Machine {
     Machine {
-        cpu,
+        cpu: cpuinfo_field(cpuinfo, "model name").unwrap_or_else(|| "unknown".into()),
         cores: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1),
         os: std::env::consts::OS.into(),
         profile: env!("A2A_BUILD_PROFILE").into(),
@@ -63,9 +64,15 @@ impl Provenance {
     }
 }
 
+/// The first CPU's value of `name` in a `/proc/cpuinfo` text (`name : value` lines).
+fn cpuinfo_field(cpuinfo: &str, name: &str) -> Option<String> {
+    let line = cpuinfo.lines().find(|l| l.split(':').next().is_some_and(|k| k.trim() == name))?;
+    Some(line.split(':').nth(1).unwrap_or("").trim().to_string())
+}
+
 /// `family F model M stepping S` of the first CPU in a `/proc/cpuinfo` text (empty if absent).
 pub fn cpu_id(cpuinfo: &str) -> String {
-    let field = |name: &str| cpuinfo.lines().find(|l| l.split(':').next().is_some_and(|k| k.trim() == name)).and_then(|l| l.split(':').nth(1)).map(|v| v.trim().to_string());
+    let field = |name| cpuinfo_field(cpuinfo, name);
     match (field("cpu family"), field("model"), field("stepping")) {
         (Some(f), Some(m), Some(st)) => format!("family {f} model {m} stepping {st}"),
         _ => String::new(),
@@ -148,13 +155,14 @@ fn commit() -> String {
 
 /// This run's provenance; `adapter` is the renderer's description (`Renderer::adapter`).
 pub fn current(adapter: Option<String>) -> Provenance {
-    let m = machine();
+    let cpuinfo = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let m = machine_from(&cpuinfo);
     Provenance {
         commit: commit(),
         cpu: m.cpu,
         cores: m.cores,
         simd: simd_features(),
-        cpu_id: std::fs::read_to_string("/proc/cpuinfo").map(|s| cpu_id(&s)).unwrap_or_default(),
+        cpu_id: cpu_id(&cpuinfo),
         caches: caches(std::path::Path::new("/sys/devices/system/cpu/cpu0/cache")),
         os: m.os,
         profile: m.profile,
@@ -195,6 +203,8 @@ mod tests {
         let info = "processor\t: 0\nvendor_id\t: AuthenticAMD\ncpu family\t: 26\nmodel\t\t: 2\nmodel name\t: AMD EPYC\nstepping\t: 1\n\nprocessor\t: 1\ncpu family\t: 26\n";
         assert_eq!(cpu_id(info), "family 26 model 2 stepping 1");
         assert_eq!(cpu_id("model name : AMD EPYC\n"), "");
+        assert_eq!(machine_from(info).cpu, "AMD EPYC");
+        assert_eq!(machine_from("").cpu, "unknown");
         let dir = std::env::temp_dir().join(format!("a2a_caches_{}", std::process::id()));
         for (i, level, kind, size) in [(0, "1", "Data", "48K"), (1, "1", "Instruction", "32K"), (2, "2", "Unified", "1024K"), (3, "3", "Unified", "32768K")] {
             let d = dir.join(format!("index{i}"));
