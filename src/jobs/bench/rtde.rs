@@ -1,7 +1,8 @@
 //! `bench --suite rtde`: on loopback, the time from a state package leaving the (emulated)
 //! controller to the command computed from it arriving back (the client decodes the package,
 //! runs the safety check and sends the target with the package's timestamp in a probe
-//! register), and the sustained rate at which that loop keeps up with a 500 Hz stream.
+//! register), the sustained rate at which that loop keeps up with a 500 Hz stream, and how far
+//! behind the controller's own clock the state packages arrive (the stream's lag).
 
 use std::time::{Duration, Instant};
 
@@ -35,6 +36,8 @@ pub fn rtde_latency(robot: &crate::sim::Robot, seconds: f64) -> Result<Vec<Figur
     let limits = Limits::from_robot(&robot.config);
     let action = Action { ee_delta: [0.001, 0.0, -0.001, 0.0, 0.0, 0.01], gripper: 0.0 };
     let (mut last, mut sent, mut counter) = (0u64, 0u64, 0i32);
+    // Lag: arrival time minus the controller's timestamp, both from the first package seen.
+    let (mut first, mut max_lag_ms, mut late) = (None::<(Instant, f64)>, 0.0f64, 0usize);
     let t0 = Instant::now();
     while t0.elapsed().as_secs_f64() < seconds {
         let Some(s) = stream.latest()? else {
@@ -47,6 +50,10 @@ pub fn rtde_latency(robot: &crate::sim::Robot, seconds: f64) -> Result<Vec<Figur
         }
         last = s.count;
         let (Some(Value::Double(ts)), Some(Value::Vector6d(pose))) = (s.values.first(), s.values.get(1)) else { continue };
+        let (r0, ts0) = *first.get_or_insert((s.received, *ts));
+        let lag_ms = (s.received.duration_since(r0).as_secs_f64() - (ts - ts0)) * 1e3;
+        max_lag_ms = max_lag_ms.max(lag_ms);
+        late += usize::from(lag_ms > 10.0);
         let target = check(&limits, &iso_from_rtde(pose), &action).map(|c| rtde_pose(&c.target)).unwrap_or(*pose);
         counter = counter.wrapping_add(1);
         let mut v: Vec<Value> = target.iter().map(|&x| Value::Double(x)).collect();
@@ -67,6 +74,8 @@ pub fn rtde_latency(robot: &crate::sim::Robot, seconds: f64) -> Result<Vec<Figur
         Figure::at_most("rtde_state_to_command_median_ms", pct(0.5), "ms", None, detail.clone()),
         Figure::at_most("rtde_state_to_command_p99_ms", pct(0.99), "ms", None, detail.clone()),
         Figure::at_most("rtde_state_to_command_max_ms", lat.last().copied().unwrap_or(f64::NAN), "ms", None, detail.clone()),
-        Figure::at_least("rtde_sustained_command_rate_hz", sent as f64 / wall, "Hz", Some(500.0 * 0.99), detail),
+        Figure::at_least("rtde_sustained_command_rate_hz", sent as f64 / wall, "Hz", Some(500.0 * 0.99), detail.clone()),
+        Figure::at_most("rtde_stream_lag_max_ms", max_lag_ms, "ms", None, detail.clone()),
+        Figure::at_most("rtde_stream_packages_over_10ms_late", late as f64, "packages", Some(0.0), detail),
     ])
 }
