@@ -9,6 +9,7 @@ pub mod deploy;
 pub mod eval;
 pub mod experts;
 pub mod keypoints;
+pub mod log_lines;
 pub mod prompts;
 pub mod render;
 pub mod report;
@@ -90,8 +91,17 @@ impl Progress for Quiet {
     }
 }
 
-/// One terminal progress bar: `what [====    ] done/total elapsed`.
+/// One progress bar: `what [====    ] done/total elapsed`, drawn in place on a terminal and,
+/// where stderr is a file or a pipe (CI, Slurm, `nohup`), written as a line every
+/// `log_lines::EVERY` and when it ends.
 pub fn bar(n: u64, what: &str) -> ProgressBar {
+    use std::io::IsTerminal;
     let style = ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} {elapsed_precise}").unwrap_or_else(|_| ProgressStyle::default_bar());
-    ProgressBar::new(n).with_style(style).with_message(what.to_string())
+    let bar = if std::io::stderr().is_terminal() {
+        ProgressBar::new(n)
+    } else {
+        let log = log_lines::LogLines::new(Box::new(std::io::stderr()), log_lines::EVERY);
+        ProgressBar::with_draw_target(Some(n), indicatif::ProgressDrawTarget::term_like(Box::new(log)))
+    };
+    bar.with_style(style).with_message(what.to_string())
 }
