@@ -306,6 +306,12 @@ enum Command {
         /// depth camera (the default; a colour-only camera refuses such a policy).
         #[arg(long)]
         no_depth: bool,
+        /// Tokens are the keypoints lifted to 3-D in the robot's base frame (back-projected
+        /// from the depth image through the calibrated camera; the end-effector points from
+        /// forward kinematics) instead of image positions. With --no-depth the token has no
+        /// depth features of its own.
+        #[arg(long)]
+        xyz: bool,
         /// The gate's weight drawn at random like the other weights (before stop 37); without
         /// it the weight starts at zero, i.e. uniform token weights at the first step.
         #[arg(long)]
@@ -578,11 +584,11 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, clock, no_depth, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, gate_penalty, dropout, since_start, clock, no_depth, xyz, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
             // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
             let targets = (tracker, k_target);
             let pipeline = keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, ..Default::default() };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, clock, members, depth: !no_depth, gate_zero_init: !gate_random_init, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, clock, members, depth: !no_depth, xyz, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, demo_tail, gate_penalty, dagger, dagger_episodes, ..Default::default() };

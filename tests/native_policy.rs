@@ -179,7 +179,7 @@ fn demos(config: &PolicyConfig, count: usize, steps: usize) -> Vec<afford2act::p
                 actions.push([p0[0] - pe[0], p0[1] - pe[1], 0.1 * p0[0], 0.0, 0.0, 0.2 * pe[1], grip]);
                 // A depth per point (the default tokens read it), fixed over the episode.
                 let depth = Some((0..n).map(|i| 0.8 + 0.01 * i as f32).collect());
-                frames.push(KeypointFrame { points, confidence: vec![1.0; n], visible: vec![true; n], gripper: grip, tcp: None, depth });
+                frames.push(KeypointFrame { points, confidence: vec![1.0; n], visible: vec![true; n], gripper: grip, tcp: None, depth, xyz: None });
             }
             afford2act::policy::train::Demo { seed: d as u64, instance: "synthetic".into(), frames, actions }
         })

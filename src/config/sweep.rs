@@ -99,6 +99,8 @@ pub struct Arm {
     pub clock: Option<bool>,
     /// Tokens also carry their keypoints' depth (train time; `PolicyConfig::depth`).
     pub depth: Option<bool>,
+    /// Tokens are their keypoints in the base frame (train time; `PolicyConfig::xyz`).
+    pub xyz: Option<bool>,
     /// The gate's weight starts at zero, i.e. uniform token weights (train time;
     /// `PolicyConfig::gate_zero_init`).
     pub gate_zero_init: Option<bool>,
@@ -146,6 +148,7 @@ impl Arm {
             since_start: self.since_start.or(base.since_start),
             clock: self.clock.or(base.clock),
             depth: self.depth.or(base.depth),
+            xyz: self.xyz.or(base.xyz),
             gate_zero_init: self.gate_zero_init.or(base.gate_zero_init),
             proprio: self.proprio.or(base.proprio),
             proprio_held: self.proprio_held.or(base.proprio_held),

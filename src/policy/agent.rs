@@ -85,7 +85,7 @@ impl Agent for KeypointAgent {
     fn needs(&self) -> Needs {
         // The first frame always renders ground truth (the oracle backends and the embedded
         // detector and segmenter read it there); tracking only for the exact-track oracle.
-        Needs { frames: true, truth_first: true, truth_tracking: self.pipeline.tracking_needs_truth(), privileged: false, depth: self.checkpoint.policy.config.depth }
+        Needs { frames: true, truth_first: true, truth_tracking: self.pipeline.tracking_needs_truth(), privileged: false, depth: self.checkpoint.policy.config.depth || self.checkpoint.policy.config.xyz }
     }
 
     fn reset(&mut self) {

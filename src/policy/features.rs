@@ -27,6 +27,11 @@ pub struct KeypointFrame {
     /// image (`PolicyConfig::depth` reads it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depth: Option<Vec<f32>>,
+    /// Each keypoint in the base frame (m): object points back-projected at `depth` through the
+    /// frame's camera, end-effector points from forward kinematics (`PolicyConfig::xyz` reads
+    /// it). Present where `depth` is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub xyz: Option<Vec<[f32; 3]>>,
 }
 
 impl KeypointFrame {
@@ -40,6 +45,7 @@ impl KeypointFrame {
             gripper: gripper as f32,
             tcp: Some([t.x, t.y, t.z, r[(0, 0)], r[(1, 0)], r[(2, 0)], r[(0, 1)], r[(1, 1)], r[(2, 1)]].map(|v| v as f32)),
             depth: None,
+            xyz: None,
         }
     }
 
@@ -47,10 +53,31 @@ impl KeypointFrame {
     pub fn observed(kp: &Keypoints, obs: &Observation) -> Self {
         let mut f = Self::new(kp, obs.frame.width, obs.frame.height, obs.gripper, &obs.tcp);
         if !obs.frame.depth.is_empty() {
-            f.depth = Some(keypoint_depth(kp, obs));
+            let d = keypoint_depth(kp, obs);
+            f.xyz = Some(keypoint_xyz(kp, obs, &d));
+            f.depth = Some(d);
         }
         f
     }
+}
+
+/// Each keypoint of `kp` in the base frame, given its `depth`: an object point back-projected
+/// through `obs.camera`, an end-effector point at its forward-kinematics position (the same
+/// sources `keypoint_depth` reads, so the two agree on every point).
+fn keypoint_xyz(kp: &Keypoints, obs: &Observation, depth: &[f32]) -> Vec<[f32; 3]> {
+    let n = kp.n_object.min(kp.points.len());
+    kp.points
+        .iter()
+        .zip(depth)
+        .enumerate()
+        .map(|(i, (p, d))| {
+            let q = match i.checked_sub(n).and_then(|e| obs.ee_points.get(e)) {
+                Some(q) => *q,
+                None => obs.camera.unproject(p[0] as f64, p[1] as f64, *d as f64),
+            };
+            [q.x as f32, q.y as f32, q.z as f32]
+        })
+        .collect()
 }
 
 /// Depth (m) of each keypoint in `obs`: an object point's from the depth image (the nearest
@@ -124,7 +151,8 @@ pub fn standard_global(config: &PolicyConfig, norm: &Normalizer, frame: &Keypoin
 /// than `config.history` repeats its oldest frame, as at an episode's start): the point, its
 /// displacement over each earlier history step, optionally its displacement since `start`
 /// (the episode's first frame), the point relative to the end-effector centroid and the
-/// confidence/visibility.
+/// confidence/visibility, then with `config.depth` the depth features. The point is the image
+/// position, or with `config.xyz` the base-frame one (every displacement then in metres).
 pub fn token_features(config: &PolicyConfig, start: &KeypointFrame, hist: &[&KeypointFrame]) -> Result<Vec<f32>> {
     let n = config.tokens();
     let cur = *hist.last().ok_or_else(|| Error::Runtime("policy input needs at least one keypoint frame".into()))?;
@@ -139,22 +167,35 @@ pub fn token_features(config: &PolicyConfig, start: &KeypointFrame, hist: &[&Key
         (true, _) => return Err(Error::Runtime("the policy reads its keypoints' depth (`depth`) and this keypoint frame has none: the camera gave no depth image".into())),
     };
     let back = |h: usize| hist[hist.len().saturating_sub(1 + h)];
-    let ee = &cur.points[config.k_object..];
-    let c = if ee.is_empty() { [0.0, 0.0] } else { [ee.iter().map(|p| p[0]).sum::<f32>() / ee.len() as f32, ee.iter().map(|p| p[1]).sum::<f32>() / ee.len() as f32] };
+    // The points the token's geometry is made of: image coordinates, or base-frame metres.
+    let pts = |f: &KeypointFrame| -> Result<Vec<f32>> {
+        if !config.xyz {
+            return Ok(f.points.iter().flatten().copied().collect());
+        }
+        match &f.xyz {
+            Some(x) if x.len() == n => Ok(x.iter().flatten().copied().collect()),
+            _ => Err(Error::Runtime("the policy reads its keypoints in the base frame (`xyz`) and this keypoint frame has none: the camera gave no depth image, or the demonstrations were recorded before the option existed (re-record them)".into())),
+        }
+    };
+    let p = config.point_dim();
+    let now = pts(cur)?;
+    let past: Vec<Vec<f32>> = (1..config.history.max(1)).map(|h| pts(back(h))).collect::<Result<_>>()?;
+    let first = if config.since_start { Some(pts(start)?) } else { None };
+    let ee = &now[config.k_object * p..];
+    let n_ee = ee.len() / p;
+    let c: Vec<f32> = (0..p).map(|k| if n_ee == 0 { 0.0 } else { ee.iter().skip(k).step_by(p).sum::<f32>() / n_ee as f32 }).collect();
     let mut out = Vec::with_capacity(n * config.token_dim());
     for i in 0..n {
-        let p = cur.points[i];
-        out.extend(p);
-        for h in 1..config.history.max(1) {
-            let q = back(h).points[i];
-            out.extend([p[0] - q[0], p[1] - q[1]]);
+        let x = &now[i * p..(i + 1) * p];
+        out.extend(x);
+        for q in &past {
+            out.extend(x.iter().zip(&q[i * p..(i + 1) * p]).map(|(a, b)| a - b));
         }
-        if config.since_start {
-            let q = start.points[i];
-            out.extend([p[0] - q[0], p[1] - q[1]]);
+        if let Some(q) = &first {
+            out.extend(x.iter().zip(&q[i * p..(i + 1) * p]).map(|(a, b)| a - b));
         }
         if config.relative {
-            out.extend([p[0] - c[0], p[1] - c[1]]);
+            out.extend(x.iter().zip(&c).map(|(a, b)| a - b));
         }
         if config.confidence {
             out.extend([cur.confidence[i], cur.visible[i] as u8 as f32]);
@@ -241,7 +282,7 @@ mod tests {
 
     fn frame(points: Vec<[f32; 2]>) -> KeypointFrame {
         let n = points.len();
-        KeypointFrame { points, confidence: vec![0.5; n], visible: vec![true; n], gripper: 0.0, tcp: None, depth: None }
+        KeypointFrame { points, confidence: vec![0.5; n], visible: vec![true; n], gripper: 0.0, tcp: None, depth: None, xyz: None }
     }
 
     #[test]
@@ -312,23 +353,30 @@ mod tests {
         assert_eq!((g.len(), g[1..7].iter().all(|v| *v == 0.0), g[7]), (8, true, 1.0), "{g:?}");
     }
 
-    #[test]
-    fn depth_tokens_read_the_depth_image_at_each_keypoint_and_forward_kinematics_for_the_hand() {
+    /// An 8 x 8 depth image with surfaces at pixel (2, 3) (0.7 m) and (6, 6) (0.9 m), seen by
+    /// a camera at `pose`, the hand's point 0.5 m along its optical axis; four object
+    /// keypoints: on the near surface, one pixel off it (the nearest surface within two
+    /// pixels), on the far one, off every surface (the mean of those found); then the hand's.
+    fn depth_scene(pose: crate::math::Iso) -> (crate::keypoints::Keypoints, crate::types::Observation) {
         use crate::keypoints::Keypoints;
         use crate::types::{Camera, Frame, Intrinsics, Observation};
         use nalgebra::Point3;
-        // An 8 x 8 depth image with surfaces at pixel (2, 3) (0.7 m) and (6, 6) (0.9 m).
         let mut depth = vec![0.0f32; 64];
         depth[3 * 8 + 2] = 0.7;
         depth[6 * 8 + 6] = 0.9;
         let frame = Frame { width: 8, height: 8, rgb: vec![0; 192], depth, ..Frame::empty() };
-        let camera = Camera { intrinsics: Intrinsics { width: 8, height: 8, fx: 8.0, fy: 8.0, cx: 4.0, cy: 4.0 }, pose: crate::math::Iso::identity(), near: 0.05, far: 5.0 };
-        // The hand's point 0.5 m in front of the camera (its optical axis is the base z here).
-        let obs = Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, gripper_position: 0.0, ee_points: vec![Point3::new(0.0, 0.0, 0.5)], t: 0.0, truth: None };
-        // On the surface; one pixel off it (the nearest surface within two pixels); on the far
-        // one; off every surface (the mean of those found); then the hand's point.
+        let camera = Camera { intrinsics: Intrinsics { width: 8, height: 8, fx: 8.0, fy: 8.0, cx: 4.0, cy: 4.0 }, pose, near: 0.05, far: 5.0 };
+        let hand = pose * Point3::new(0.0, 0.0, 0.5);
+        let obs = Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, gripper_position: 0.0, ee_points: vec![hand], t: 0.0, truth: None };
         let pts = vec![[2.5, 3.5], [3.9, 3.2], [6.5, 6.5], [0.2, 7.5], [4.0, 4.0]];
-        let kp = Keypoints { points: pts, confidence: vec![1.0; 5], visible: vec![true; 5], n_object: 4 };
+        (Keypoints { points: pts, confidence: vec![1.0; 5], visible: vec![true; 5], n_object: 4 }, obs)
+    }
+
+    #[test]
+    fn depth_tokens_read_the_depth_image_at_each_keypoint_and_forward_kinematics_for_the_hand() {
+        use crate::types::{Frame, Observation};
+        // The camera at the base origin: its optical axis is the base z.
+        let (kp, obs) = depth_scene(crate::math::Iso::identity());
         let f = KeypointFrame::observed(&kp, &obs);
         let d = f.depth.clone().unwrap();
         let want = [0.7, 0.7, 0.9, (0.7 + 0.7 + 0.9) / 3.0, 0.5];
@@ -370,5 +418,46 @@ mod tests {
         assert!(near(&p[..plain.token_dim()], &[0.4, -0.1, 0.1, -0.3, -0.1, -0.8, 0.5, 1.0]), "{p:?}");
         // A start frame of another K is refused, not misread.
         assert!(token_features(&c, &frame(vec![[0.0, 0.0]]), &[&prev, &cur]).is_err());
+    }
+    #[test]
+    fn base_frame_tokens_back_project_each_keypoint_through_the_camera() {
+        use nalgebra::{Translation3, UnitQuaternion, Vector3};
+        // The camera 1 m above the base origin looking straight down (its z is the base -z, its
+        // x the base x, its y the base -y), so pixel (u, v) at depth d is the base point
+        // ((u - 4) / 8 · d, -(v - 4) / 8 · d, 1 - d).
+        let pose = crate::math::Iso::from_parts(Translation3::new(0.0, 0.0, 1.0), UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI));
+        let (kp, obs) = depth_scene(pose);
+        let f = KeypointFrame::observed(&kp, &obs);
+        let x = f.xyz.clone().unwrap();
+        let d_off = (0.7 + 0.7 + 0.9) / 3.0;
+        let want = [
+            [-1.5 / 8.0 * 0.7, 0.5 / 8.0 * 0.7, 0.3],
+            [-0.1 / 8.0 * 0.7, 0.8 / 8.0 * 0.7, 0.3],
+            [2.5 / 8.0 * 0.9, -2.5 / 8.0 * 0.9, 0.1],
+            [-3.8 / 8.0 * d_off, -3.5 / 8.0 * d_off, 1.0 - d_off],
+            // The hand's point from forward kinematics: 0.5 m below the camera.
+            [0.0, 0.0, 0.5],
+        ];
+        for (got, w) in x.iter().zip(want) {
+            assert!(got.iter().zip(w).all(|(a, b)| (a - b).abs() < 1e-5), "{got:?} vs {w:?}");
+        }
+        // The token: the point, its displacement over the history, from the hand, the
+        // confidence; every geometric feature in metres.
+        let c = PolicyConfig { k_object: 4, n_ee: 1, history: 2, depth: false, xyz: true, ..PolicyConfig::default() };
+        assert_eq!(c.token_dim(), 3 + 3 + 3 + 2);
+        let mut prev = f.clone();
+        prev.xyz.as_mut().unwrap()[2][0] -= 0.02;
+        let row = token_features(&c, &f, &[&prev, &f]).unwrap();
+        let t2 = &row[2 * c.token_dim()..3 * c.token_dim()];
+        let near = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
+        assert!(near(t2, &[want[2][0] as f32, want[2][1] as f32, 0.1, 0.02, 0.0, 0.0, want[2][0] as f32, want[2][1] as f32, 0.1 - 0.5, 1.0, 1.0]), "{t2:?}");
+        // A frame without a depth image (or recorded before the option) is refused by name.
+        let flat = KeypointFrame { xyz: None, ..f.clone() };
+        let e = token_features(&c, &flat, &[&flat]).unwrap_err().to_string();
+        assert!(e.contains("xyz"), "{e}");
+        // With `depth` too, the depth features follow as on image tokens.
+        let both = PolicyConfig { depth: true, ..c.clone() };
+        let r = token_features(&both, &f, &[&f]).unwrap();
+        assert_eq!((both.token_dim(), r[both.token_dim() - 2]), (c.token_dim() + 2, 0.7));
     }
 }

@@ -101,6 +101,17 @@ pub struct PolicyConfig {
     /// paper's input has no clock; left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub clock: bool,
+    /// Each token's point is its keypoint lifted to 3-D in the robot's base frame (metres):
+    /// an object point back-projected from the depth image at the keypoint through the
+    /// calibrated camera, an end-effector point from forward kinematics. Its history, since-start
+    /// and end-effector-relative features are then 3-D displacements in the frame the actions
+    /// are in, so "the blade is 2 cm left of the seam" is a difference of two tokens rather than
+    /// a function of pixels, depth and the camera's pose that the head must learn from 40
+    /// demonstrations (P3PO and Point Policy lift their points the same way). Needs a depth
+    /// image, as `depth` does, which adds its own two features when also set. The paper's
+    /// tokens are 2D; left out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub xyz: bool,
 }
 
 /// The standardised clock's ceiling: an episode that runs longer than the demonstrations reads
@@ -200,7 +211,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true, clock: false }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true, clock: false, xyz: false }
     }
 }
 
@@ -211,7 +222,13 @@ impl PolicyConfig {
 
     /// Features per token (see `features::token_features`).
     pub fn token_dim(&self) -> usize {
-        2 + 2 * (self.history.max(1) - 1) + if self.since_start { 2 } else { 0 } + if self.relative { 2 } else { 0 } + if self.confidence { 2 } else { 0 } + if self.depth { 2 } else { 0 }
+        let p = self.point_dim();
+        p + p * (self.history.max(1) - 1) + if self.since_start { p } else { 0 } + if self.relative { p } else { 0 } + if self.confidence { 2 } else { 0 } + if self.depth { 2 } else { 0 }
+    }
+
+    /// Coordinates of a token's point: 3 in the base frame with `xyz`, else 2 (the image).
+    pub fn point_dim(&self) -> usize {
+        if self.xyz { 3 } else { 2 }
     }
 
     /// Networks in the ensemble (at least 1).

@@ -187,10 +187,18 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
             // A depth reading errs with the pixel it is read at: about 4 mm a pixel at the
             // workspace's distance. Drawn only for depth policies (the others' draws stay).
             let dz = if config.depth { scale * DEPTH_PER_PX * tc.noise_px * normal.sample(rng) / sigma.max(1e-9) } else { 0.0 };
+            // A base-frame point errs by about as much on every axis (a pixel is about 4 mm
+            // across at that distance too). Drawn only for `xyz` policies, after the others.
+            let dxyz: [f32; 3] = if config.xyz { std::array::from_fn(|_| scale * DEPTH_PER_PX * tc.noise_px * normal.sample(rng) / sigma.max(1e-9)) } else { [0.0; 3] };
             for f in hist.iter_mut().chain(start.as_mut()) {
                 f.points[i] = [f.points[i][0] + off[0], f.points[i][1] + off[1]];
                 if let Some(d) = f.depth.as_mut().and_then(|d| d.get_mut(i)) {
                     *d += dz;
+                }
+                if let Some(x) = f.xyz.as_mut().and_then(|x| x.get_mut(i)) {
+                    for (v, e) in x.iter_mut().zip(dxyz) {
+                        *v += e;
+                    }
                 }
                 if lost {
                     f.visible[i] = false;
