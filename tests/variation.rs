@@ -92,6 +92,62 @@ fn clutter_keeps_out_of_the_sweeping_hands_strip() {
 }
 
 #[test]
+fn ghost_clutter_is_seen_like_clutter_and_touches_nothing() {
+    use afford2act::math::iso_from_xyz_rpy;
+    use afford2act::sim::objects::families;
+    let t = task::load(&common::path("tasks/lift.toml")).unwrap();
+    let s = scene("clutter");
+    let mut g = s.clone();
+    g.variation.clutter.as_mut().unwrap().ghost = true;
+    let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());
+    let (mut solid, _, _) = episode::reset(&t, &s, &robot, Split::Seen, 0, 4).unwrap();
+    let (mut ghost, _, _) = episode::reset(&t, &g, &robot, Split::Seen, 0, 4).unwrap();
+    // The same objects in the same places (the solid ones settle for 0.2 s at reset, the
+    // ghosts stay where they were put), and the camera sees them alike.
+    let placed: Vec<_> = solid.objects().filter(|(_, sp)| sp.name.starts_with("clutter_")).map(|(id, sp)| (id, sp.name.clone())).collect();
+    assert!(!placed.is_empty());
+    for (id, name) in &placed {
+        assert_eq!(ghost.object_id(name), Some(*id));
+        let d = (solid.object_pose(*id).translation.vector - ghost.object_pose(*id).translation.vector).norm();
+        assert!(d < 0.01, "{name} settled {d} m from its ghost");
+    }
+    let mut r = Renderer::new(Default::default()).unwrap();
+    let cam = variation::apply(&s, 4).camera.camera();
+    let mut frames = Vec::new();
+    for w in [&solid, &ghost] {
+        let view = SceneView::new(&mut r, w);
+        frames.push(r.render(&view.render_scene(w), &cam, true).unwrap());
+    }
+    let same = frames[0].instance_id.iter().zip(&frames[1].instance_id).filter(|(a, b)| a == b).count();
+    assert!(same as f64 > 0.99 * frames[0].instance_id.len() as f64, "{same} of {} pixels see the same object", frames[0].instance_id.len());
+    // And they are in view: without clutter the frame differs.
+    let mut bare = s.clone();
+    bare.variation.clutter = None;
+    let (empty, _, _) = episode::reset(&t, &bare, &robot, Split::Seen, 0, 4).unwrap();
+    let view = SceneView::new(&mut r, &empty);
+    let none = r.render(&view.render_scene(&empty), &cam, true).unwrap();
+    let moved = none.depth.iter().zip(&frames[1].depth).filter(|(a, b)| (*a - *b).abs() > 0.01).count();
+    assert!(moved > 100, "the ghosts change {moved} depth pixels");
+    // A ball dropped onto the first clutter object falls straight through its ghost to the
+    // table; on the solid object it stops higher or is knocked aside.
+    let (id, _) = &placed[0];
+    let p = ghost.object_pose(*id).translation.vector;
+    let top = s.table.top_z;
+    let ball = Arc::new(families::build("ball", 7).unwrap());
+    let r_ball = -ball.bottom_z();
+    let mut ends = Vec::new();
+    for w in [&mut solid, &mut ghost] {
+        let b = w.add_spec(ball.clone(), &iso_from_xyz_rpy([p.x, p.y, top + 0.3], [0.0, 0.0, 0.0])).unwrap();
+        w.step_for(1.5);
+        ends.push(w.object_pose(b).translation.vector);
+    }
+    let (on_solid, through) = (ends[0], ends[1]);
+    assert!((through.z - (top + r_ball)).abs() < 0.005 && (through.xy() - p.xy()).norm() < 1e-4, "through the ghost onto the table: {through:?}, dropped over {p:?}");
+    assert!(on_solid.z > top + r_ball + 0.005 || (on_solid.xy() - p.xy()).norm() > 1e-3, "the solid clutter stopped or deflected the ball: {on_solid:?}");
+    assert!((ghost.object_pose(*id).translation.vector - p).norm() < 1e-9, "the ghost stays where it was placed");
+}
+
+#[test]
 fn distractor_is_in_view_and_moves() {
     let s = variation::apply(&scene("distractor"), 3);
     let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());

@@ -57,6 +57,9 @@ pub struct Arm {
     pub factors: Option<Vec<String>>,
     /// Exactly this many clutter objects from `factors_from`'s clutter knob (test time).
     pub clutter: Option<usize>,
+    /// The `clutter` objects are render-only: fixed, touching nothing, seen by the camera
+    /// (test time; a diagnostic, `ClutterKnob::ghost`).
+    pub ghost_clutter: Option<bool>,
     /// `canonical`, `eval` (one arm per held-out paraphrase in the task file) or `file` (one
     /// per phrase of `sweep --prompts`) (test time; learned affordance only).
     pub prompt: Option<String>,
@@ -128,6 +131,7 @@ impl Arm {
             value: self.value.or(base.value),
             factors: self.factors.clone().or_else(|| base.factors.clone()),
             clutter: self.clutter.or(base.clutter),
+            ghost_clutter: self.ghost_clutter.or(base.ghost_clutter),
             prompt: self.prompt.clone().or_else(|| base.prompt.clone()),
             demos: self.demos.or(base.demos),
             k: self.k.or(base.k),
@@ -233,6 +237,9 @@ impl SweepSpec {
                     return Err(Error::invalid(p, field("clutter"), "sets the clutter count and also switches on the `clutter` factor; use one"));
                 }
             }
+            if a.ghost_clutter == Some(true) && a.clutter.is_none_or(|n| n == 0) {
+                return Err(Error::invalid(p, field("ghost_clutter"), "makes the arm's clutter render-only and the arm has none: set `clutter = N` (N > 0)"));
+            }
             let mode = a.prompt_mode();
             if !["canonical", "eval", "file"].contains(&mode) {
                 return Err(Error::invalid(p, field("prompt"), format!("'{mode}' is not canonical, eval or file")));
@@ -334,6 +341,7 @@ mod tests {
         assert!(err("[[arms]]\nname = \"a\"\nk_target = 40\n").contains("arms[0].k_target"));
         assert!(err("[[arms]]\nname = \"a\"\nlayers = 0\n").contains("arms[0].layers"));
         assert!(err("[[arms]]\nname = \"a\"\nhistory = 100\n").contains("arms[0].history"));
+        assert!(err("[[arms]]\nname = \"a\"\nghost_clutter = true\n").contains("arms[0].ghost_clutter"));
         assert!(err("[[arms]]\nname = \"a\"\nfoo = 1\n").contains("unknown field `foo`"));
         assert!(err("arms = []\n").contains("arms: needs at least the control arm"));
     }

@@ -69,6 +69,11 @@ pub struct ClutterKnob {
     pub region_min: [f64; 2],
     pub region_max: [f64; 2],
     pub clearance: f64,
+    /// Render-only clutter (a diagnostic): each object is fixed where it is placed and touches
+    /// nothing (`World::add_ghost_resting`), so it occludes and shows in the depth image but
+    /// no arm or object can hit it. Left out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub ghost: bool,
 }
 
 /// A person-like figure of capsules beside the table that walks along a line in view and

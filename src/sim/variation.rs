@@ -107,7 +107,8 @@ pub fn place_clutter(world: &mut World, scene: &SceneConfig, episode_seed: u64, 
             });
             if free {
                 let yaw = r.random_range(-PI..PI);
-                ids.push(world.add_resting(Arc::new(spec), x, y, yaw, scene.table.top_z)?);
+                let spec = Arc::new(spec);
+                ids.push(if k.ghost { world.add_ghost_resting(spec, x, y, yaw, scene.table.top_z)? } else { world.add_resting(spec, x, y, yaw, scene.table.top_z)? });
                 taken.push((x, y, rad, false));
                 break;
             }

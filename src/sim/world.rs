@@ -265,22 +265,36 @@ impl World {
     /// Adds an object of named parts at `pose`: one rigid body, one collider per collision
     /// primitive, each with its part's density.
     pub fn add_spec(&mut self, spec: Arc<ObjectSpec>, pose: &Iso) -> Result<ObjectId> {
+        self.insert_spec(spec, pose, false)
+    }
+
+    /// Adds `spec` resting on the surface at `surface_z` as scenery the camera sees and nothing
+    /// touches: a fixed body whose colliders are sensors in no interaction group. It renders
+    /// (colour and depth) like any object, so a diagnostic can put clutter in view without
+    /// putting it in the arm's way.
+    pub fn add_ghost_resting(&mut self, spec: Arc<ObjectSpec>, x: f64, y: f64, yaw: f64, surface_z: f64) -> Result<ObjectId> {
+        let z = surface_z - spec.bottom_z() + 1e-4;
+        self.insert_spec(spec, &iso_from_xyz_rpy([x, y, z], [0.0, 0.0, yaw]), true)
+    }
+
+    fn insert_spec(&mut self, spec: Arc<ObjectSpec>, pose: &Iso, ghost: bool) -> Result<ObjectId> {
         if self.object_id(&spec.name).is_some() {
             return Err(Error::Runtime(format!("an object named '{}' already exists", spec.name)));
         }
         let builder = match spec.kind {
+            _ if ghost => RigidBodyBuilder::fixed(),
             // Damping stands in for rolling resistance, which rapier does not model: without it
             // a ball pushed once rolls forever.
             BodyKind::Dynamic => RigidBodyBuilder::dynamic().can_sleep(false).angular_damping(0.6).linear_damping(0.05),
             BodyKind::Fixed => RigidBodyBuilder::fixed(),
         };
         let body = self.pw.bodies.insert(builder.pose(to_rapier(pose)));
-        let groups = InteractionGroups::new(OBJECTS, Group::ALL, InteractionTestMode::And);
+        let groups = if ghost { InteractionGroups::none() } else { InteractionGroups::new(OBJECTS, Group::ALL, InteractionTestMode::And) };
         let mut colliders = Vec::new();
         for (k, part) in spec.parts.iter().enumerate() {
             for g in part.geoms.iter().filter(|g| g.collide) {
                 let Some(c) = prim_collider(&g.prim, &g.pose) else { continue };
-                let c = c.density(part.density as f32).friction(spec.friction as f32).collision_groups(groups);
+                let c = c.density(part.density as f32).friction(spec.friction as f32).collision_groups(groups).sensor(ghost);
                 colliders.push((self.pw.colliders.insert_with_parent(c, body, &mut self.pw.bodies), k));
             }
         }

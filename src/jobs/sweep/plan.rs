@@ -122,6 +122,7 @@ fn arm_scene(base: &SceneConfig, from: Option<&SceneConfig>, a: &Arm, spec: &Pat
     if let Some(n) = a.clutter {
         let mut knob = v.clutter.clone().ok_or_else(|| missing("clutter"))?;
         knob.count = [n, n];
+        knob.ghost = a.ghost_clutter.unwrap_or(false);
         scene.variation.clutter = (n > 0).then_some(knob);
     }
     Ok(scene)
@@ -135,6 +136,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if a.clutter != control.clutter {
         out.push(format!("{} clutter objects", a.clutter.unwrap_or(0)));
+    }
+    if a.ghost_clutter.unwrap_or(false) != control.ghost_clutter.unwrap_or(false) {
+        out.push(if a.ghost_clutter.unwrap_or(false) { "render-only clutter".into() } else { "physical clutter".into() });
     }
     let (m, c) = (model_spec(a, task), model_spec(control, task));
     if m.demos != c.demos {
