@@ -258,8 +258,8 @@ impl World {
 
     /// Places an object resting on the plane z = `surface_z` at (x, y) with heading `yaw`.
     pub fn add_resting(&mut self, spec: Arc<ObjectSpec>, x: f64, y: f64, yaw: f64, surface_z: f64) -> Result<ObjectId> {
-        let z = surface_z - spec.bottom_z() + 1e-4;
-        self.add_spec(spec, &iso_from_xyz_rpy([x, y, z], [0.0, 0.0, yaw]))
+        let pose = resting_pose(&spec, x, y, yaw, surface_z);
+        self.insert_spec(spec, &pose, false)
     }
 
     /// Adds an object of named parts at `pose`: one rigid body, one collider per collision
@@ -273,8 +273,8 @@ impl World {
     /// (colour and depth) like any object, so a diagnostic can put clutter in view without
     /// putting it in the arm's way.
     pub fn add_ghost_resting(&mut self, spec: Arc<ObjectSpec>, x: f64, y: f64, yaw: f64, surface_z: f64) -> Result<ObjectId> {
-        let z = surface_z - spec.bottom_z() + 1e-4;
-        self.insert_spec(spec, &iso_from_xyz_rpy([x, y, z], [0.0, 0.0, yaw]), true)
+        let pose = resting_pose(&spec, x, y, yaw, surface_z);
+        self.insert_spec(spec, &pose, true)
     }
 
     fn insert_spec(&mut self, spec: Arc<ObjectSpec>, pose: &Iso, ghost: bool) -> Result<ObjectId> {
@@ -692,3 +692,8 @@ impl World {
     }
 }
 
+/// The pose of `spec` resting on the plane z = `surface_z` at (x, y) with heading `yaw` (a
+/// tenth of a millimetre above it, so it starts out of contact).
+fn resting_pose(spec: &ObjectSpec, x: f64, y: f64, yaw: f64, surface_z: f64) -> Iso {
+    iso_from_xyz_rpy([x, y, surface_z - spec.bottom_z() + 1e-4], [0.0, 0.0, yaw])
+}
