@@ -100,6 +100,9 @@ pub struct Arm {
     pub since_start: Option<bool>,
     /// The head also reads the episode's step count (train time; `PolicyConfig::clock`).
     pub clock: Option<bool>,
+    /// Tokens carry the tracker's confidence and visibility (train time;
+    /// `PolicyConfig::confidence`).
+    pub confidence: Option<bool>,
     /// Tokens also carry their keypoints' depth (train time; `PolicyConfig::depth`).
     pub depth: Option<bool>,
     /// Tokens are their keypoints in the base frame (train time; `PolicyConfig::xyz`).
@@ -151,6 +154,7 @@ impl Arm {
             dropout: self.dropout.or(base.dropout),
             since_start: self.since_start.or(base.since_start),
             clock: self.clock.or(base.clock),
+            confidence: self.confidence.or(base.confidence),
             depth: self.depth.or(base.depth),
             xyz: self.xyz.or(base.xyz),
             gate_zero_init: self.gate_zero_init.or(base.gate_zero_init),

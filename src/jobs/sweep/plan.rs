@@ -96,7 +96,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), ..tc },
     }
 }
@@ -170,6 +170,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if m.policy.clock != c.policy.clock {
         out.push(if m.policy.clock { "the head reads the episode's clock".into() } else { "no clock".into() });
+    }
+    if m.policy.confidence != c.policy.confidence {
+        out.push(if m.policy.confidence { "tokens carry the tracker's confidence and visibility".into() } else { "tokens without confidence or visibility".into() });
     }
     if m.policy.gate_zero_init != c.policy.gate_zero_init {
         out.push(if m.policy.gate_zero_init { "the gate starts uniform (zero weight)".into() } else { "the gate starts random".into() });
@@ -434,6 +437,9 @@ mod tests {
         assert_eq!(model_spec(&Arm { layers: Some(2), ..Arm::default() }, &none).policy.layers, 2);
         assert_eq!(model_spec(&Arm::default(), &none).policy.layers, PolicyConfig::default().layers);
         assert_eq!(describe(&Arm { layers: Some(2), ..Arm::default() }, &Arm::default(), &none), "2 transformer layers");
+        let blind = model_spec(&Arm { confidence: Some(false), ..Arm::default() }, &none);
+        assert!(!blind.policy.confidence && model_spec(&Arm::default(), &none).policy.confidence);
+        assert_eq!(describe(&Arm { confidence: Some(false), ..Arm::default() }, &Arm::default(), &none), "tokens without confidence or visibility");
         // A single network and proprioception in every phase are left out of the key too.
         let key = serde_json::to_value(&model_spec(&Arm { members: Some(1), proprio_held: Some(false), ..Arm::default() }, &none).policy).unwrap();
         assert!(key.get("members").is_none() && key.get("proprio_held").is_none(), "{key}");
