@@ -27,6 +27,33 @@ fn embeddings_are_unit_norm_384_d_and_deterministic() {
     assert!(cosine(&a[0], &a[2]) < 0.95);
 }
 
+/// Our encoder (`keypoints::bert`, built so each product stays inside one gemm block) against
+/// candle-transformers' `BertModel` on the same weights: the same hidden states to rounding, so
+/// the sentence embeddings, and with them the grounding, are MiniLM's.
+#[test]
+fn our_bert_gives_candle_transformers_hidden_states() {
+    use candle_core::{DType, Device, Tensor};
+    let dir = afford2act::keypoints::text::locate().unwrap();
+    let cfg_text = std::fs::read_to_string(dir.join("config.json")).unwrap();
+    let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[dir.join("model.safetensors")], DType::F32, &Device::Cpu) }.unwrap();
+    let ours = afford2act::keypoints::bert::Bert::load(vb.clone(), &serde_json::from_str(&cfg_text).unwrap()).unwrap();
+    let reference = candle_transformers::models::bert::BertModel::load(vb, &serde_json::from_str(&cfg_text).unwrap()).unwrap();
+    // Two sentences of different lengths, the shorter padded, as `embed` batches them.
+    let ids = Tensor::new(&[[101u32, 2019, 4874, 2112, 2109, 2000, 3013, 2007, 102], [101, 2907, 102, 0, 0, 0, 0, 0, 0]], &Device::Cpu).unwrap();
+    let mask = Tensor::new(&[[1u32; 9], [1, 1, 1, 0, 0, 0, 0, 0, 0]], &Device::Cpu).unwrap();
+    let a = ours.forward(&ids, &mask).unwrap();
+    let b = reference.forward(&ids, &ids.zeros_like().unwrap(), Some(&mask)).unwrap();
+    assert_eq!(a.dims(), b.dims());
+    let (a, b) = (a.flatten_all().unwrap().to_vec1::<f32>().unwrap(), b.flatten_all().unwrap().to_vec1::<f32>().unwrap());
+    let worst = a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "largest difference {worst}");
+    // A config naming another activation is refused, naming it.
+    let relu = cfg_text.replace("\"gelu\"", "\"relu\"");
+    let vb = unsafe { candle_nn::VarBuilder::from_mmaped_safetensors(&[dir.join("model.safetensors")], DType::F32, &Device::Cpu) }.unwrap();
+    let e = afford2act::keypoints::bert::Bert::load(vb, &serde_json::from_str(&relu).unwrap()).err().unwrap();
+    assert!(e.to_string().contains("relu"), "{e}");
+}
+
 #[test]
 fn the_template_sentence_moves_brush_with_from_cut_with_to_sweep() {
     let e = encoder();

@@ -6,6 +6,7 @@
 //! The pipeline sees only `Observation`s; the oracle backend alone reads their ground truth.
 
 pub mod anchors;
+pub mod bert;
 pub mod draw;
 pub mod grounding;
 pub mod hand;

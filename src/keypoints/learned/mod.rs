@@ -10,8 +10,7 @@ pub mod train;
 
 use std::path::Path;
 
-use candle_core::{Device, Module, Tensor, Var};
-use candle_nn::{Conv2d, Conv2dConfig};
+use candle_core::{Device, Tensor, Var};
 
 use crate::types::Observation;
 use crate::error::{Error, Result};
@@ -132,8 +131,9 @@ impl UNet {
     fn conv(&self, name: &str, x: &Tensor, stride: usize, dilation: usize) -> candle_core::Result<Tensor> {
         let w = self.params.get(&format!("{name}.w"));
         let k = w.dim(3)?;
-        let cfg = Conv2dConfig { padding: dilation * (k / 2), stride, dilation, ..Default::default() };
-        Conv2d::new(w.clone(), Some(self.params.get(&format!("{name}.b")).clone()), cfg).forward(x)
+        // Grouped so that no product outgrows `GEMM_K_BLOCK` (the decoder's first stage reads
+        // 80 channels, 720 inputs a pixel): the same bits on every CPU.
+        crate::nn::conv2d(x, w, self.params.get(&format!("{name}.b")), dilation * (k / 2), stride, dilation)
     }
 
     fn film(&self, x: Tensor, stage: usize, text: Option<&Tensor>) -> candle_core::Result<Tensor> {
