@@ -158,6 +158,11 @@ pub fn linear(x: &Tensor, w: &Tensor, b: &Tensor) -> candle_core::Result<Tensor>
 /// order; the thread pool splits rows and columns, never this dimension.
 pub const GEMM_K_BLOCK: usize = 512;
 
+/// Names the learned nets' arithmetic (the blocking above); the sweep's policy cache hashes
+/// it into the key of every policy trained on learned keypoints. Change it whenever their
+/// outputs' bits change.
+pub const LEARNED_ARITHMETIC: &str = "gemm products in blocks of at most 512 inputs (stop 47)";
+
 /// The block boundaries `[0, k)` is summed in: `ceil(k / GEMM_K_BLOCK)` near-equal blocks.
 pub fn k_blocks(k: usize) -> Vec<(usize, usize)> {
     let n = k.div_ceil(GEMM_K_BLOCK).max(1);

@@ -1,6 +1,7 @@
 //! Trained policies of a sweep, cached by a hash of everything that makes them: the model spec
 //! (demonstrations, perception, policy and training configuration), the task, scene and robot
-//! files, the learned perception weights it reads, and the crate version. A second sweep (or
+//! files, the learned perception weights it reads and the order of their arithmetic
+//! (`nn::LEARNED_ARITHMETIC`), and the crate version. A second sweep (or
 //! another shard) that needs the same policy loads it instead of training it again.
 
 use std::path::{Path, PathBuf};
@@ -21,7 +22,13 @@ pub fn path(dir: &Path, tp: &TaskPlan, m: &ModelSpec) -> Result<PathBuf> {
     h.update(serde_json::to_vec(m).map_err(|e| Error::Runtime(e.to_string()))?);
     let cfg = tp.setup.task.config();
     let mut files = vec![cfg.source.clone(), tp.setup.scene.source.clone(), tp.setup.scene.robot_path()];
-    files.extend(crate::keypoints::registry::learned_models(&m.perception.perception).into_iter().map(PathBuf::from));
+    let learned = crate::keypoints::registry::learned_models(&m.perception.perception);
+    // Keypoints from the learned nets also depend on how their arithmetic is ordered, which
+    // no file records: policies trained before it changed are not reused.
+    if !learned.is_empty() {
+        h.update(crate::nn::LEARNED_ARITHMETIC.as_bytes());
+    }
+    files.extend(learned.into_iter().map(PathBuf::from));
     for f in files {
         h.update(f.file_name().map(|n| n.as_encoded_bytes().to_vec()).unwrap_or_default());
         h.update(std::fs::read(&f).map_err(|e| Error::io(&f, e))?);
