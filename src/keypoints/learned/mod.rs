@@ -131,7 +131,7 @@ impl UNet {
     fn conv(&self, name: &str, x: &Tensor, stride: usize, dilation: usize) -> candle_core::Result<Tensor> {
         let w = self.params.get(&format!("{name}.w"));
         let k = w.dim(3)?;
-        // Grouped so that no product outgrows `GEMM_K_BLOCK` (the decoder's first stage reads
+        // Summed in blocks of at most `GEMM_K_BLOCK` inputs (the decoder's first stage reads
         // 80 channels, 720 inputs a pixel): the same bits on every CPU.
         crate::nn::conv2d(x, w, self.params.get(&format!("{name}.b")), dilation * (k / 2), stride, dilation)
     }
