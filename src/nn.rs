@@ -175,16 +175,21 @@ pub fn k_blocks(k: usize) -> Vec<(usize, usize)> {
 /// With `k ≤ GEMM_K_BLOCK` it is exactly `a.matmul(w.t())`.
 pub fn matmul_t(a: &Tensor, w: &Tensor) -> candle_core::Result<Tensor> {
     let k = a.dim(1)?;
+    sum_blocks(k, "matmul_t", |from, len| if len == k { a.matmul(&w.t()?) } else { a.narrow(1, from, len)?.matmul(&w.narrow(1, from, len)?.t()?) })
+}
+
+/// Σ over the blocks of `k_blocks(k)` of `part(from, len)`, added in block order (the order is
+/// what fixes the bits).
+fn sum_blocks(k: usize, what: &str, mut part: impl FnMut(usize, usize) -> candle_core::Result<Tensor>) -> candle_core::Result<Tensor> {
     let mut acc: Option<Tensor> = None;
     for (from, to) in k_blocks(k) {
-        let (ab, wb) = if to - from == k { (a.clone(), w.clone()) } else { (a.narrow(1, from, to - from)?, w.narrow(1, from, to - from)?) };
-        let p = ab.matmul(&wb.t()?)?;
+        let p = part(from, to - from)?;
         acc = Some(match acc {
             None => p,
             Some(s) => (s + p)?,
         });
     }
-    acc.ok_or_else(|| candle_core::Error::Msg("matmul_t: no blocks".into()))
+    acc.ok_or_else(|| candle_core::Error::Msg(format!("{what}: no inputs")))
 }
 
 /// A 2-D convolution (`[B, C_in, H, W]` by `[C_out, C_in, k, k]`, then the bias). Up to
@@ -216,15 +221,7 @@ pub fn conv2d(x: &Tensor, w: &Tensor, b: &Tensor, padding: usize, stride: usize,
     // [B, taps·C_in, H·W], tap-major like candle's im2col rows.
     let cols = Tensor::stack(&taps, 1)?.reshape((n, kh * kw * c_in, oh * ow))?;
     let wf = w.permute((0, 2, 3, 1))?.contiguous()?.reshape((c_out, kh * kw * c_in))?;
-    let mut acc: Option<Tensor> = None;
-    for (from, to) in k_blocks(kh * kw * c_in) {
-        let p = wf.narrow(1, from, to - from)?.contiguous()?.broadcast_left(n)?.matmul(&cols.narrow(1, from, to - from)?.contiguous()?)?;
-        acc = Some(match acc {
-            None => p,
-            Some(s) => (s + p)?,
-        });
-    }
-    let y = acc.ok_or_else(|| candle_core::Error::Msg("conv2d: no inputs".into()))?;
+    let y = sum_blocks(kh * kw * c_in, "conv2d", |from, len| wf.narrow(1, from, len)?.contiguous()?.broadcast_left(n)?.matmul(&cols.narrow(1, from, len)?.contiguous()?))?;
     y.reshape((n, c_out, oh, ow))?.broadcast_add(&bias)
 }
 

@@ -1,7 +1,8 @@
 //! The BERT encoder of all-MiniLM-L6-v2 on candle's tensor ops, in place of
 //! candle-transformers' `BertModel` (which stays in the tests as the reference), for one
-//! reason: every matrix product here goes through `nn::matmul_t`, which sums each in blocks of
-//! at most `nn::GEMM_K_BLOCK` inputs. The feed-forward output's 1536 inputs otherwise meet
+//! reason: every dense layer here goes through `nn::linear`, which sums each product in blocks
+//! of at most `nn::GEMM_K_BLOCK` inputs (the attention's products sum over 32 features and the
+//! sequence, within one block). The feed-forward output's 1536 inputs otherwise meet
 //! gemm's cache-sized blocking (three blocks on a 32 KiB 8-way L1, two on a 48 KiB 12-way one),
 //! and the same prompt embedded a few ulps apart on the two — and the affordance net is
 //! conditioned on those bits. Otherwise the same ops in the same order as the reference.
@@ -9,7 +10,7 @@
 use candle_core::{DType, Tensor};
 use candle_nn::VarBuilder;
 
-use crate::nn::matmul_t;
+use crate::nn;
 
 /// What the encoder reads of `config.json` (the rest is BERT's fixed shape: absolute
 /// positions, GELU with erf, post-LayerNorm).
@@ -43,8 +44,7 @@ impl Dense {
 
     /// `x W^T + b` over the last dimension of a `[B, T, in]` tensor.
     fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
-        let (b, t, i) = x.dims3()?;
-        matmul_t(&x.reshape((b * t, i))?, &self.w)?.broadcast_add(&self.b)?.reshape((b, t, self.w.dim(0)?))
+        nn::linear(x, &self.w, &self.b)
     }
 }
 
