@@ -2,7 +2,7 @@
 //! the gradients of candle's autograd, and central finite differences; and AdamW against
 //! candle's.
 
-use afford2act::policy::native::{self, AdamW, NativePolicy, Objective};
+use afford2act::policy::native::{self, AdamW, DeltaLoss, NativePolicy, Objective};
 use afford2act::policy::{KeypointPolicy, PolicyConfig};
 use candle_core::{Device, Tensor};
 use candle_nn::Optimizer;
@@ -52,6 +52,10 @@ fn model(config: &PolicyConfig, seed: u64) -> (KeypointPolicy, NativePolicy) {
 }
 
 fn candle_loss(p: &KeypointPolicy, c: &Case) -> (Tensor, Vec<f32>, Vec<f32>) {
+    candle_loss_with(p, c, DeltaLoss::Mse)
+}
+
+fn candle_loss_with(p: &KeypointPolicy, c: &Case, dl: DeltaLoss) -> (Tensor, Vec<f32>, Vec<f32>) {
     let (n, f) = (c.config.tokens(), c.config.token_dim());
     let dev = Device::Cpu;
     let tokens = Tensor::from_slice(&c.tokens, (c.batch, n, f), &dev).unwrap();
@@ -60,7 +64,13 @@ fn candle_loss(p: &KeypointPolicy, c: &Case) -> (Tensor, Vec<f32>, Vec<f32>) {
     let ch = c.config.chunk();
     let delta = Tensor::from_slice(&c.delta, (c.batch, 6 * ch), &dev).unwrap();
     let grip = Tensor::from_slice(&c.grip, (c.batch, ch), &dev).unwrap();
-    let mse = (&out.delta - delta).unwrap().sqr().unwrap().mean_all().unwrap();
+    let err = (&out.delta - delta).unwrap();
+    let mse = match dl {
+        DeltaLoss::Mse => err.sqr().unwrap(),
+        DeltaLoss::L1 => err.abs().unwrap(),
+    }
+    .mean_all()
+    .unwrap();
     let x = &out.grip;
     let softplus = (x.relu().unwrap() + (x.abs().unwrap().neg().unwrap().exp().unwrap() + 1.0).unwrap().log().unwrap()).unwrap();
     let bce = (softplus - (x * &grip).unwrap()).unwrap().mean_all().unwrap();
@@ -92,7 +102,7 @@ fn forward_matches_the_candle_model() {
         for (a, b) in fw.delta.iter().zip(&delta).chain(fw.gate.iter().zip(&gate)) {
             assert!((a - b).abs() < 1e-4, "config {i}: native {a} vs candle {b}");
         }
-        let l = native::loss(&fw, &c.delta, &c.grip, 0.5);
+        let l = native::loss(&fw, &c.delta, &c.grip, Objective::bc(0.5));
         let lc = loss.to_scalar::<f32>().unwrap();
         assert!((l - lc).abs() < 1e-4 * lc.abs().max(1.0), "config {i}: loss {l} vs {lc}");
     }
@@ -128,15 +138,75 @@ fn gradients_match_candles_autograd_and_finite_differences() {
                 let at = range.start + k;
                 let mut p = native.clone();
                 p.weights[at] += eps;
-                let up = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, 0.5) as f64;
+                let up = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, Objective::bc(0.5)) as f64;
                 p.weights[at] -= 2.0 * eps;
-                let down = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, 0.5) as f64;
+                let down = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, Objective::bc(0.5)) as f64;
                 let fd = (up - down) / (2.0 * eps as f64);
                 let g = grad[at] as f64;
                 assert!((fd - g).abs() <= 5e-3 + 2e-2 * g.abs(), "config {i}, {name}[{k}]: backward {g:.6} vs finite difference {fd:.6}");
             }
         }
     }
+}
+
+#[test]
+fn l1_gradients_match_candles_autograd_and_finite_differences() {
+    let obj = Objective { delta_loss: DeltaLoss::L1, ..Objective::bc(0.5) };
+    for (i, config) in configs().into_iter().enumerate().take(4) {
+        let c = case(config.clone(), 4, 50 + i as u64);
+        let (reference, native) = model(&config, 60 + i as u64);
+        let fw = native.forward(&c.tokens, &c.global, c.batch).unwrap();
+        let (loss, _, _) = candle_loss_with(&reference, &c, DeltaLoss::L1);
+        let l = native::loss(&fw, &c.delta, &c.grip, obj);
+        let lc = loss.to_scalar::<f32>().unwrap();
+        assert!((l - lc).abs() < 1e-4 * lc.abs().max(1.0), "config {i}: L1 loss {l} vs candle's {lc}");
+        // The mean absolute error is not the mean squared one on these errors (|e| ≠ e²).
+        let mse = native::loss(&fw, &c.delta, &c.grip, Objective::bc(0.5));
+        assert!((l - mse).abs() > 1e-3, "config {i}: L1 {l} equals MSE {mse}");
+        let mut grad = vec![0.0f32; native.weights.len()];
+        native.backward(&fw, &c.delta, &c.grip, obj, c.batch, &mut grad);
+        let store = loss.backward().unwrap();
+        for ((name, _, range), (_, t)) in native.layout.entries.iter().zip(reference.params.iter()) {
+            let want: Vec<f32> = store.get(t).map_or(vec![0.0; range.len()], |g| g.flatten_all().unwrap().to_vec1().unwrap());
+            let scale = want.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+            for (k, (a, b)) in grad[range.clone()].iter().zip(&want).enumerate() {
+                assert!((a - b).abs() <= 2e-3 * scale, "config {i}, {name}[{k}]: native {a} vs candle {b} (largest {scale})");
+            }
+        }
+        let eps = 1e-3f32;
+        for (name, _, range) in &native.layout.entries {
+            for k in [0, range.len() / 2, range.len() - 1] {
+                let at = range.start + k;
+                let mut p = native.clone();
+                p.weights[at] += eps;
+                let up = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, obj) as f64;
+                p.weights[at] -= 2.0 * eps;
+                let down = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, obj) as f64;
+                let fd = (up - down) / (2.0 * eps as f64);
+                let g = grad[at] as f64;
+                assert!((fd - g).abs() <= 5e-3 + 2e-2 * g.abs(), "config {i}, {name}[{k}]: backward {g:.6} vs finite difference {fd:.6}");
+            }
+        }
+    }
+}
+
+#[test]
+fn training_on_the_l1_loss_learns() {
+    use afford2act::policy::train::{self, TrainConfig};
+    let config = PolicyConfig { chunk: 1, ..PolicyConfig::default() };
+    let all = demos(&config, 24, 30);
+    let (tr, val) = train::split_demos(&all, 0.25);
+    let norm = train::fit_normalizer(&config, tr).unwrap();
+    let tc = TrainConfig { epochs: 40.0, checks: 4, loss: DeltaLoss::L1, ..TrainConfig::default() };
+    let (w, s) = trained_on(2, &config, &norm, tr, val, &tc);
+    let (initial, last) = (s.losses[0].1, s.val_losses.last().unwrap().1);
+    // The same bar as the MSE runs above: a quarter of the untrained loss must go.
+    assert!(last < 0.75 * initial, "L1 validation loss {last} did not fall below 3/4 of the untrained {initial}");
+    let (w_mse, _) = trained_on(2, &config, &norm, tr, val, &TrainConfig { loss: DeltaLoss::Mse, ..tc.clone() });
+    assert_ne!(w, w_mse, "the L1 loss trained the same weights as MSE");
+    // The checkpoint records the loss it was trained with; the default stays out of the file.
+    assert!(serde_json::to_string(&tc).unwrap().contains("\"loss\":\"l1\""));
+    assert!(!serde_json::to_string(&TrainConfig::default()).unwrap().contains("\"loss\""));
 }
 
 #[test]
@@ -278,9 +348,9 @@ fn head_dropout_gradients_match_finite_differences_with_the_masks_fixed() {
             let at = range.start + k;
             let mut p = native.clone();
             p.weights[at] += eps;
-            let up = native::loss(&run(&p), &c.delta, &c.grip, 0.5) as f64;
+            let up = native::loss(&run(&p), &c.delta, &c.grip, Objective::bc(0.5)) as f64;
             p.weights[at] -= 2.0 * eps;
-            let down = native::loss(&run(&p), &c.delta, &c.grip, 0.5) as f64;
+            let down = native::loss(&run(&p), &c.delta, &c.grip, Objective::bc(0.5)) as f64;
             let fd = (up - down) / (2.0 * eps as f64);
             let g = grad[at] as f64;
             assert!((fd - g).abs() <= 5e-3 + 2e-2 * g.abs(), "{name}[{k}]: backward {g:.6} vs finite difference {fd:.6}");
@@ -356,14 +426,14 @@ fn the_gate_penalty_gradient_matches_finite_differences() {
     let c = case(config.clone(), 4, 41);
     let (_, native) = model(&config, 42);
     let fw = native.forward(&c.tokens, &c.global, c.batch).unwrap();
-    let obj = Objective { grip_weight: 0.5, gate_penalty: 0.8 };
+    let obj = Objective { gate_penalty: 0.8, ..Objective::bc(0.5) };
     let (mut with, mut without) = (vec![0.0f32; native.weights.len()], vec![0.0f32; native.weights.len()]);
     native.backward(&fw, &c.delta, &c.grip, obj, c.batch, &mut with);
     native.backward(&fw, &c.delta, &c.grip, Objective::bc(0.5), c.batch, &mut without);
     // The penalty's value: the batch mean of Σ w², between 1/N (uniform) and 1.
     let conc = native::gate_concentration_sum(&fw) / c.batch as f32;
     assert!(conc > 1.0 / config.tokens() as f32 && conc < 1.0, "mean concentration {conc}");
-    let bc = native::loss(&fw, &c.delta, &c.grip, 0.5);
+    let bc = native::loss(&fw, &c.delta, &c.grip, Objective::bc(0.5));
     assert!((native::objective(&fw, &c.delta, &c.grip, obj) - bc - 0.8 * conc).abs() < 1e-6);
     let eps = 1e-3f32;
     let mut changed = 0;

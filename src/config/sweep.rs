@@ -90,6 +90,8 @@ pub struct Arm {
     pub gate_penalty: Option<f32>,
     /// DAgger rounds after the first fit (train time; `TrainConfig::dagger`).
     pub dagger: Option<usize>,
+    /// The penalty on the delta errors, `"mse"` or `"l1"` (train time; `TrainConfig::loss`).
+    pub loss: Option<crate::policy::native::DeltaLoss>,
     /// Policy episodes per DAgger round (train time; `TrainConfig::dagger_episodes`, 0: as
     /// many as demonstrations).
     pub dagger_episodes: Option<usize>,
@@ -149,6 +151,7 @@ impl Arm {
             dart: self.dart.or(base.dart),
             demo_tail: self.demo_tail.or(base.demo_tail),
             gate_penalty: self.gate_penalty.or(base.gate_penalty),
+            loss: self.loss.or(base.loss),
             dagger: self.dagger.or(base.dagger),
             dagger_episodes: self.dagger_episodes.or(base.dagger_episodes),
             dropout: self.dropout.or(base.dropout),

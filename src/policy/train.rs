@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::policy::features::{KeypointFrame, Normalizer, global_features, standard_global, token_features};
-use crate::policy::native::{self, AdamW, NativePolicy};
+use crate::policy::native::{self, AdamW, DeltaLoss, NativePolicy};
 use crate::policy::{KeypointPolicy, PolicyConfig};
 
 /// One demonstration as keypoint frames and the expert's actions (ee_delta, gripper).
@@ -80,6 +80,10 @@ pub struct TrainConfig {
     /// Policy episodes per DAgger round (0: as many as demonstrations were collected).
     #[serde(default, skip_serializing_if = "is_zero_usize")]
     pub dagger_episodes: usize,
+    /// The penalty on the normalised delta errors (`native::DeltaLoss`): `mse`, the default,
+    /// or `l1`. Left out of the file when `mse` (older files and cache keys stay).
+    #[serde(default, skip_serializing_if = "DeltaLoss::is_mse")]
+    pub loss: DeltaLoss,
     pub seed: u64,
 }
 
@@ -114,12 +118,18 @@ impl Default for TrainConfig {
             gate_penalty: 0.0,
             dagger: 0,
             dagger_episodes: 0,
+            loss: DeltaLoss::Mse,
             seed: 0,
         }
     }
 }
 
 impl TrainConfig {
+    /// What a training step minimises under this configuration.
+    pub fn objective(&self) -> native::Objective {
+        native::Objective { grip_weight: self.grip_weight, gate_penalty: self.gate_penalty, delta_loss: self.loss }
+    }
+
     /// The AdamW steps for `samples` training samples.
     pub fn steps_for(&self, samples: usize) -> usize {
         if self.steps > 0 { self.steps } else { ((self.epochs as f64 * samples as f64 / self.batch.max(1) as f64).ceil() as usize).max(1) }
@@ -238,7 +248,7 @@ impl Batch {
 
     /// The behaviour-cloning loss on the candle reference model (the benchmark's comparison;
     /// training runs on `native`).
-    pub fn candle_loss(&self, policy: &KeypointPolicy, grip_weight: f32) -> candle_core::Result<Tensor> {
+    pub fn candle_loss(&self, policy: &KeypointPolicy, grip_weight: f32, dl: DeltaLoss) -> candle_core::Result<Tensor> {
         let c = &policy.config;
         let dev = Device::Cpu;
         let tokens = Tensor::from_slice(&self.tokens, (self.len, c.tokens(), c.token_dim()), &dev)?;
@@ -246,17 +256,22 @@ impl Batch {
         let out = policy.forward(&tokens, &global)?;
         let delta = Tensor::from_slice(&self.delta, (self.len, 6 * c.chunk()), &dev)?;
         let grip = Tensor::from_slice(&self.grip, (self.len, c.chunk()), &dev)?;
-        let mse = (out.delta - delta)?.sqr()?.mean_all()?;
+        let err = (out.delta - delta)?;
+        let penalty = match dl {
+            DeltaLoss::Mse => err.sqr()?,
+            DeltaLoss::L1 => err.abs()?,
+        }
+        .mean_all()?;
         // BCE with logits, soft targets: softplus(x) - y x.
         let x = &out.grip;
         let softplus = (x.relu()? + (x.abs()?.neg()?.exp()? + 1.0)?.log()?)?;
         let bce = (softplus - (x * &grip)?)?.mean_all()?;
-        mse + (bce * grip_weight as f64)?
+        penalty + (bce * grip_weight as f64)?
     }
 
-    fn loss(&self, net: &NativePolicy, grip_weight: f32) -> Result<f32> {
+    fn loss(&self, net: &NativePolicy, obj: native::Objective) -> Result<f32> {
         let fw = net.forward(&self.tokens, &self.global, self.len)?;
-        Ok(native::loss(&fw, &self.delta, &self.grip, grip_weight))
+        Ok(native::loss(&fw, &self.delta, &self.grip, obj))
     }
 }
 
@@ -326,7 +341,7 @@ pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Ba
             let masks = (p > 0.0).then(|| model.dropout_masks(r.len(), p, &mut ChaCha8Rng::seed_from_u64(dropout_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ i as u64)));
             let fw = model.forward_masked(&b.tokens[r.start * per..r.end * per], &b.global[r.start * g..r.end * g], r.len(), masks)?;
             let (delta, grip) = (&b.delta[r.start * 6 * ch..r.end * 6 * ch], &b.grip[r.start * ch..r.end * ch]);
-            let (sq, bce) = native::loss_sums(&fw, delta, grip);
+            let (sq, bce) = native::loss_sums(&fw, delta, grip, obj.delta_loss);
             let mut part = vec![0.0f32; model.weights.len()];
             model.backward(&fw, delta, grip, obj, b.len, &mut part);
             Ok((sq, bce, part))
@@ -411,7 +426,7 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         // Cosine decay to a tenth: the last steps settle instead of bouncing.
         opt.lr = crate::nn::cosine_lr(tc.lr, s, steps, 0.1);
         let b = draw(&c, norm, train, &index, tc, &mut rng)?;
-        let l = step(&mut net, &mut opt, &mut grad, &b, native::Objective { grip_weight: tc.grip_weight, gate_penalty: tc.gate_penalty }, tc.seed.wrapping_add(1 + s as u64))?;
+        let l = step(&mut net, &mut opt, &mut grad, &b, tc.objective(), tc.seed.wrapping_add(1 + s as u64))?;
         if !l.is_finite() {
             return Err(Error::Runtime(format!("policy training: the loss became {l} at step {s}")));
         }
@@ -421,7 +436,7 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
             progress(s, steps, l);
         }
         if val_batch.len > 0 && checks.contains(&s) {
-            let v = val_batch.loss(&net, tc.grip_weight)?;
+            let v = val_batch.loss(&net, tc.objective())?;
             val_losses.push((s + 1, v));
             if tc.keep_best && best.as_ref().is_none_or(|b| v < b.0) {
                 best = Some((v, s + 1, net.weights.clone()));

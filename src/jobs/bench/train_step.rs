@@ -73,7 +73,7 @@ pub fn suite(short: bool) -> Result<Vec<Figure>> {
     }
     let mut opt = candle_nn::AdamW::new(reference.params.vars(), candle_nn::ParamsAdamW { lr: tc.lr, weight_decay: tc.weight_decay, ..Default::default() }).map_err(err("bench"))?;
     let ms = time(n.min(20), reps, || {
-        let l = b.candle_loss(&reference, tc.grip_weight).map_err(err("bench"))?;
+        let l = b.candle_loss(&reference, tc.grip_weight, tc.loss).map_err(err("bench"))?;
         opt.backward_step(&l).map_err(err("bench"))
     })?;
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all cores".into());

@@ -97,7 +97,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, ..Default::default() } },
         policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
-        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), ..tc },
+        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), loss: a.loss.unwrap_or(tc.loss), ..tc },
     }
 }
 
@@ -220,6 +220,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if m.train.gate_penalty != c.train.gate_penalty {
         out.push(format!("gate penalty {}", m.train.gate_penalty));
+    }
+    if m.train.loss != c.train.loss {
+        out.push(format!("{} loss on the deltas", if m.train.loss.is_mse() { "squared" } else { "L1" }));
     }
     if (m.train.dagger, m.train.dagger_episodes) != (c.train.dagger, c.train.dagger_episodes) {
         let per = if m.train.dagger_episodes > 0 { format!("{} policy episodes", m.train.dagger_episodes) } else { "as many policy episodes as demonstrations".into() };
@@ -420,6 +423,11 @@ mod tests {
         assert!(serde_json::to_value(&c.train).unwrap().get("gate_penalty").is_none(), "{json}");
         assert_eq!(model_spec(&Arm { gate_penalty: Some(0.1), ..Arm::default() }, &none).train.gate_penalty, 0.1);
         assert_eq!(describe(&Arm { gate_penalty: Some(0.1), ..Arm::default() }, &Arm::default(), &none), "gate penalty 0.1");
+        // The L1 delta loss trains its own policy; the default MSE stays out of the key.
+        assert!(serde_json::to_value(&c.train).unwrap().get("loss").is_none(), "{json}");
+        let l1 = Arm { loss: Some(crate::policy::native::DeltaLoss::L1), ..Arm::default() };
+        assert!(serde_json::to_string(&model_spec(&l1, &none)).unwrap().contains("\"loss\":\"l1\""));
+        assert_eq!(describe(&l1, &Arm::default(), &none), "L1 loss on the deltas");
         // The gate's zero start is the default; an arm pinning the random start leaves it out
         // of the key (as the specs made before stop 37 do).
         assert!(model_spec(&Arm::default(), &none).policy.gate_zero_init);

@@ -68,7 +68,7 @@ impl NativePolicy {
 
         // Heads.
         let ch = c.chunk();
-        let ddelta: Vec<f32> = fw.delta.iter().zip(delta).map(|(p, t)| 2.0 * (p - t) / (6 * ch * norm) as f32).collect();
+        let ddelta: Vec<f32> = fw.delta.iter().zip(delta).map(|(p, t)| obj.delta_loss.grad(p - t) / (6 * ch * norm) as f32).collect();
         let dgrip: Vec<f32> = fw.grip.iter().zip(grip).map(|(x, y)| grip_weight * (1.0 / (1.0 + libm::expf(-x)) - y) / (ch * norm) as f32).collect();
         let mut dm2 = Vec::new();
         let mut dm2g = Vec::new();

@@ -327,12 +327,58 @@ impl NativePolicy {
 pub struct Objective {
     pub grip_weight: f32,
     pub gate_penalty: f32,
+    pub delta_loss: DeltaLoss,
 }
 
 impl Objective {
-    /// The behaviour-cloning loss alone.
+    /// The behaviour-cloning loss alone (squared errors on the deltas).
     pub fn bc(grip_weight: f32) -> Self {
-        Objective { grip_weight, gate_penalty: 0.0 }
+        Objective { grip_weight, gate_penalty: 0.0, delta_loss: DeltaLoss::Mse }
+    }
+}
+
+/// The penalty on each normalised delta error: `mse` (the default) or `l1`, the absolute error
+/// ACT trains its action chunks with (its ablation found it more precise than L2): a small error
+/// near a target costs in proportion, not in its square, so the fit does not trade precision at
+/// the goal for the large moves between waypoints.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DeltaLoss {
+    #[default]
+    Mse,
+    L1,
+}
+
+impl std::str::FromStr for DeltaLoss {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<Self, String> {
+        match s {
+            "mse" => Ok(DeltaLoss::Mse),
+            "l1" => Ok(DeltaLoss::L1),
+            other => Err(format!("loss '{other}' is not mse or l1")),
+        }
+    }
+}
+
+impl DeltaLoss {
+    pub fn is_mse(&self) -> bool {
+        *self == DeltaLoss::Mse
+    }
+
+    /// The penalty on one error (prediction − target).
+    pub fn value(self, e: f32) -> f32 {
+        match self {
+            DeltaLoss::Mse => e * e,
+            DeltaLoss::L1 => e.abs(),
+        }
+    }
+
+    /// Its derivative (L1's subgradient is 0 at 0).
+    pub fn grad(self, e: f32) -> f32 {
+        match self {
+            DeltaLoss::Mse => 2.0 * e,
+            DeltaLoss::L1 => (e > 0.0) as i32 as f32 - (e < 0.0) as i32 as f32,
+        }
     }
 }
 
@@ -344,20 +390,21 @@ pub fn gate_concentration_sum(fw: &Forward) -> f32 {
 
 /// `objective`'s value on a forward pass: `loss` plus the gate penalty on the batch mean.
 pub fn objective(fw: &Forward, delta: &[f32], grip: &[f32], o: Objective) -> f32 {
-    loss(fw, delta, grip, o.grip_weight) + o.gate_penalty * gate_concentration_sum(fw) / fw.batch.max(1) as f32
+    loss(fw, delta, grip, o) + o.gate_penalty * gate_concentration_sum(fw) / fw.batch.max(1) as f32
 }
 
-/// Behaviour-cloning loss on a forward pass: MSE on the normalised deltas plus `grip_weight`
-/// × BCE-with-logits on the gripper (soft targets), as `policy::train`'s candle loss.
-pub fn loss(fw: &Forward, delta: &[f32], grip: &[f32], grip_weight: f32) -> f32 {
-    let (sq, bce) = loss_sums(fw, delta, grip);
-    sq / fw.delta.len().max(1) as f32 + grip_weight * (bce / fw.grip.len().max(1) as f32)
+/// Behaviour-cloning loss on a forward pass: the mean of `o.delta_loss` over the normalised
+/// deltas plus `o.grip_weight` × BCE-with-logits on the gripper (soft targets), as
+/// `policy::train`'s candle loss. Without the gate penalty.
+pub fn loss(fw: &Forward, delta: &[f32], grip: &[f32], o: Objective) -> f32 {
+    let (sq, bce) = loss_sums(fw, delta, grip, o.delta_loss);
+    sq / fw.delta.len().max(1) as f32 + o.grip_weight * (bce / fw.grip.len().max(1) as f32)
 }
 
-/// The loss's two sums (squared delta errors, gripper BCE) before the means, so the chunks of a
+/// The loss's two sums (delta penalties, gripper BCE) before the means, so the chunks of a
 /// batch combine into its loss.
-pub fn loss_sums(fw: &Forward, delta: &[f32], grip: &[f32]) -> (f32, f32) {
-    let sq: Vec<f32> = fw.delta.iter().zip(delta).map(|(p, t)| (p - t) * (p - t)).collect();
+pub fn loss_sums(fw: &Forward, delta: &[f32], grip: &[f32], dl: DeltaLoss) -> (f32, f32) {
+    let sq: Vec<f32> = fw.delta.iter().zip(delta).map(|(p, t)| dl.value(p - t)).collect();
     let bce: Vec<f32> = fw.grip.iter().zip(grip).map(|(x, y)| x.max(0.0) + libm::log1pf(libm::expf(-x.abs())) - x * y).collect();
     (sum(&sq), sum(&bce))
 }
