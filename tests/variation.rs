@@ -148,6 +148,56 @@ fn ghost_clutter_is_seen_like_clutter_and_touches_nothing() {
 }
 
 #[test]
+fn late_clutter_is_missing_from_the_first_frame_and_in_every_later_one() {
+    use afford2act::task::env::SimEnv;
+    use afford2act::types::{Action, Env, Needs, ResetOptions};
+    let t = task::load(&common::path("tasks/lift.toml")).unwrap();
+    let mut ghost = scene("clutter");
+    ghost.variation.clutter.as_mut().unwrap().ghost = true;
+    let mut late = ghost.clone();
+    late.variation.clutter.as_mut().unwrap().late = true;
+    let robot = Arc::new(Robot::load(&ghost.robot_path()).unwrap());
+    let mut r = Renderer::new(Default::default()).unwrap();
+    let needs = Needs { frames: true, truth_first: true, truth_tracking: true, ..Needs::default() };
+    let opts = ResetOptions { split: Split::Seen, instance: 0, needs };
+    // The first two frames of an episode that holds still, in each scene.
+    let mut run = |s: &SceneConfig| {
+        let mut env = SimEnv::new(t.clone(), s, robot.clone(), Some(&mut r));
+        let first = env.reset(4, &opts).unwrap().observation;
+        let second = env.step(&Action { ee_delta: [0.0; 6], gripper: 0.0 }).unwrap().observation;
+        (first, second)
+    };
+    let ((g0, g1), (l0, l1)) = (run(&ghost), run(&late));
+    let clutter: Vec<u16> = g0.truth.as_ref().unwrap().parts.iter().filter(|p| p.object.starts_with("clutter_")).map(|p| p.instance_id).collect();
+    assert!(!clutter.is_empty(), "the ghost scene has clutter in its first frame's ground truth");
+    let seen = |o: &afford2act::types::Observation| o.frame.instance_id.iter().filter(|i| clutter.contains(i)).count();
+    let listed = |o: &afford2act::types::Observation| o.truth.as_ref().unwrap().parts.iter().filter(|p| clutter.contains(&p.instance_id)).count();
+    assert!(seen(&g0) > 100, "the ghosts are in view of the first frame ({} pixels)", seen(&g0));
+    // Late: the first frame shows none of it and its ground truth lists none.
+    assert_eq!((seen(&l0), listed(&l0)), (0, 0), "late clutter in the first frame");
+    // From the first action on it is the render-only clutter's view, pixel for pixel (the
+    // same world: ghosts touch nothing, and hiding them changed no physics).
+    assert_eq!((seen(&l1), listed(&l1)), (seen(&g1), listed(&g1)));
+    let same = l1.frame.depth.iter().zip(&g1.frame.depth).filter(|(a, b)| a == b).count();
+    assert_eq!(same, g1.frame.depth.len(), "late clutter's second frame differs from the ghosts'");
+    assert!(l1.frame.rgb == g1.frame.rgb, "the colour images differ");
+    // Outside the clutter's pixels the first frames are the same scene.
+    let off: Vec<usize> = (0..g0.frame.instance_id.len()).filter(|&k| !clutter.contains(&g0.frame.instance_id[k])).collect();
+    let agree = off.iter().filter(|&&k| l0.frame.depth[k] == g0.frame.depth[k]).count();
+    assert_eq!(agree, off.len(), "the late first frame differs from the ghosts' off the clutter");
+    // And a scene file cannot ask for late clutter that the arm could touch.
+    let dir = std::env::temp_dir().join(format!("a2a_late_clutter_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let src = std::fs::read_to_string(common::path("scenes/clutter.toml")).unwrap();
+    let bad = src.replace("[variation.clutter]", "[variation.clutter]\nlate = true");
+    assert_ne!(bad, src, "scenes/clutter.toml has a [variation.clutter] table");
+    let path = dir.join("late.toml");
+    std::fs::write(&path, bad.replace("robot = \"../", &format!("robot = \"{}/", common::path("").display()))).unwrap();
+    let err = SceneConfig::load(&path).unwrap_err().to_string();
+    assert!(err.contains("variation.clutter.late"), "{err}");
+}
+
+#[test]
 fn distractor_is_in_view_and_moves() {
     let s = variation::apply(&scene("distractor"), 3);
     let robot = Arc::new(Robot::load(&s.robot_path()).unwrap());

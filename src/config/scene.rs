@@ -276,6 +276,9 @@ impl SceneConfig {
                 return Err(Error::invalid(p, "variation.clutter.region_min", "must be below region_max"));
             }
             c.range("variation.clutter.clearance", k.clearance, 0.0, 0.5)?;
+            if k.late && !k.ghost {
+                return Err(Error::invalid(p, "variation.clutter.late", "hides clutter from the first frame only when it is render-only: set ghost = true"));
+            }
         }
         if let Some(k) = &v.distractor {
             if !(k.speed[0] > 0.0 && k.speed[0] <= k.speed[1]) || !(k.height[0] > 0.5 && k.height[0] <= k.height[1]) {

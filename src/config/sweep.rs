@@ -60,6 +60,9 @@ pub struct Arm {
     /// The `clutter` objects are render-only: fixed, touching nothing, seen by the camera
     /// (test time; a diagnostic, `ClutterKnob::ghost`).
     pub ghost_clutter: Option<bool>,
+    /// The render-only clutter comes into view only after the first frame, so the keypoints
+    /// are picked without it (test time; a diagnostic, `ClutterKnob::late`).
+    pub late_clutter: Option<bool>,
     /// `canonical`, `eval` (one arm per held-out paraphrase in the task file) or `file` (one
     /// per phrase of `sweep --prompts`) (test time; learned affordance only).
     pub prompt: Option<String>,
@@ -137,6 +140,7 @@ impl Arm {
             factors: self.factors.clone().or_else(|| base.factors.clone()),
             clutter: self.clutter.or(base.clutter),
             ghost_clutter: self.ghost_clutter.or(base.ghost_clutter),
+            late_clutter: self.late_clutter.or(base.late_clutter),
             prompt: self.prompt.clone().or_else(|| base.prompt.clone()),
             demos: self.demos.or(base.demos),
             k: self.k.or(base.k),
@@ -247,6 +251,9 @@ impl SweepSpec {
             if a.ghost_clutter == Some(true) && a.clutter.is_none_or(|n| n == 0) {
                 return Err(Error::invalid(p, field("ghost_clutter"), "makes the arm's clutter render-only and the arm has none: set `clutter = N` (N > 0)"));
             }
+            if a.late_clutter == Some(true) && a.ghost_clutter != Some(true) {
+                return Err(Error::invalid(p, field("late_clutter"), "hides clutter from the first frame only when it is render-only: set `ghost_clutter = true`"));
+            }
             let mode = a.prompt_mode();
             if !["canonical", "eval", "file"].contains(&mode) {
                 return Err(Error::invalid(p, field("prompt"), format!("'{mode}' is not canonical, eval or file")));
@@ -349,6 +356,7 @@ mod tests {
         assert!(err("[[arms]]\nname = \"a\"\nlayers = 0\n").contains("arms[0].layers"));
         assert!(err("[[arms]]\nname = \"a\"\nhistory = 100\n").contains("arms[0].history"));
         assert!(err("[[arms]]\nname = \"a\"\nghost_clutter = true\n").contains("arms[0].ghost_clutter"));
+        assert!(err("[[arms]]\nname = \"a\"\nlate_clutter = true\n").contains("arms[0].late_clutter"));
         assert!(err("[[arms]]\nname = \"a\"\nfoo = 1\n").contains("unknown field `foo`"));
         assert!(err("arms = []\n").contains("arms: needs at least the control arm"));
     }

@@ -74,6 +74,12 @@ pub struct ClutterKnob {
     /// no arm or object can hit it. Left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub ghost: bool,
+    /// With `ghost`: the objects are hidden from the camera until the first action, so the
+    /// first frame (where the keypoints are picked) shows the scene without them and every
+    /// later frame with them (a diagnostic of what clutter does to the first frame's
+    /// keypoints; `World::set_hidden`). Left out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub late: bool,
 }
 
 /// A person-like figure of capsules beside the table that walks along a line in view and

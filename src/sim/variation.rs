@@ -108,7 +108,9 @@ pub fn place_clutter(world: &mut World, scene: &SceneConfig, episode_seed: u64, 
             if free {
                 let yaw = r.random_range(-PI..PI);
                 let spec = Arc::new(spec);
-                ids.push(if k.ghost { world.add_ghost_resting(spec, x, y, yaw, scene.table.top_z)? } else { world.add_resting(spec, x, y, yaw, scene.table.top_z)? });
+                let id = if k.ghost { world.add_ghost_resting(spec, x, y, yaw, scene.table.top_z)? } else { world.add_resting(spec, x, y, yaw, scene.table.top_z)? };
+                world.set_hidden(id, k.late);
+                ids.push(id);
                 taken.push((x, y, rad, false));
                 break;
             }

@@ -121,7 +121,7 @@ impl SceneView {
                 items.push(DrawItem { mesh: v.mesh, pose, material: v.material, instance_id: ROBOT_INSTANCE, part_id: v.part });
             }
         }
-        for ((id, _), parts) in world.objects().zip(&self.objects) {
+        for ((id, _), parts) in world.objects().zip(&self.objects).filter(|((id, _), _)| !world.hidden(*id)) {
             let pose = world.object_pose(id);
             for (k, (mesh, material)) in parts.iter().enumerate() {
                 items.push(DrawItem { mesh: *mesh, pose, material: *material, instance_id: FIRST_OBJECT + id.0 as u16, part_id: k as u16 + 1 });
@@ -175,6 +175,7 @@ pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, tru
     let truth = truth.then(|| GroundTruth {
         parts: world
             .objects()
+            .filter(|(id, _)| !world.hidden(*id))
             .flat_map(|(id, spec)| {
                 let pose = world.object_pose(id);
                 spec.parts.iter().enumerate().map(move |(k, p)| PartTruth {

@@ -56,6 +56,8 @@ struct Object {
     colliders: Vec<(ColliderHandle, usize)>,
     /// Whether the robot touched it during the last control step (any physics substep).
     touched: bool,
+    /// Left out of rendered frames (`set_hidden`).
+    hidden: bool,
 }
 
 pub struct World {
@@ -298,7 +300,7 @@ impl World {
                 colliders.push((self.pw.colliders.insert_with_parent(c, body, &mut self.pw.bodies), k));
             }
         }
-        self.objects.push(Object { name: spec.name.clone(), spec, body, colliders, touched: false });
+        self.objects.push(Object { name: spec.name.clone(), spec, body, colliders, touched: false, hidden: false });
         Ok(ObjectId(self.objects.len() - 1))
     }
 
@@ -438,6 +440,21 @@ impl World {
 
     pub fn object_pose(&self, id: ObjectId) -> Iso {
         from_rapier(self.pw.bodies[self.objects[id.0].body].position())
+    }
+
+    /// Hides an object from the camera (rendering and ground truth) or shows it again; its
+    /// physics is untouched. Late clutter (`ClutterKnob::late`) is hidden until the first action.
+    pub fn set_hidden(&mut self, id: ObjectId, hidden: bool) {
+        self.objects[id.0].hidden = hidden;
+    }
+
+    pub fn hidden(&self, id: ObjectId) -> bool {
+        self.objects[id.0].hidden
+    }
+
+    /// Shows every hidden object.
+    pub fn reveal_all(&mut self) {
+        self.objects.iter_mut().for_each(|o| o.hidden = false);
     }
 
     pub fn set_object_pose(&mut self, id: ObjectId, pose: &Iso) {

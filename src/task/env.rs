@@ -107,6 +107,10 @@ impl<'a> SimEnv<'a> {
     pub fn advance(&mut self, action: &Action) -> Result<()> {
         let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: step before reset".into()))?;
         ep.world.control_step(action)?;
+        // Late clutter comes into view with the first action (after the first frame).
+        if ep.steps == 0 {
+            ep.world.reveal_all();
+        }
         ep.task.after_step(&mut ep.world);
         ep.steps += 1;
         let conds = ep.task.evaluate(&ep.world)?;

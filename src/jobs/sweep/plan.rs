@@ -123,6 +123,7 @@ fn arm_scene(base: &SceneConfig, from: Option<&SceneConfig>, a: &Arm, spec: &Pat
         let mut knob = v.clutter.clone().ok_or_else(|| missing("clutter"))?;
         knob.count = [n, n];
         knob.ghost = a.ghost_clutter.unwrap_or(false);
+        knob.late = a.late_clutter.unwrap_or(false);
         scene.variation.clutter = (n > 0).then_some(knob);
     }
     Ok(scene)
@@ -136,6 +137,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if a.clutter != control.clutter {
         out.push(format!("{} clutter objects", a.clutter.unwrap_or(0)));
+    }
+    if a.late_clutter.unwrap_or(false) != control.late_clutter.unwrap_or(false) {
+        out.push(if a.late_clutter.unwrap_or(false) { "clutter hidden from the first frame".into() } else { "clutter in the first frame".into() });
     }
     if a.ghost_clutter.unwrap_or(false) != control.ghost_clutter.unwrap_or(false) {
         out.push(if a.ghost_clutter.unwrap_or(false) { "render-only clutter".into() } else { "physical clutter".into() });
