@@ -108,16 +108,20 @@ fn forward_matches_the_candle_model() {
     }
 }
 
-#[test]
-fn gradients_match_candles_autograd_and_finite_differences() {
-    for (i, config) in configs().into_iter().enumerate() {
-        let c = case(config.clone(), 4, 10 + i as u64);
-        let (reference, native) = model(&config, 20 + i as u64);
+/// The native backward of `obj` against candle's autograd on the same loss and against central
+/// differences, on `configs` (each with its own case and model from `seed + i`).
+fn assert_gradients(configs: &[PolicyConfig], obj: Objective, seed: u64) {
+    for (i, config) in configs.iter().enumerate() {
+        let c = case(config.clone(), 4, seed + i as u64);
+        let (reference, native) = model(config, seed + 10 + i as u64);
         let fw = native.forward(&c.tokens, &c.global, c.batch).unwrap();
         let mut grad = vec![0.0f32; native.weights.len()];
-        native.backward(&fw, &c.delta, &c.grip, Objective::bc(0.5), c.batch, &mut grad);
+        native.backward(&fw, &c.delta, &c.grip, obj, c.batch, &mut grad);
 
-        let (loss, _, _) = candle_loss(&reference, &c);
+        let (loss, _, _) = candle_loss_with(&reference, &c, obj.delta_loss);
+        let l = native::loss(&fw, &c.delta, &c.grip, obj);
+        let lc = loss.to_scalar::<f32>().unwrap();
+        assert!((l - lc).abs() < 1e-4 * lc.abs().max(1.0), "config {i}: loss {l} vs candle's {lc}");
         let store = loss.backward().unwrap();
         for ((name, _, range), (pname, t)) in native.layout.entries.iter().zip(reference.params.iter()) {
             assert_eq!(name, pname);
@@ -138,47 +142,6 @@ fn gradients_match_candles_autograd_and_finite_differences() {
                 let at = range.start + k;
                 let mut p = native.clone();
                 p.weights[at] += eps;
-                let up = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, Objective::bc(0.5)) as f64;
-                p.weights[at] -= 2.0 * eps;
-                let down = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, Objective::bc(0.5)) as f64;
-                let fd = (up - down) / (2.0 * eps as f64);
-                let g = grad[at] as f64;
-                assert!((fd - g).abs() <= 5e-3 + 2e-2 * g.abs(), "config {i}, {name}[{k}]: backward {g:.6} vs finite difference {fd:.6}");
-            }
-        }
-    }
-}
-
-#[test]
-fn l1_gradients_match_candles_autograd_and_finite_differences() {
-    let obj = Objective { delta_loss: DeltaLoss::L1, ..Objective::bc(0.5) };
-    for (i, config) in configs().into_iter().enumerate().take(4) {
-        let c = case(config.clone(), 4, 50 + i as u64);
-        let (reference, native) = model(&config, 60 + i as u64);
-        let fw = native.forward(&c.tokens, &c.global, c.batch).unwrap();
-        let (loss, _, _) = candle_loss_with(&reference, &c, DeltaLoss::L1);
-        let l = native::loss(&fw, &c.delta, &c.grip, obj);
-        let lc = loss.to_scalar::<f32>().unwrap();
-        assert!((l - lc).abs() < 1e-4 * lc.abs().max(1.0), "config {i}: L1 loss {l} vs candle's {lc}");
-        // The mean absolute error is not the mean squared one on these errors (|e| ≠ e²).
-        let mse = native::loss(&fw, &c.delta, &c.grip, Objective::bc(0.5));
-        assert!((l - mse).abs() > 1e-3, "config {i}: L1 {l} equals MSE {mse}");
-        let mut grad = vec![0.0f32; native.weights.len()];
-        native.backward(&fw, &c.delta, &c.grip, obj, c.batch, &mut grad);
-        let store = loss.backward().unwrap();
-        for ((name, _, range), (_, t)) in native.layout.entries.iter().zip(reference.params.iter()) {
-            let want: Vec<f32> = store.get(t).map_or(vec![0.0; range.len()], |g| g.flatten_all().unwrap().to_vec1().unwrap());
-            let scale = want.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
-            for (k, (a, b)) in grad[range.clone()].iter().zip(&want).enumerate() {
-                assert!((a - b).abs() <= 2e-3 * scale, "config {i}, {name}[{k}]: native {a} vs candle {b} (largest {scale})");
-            }
-        }
-        let eps = 1e-3f32;
-        for (name, _, range) in &native.layout.entries {
-            for k in [0, range.len() / 2, range.len() - 1] {
-                let at = range.start + k;
-                let mut p = native.clone();
-                p.weights[at] += eps;
                 let up = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, obj) as f64;
                 p.weights[at] -= 2.0 * eps;
                 let down = native::loss(&p.forward(&c.tokens, &c.global, c.batch).unwrap(), &c.delta, &c.grip, obj) as f64;
@@ -188,6 +151,24 @@ fn l1_gradients_match_candles_autograd_and_finite_differences() {
             }
         }
     }
+}
+
+#[test]
+fn gradients_match_candles_autograd_and_finite_differences() {
+    assert_gradients(&configs(), Objective::bc(0.5), 10);
+}
+
+#[test]
+fn l1_gradients_match_candles_autograd_and_finite_differences() {
+    let l1 = Objective { delta_loss: DeltaLoss::L1, ..Objective::bc(0.5) };
+    assert_gradients(&configs()[..4], l1, 50);
+    // The mean absolute error is not the mean squared one on these errors (|e| ≠ e²).
+    let config = PolicyConfig::default();
+    let c = case(config.clone(), 4, 3);
+    let (_, native) = model(&config, 4);
+    let fw = native.forward(&c.tokens, &c.global, c.batch).unwrap();
+    let (a, b) = (native::loss(&fw, &c.delta, &c.grip, l1), native::loss(&fw, &c.delta, &c.grip, Objective::bc(0.5)));
+    assert!((a - b).abs() > 1e-3, "L1 {a} equals MSE {b}");
 }
 
 #[test]
