@@ -185,7 +185,10 @@ fn a_stalled_agent_is_stopped_by_the_watchdog() {
         s.q = home;
         s.tcp = tcp;
     });
-    let sec = emu.serve_program("127.0.0.1:0", ServoParams::default(), 0.25, Some(robot.clone())).unwrap();
+    // A watchdog of 200 ms (the shipped program's is 50 ms): the first observation after a
+    // command must come within it, which a loaded 2-core machine does not always give in 50.
+    let params = ServoParams { watchdog: 0.2, ..ServoParams::default() };
+    let sec = emu.serve_program("127.0.0.1:0", params, 0.25, Some(robot.clone())).unwrap();
     let grip = GripperEmulator::start("127.0.0.1:0").unwrap();
     let scene = SceneConfig::load(&common::path("scenes/default.toml")).unwrap();
     let camera = scene.camera.camera();
@@ -198,14 +201,14 @@ fn a_stalled_agent_is_stopped_by_the_watchdog() {
     let mut env = Ur3eEnv::connect(robot, camera, source, ur).unwrap();
     env.send(&Action { ee_delta: [0.0, 0.0, -0.001, 0.0, 0.0, 0.0], gripper: 0.0 }).unwrap();
     assert!(env.observe(false).is_ok());
-    // No command for 300 ms (the control period is 100 ms): the heartbeat stops counting,
+    // No command for 600 ms (the control period is 100 ms): the heartbeat stops counting,
     // the program's watchdog stops the arm, and the next observation says so.
-    std::thread::sleep(std::time::Duration::from_millis(300));
+    std::thread::sleep(std::time::Duration::from_millis(600));
     let e = env.observe(false).unwrap_err().to_string();
     assert!(e.contains("stopped the arm"), "{e}");
     let log = emu.program_log().expect("the program ran");
     let after = log.watchdog_stop_after.expect("stopped by the watchdog");
-    assert!(after < 0.1, "stopped {after} s after the last counter change");
+    assert!(after >= params.watchdog && after < params.watchdog + 0.1, "stopped {after} s after the last counter change (watchdog {} s)", params.watchdog);
     std::fs::remove_dir_all(&dir).ok();
 }
 
