@@ -340,7 +340,8 @@ impl Objective {
 /// The penalty on each normalised delta error: `mse` (the default) or `l1`, the absolute error
 /// ACT trains its action chunks with (its ablation found it more precise than L2): a small error
 /// near a target costs in proportion, not in its square, so the fit does not trade precision at
-/// the goal for the large moves between waypoints.
+/// the goal for the large moves between waypoints. Here it did worse on validation seeds (cut's
+/// and sweep's approaches most, stop 48), so `mse` is the default.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum DeltaLoss {
