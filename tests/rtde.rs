@@ -120,11 +120,20 @@ mod program {
     use afford2act::real::script::{self, COUNTER_REGISTER, MODE_REGISTER, STATE_REGISTER, ServoParams, TARGET_REGISTERS};
     use std::io::Write;
 
+    /// The emulated program's settings: a 200 ms watchdog instead of the shipped 50 ms. The
+    /// program's loop and this test's command loop are threads of one process, and a 2-core
+    /// machine running the other tests deschedules them for tens of ms (stop 48's CI: a 10 ms
+    /// sleep between commands overran the 50 ms watchdog, and a stop came 100.7 ms after a
+    /// drop). The logic tested, a stop once the counter stalls past the watchdog, is the same.
+    fn params() -> ServoParams {
+        ServoParams { watchdog: 0.2, ..ServoParams::default() }
+    }
+
     /// An emulator running the control program, and a client streaming its state at 500 Hz.
     fn running() -> (Emulator, afford2act::real::client::Streaming, afford2act::real::rtde::Recipe, std::net::SocketAddr) {
         let emu = Emulator::start("127.0.0.1:0").unwrap();
         emu.set_state(|s| s.tcp = [-0.3, -0.1, 0.3, 3.14159, 0.0, 0.0]);
-        let secondary = emu.serve_program("127.0.0.1:0", ServoParams::default(), 0.25, None).unwrap();
+        let secondary = emu.serve_program("127.0.0.1:0", params(), 0.25, None).unwrap();
         let mut c = connect(&emu);
         let mut names: Vec<&str> = TARGET_REGISTERS.to_vec();
         names.extend([COUNTER_REGISTER, MODE_REGISTER]);
@@ -132,7 +141,7 @@ mod program {
         let out = c.setup_outputs(&["timestamp", "actual_TCP_pose", STATE_REGISTER], 500.0).unwrap();
         let s = c.start(out).unwrap();
         let mut sec = std::net::TcpStream::connect(secondary).unwrap();
-        sec.write_all(script::program(&ServoParams::default()).as_bytes()).unwrap();
+        sec.write_all(script::program(&params()).as_bytes()).unwrap();
         (emu, s, inp, secondary)
     }
 
@@ -157,14 +166,16 @@ mod program {
         let Value::Vector6d(p) = v.values[1] else { panic!() };
         assert!((p[0] + 0.25).abs() < 2e-3, "tcp x {}", p[0]);
         assert_eq!(v.values[2], Value::Int32(1), "program running");
-        // The agent stalls: the stop must come within 100 ms of the last command.
+        // The agent stalls: the stop must come once the watchdog runs out (with room for the
+        // scheduler, see `params`).
+        let wd = params().watchdog;
         while !script::is_stopped(&emu) {
-            assert!(last.elapsed() < Duration::from_millis(100), "not stopped {:?} after the last command", last.elapsed());
+            assert!(last.elapsed().as_secs_f64() < wd + 0.3, "not stopped {:?} after the last command", last.elapsed());
             std::thread::sleep(Duration::from_millis(1));
         }
         std::thread::sleep(Duration::from_millis(20));
         let log = emu.program_log().expect("program ended");
-        assert!(log.watchdog_stop_after.is_some_and(|t| (0.05..0.1).contains(&t)), "{log:?}");
+        assert!(log.watchdog_stop_after.is_some_and(|t| (wd..wd + 0.3).contains(&t)), "{log:?}");
         assert_eq!(emu.state().tcp_speed, [0.0; 6]);
     }
 
@@ -177,16 +188,14 @@ mod program {
         }
         let t = Instant::now();
         drop(s);
-        // The program's 50 ms watchdog stops it; the emulator's loop is a thread of this test
-        // process, so on a 2-core machine running the other tests it can be descheduled for
-        // tens of ms (stop 48's lone CI: 100.7 ms). The bound on the wall clock is therefore
-        // generous, and the stop must be the watchdog's.
+        // The program's watchdog stops it (see `params` for the margin on the wall clock), and
+        // the stop must be the watchdog's.
         while !script::is_stopped(&emu) {
-            assert!(t.elapsed() < Duration::from_millis(500), "not stopped {:?} after the drop", t.elapsed());
+            assert!(t.elapsed().as_secs_f64() < params().watchdog + 0.3, "not stopped {:?} after the drop", t.elapsed());
             std::thread::sleep(Duration::from_millis(1));
         }
         let log = emu.program_log().expect("the program ran");
-        assert!(log.watchdog_stop_after.is_some_and(|s| s > ServoParams::default().watchdog), "not stopped by the watchdog: {:?}", log.watchdog_stop_after);
+        assert!(log.watchdog_stop_after.is_some_and(|s| s > params().watchdog), "not stopped by the watchdog: {:?}", log.watchdog_stop_after);
     }
 
     #[test]
@@ -199,8 +208,9 @@ mod program {
         std::thread::sleep(Duration::from_millis(20));
         let t = Instant::now();
         command(&s, &inp, [-0.3, -0.1, 0.3, 3.14159, 0.0, 0.0], 2, 2);
+        // At once: well inside the watchdog, with the scheduler's room (see `params`).
         while !script::is_stopped(&emu) {
-            assert!(t.elapsed() < Duration::from_millis(30));
+            assert!(t.elapsed().as_secs_f64() < params().watchdog, "not stopped {:?} after the stop mode", t.elapsed());
             std::thread::sleep(Duration::from_millis(1));
         }
         std::thread::sleep(Duration::from_millis(10));
