@@ -153,6 +153,11 @@ enum Command {
         /// Look for the affordance in the whole frame, not in the task's workspace.
         #[arg(long)]
         full_frame: bool,
+        /// Which instances of each prompt's mask the keypoints come from: `all` (the paper),
+        /// `nearest` (the connected component nearest the task object's place) or `largest`
+        /// (the component with the most heatmap mass).
+        #[arg(long, value_enum, default_value_t = keypoints::Instance::All)]
+        mask_instance: keypoints::Instance,
         #[arg(long)]
         eval: bool,
         #[arg(long, default_value_t = 5)]
@@ -287,6 +292,11 @@ enum Command {
         /// Transformer layers over the keypoint tokens (the paper's small transformer: 1).
         #[arg(long, default_value_t = 1)]
         layers: usize,
+        /// Which instances of each prompt's mask the keypoints come from: `all` (the paper),
+        /// `nearest` (the connected component nearest the task object's place) or `largest`
+        /// (the component with the most heatmap mass).
+        #[arg(long, value_enum, default_value_t = keypoints::Instance::All)]
+        mask_instance: keypoints::Instance,
         /// Weight of the gate's concentration Σ w² (1 / K_eff) in the training loss: a gate
         /// that collapses onto a few tokens pays for it (0 = the paper's loss).
         #[arg(long, default_value_t = 0.0)]
@@ -574,8 +584,8 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         Command::Demos { task, scene, split, n, out, seed, keep_failures, tail } => {
             jobs::demos::run(&jobs::demos::DemosArgs { task: &task, scene: scene.as_deref(), split, n, out: &out, seed, keep_failures, tail })
         }
-        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, k_target, quantile, smooth, full_frame, eval, episodes, steps, results, validation } => {
-            let config = keypoints::PipelineConfig { k_object: k, k_target, quantile, smooth, strategy, full_frame, ..Default::default() };
+        Command::Keypoints { task, scene, split, seed, instance, out, perception, tracker, strategy, k, k_target, quantile, smooth, full_frame, mask_instance, eval, episodes, steps, results, validation } => {
+            let config = keypoints::PipelineConfig { k_object: k, k_target, quantile, smooth, strategy, full_frame, instance: mask_instance, ..Default::default() };
             let spec = keypoints::PerceptionSpec { perception, tracker, config };
             jobs::keypoints::run(jobs::keypoints::KeypointsArgs { task, scene, split, seed, instance, out, spec, eval, episodes, steps, results, validation })
         }
@@ -587,10 +597,10 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, gate_penalty, loss, dropout, since_start, clock, no_depth, xyz, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, mask_instance, gate_penalty, loss, dropout, since_start, clock, no_depth, xyz, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
             // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
             let targets = (tracker, k_target);
-            let pipeline = keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, ..Default::default() };
+            let pipeline = keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, instance: mask_instance, ..Default::default() };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, clock, members, depth: !no_depth, xyz, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));

@@ -73,6 +73,9 @@ pub struct Arm {
     /// Keypoints on each of the task's target prompts (train and test time;
     /// `PipelineConfig::k_target`).
     pub k_target: Option<usize>,
+    /// Which instances of each prompt's mask the keypoints come from (train and test time;
+    /// `PipelineConfig::instance`).
+    pub mask_instance: Option<crate::keypoints::Instance>,
     pub gating: Option<bool>,
     /// Transformer layers over the keypoint tokens (train time; `PolicyConfig::layers`).
     pub layers: Option<usize>,
@@ -145,6 +148,7 @@ impl Arm {
             demos: self.demos.or(base.demos),
             k: self.k.or(base.k),
             k_target: self.k_target.or(base.k_target),
+            mask_instance: self.mask_instance.or(base.mask_instance),
             gating: self.gating.or(base.gating),
             layers: self.layers.or(base.layers),
             perception: self.perception.clone().or_else(|| base.perception.clone()),

@@ -35,19 +35,22 @@ fn first_obs(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, spli
 /// Where the task's objects stand: the union of the boxes round every object the task's reset
 /// puts in the world (its instance and props; no clutter or scene variation), over every
 /// seen instance and `WORKSPACE_SEEDS` placements each (training seeds), grown by
-/// `WORKSPACE_MARGIN`. This is the physical set-up (where objects go on the table), measured
-/// from the task's own placement rather than declared, so a task file added later gets one too.
+/// `WORKSPACE_MARGIN`, with the centre of the task's own object's boxes as its focus. This is
+/// the physical set-up (where objects go on the table), measured from the task's own
+/// placement rather than declared, so a task file added later gets one too.
 pub fn workspace(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>) -> Result<Workspace> {
     let mut plain = scene.clone();
     plain.variation = Default::default();
     let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    let (mut main_lo, mut main_hi) = (lo, hi);
     // Seen instances only: the workspace may not be fitted on the instances the tables test.
     let split = Split::Seen;
     {
         for i in 0..task.config().objects.get(split).len() {
             for seed in 0..WORKSPACE_SEEDS {
-                let (world, _, _) = episode::reset(task, &plain, robot, split, i, 1000 + seed)?;
+                let (world, ep, _) = episode::reset(task, &plain, robot, split, i, 1000 + seed)?;
                 for (id, spec) in world.objects() {
+                    let main = id == ep.state().main;
                     let pose = world.object_pose(id);
                     for part in 0..spec.parts.len() {
                         let (c, h) = spec.part_box(part);
@@ -55,6 +58,9 @@ pub fn workspace(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>) 
                             let p = pose * corner;
                             for k in 0..3 {
                                 (lo[k], hi[k]) = (lo[k].min(p[k]), hi[k].max(p[k]));
+                                if main {
+                                    (main_lo[k], main_hi[k]) = (main_lo[k].min(p[k]), main_hi[k].max(p[k]));
+                                }
                             }
                         }
                     }
@@ -65,7 +71,8 @@ pub fn workspace(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>) 
     if !lo.iter().chain(&hi).all(|v| v.is_finite()) {
         return Err(Error::invalid(&task.config().source, "objects", "the task's reset put no object with geometry in the world"));
     }
-    Ok(Workspace { min: lo.map(|v| v - WORKSPACE_MARGIN), max: hi.map(|v| v + WORKSPACE_MARGIN) })
+    let focus = main_lo.iter().chain(&main_hi).all(|v| v.is_finite()).then(|| std::array::from_fn(|k| 0.5 * (main_lo[k] + main_hi[k])));
+    Ok(Workspace { min: lo.map(|v| v - WORKSPACE_MARGIN), max: hi.map(|v| v + WORKSPACE_MARGIN), focus })
 }
 
 /// Placements sampled per instance for the workspace.

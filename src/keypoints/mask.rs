@@ -1,6 +1,8 @@
 //! Stage 1 after the heatmap: a robust quantile threshold turns the affordance heatmap into a
 //! mask, `M = [blur(H) ≥ τ_q]`, as the paper's section 3.A describes.
 
+use serde::{Deserialize, Serialize};
+
 use crate::error::{Error, Result};
 
 /// One value per pixel, row-major, row 0 at the top.
@@ -114,6 +116,112 @@ impl Mask {
     }
 }
 
+/// Which instances of a prompt's mask the keypoints are drawn from and matched in. The
+/// paper's mask is every pixel that affords the prompt; where a second object affording it
+/// stands in view (a clutter mug's handle beside the task's mug) the K keypoints split across
+/// the two. The other rules keep one 8-connected component of the mask.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Instance {
+    /// The whole mask (the paper).
+    #[default]
+    All,
+    /// The component with a pixel nearest the task object's expected place (`Workspace::focus`
+    /// projected; the frame's centre without a workspace).
+    Nearest,
+    /// The component with the most heatmap mass.
+    Largest,
+}
+
+impl Instance {
+    pub fn is_all(&self) -> bool {
+        *self == Instance::All
+    }
+
+    pub fn name(&self) -> &'static str {
+        match self {
+            Instance::All => "all",
+            Instance::Nearest => "nearest",
+            Instance::Largest => "largest",
+        }
+    }
+}
+
+/// Components of fewer pixels than this lose to any larger one (speckle of a learned
+/// heatmap); they are kept only when every component is that small.
+const SPECKLE: usize = 4;
+
+impl Mask {
+    /// 8-connected components, as lists of pixel indices in the order of their first pixel
+    /// (row-major), each list in breadth-first order. A flood fill over a bool grid: a crate
+    /// for image processing (`imageproc`) would bring a font and codec stack for these lines.
+    pub fn components(&self) -> Vec<Vec<usize>> {
+        let (w, h) = (self.width as i64, self.height as i64);
+        let mut seen = vec![false; self.data.len()];
+        let mut out = Vec::new();
+        for start in 0..self.data.len() {
+            if !self.data[start] || seen[start] {
+                continue;
+            }
+            seen[start] = true;
+            let mut comp = vec![start];
+            let mut head = 0;
+            while head < comp.len() {
+                let i = comp[head];
+                head += 1;
+                let (x, y) = (i as i64 % w, i as i64 / w);
+                for (dx, dy) in [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
+                    let (nx, ny) = (x + dx, y + dy);
+                    if nx < 0 || ny < 0 || nx >= w || ny >= h {
+                        continue;
+                    }
+                    let j = (ny * w + nx) as usize;
+                    if self.data[j] && !seen[j] {
+                        seen[j] = true;
+                        comp.push(j);
+                    }
+                }
+            }
+            out.push(comp);
+        }
+        out
+    }
+
+    /// The mask cut down to one instance by `rule` (`Instance::All`: unchanged). `heat` is the
+    /// heatmap the mask came from (for `Largest`), `focus` the pixel `Nearest` measures from.
+    /// Ties go to the component found first, so the choice is deterministic.
+    pub fn one_instance(&self, rule: Instance, heat: &[f32], focus: [f32; 2]) -> Mask {
+        if rule == Instance::All {
+            return self.clone();
+        }
+        let comps = self.components();
+        let big: Vec<&Vec<usize>> = comps.iter().filter(|c| c.len() >= SPECKLE).collect();
+        let pool: Vec<&Vec<usize>> = if big.is_empty() { comps.iter().collect() } else { big };
+        let w = self.width as usize;
+        let score = |c: &Vec<usize>| -> f64 {
+            match rule {
+                Instance::Nearest => c
+                    .iter()
+                    .map(|&i| ((i % w) as f64 + 0.5 - focus[0] as f64).hypot((i / w) as f64 + 0.5 - focus[1] as f64))
+                    .fold(f64::INFINITY, f64::min),
+                // Negated: the smallest score wins.
+                _ => -c.iter().map(|&i| heat.get(i).copied().unwrap_or(0.0) as f64).sum::<f64>(),
+            }
+        };
+        let mut data = vec![false; self.data.len()];
+        let best = pool.iter().map(|c| (score(c), *c)).fold(None::<(f64, &Vec<usize>)>, |b, (s, c)| match b {
+            Some((bs, _)) if bs <= s => b,
+            _ => Some((s, c)),
+        });
+        if let Some((_, c)) = best {
+            for &i in c {
+                data[i] = true;
+            }
+        }
+        Mask { width: self.width, height: self.height, data }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -143,5 +251,48 @@ mod tests {
         // Blurred, the 0.5 floor keeps the square (rounded corners), not the blur's fringe.
         let m = quantile_mask(&hm, 0.5, 0.5, 1);
         assert!((21..=25).contains(&m.count()), "{}", m.count());
+    }
+
+    fn mask_of(w: u32, h: u32, on: &[(u32, u32)]) -> Mask {
+        let mut m = Mask { width: w, height: h, data: vec![false; (w * h) as usize] };
+        for &(x, y) in on {
+            m.data[(y * w + x) as usize] = true;
+        }
+        m
+    }
+
+    #[test]
+    fn components_join_diagonal_neighbours_and_split_gaps() {
+        // Two diagonal pixels are one component; a pixel two columns away is another.
+        let m = mask_of(6, 4, &[(0, 0), (1, 1), (2, 2), (4, 0), (5, 0)]);
+        let c = m.components();
+        assert_eq!(c.len(), 2);
+        assert_eq!(c[0].len(), 3);
+        assert_eq!(c[1], vec![4, 5]);
+        assert!(mask_of(3, 3, &[]).components().is_empty());
+    }
+
+    #[test]
+    fn one_instance_keeps_the_nearest_or_the_heaviest_component() {
+        // A 3x3 block at the left (9 px), a 2x5 bar at the right (10 px), a speckle pixel
+        // beside the focus.
+        let mut on: Vec<(u32, u32)> = (0..3).flat_map(|x| (0..3).map(move |y| (x, y))).collect();
+        on.extend((0..2).flat_map(|x| (0..5).map(move |y| (17 + x, y))));
+        on.push((10, 8));
+        let m = mask_of(20, 10, &on);
+        let heat: Vec<f32> = m.data.iter().enumerate().map(|(i, &v)| if !v { 0.0 } else if i % 20 < 5 { 1.0 } else { 0.5 }).collect();
+        assert_eq!(m.one_instance(Instance::All, &heat, [0.0, 0.0]), m);
+        // Nearest the focus at (12, 8): the bar (its pixel (17, 4) is 6.4 px away, the block's
+        // (2, 2) 11.7), not the speckle at 2 px, which only a lone speckle would win.
+        let near = m.one_instance(Instance::Nearest, &heat, [12.5, 8.5]);
+        assert_eq!((near.count(), near.at(17, 0), near.at(10, 8)), (10, true, false));
+        let near_left = m.one_instance(Instance::Nearest, &heat, [4.5, 1.5]);
+        assert_eq!((near_left.count(), near_left.at(0, 0)), (9, true));
+        // Largest by heat mass: the block (9 x 1.0) outweighs the bar (10 x 0.5).
+        let heavy = m.one_instance(Instance::Largest, &heat, [0.0, 0.0]);
+        assert_eq!((heavy.count(), heavy.at(1, 1)), (9, true));
+        let speck = mask_of(20, 10, &[(10, 8)]);
+        assert_eq!(speck.one_instance(Instance::Nearest, &heat, [0.0, 0.0]).count(), 1);
+        assert_eq!(mask_of(4, 4, &[]).one_instance(Instance::Largest, &[0.0; 16], [0.0, 0.0]).count(), 0);
     }
 }

@@ -28,7 +28,7 @@ use serde::{Deserialize, Serialize};
 use crate::types::Observation;
 use crate::error::{Error, Result};
 pub use anchors::{Anchor, FeatureMap, Match, match_anchors, select_anchors};
-pub use mask::{Heatmap, Mask, quantile_mask};
+pub use mask::{Heatmap, Instance, Mask, quantile_mask};
 pub use roi::{Roi, Workspace};
 pub use strategy::Strategy;
 pub use tracker::{LkParams, LucasKanade, PointTracker, TrackState};
@@ -93,6 +93,10 @@ pub struct PipelineConfig {
     /// when 0.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub k_target: usize,
+    /// Which instances of each prompt's mask the keypoints come from: all of it (the paper,
+    /// the default), or one connected component (`Instance`). Left out of the file when all.
+    #[serde(default, skip_serializing_if = "Instance::is_all")]
+    pub instance: Instance,
 }
 
 /// A part of the expert's state points (`TaskSpec::expert_reads`): the task's object's pose
@@ -133,7 +137,7 @@ fn is_zero(v: &usize) -> bool {
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false, privileged_subset: None, k_target: 0 }
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false, privileged_subset: None, k_target: 0, instance: Instance::All }
     }
 }
 
@@ -287,6 +291,21 @@ impl Pipeline {
         Ok((hs, ms_))
     }
 
+    /// `masks` in the workspace's region (`affordance_roi`), each mask then cut down to one
+    /// instance by `config.instance` (`Nearest` measures from the workspace's focus, or the
+    /// frame's centre without a workspace).
+    fn masks_in(&mut self, obs: &Observation, prompts: &[String], workspace: Option<&Workspace>) -> Result<(Vec<Heatmap>, Vec<Mask>)> {
+        let (hs, ms_) = self.masks(obs, prompts, Self::affordance_roi(obs, workspace))?;
+        let rule = self.config.instance;
+        if rule.is_all() {
+            return Ok((hs, ms_));
+        }
+        let (w, h) = (obs.frame.width, obs.frame.height);
+        let focus = workspace.and_then(|ws| ws.focus_pixel(&obs.camera)).unwrap_or([w as f32 / 2.0, h as f32 / 2.0]);
+        let ms_ = ms_.iter().zip(&hs).map(|(m, hm)| m.one_instance(rule, &hm.data, focus)).collect();
+        Ok((hs, ms_))
+    }
+
     /// Where the affordance stage looks: the projection of the reference's workspace, or the
     /// whole frame.
     fn affordance_roi(obs: &Observation, workspace: Option<&Workspace>) -> Roi {
@@ -331,7 +350,7 @@ impl Pipeline {
         let prompts = &all[..];
         let (w, h) = (obs.frame.width, obs.frame.height);
         let groups: Vec<(String, Mask)> = match st {
-            Strategy::Afford2act | Strategy::HandPicked => prompts.iter().cloned().zip(self.masks(obs, prompts, Self::affordance_roi(obs, workspace.as_ref()))?.1).collect(),
+            Strategy::Afford2act | Strategy::HandPicked => prompts.iter().cloned().zip(self.masks_in(obs, prompts, workspace.as_ref())?.1).collect(),
             Strategy::DinoOnly => vec![("image".into(), strategy::full(w, h))],
             Strategy::DetectorFeatures | Strategy::DetectorGrid => vec![(category.to_string(), strategy::detect(obs, category)?.0)],
             Strategy::SegmenterFeatures => vec![(category.to_string(), strategy::segment(obs, category)?)],
@@ -378,7 +397,7 @@ impl Pipeline {
         let (w, h) = (obs.frame.width, obs.frame.height);
         let t = Instant::now();
         let (heatmaps, masks): (Vec<Heatmap>, Vec<Mask>) = match reference.strategy {
-            Strategy::Afford2act => self.masks(obs, &reference.prompts, Self::affordance_roi(obs, reference.workspace.as_ref()))?,
+            Strategy::Afford2act => self.masks_in(obs, &reference.prompts, reference.workspace.as_ref())?,
             Strategy::HandPicked => (Vec::new(), reference.groups.iter().map(|_| strategy::full(w, h)).collect()),
             Strategy::DinoOnly => (Vec::new(), vec![strategy::full(w, h)]),
             Strategy::DetectorFeatures | Strategy::DetectorGrid => (Vec::new(), vec![strategy::detect(obs, &reference.category)?.0]),

@@ -128,6 +128,11 @@ impl Roi {
 pub struct Workspace {
     pub min: [f64; 3],
     pub max: [f64; 3],
+    /// Where the task's own object stands (the centre of its boxes over the same placements),
+    /// for the one-instance mask rule `Instance::Nearest`; absent in references made before
+    /// it existed (the box's centre stands in) and left out of the file then.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub focus: Option<[f64; 3]>,
 }
 
 /// The 8 corners of the axis-aligned box `[lo, hi]`.
@@ -150,6 +155,13 @@ impl Workspace {
         let clip = |v: f64, n: u32| v.clamp(0.0, n as f64);
         let r = Roi { x0: clip(u0.floor(), width) as u32, y0: clip(v0.floor(), height) as u32, x1: clip(u1.ceil(), width) as u32, y1: clip(v1.ceil(), height) as u32 };
         if r.is_empty() { Roi::EMPTY } else { r }
+    }
+
+    /// The pixel the task's object is expected at: `focus` (or the box's centre) projected;
+    /// `None` behind the camera.
+    pub fn focus_pixel(&self, camera: &Camera) -> Option<[f32; 2]> {
+        let c = self.focus.unwrap_or(std::array::from_fn(|k| 0.5 * (self.min[k] + self.max[k])));
+        camera.project(&Point3::new(c[0], c[1], c[2])).map(|p| [p.u as f32, p.v as f32])
     }
 }
 
@@ -184,10 +196,14 @@ mod tests {
         // Camera at the origin looking along +z (OpenCV axes): u = f x / z + c.
         let k = Intrinsics { width: 100, height: 80, fx: 50.0, fy: 50.0, cx: 50.0, cy: 40.0 };
         let cam = Camera { pose: crate::math::Iso::identity(), intrinsics: k, near: 0.01, far: 10.0 };
-        let ws = Workspace { min: [-0.2, -0.1, 1.0], max: [0.2, 0.1, 2.0] };
+        let ws = Workspace { min: [-0.2, -0.1, 1.0], max: [0.2, 0.1, 2.0], focus: None };
         // Extremes at the near face: u = 50 ± 10, v = 40 ± 5.
         assert_eq!(ws.roi(&cam, 100, 80), Roi { x0: 40, y0: 35, x1: 60, y1: 45 });
-        let behind = Workspace { min: [-0.2, -0.1, -1.0], max: [0.2, 0.1, 2.0] };
+        let behind = Workspace { min: [-0.2, -0.1, -1.0], max: [0.2, 0.1, 2.0], focus: None };
         assert_eq!(behind.roi(&cam, 100, 80), Roi::full(100, 80));
+        // The focus (or the box's centre, (0, 0, 1.5)) projects by u = 50 + 50 x / z.
+        assert_eq!(ws.focus_pixel(&cam), Some([50.0, 40.0]));
+        let aimed = Workspace { focus: Some([0.3, 0.0, 1.5]), ..ws };
+        assert_eq!(aimed.focus_pixel(&cam), Some([60.0, 40.0]));
     }
 }
