@@ -10,7 +10,7 @@ use afford2act::config::task::Split;
 use afford2act::sim::view::observe;
 use afford2act::jobs::keypoints as kpeval;
 use afford2act::keypoints::oracle::OracleAffordance;
-use afford2act::keypoints::{Pipeline, PipelineConfig, Strategy};
+use afford2act::keypoints::{Instance, Pipeline, PipelineConfig, Strategy};
 use afford2act::render::Renderer;
 use afford2act::sim::Robot;
 use afford2act::sim::view::SceneView;
@@ -273,5 +273,42 @@ fn the_task_workspace_holds_every_instances_affordance_parts_and_cuts_the_robot_
                 assert!(ee.iter().all(|p| !roi.contains(p[0] as u32, p[1] as u32)), "{name}: the gripper is inside the workspace at reset");
             }
         }
+    }
+}
+
+#[test]
+fn one_mask_instance_keeps_the_keypoints_off_clutter_that_affords_the_prompt() {
+    // The clutter scene draws mugs, brushes and spoons: parts that afford "hold" beside the
+    // task's own. The paper's whole mask spreads the keypoints over them; the component
+    // nearest the task object's place keeps every keypoint on the task's object.
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    for name in ["lift", "stir"] {
+        let (t, _, robot) = setup(name);
+        let scene = SceneConfig::load(&common::path("scenes/clutter.toml")).unwrap();
+        let on_clutter = |instance: Instance, r: &mut Renderer| -> usize {
+            let mut pipe = Pipeline::oracle(PipelineConfig { instance, ..Default::default() }, "oracle").unwrap();
+            let (reference, _) = kpeval::reference(&t, &scene, &robot, &mut pipe, r).unwrap();
+            (0..6u64)
+                .map(|seed| {
+                    let (world, _, _) = episode::reset(&t, &scene, &robot, Split::Unseen, seed as usize % 3, 41 + seed).unwrap();
+                    let mut view = SceneView::new(r, &world);
+                    let obs = observe(r, &mut view, &world, true, false).unwrap();
+                    let first = pipe.start(&obs, &reference).unwrap();
+                    let gt = obs.truth.as_ref().unwrap();
+                    first
+                        .matches
+                        .iter()
+                        .filter(|m| {
+                            let i = obs.frame.index(m.pixel[0] as u32, m.pixel[1] as u32);
+                            gt.part(obs.frame.instance_id[i], obs.frame.part_id[i]).is_some_and(|p| p.object.starts_with("clutter_"))
+                        })
+                        .count()
+                })
+                .sum()
+        };
+        let all = on_clutter(Instance::All, &mut r);
+        let nearest = on_clutter(Instance::Nearest, &mut r);
+        assert!(all > 0, "{name}: no keypoint on clutter with the whole mask (the scenes test nothing)");
+        assert_eq!(nearest, 0, "{name}: {nearest} keypoints on clutter with the nearest component (whole mask: {all})");
     }
 }

@@ -291,10 +291,12 @@ impl Pipeline {
         Ok((hs, ms_))
     }
 
-    /// `masks` in the workspace's region (`affordance_roi`), each mask then cut down to one
-    /// instance by `config.instance` (`Nearest` measures from the workspace's focus, or the
-    /// frame's centre without a workspace).
-    fn masks_in(&mut self, obs: &Observation, prompts: &[String], workspace: Option<&Workspace>) -> Result<(Vec<Heatmap>, Vec<Mask>)> {
+    /// `masks` in the workspace's region (`affordance_roi`), the first `object_prompts` masks
+    /// (the task object's parts) then cut down to one instance by `config.instance`
+    /// (`Nearest` measures from the workspace's focus, or the frame's centre without a
+    /// workspace). Target prompts' masks stay whole: they are props' regions, and one of them
+    /// is many pieces (sweep's crumbs).
+    fn masks_in(&mut self, obs: &Observation, prompts: &[String], object_prompts: usize, workspace: Option<&Workspace>) -> Result<(Vec<Heatmap>, Vec<Mask>)> {
         let (hs, ms_) = self.masks(obs, prompts, Self::affordance_roi(obs, workspace))?;
         let rule = self.config.instance;
         if rule.is_all() {
@@ -302,7 +304,7 @@ impl Pipeline {
         }
         let (w, h) = (obs.frame.width, obs.frame.height);
         let focus = workspace.and_then(|ws| ws.focus_pixel(&obs.camera)).unwrap_or([w as f32 / 2.0, h as f32 / 2.0]);
-        let ms_ = ms_.iter().zip(&hs).map(|(m, hm)| m.one_instance(rule, &hm.data, focus)).collect();
+        let ms_ = ms_.iter().zip(&hs).enumerate().map(|(i, (m, hm))| if i < object_prompts { m.one_instance(rule, &hm.data, focus) } else { m.clone() }).collect();
         Ok((hs, ms_))
     }
 
@@ -350,7 +352,7 @@ impl Pipeline {
         let prompts = &all[..];
         let (w, h) = (obs.frame.width, obs.frame.height);
         let groups: Vec<(String, Mask)> = match st {
-            Strategy::Afford2act | Strategy::HandPicked => prompts.iter().cloned().zip(self.masks_in(obs, prompts, workspace.as_ref())?.1).collect(),
+            Strategy::Afford2act | Strategy::HandPicked => prompts.iter().cloned().zip(self.masks_in(obs, prompts, n_prompts, workspace.as_ref())?.1).collect(),
             Strategy::DinoOnly => vec![("image".into(), strategy::full(w, h))],
             Strategy::DetectorFeatures | Strategy::DetectorGrid => vec![(category.to_string(), strategy::detect(obs, category)?.0)],
             Strategy::SegmenterFeatures => vec![(category.to_string(), strategy::segment(obs, category)?)],
@@ -397,7 +399,7 @@ impl Pipeline {
         let (w, h) = (obs.frame.width, obs.frame.height);
         let t = Instant::now();
         let (heatmaps, masks): (Vec<Heatmap>, Vec<Mask>) = match reference.strategy {
-            Strategy::Afford2act => self.masks_in(obs, &reference.prompts, reference.workspace.as_ref())?,
+            Strategy::Afford2act => self.masks_in(obs, &reference.prompts, reference.prompts.len().saturating_sub(reference.targets.len()), reference.workspace.as_ref())?,
             Strategy::HandPicked => (Vec::new(), reference.groups.iter().map(|_| strategy::full(w, h)).collect()),
             Strategy::DinoOnly => (Vec::new(), vec![strategy::full(w, h)]),
             Strategy::DetectorFeatures | Strategy::DetectorGrid => (Vec::new(), vec![strategy::detect(obs, &reference.category)?.0]),
@@ -564,6 +566,26 @@ mod tests {
         assert_eq!((m[0].count(), m[0].at(5, 5), m[0].at(21, 21)), (16, false, true));
         let (_, m) = pipe.masks(&obs, &["x".into()], Roi::EMPTY).unwrap();
         assert_eq!(m[0].count(), 0);
+    }
+
+    #[test]
+    fn one_instance_cuts_the_object_prompts_masks_and_leaves_the_targets_whole() {
+        let (w, h) = (32u32, 32u32);
+        let frame = Frame { width: w, height: h, rgb: vec![0; (3 * w * h) as usize], depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };
+        let camera = Camera { intrinsics: Intrinsics::from_vfov(w, h, 50.0), pose: crate::math::Iso::identity(), near: 0.05, far: 5.0 };
+        let obs = Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, gripper_position: 0.0, ee_points: vec![], t: 0.0, truth: None };
+        // No floor: both blobs are mask; without a workspace `Nearest` measures from the
+        // frame's centre (16, 16), nearer the dim blob at (20..24)².
+        let mut pipe = Pipeline::oracle(PipelineConfig { floor: 0.0, instance: Instance::Nearest, ..Default::default() }, "lk").unwrap();
+        pipe.affordance = Box::new(TwoBlobs);
+        let (_, m) = pipe.masks_in(&obs, &["part".into(), "target".into()], 1, None).unwrap();
+        assert_eq!((m[0].count(), m[0].at(21, 21), m[0].at(5, 5)), (16, true, false));
+        assert_eq!(m[1].count(), 32);
+        pipe.config.instance = Instance::Largest;
+        let (_, m) = pipe.masks_in(&obs, &["part".into()], 1, None).unwrap();
+        assert_eq!((m[0].count(), m[0].at(5, 5)), (16, true));
+        pipe.config.instance = Instance::All;
+        assert_eq!(pipe.masks_in(&obs, &["part".into()], 1, None).unwrap().1[0].count(), 32);
     }
 
     #[test]
