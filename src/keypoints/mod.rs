@@ -534,6 +534,13 @@ mod tests {
         }
     }
 
+    /// A black `w × h` frame with no buffers, camera at the origin.
+    fn blank(w: u32, h: u32) -> Observation {
+        let frame = Frame { width: w, height: h, rgb: vec![0; (3 * w * h) as usize], depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };
+        let camera = Camera { intrinsics: Intrinsics::from_vfov(w, h, 50.0), pose: crate::math::Iso::identity(), near: 0.05, far: 5.0 };
+        Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, gripper_position: 0.0, ee_points: vec![], t: 0.0, truth: None }
+    }
+
     #[test]
     fn a_privileged_subset_keeps_the_objects_pose_or_the_rest() {
         let state = [0, 1, 2, 3, 4, 5];
@@ -553,9 +560,7 @@ mod tests {
     #[test]
     fn the_mask_is_looked_for_inside_the_region_only() {
         let (w, h) = (32u32, 32u32);
-        let frame = Frame { width: w, height: h, rgb: vec![0; (3 * w * h) as usize], depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };
-        let camera = Camera { intrinsics: Intrinsics::from_vfov(w, h, 50.0), pose: crate::math::Iso::identity(), near: 0.05, far: 5.0 };
-        let obs = Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, gripper_position: 0.0, ee_points: vec![], t: 0.0, truth: None };
+        let obs = blank(w, h);
         let mut pipe = Pipeline::oracle(PipelineConfig { smooth: 0, ..Default::default() }, "lk").unwrap();
         pipe.affordance = Box::new(TwoBlobs);
         // Whole frame: the bright blob alone passes the 0.5 · peak floor.
@@ -571,9 +576,7 @@ mod tests {
     #[test]
     fn one_instance_cuts_the_object_prompts_masks_and_leaves_the_targets_whole() {
         let (w, h) = (32u32, 32u32);
-        let frame = Frame { width: w, height: h, rgb: vec![0; (3 * w * h) as usize], depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };
-        let camera = Camera { intrinsics: Intrinsics::from_vfov(w, h, 50.0), pose: crate::math::Iso::identity(), near: 0.05, far: 5.0 };
-        let obs = Observation { frame, camera, q: vec![], tcp: crate::math::Iso::identity(), gripper: 0.0, gripper_position: 0.0, ee_points: vec![], t: 0.0, truth: None };
+        let obs = blank(w, h);
         // No floor: both blobs are mask; without a workspace `Nearest` measures from the
         // frame's centre (16, 16), nearer the dim blob at (20..24)².
         let mut pipe = Pipeline::oracle(PipelineConfig { floor: 0.0, instance: Instance::Nearest, ..Default::default() }, "lk").unwrap();
