@@ -209,11 +209,8 @@ impl Mask {
             }
         };
         let mut data = vec![false; self.data.len()];
-        let best = pool.iter().map(|c| (score(c), *c)).fold(None::<(f64, &Vec<usize>)>, |b, (s, c)| match b {
-            Some((bs, _)) if bs <= s => b,
-            _ => Some((s, c)),
-        });
-        if let Some((_, c)) = best {
+        // `min_by` keeps the first of equal minima.
+        if let Some((_, c)) = pool.iter().map(|c| (score(c), *c)).min_by(|a, b| a.0.total_cmp(&b.0)) {
             for &i in c {
                 data[i] = true;
             }
