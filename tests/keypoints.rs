@@ -30,6 +30,13 @@ fn part_at(obs: &afford2act::types::Observation, p: [f32; 2]) -> (String, [f32; 
     (t.part.clone(), f.surface_coord[i])
 }
 
+/// The name of the object under pixel `p` (ground truth), if any.
+fn object_at(obs: &afford2act::types::Observation, p: [f32; 2]) -> Option<String> {
+    let f = &obs.frame;
+    let i = f.index(p[0] as u32, p[1] as u32);
+    obs.truth.as_ref().unwrap().part(f.instance_id[i], f.part_id[i]).map(|t| t.object.clone())
+}
+
 #[test]
 fn oracle_correspondence_is_exact_on_a_reposed_instance_and_keeps_parts_across_instances() {
     let (t, scene, robot) = setup("stir");
@@ -143,11 +150,6 @@ fn sweep_target_keypoints_land_on_the_zone_and_on_the_crumbs() {
     let (reference, ref_obs) = kpeval::reference(&t, &scene, &robot, &mut pipe, &mut r).unwrap();
     assert_eq!(reference.anchors.len(), 23);
     assert_eq!(reference.prompts, ["hold", "sweep", "goal", "debris"]);
-    let object_at = |obs: &afford2act::types::Observation, p: [f32; 2]| {
-        let f = &obs.frame;
-        let i = f.index(p[0] as u32, p[1] as u32);
-        obs.truth.as_ref().unwrap().part(f.instance_id[i], f.part_id[i]).map(|t| t.object.clone())
-    };
     let check = |obs: &afford2act::types::Observation, k: usize, p: [f32; 2], what: &str| {
         let object = object_at(obs, p).unwrap_or_else(|| panic!("{what} {k} off every object"));
         match k {
@@ -294,14 +296,10 @@ fn one_mask_instance_keeps_the_keypoints_off_clutter_that_affords_the_prompt() {
                     let mut view = SceneView::new(r, &world);
                     let obs = observe(r, &mut view, &world, true, false).unwrap();
                     let first = pipe.start(&obs, &reference).unwrap();
-                    let gt = obs.truth.as_ref().unwrap();
                     first
                         .matches
                         .iter()
-                        .filter(|m| {
-                            let i = obs.frame.index(m.pixel[0] as u32, m.pixel[1] as u32);
-                            gt.part(obs.frame.instance_id[i], obs.frame.part_id[i]).is_some_and(|p| p.object.starts_with("clutter_"))
-                        })
+                        .filter(|m| object_at(&obs, m.pixel).is_some_and(|o| o.starts_with("clutter_")))
                         .count()
                 })
                 .sum()

@@ -304,7 +304,7 @@ impl Pipeline {
         }
         let (w, h) = (obs.frame.width, obs.frame.height);
         let focus = workspace.and_then(|ws| ws.focus_pixel(&obs.camera)).unwrap_or([w as f32 / 2.0, h as f32 / 2.0]);
-        let ms_ = ms_.iter().zip(&hs).enumerate().map(|(i, (m, hm))| if i < object_prompts { m.one_instance(rule, &hm.data, focus) } else { m.clone() }).collect();
+        let ms_ = ms_.into_iter().zip(&hs).enumerate().map(|(i, (m, hm))| if i < object_prompts { m.one_instance(rule, &hm.data, focus) } else { m }).collect();
         Ok((hs, ms_))
     }
 
