@@ -119,7 +119,9 @@ impl Mask {
 /// Which instances of a prompt's mask the keypoints are drawn from and matched in. The
 /// paper's mask is every pixel that affords the prompt; where a second object affording it
 /// stands in view (a clutter mug's handle beside the task's mug) the K keypoints split across
-/// the two. The other rules keep one 8-connected component of the mask.
+/// the two. The other rules keep one 8-connected component of the mask. The enum's own default
+/// is the paper's (what a file without the field means); `PipelineConfig::default` picks
+/// `Nearest`, the rule chosen on validation seeds.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Instance {

@@ -93,8 +93,10 @@ pub struct PipelineConfig {
     /// when 0.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub k_target: usize,
-    /// Which instances of each prompt's mask the keypoints come from: all of it (the paper,
-    /// the default), or one connected component (`Instance`). Left out of the file when all.
+    /// Which instances of each object prompt's mask the keypoints come from: one connected
+    /// component (`Instance::Nearest`, the default since stop 50) or all of it (the paper).
+    /// Left out of the file when all, and read as all when absent: every file written before
+    /// the rule existed made its keypoints from the whole mask.
     #[serde(default, skip_serializing_if = "Instance::is_all")]
     pub instance: Instance,
 }
@@ -137,7 +139,7 @@ fn is_zero(v: &usize) -> bool {
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false, privileged_subset: None, k_target: 0, instance: Instance::All }
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false, privileged_subset: None, k_target: 0, instance: Instance::Nearest }
     }
 }
 

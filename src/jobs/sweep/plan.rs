@@ -95,7 +95,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     let (tracker, k_target) = task.targets(&perception, a.tracker.as_deref(), a.k_target);
     ModelSpec {
         demos: a.demos.unwrap_or(40),
-        perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, instance: a.mask_instance.unwrap_or_default(), ..Default::default() } },
+        perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, instance: a.mask_instance.unwrap_or(PipelineConfig::default().instance), ..Default::default() } },
         policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), loss: a.loss.unwrap_or(tc.loss), ..tc },
     }
@@ -220,7 +220,7 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
         out.push(format!("{} transformer layers", m.policy.layers));
     }
     if m.perception.config.instance != c.perception.config.instance {
-        out.push(format!("one mask instance ({})", m.perception.config.instance.name()));
+        out.push(format!("mask instances: {}", m.perception.config.instance.name()));
     }
     if m.perception.config.k_target != c.perception.config.k_target {
         out.push(format!("{} keypoints per target prompt", m.perception.config.k_target));
