@@ -35,44 +35,61 @@ fn first_obs(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, spli
 /// Where the task's objects stand: the union of the boxes round every object the task's reset
 /// puts in the world (its instance and props; no clutter or scene variation), over every
 /// seen instance and `WORKSPACE_SEEDS` placements each (training seeds), grown by
-/// `WORKSPACE_MARGIN`, with the centre of the task's own object's boxes as its focus. This is
+/// `WORKSPACE_MARGIN`, with the centre of the task's own object's boxes as its focus and each
+/// prop's box (for `Instance::Objects`). This is
 /// the physical set-up (where objects go on the table), measured from the task's own
 /// placement rather than declared, so a task file added later gets one too.
 pub fn workspace(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>) -> Result<Workspace> {
     let mut plain = scene.clone();
     plain.variation = Default::default();
-    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-    let (mut main_lo, mut main_hi) = (lo, hi);
+    let empty = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    let grow = |b: &mut ([f64; 3], [f64; 3]), p: &nalgebra::Point3<f64>| {
+        for k in 0..3 {
+            (b.0[k], b.1[k]) = (b.0[k].min(p[k]), b.1[k].max(p[k]));
+        }
+    };
+    // The task's own object's box, then each prop's, by its place among the other objects in
+    // the world's order (the same at every reset of a task).
+    let (mut main, mut props) = (empty, Vec::new());
     // Seen instances only: the workspace may not be fitted on the instances the tables test.
     let split = Split::Seen;
-    {
-        for i in 0..task.config().objects.get(split).len() {
-            for seed in 0..WORKSPACE_SEEDS {
-                let (world, ep, _) = episode::reset(task, &plain, robot, split, i, 1000 + seed)?;
-                for (id, spec) in world.objects() {
-                    let main = id == ep.state().main;
-                    let pose = world.object_pose(id);
-                    for part in 0..spec.parts.len() {
-                        let (c, h) = spec.part_box(part);
-                        for corner in crate::keypoints::roi::box_corners([c.x - h[0], c.y - h[1], c.z - h[2]], [c.x + h[0], c.y + h[1], c.z + h[2]]) {
-                            let p = pose * corner;
-                            for k in 0..3 {
-                                (lo[k], hi[k]) = (lo[k].min(p[k]), hi[k].max(p[k]));
-                                if main {
-                                    (main_lo[k], main_hi[k]) = (main_lo[k].min(p[k]), main_hi[k].max(p[k]));
-                                }
-                            }
-                        }
+    for i in 0..task.config().objects.get(split).len() {
+        for seed in 0..WORKSPACE_SEEDS {
+            let (world, ep, _) = episode::reset(task, &plain, robot, split, i, 1000 + seed)?;
+            let mut prop = 0;
+            for (id, spec) in world.objects() {
+                let b = if id == ep.state().main {
+                    &mut main
+                } else {
+                    if props.len() == prop {
+                        props.push(empty);
+                    }
+                    prop += 1;
+                    &mut props[prop - 1]
+                };
+                let pose = world.object_pose(id);
+                for part in 0..spec.parts.len() {
+                    let (c, h) = spec.part_box(part);
+                    for corner in crate::keypoints::roi::box_corners([c.x - h[0], c.y - h[1], c.z - h[2]], [c.x + h[0], c.y + h[1], c.z + h[2]]) {
+                        grow(b, &(pose * corner));
                     }
                 }
             }
         }
     }
-    if !lo.iter().chain(&hi).all(|v| v.is_finite()) {
+    let finite = |b: &([f64; 3], [f64; 3])| b.0.iter().chain(&b.1).all(|v| v.is_finite());
+    let props: Vec<[[f64; 3]; 2]> = props.into_iter().filter(finite).map(|(lo, hi)| [lo, hi]).collect();
+    let (mut lo, mut hi) = main;
+    for [plo, phi] in &props {
+        for k in 0..3 {
+            (lo[k], hi[k]) = (lo[k].min(plo[k]), hi[k].max(phi[k]));
+        }
+    }
+    if !finite(&(lo, hi)) {
         return Err(Error::invalid(&task.config().source, "objects", "the task's reset put no object with geometry in the world"));
     }
-    let focus = main_lo.iter().chain(&main_hi).all(|v| v.is_finite()).then(|| std::array::from_fn(|k| 0.5 * (main_lo[k] + main_hi[k])));
-    Ok(Workspace { min: lo.map(|v| v - WORKSPACE_MARGIN), max: hi.map(|v| v + WORKSPACE_MARGIN), focus })
+    let focus = finite(&main).then(|| std::array::from_fn(|k| 0.5 * (main.0[k] + main.1[k])));
+    Ok(Workspace { min: lo.map(|v| v - WORKSPACE_MARGIN), max: hi.map(|v| v + WORKSPACE_MARGIN), focus, props })
 }
 
 /// Placements sampled per instance for the workspace.

@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::roi::Roi;
 use crate::error::{Error, Result};
 
 /// One value per pixel, row-major, row 0 at the top.
@@ -133,6 +134,11 @@ pub enum Instance {
     Nearest,
     /// The component with the most heatmap mass.
     Largest,
+    /// One component per task object: `Nearest`'s, and for each prop the component nearest
+    /// the prop's expected place among those with a pixel in its expected rectangle
+    /// (`Workspace::props`), so a prop that affords the prompt too (stir's bowl rim) keeps
+    /// its keypoints while clutter, in no object's place, still loses them.
+    Objects,
 }
 
 impl Instance {
@@ -145,6 +151,7 @@ impl Instance {
             Instance::All => "all",
             Instance::Nearest => "nearest",
             Instance::Largest => "largest",
+            Instance::Objects => "objects",
         }
     }
 }
@@ -190,9 +197,10 @@ impl Mask {
     }
 
     /// The mask cut down to one instance by `rule` (`Instance::All`: unchanged). `heat` is the
-    /// heatmap the mask came from (for `Largest`), `focus` the pixel `Nearest` measures from.
-    /// Ties go to the component found first, so the choice is deterministic.
-    pub fn one_instance(&self, rule: Instance, heat: &[f32], focus: [f32; 2]) -> Mask {
+    /// heatmap the mask came from (for `Largest`), `focus` the pixel `Nearest` measures from,
+    /// `props` each prop's rectangle and pixel (for `Objects`). Ties go to the component found
+    /// first, so the choice is deterministic.
+    pub fn one_instance(&self, rule: Instance, heat: &[f32], focus: [f32; 2], props: &[(Roi, [f32; 2])]) -> Mask {
         if rule == Instance::All {
             return self.clone();
         }
@@ -200,22 +208,29 @@ impl Mask {
         let big: Vec<&Vec<usize>> = comps.iter().filter(|c| c.len() >= SPECKLE).collect();
         let pool: Vec<&Vec<usize>> = if big.is_empty() { comps.iter().collect() } else { big };
         let w = self.width as usize;
-        let score = |c: &Vec<usize>| -> f64 {
-            match rule {
-                Instance::Nearest => c
-                    .iter()
-                    .map(|&i| ((i % w) as f64 + 0.5 - focus[0] as f64).hypot((i / w) as f64 + 0.5 - focus[1] as f64))
-                    .fold(f64::INFINITY, f64::min),
-                // Negated: the smallest score wins.
-                _ => -c.iter().map(|&i| heat.get(i).copied().unwrap_or(0.0) as f64).sum::<f64>(),
-            }
+        let distance = |c: &Vec<usize>, f: [f32; 2]| -> f64 {
+            c.iter().map(|&i| ((i % w) as f64 + 0.5 - f[0] as f64).hypot((i / w) as f64 + 0.5 - f[1] as f64)).fold(f64::INFINITY, f64::min)
         };
-        let mut data = vec![false; self.data.len()];
-        // `min_by` keeps the first of equal minima.
-        if let Some((_, c)) = pool.iter().map(|c| (score(c), *c)).min_by(|a, b| a.0.total_cmp(&b.0)) {
-            for &i in c {
-                data[i] = true;
+        // The smallest score among the components `keep` admits; `min_by` keeps the first of
+        // equal minima.
+        let pick = |score: &dyn Fn(&Vec<usize>) -> f64, keep: &dyn Fn(&Vec<usize>) -> bool| {
+            pool.iter().copied().filter(|c| keep(c)).map(|c| (score(c), c)).min_by(|a, b| a.0.total_cmp(&b.0)).map(|(_, c)| c)
+        };
+        let mut kept: Vec<&Vec<usize>> = Vec::new();
+        match rule {
+            // Negated mass: the smallest score wins.
+            Instance::Largest => kept.extend(pick(&|c| -c.iter().map(|&i| heat.get(i).copied().unwrap_or(0.0) as f64).sum::<f64>(), &|_| true)),
+            _ => kept.extend(pick(&|c| distance(c, focus), &|_| true)),
+        }
+        if rule == Instance::Objects {
+            for (roi, f) in props {
+                let inside = |c: &Vec<usize>| c.iter().any(|&i| roi.contains((i % w) as u32, (i / w) as u32));
+                kept.extend(pick(&|c| distance(c, *f), &inside));
             }
+        }
+        let mut data = vec![false; self.data.len()];
+        for &i in kept.into_iter().flatten() {
+            data[i] = true;
         }
         Mask { width: self.width, height: self.height, data }
     }
@@ -280,18 +295,39 @@ mod tests {
         on.push((10, 8));
         let m = mask_of(20, 10, &on);
         let heat: Vec<f32> = m.data.iter().enumerate().map(|(i, &v)| if !v { 0.0 } else if i % 20 < 5 { 1.0 } else { 0.5 }).collect();
-        assert_eq!(m.one_instance(Instance::All, &heat, [0.0, 0.0]), m);
+        assert_eq!(m.one_instance(Instance::All, &heat, [0.0, 0.0], &[]), m);
         // Nearest the focus at (12, 8): the bar (its pixel (17, 4) is 6.4 px away, the block's
         // (2, 2) 11.7), not the speckle at 2 px, which only a lone speckle would win.
-        let near = m.one_instance(Instance::Nearest, &heat, [12.5, 8.5]);
+        let near = m.one_instance(Instance::Nearest, &heat, [12.5, 8.5], &[]);
         assert_eq!((near.count(), near.at(17, 0), near.at(10, 8)), (10, true, false));
-        let near_left = m.one_instance(Instance::Nearest, &heat, [4.5, 1.5]);
+        let near_left = m.one_instance(Instance::Nearest, &heat, [4.5, 1.5], &[]);
         assert_eq!((near_left.count(), near_left.at(0, 0)), (9, true));
         // Largest by heat mass: the block (9 x 1.0) outweighs the bar (10 x 0.5).
-        let heavy = m.one_instance(Instance::Largest, &heat, [0.0, 0.0]);
+        let heavy = m.one_instance(Instance::Largest, &heat, [0.0, 0.0], &[]);
         assert_eq!((heavy.count(), heavy.at(1, 1)), (9, true));
         let speck = mask_of(20, 10, &[(10, 8)]);
-        assert_eq!(speck.one_instance(Instance::Nearest, &heat, [0.0, 0.0]).count(), 1);
-        assert_eq!(mask_of(4, 4, &[]).one_instance(Instance::Largest, &[0.0; 16], [0.0, 0.0]).count(), 0);
+        assert_eq!(speck.one_instance(Instance::Nearest, &heat, [0.0, 0.0], &[]).count(), 1);
+        assert_eq!(mask_of(4, 4, &[]).one_instance(Instance::Largest, &[0.0; 16], [0.0, 0.0], &[]).count(), 0);
+    }
+
+    #[test]
+    fn one_component_per_object_adds_each_props_own_component() {
+        // The block (left), the bar (right) and a speckle as above; the object's focus by the bar.
+        let mut on: Vec<(u32, u32)> = (0..3).flat_map(|x| (0..3).map(move |y| (x, y))).collect();
+        on.extend((0..2).flat_map(|x| (0..5).map(move |y| (17 + x, y))));
+        on.push((10, 8));
+        let m = mask_of(20, 10, &on);
+        let heat = vec![1.0; 200];
+        let focus = [12.5, 8.5];
+        // Without props it is `Nearest`; with a prop over the block, the block joins the bar.
+        assert_eq!(m.one_instance(Instance::Objects, &heat, focus, &[]), m.one_instance(Instance::Nearest, &heat, focus, &[]));
+        let bowl = (Roi { x0: 0, y0: 0, x1: 4, y1: 4 }, [1.5, 1.5]);
+        let both = m.one_instance(Instance::Objects, &heat, focus, &[bowl]);
+        assert_eq!((both.count(), both.at(0, 0), both.at(18, 4), both.at(10, 8)), (19, true, true, false));
+        // A prop whose rectangle holds no component (or only the speckle) adds nothing, however
+        // near its pixel is to one: clutter outside every object's place stays out.
+        let empty = (Roi { x0: 5, y0: 0, x1: 9, y1: 4 }, [4.5, 1.5]);
+        let speckled = (Roi { x0: 9, y0: 7, x1: 12, y1: 10 }, [10.5, 8.5]);
+        assert_eq!(m.one_instance(Instance::Objects, &heat, focus, &[empty, speckled]).count(), 10);
     }
 }

@@ -296,8 +296,8 @@ impl Pipeline {
     /// `masks` in the workspace's region (`affordance_roi`), the first `object_prompts` masks
     /// (the task object's parts) then cut down to one instance by `config.instance`
     /// (`Nearest` measures from the workspace's focus, or the frame's centre without a
-    /// workspace). Target prompts' masks stay whole: they are props' regions, and one of them
-    /// is many pieces (sweep's crumbs).
+    /// workspace; `Objects` adds the workspace's props). Target prompts' masks stay whole:
+    /// they are props' regions, and one of them is many pieces (sweep's crumbs).
     fn masks_in(&mut self, obs: &Observation, prompts: &[String], object_prompts: usize, workspace: Option<&Workspace>) -> Result<(Vec<Heatmap>, Vec<Mask>)> {
         let (hs, ms_) = self.masks(obs, prompts, Self::affordance_roi(obs, workspace))?;
         let rule = self.config.instance;
@@ -306,7 +306,8 @@ impl Pipeline {
         }
         let (w, h) = (obs.frame.width, obs.frame.height);
         let focus = workspace.and_then(|ws| ws.focus_pixel(&obs.camera)).unwrap_or([w as f32 / 2.0, h as f32 / 2.0]);
-        let ms_ = ms_.into_iter().zip(&hs).enumerate().map(|(i, (m, hm))| if i < object_prompts { m.one_instance(rule, &hm.data, focus) } else { m }).collect();
+        let props = workspace.map_or(Vec::new(), |ws| ws.prop_regions(&obs.camera, w, h));
+        let ms_ = ms_.into_iter().zip(&hs).enumerate().map(|(i, (m, hm))| if i < object_prompts { m.one_instance(rule, &hm.data, focus, &props) } else { m }).collect();
         Ok((hs, ms_))
     }
 
@@ -557,6 +558,19 @@ mod tests {
         let c = PipelineConfig { privileged: true, privileged_subset: Some(PrivilegedSubset::Object), ..Default::default() };
         let back: PipelineConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
         assert_eq!(back.privileged_subset, Some(PrivilegedSubset::Object));
+    }
+
+    #[test]
+    fn a_config_without_the_mask_rule_reads_as_the_whole_mask_and_the_default_writes_its_rule() {
+        // A checkpoint written before the rule existed made its keypoints from the whole mask,
+        // so it must keep doing so; the default (nearest) is written out, the paper's is not.
+        let mut old = serde_json::to_value(PipelineConfig::default()).unwrap();
+        assert_eq!(old["instance"], "nearest");
+        old.as_object_mut().unwrap().remove("instance");
+        let read: PipelineConfig = serde_json::from_value(old).unwrap();
+        assert_eq!(read.instance, Instance::All);
+        assert!(!serde_json::to_string(&read).unwrap().contains("instance"));
+        assert_eq!(PipelineConfig { instance: read.instance, ..Default::default() }, read);
     }
 
     #[test]

@@ -124,7 +124,7 @@ impl Roi {
 /// Where a task's objects stand: an axis-aligned box in the robot's base frame (the table
 /// region the objects are placed in, grown by the objects' reach and height). Stored with the
 /// reference so that a policy's evaluation and deployment look where its training looked.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Workspace {
     pub min: [f64; 3],
     pub max: [f64; 3],
@@ -133,6 +133,11 @@ pub struct Workspace {
     /// it existed (the box's centre stands in) and left out of the file then.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub focus: Option<[f64; 3]>,
+    /// Where each of the task's other objects (its props) stands: the box round its boxes over
+    /// the same placements, `[min, max]`, for `Instance::Objects`; absent in references made
+    /// before it existed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub props: Vec<[[f64; 3]; 2]>,
 }
 
 /// The 8 corners of the axis-aligned box `[lo, hi]`.
@@ -143,18 +148,35 @@ pub fn box_corners(lo: [f64; 3], hi: [f64; 3]) -> [Point3<f64>; 8] {
     })
 }
 
+/// The image rectangle holding the projection of the box `[lo, hi]` (the whole image when a
+/// corner lies behind the camera, where the projection is unbounded).
+fn box_roi(lo: [f64; 3], hi: [f64; 3], camera: &Camera, width: u32, height: u32) -> Roi {
+    let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for corner in box_corners(lo, hi) {
+        let Some(p) = camera.project(&corner) else { return Roi::full(width, height) };
+        (u0, v0, u1, v1) = (u0.min(p.u), v0.min(p.v), u1.max(p.u), v1.max(p.v));
+    }
+    let clip = |v: f64, n: u32| v.clamp(0.0, n as f64);
+    let r = Roi { x0: clip(u0.floor(), width) as u32, y0: clip(v0.floor(), height) as u32, x1: clip(u1.ceil(), width) as u32, y1: clip(v1.ceil(), height) as u32 };
+    if r.is_empty() { Roi::EMPTY } else { r }
+}
+
 impl Workspace {
-    /// The image rectangle holding the box's projection (the whole image when a corner lies
-    /// behind the camera, where the projection is unbounded).
+    /// The image rectangle holding the box's projection (`box_roi`).
     pub fn roi(&self, camera: &Camera, width: u32, height: u32) -> Roi {
-        let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for corner in box_corners(self.min, self.max) {
-            let Some(p) = camera.project(&corner) else { return Roi::full(width, height) };
-            (u0, v0, u1, v1) = (u0.min(p.u), v0.min(p.v), u1.max(p.u), v1.max(p.v));
-        }
-        let clip = |v: f64, n: u32| v.clamp(0.0, n as f64);
-        let r = Roi { x0: clip(u0.floor(), width) as u32, y0: clip(v0.floor(), height) as u32, x1: clip(u1.ceil(), width) as u32, y1: clip(v1.ceil(), height) as u32 };
-        if r.is_empty() { Roi::EMPTY } else { r }
+        box_roi(self.min, self.max, camera, width, height)
+    }
+
+    /// Each prop's rectangle (its box projected) and pixel (the box's centre projected), for
+    /// `Instance::Objects`; a prop whose centre is behind the camera is left out.
+    pub fn prop_regions(&self, camera: &Camera, width: u32, height: u32) -> Vec<(Roi, [f32; 2])> {
+        self.props
+            .iter()
+            .filter_map(|&[lo, hi]| {
+                let c = camera.project(&Point3::new(0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), 0.5 * (lo[2] + hi[2])))?;
+                Some((box_roi(lo, hi, camera, width, height), [c.u as f32, c.v as f32]))
+            })
+            .collect()
     }
 
     /// The pixel the task's object is expected at: `focus` (or the box's centre) projected;
@@ -196,14 +218,18 @@ mod tests {
         // Camera at the origin looking along +z (OpenCV axes): u = f x / z + c.
         let k = Intrinsics { width: 100, height: 80, fx: 50.0, fy: 50.0, cx: 50.0, cy: 40.0 };
         let cam = Camera { pose: crate::math::Iso::identity(), intrinsics: k, near: 0.01, far: 10.0 };
-        let ws = Workspace { min: [-0.2, -0.1, 1.0], max: [0.2, 0.1, 2.0], focus: None };
+        let ws = Workspace { min: [-0.2, -0.1, 1.0], max: [0.2, 0.1, 2.0], focus: None, props: vec![] };
         // Extremes at the near face: u = 50 ± 10, v = 40 ± 5.
         assert_eq!(ws.roi(&cam, 100, 80), Roi { x0: 40, y0: 35, x1: 60, y1: 45 });
-        let behind = Workspace { min: [-0.2, -0.1, -1.0], max: [0.2, 0.1, 2.0], focus: None };
+        let behind = Workspace { min: [-0.2, -0.1, -1.0], max: [0.2, 0.1, 2.0], focus: None, props: vec![] };
         assert_eq!(behind.roi(&cam, 100, 80), Roi::full(100, 80));
         // The focus (or the box's centre, (0, 0, 1.5)) projects by u = 50 + 50 x / z.
         assert_eq!(ws.focus_pixel(&cam), Some([50.0, 40.0]));
-        let aimed = Workspace { focus: Some([0.3, 0.0, 1.5]), ..ws };
+        let aimed = Workspace { focus: Some([0.3, 0.0, 1.5]), ..ws.clone() };
         assert_eq!(aimed.focus_pixel(&cam), Some([60.0, 40.0]));
+        // A prop's box [0.1, 0.3] x [-0.1, 0.1] at z = 1: u in [55, 65], v in [35, 45], centre
+        // (60, 40); one behind the camera is left out.
+        let with_props = Workspace { props: vec![[[0.1, -0.1, 1.0], [0.3, 0.1, 1.0]], [[0.0, 0.0, -1.0], [0.1, 0.1, -1.0]]], ..ws };
+        assert_eq!(with_props.prop_regions(&cam, 100, 80), vec![(Roi { x0: 55, y0: 35, x1: 65, y1: 45 }, [60.0, 40.0])]);
     }
 }
