@@ -155,7 +155,8 @@ enum Command {
         full_frame: bool,
         /// Which instances of each object prompt's mask the keypoints come from: `nearest`
         /// (the connected component nearest the task object's place), `all` (the paper's
-        /// whole mask) or `largest` (the component with the most heatmap mass).
+        /// whole mask), `largest` (the component with the most heatmap mass) or `objects`
+        /// (nearest's component and each prop's own).
         #[arg(long, value_enum, default_value_t = keypoints::Instance::Nearest)]
         mask_instance: keypoints::Instance,
         #[arg(long)]
@@ -294,7 +295,8 @@ enum Command {
         layers: usize,
         /// Which instances of each object prompt's mask the keypoints come from: `nearest`
         /// (the connected component nearest the task object's place), `all` (the paper's
-        /// whole mask) or `largest` (the component with the most heatmap mass).
+        /// whole mask), `largest` (the component with the most heatmap mass) or `objects`
+        /// (nearest's component and each prop's own).
         #[arg(long, value_enum, default_value_t = keypoints::Instance::Nearest)]
         mask_instance: keypoints::Instance,
         /// Weight of the gate's concentration Σ w² (1 / K_eff) in the training loss: a gate
