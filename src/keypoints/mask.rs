@@ -286,14 +286,18 @@ mod tests {
         assert!(mask_of(3, 3, &[]).components().is_empty());
     }
 
-    #[test]
-    fn one_instance_keeps_the_nearest_or_the_heaviest_component() {
-        // A 3x3 block at the left (9 px), a 2x5 bar at the right (10 px), a speckle pixel
-        // beside the focus.
+    /// A 20x10 mask: a 3x3 block at the left (9 px), a 2x5 bar at the right (10 px) and a
+    /// speckle pixel at (10, 8).
+    fn block_bar_speckle() -> Mask {
         let mut on: Vec<(u32, u32)> = (0..3).flat_map(|x| (0..3).map(move |y| (x, y))).collect();
         on.extend((0..2).flat_map(|x| (0..5).map(move |y| (17 + x, y))));
         on.push((10, 8));
-        let m = mask_of(20, 10, &on);
+        mask_of(20, 10, &on)
+    }
+
+    #[test]
+    fn one_instance_keeps_the_nearest_or_the_heaviest_component() {
+        let m = block_bar_speckle();
         let heat: Vec<f32> = m.data.iter().enumerate().map(|(i, &v)| if !v { 0.0 } else if i % 20 < 5 { 1.0 } else { 0.5 }).collect();
         assert_eq!(m.one_instance(Instance::All, &heat, [0.0, 0.0], &[]), m);
         // Nearest the focus at (12, 8): the bar (its pixel (17, 4) is 6.4 px away, the block's
@@ -312,11 +316,8 @@ mod tests {
 
     #[test]
     fn one_component_per_object_adds_each_props_own_component() {
-        // The block (left), the bar (right) and a speckle as above; the object's focus by the bar.
-        let mut on: Vec<(u32, u32)> = (0..3).flat_map(|x| (0..3).map(move |y| (x, y))).collect();
-        on.extend((0..2).flat_map(|x| (0..5).map(move |y| (17 + x, y))));
-        on.push((10, 8));
-        let m = mask_of(20, 10, &on);
+        // The object's focus by the bar.
+        let m = block_bar_speckle();
         let heat = vec![1.0; 200];
         let focus = [12.5, 8.5];
         // Without props it is `Nearest`; with a prop over the block, the block joins the bar.
