@@ -137,7 +137,8 @@ pub enum Instance {
     /// One component per task object: `Nearest`'s, and for each prop the component nearest
     /// the prop's expected place among those with a pixel in its expected rectangle
     /// (`Workspace::props`), so a prop that affords the prompt too (stir's bowl rim) keeps
-    /// its keypoints while clutter, in no object's place, still loses them.
+    /// its keypoints. Clutter standing inside a prop's rectangle is kept as well, which cost
+    /// it under clutter on validation seeds (stop 50), so it is not the default.
     Objects,
 }
 
