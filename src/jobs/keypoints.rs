@@ -79,13 +79,13 @@ pub fn workspace(task: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>) 
     }
     let finite = |b: &([f64; 3], [f64; 3])| b.0.iter().chain(&b.1).all(|v| v.is_finite());
     let props: Vec<[[f64; 3]; 2]> = props.into_iter().filter(finite).map(|(lo, hi)| [lo, hi]).collect();
-    let (mut lo, mut hi) = main;
-    for [plo, phi] in &props {
-        for k in 0..3 {
-            (lo[k], hi[k]) = (lo[k].min(plo[k]), hi[k].max(phi[k]));
-        }
+    let mut all = main;
+    for &[plo, phi] in &props {
+        grow(&mut all, &plo.into());
+        grow(&mut all, &phi.into());
     }
-    if !finite(&(lo, hi)) {
+    let (lo, hi) = all;
+    if !finite(&all) {
         return Err(Error::invalid(&task.config().source, "objects", "the task's reset put no object with geometry in the world"));
     }
     let focus = finite(&main).then(|| std::array::from_fn(|k| 0.5 * (main.0[k] + main.1[k])));
