@@ -140,6 +140,11 @@ pub enum Instance {
     /// its keypoints. Clutter standing inside a prop's rectangle is kept as well, which cost
     /// it under clutter on validation seeds (stop 50), so it is not the default.
     Objects,
+    /// `Objects` with two changes: a prop's component is kept only for the prompts whose
+    /// reference-frame mask covered that prop (stir's bowl affords `stir`; kick's ball affords
+    /// no `hold`, so clutter beside it stays out), and components are joined across gaps of up
+    /// to `GAP - 1` pixels (a knife's 1–2 px blade comes out of the quantile in pieces).
+    Referenced,
 }
 
 impl Instance {
@@ -153,6 +158,7 @@ impl Instance {
             Instance::Nearest => "nearest",
             Instance::Largest => "largest",
             Instance::Objects => "objects",
+            Instance::Referenced => "referenced",
         }
     }
 }
@@ -161,11 +167,20 @@ impl Instance {
 /// heatmap); they are kept only when every component is that small.
 const SPECKLE: usize = 4;
 
+/// `Instance::Referenced` joins pixels up to this far apart (a one-pixel gap).
+const GAP: i64 = 2;
+
 impl Mask {
     /// 8-connected components, as lists of pixel indices in the order of their first pixel
     /// (row-major), each list in breadth-first order. A flood fill over a bool grid: a crate
     /// for image processing (`imageproc`) would bring a font and codec stack for these lines.
     pub fn components(&self) -> Vec<Vec<usize>> {
+        self.linked(1)
+    }
+
+    /// `components` with pixels up to `reach` apart (Chebyshev) in one component: 1 is
+    /// 8-connectivity, 2 also bridges a one-pixel gap.
+    pub fn linked(&self, reach: i64) -> Vec<Vec<usize>> {
         let (w, h) = (self.width as i64, self.height as i64);
         let mut seen = vec![false; self.data.len()];
         let mut out = Vec::new();
@@ -180,7 +195,7 @@ impl Mask {
                 let i = comp[head];
                 head += 1;
                 let (x, y) = (i as i64 % w, i as i64 / w);
-                for (dx, dy) in [(-1, -1), (0, -1), (1, -1), (-1, 0), (1, 0), (-1, 1), (0, 1), (1, 1)] {
+                for (dx, dy) in (-reach..=reach).flat_map(|dy| (-reach..=reach).map(move |dx| (dx, dy))) {
                     let (nx, ny) = (x + dx, y + dy);
                     if nx < 0 || ny < 0 || nx >= w || ny >= h {
                         continue;
@@ -201,32 +216,23 @@ impl Mask {
     /// heatmap the mask came from (for `Largest`), `focus` the pixel `Nearest` measures from,
     /// `props` each prop's rectangle and pixel (for `Objects`). Ties go to the component found
     /// first, so the choice is deterministic.
+    /// For `Referenced` the caller passes only the props the reference frame's mask covered
+    /// (`covered_props`).
     pub fn one_instance(&self, rule: Instance, heat: &[f32], focus: [f32; 2], props: &[(Roi, [f32; 2])]) -> Mask {
         if rule == Instance::All {
             return self.clone();
         }
-        let comps = self.components();
-        let big: Vec<&Vec<usize>> = comps.iter().filter(|c| c.len() >= SPECKLE).collect();
-        let pool: Vec<&Vec<usize>> = if big.is_empty() { comps.iter().collect() } else { big };
-        let w = self.width as usize;
-        let distance = |c: &Vec<usize>, f: [f32; 2]| -> f64 {
-            c.iter().map(|&i| ((i % w) as f64 + 0.5 - f[0] as f64).hypot((i / w) as f64 + 0.5 - f[1] as f64)).fold(f64::INFINITY, f64::min)
-        };
-        // The smallest score among the components `keep` admits; `min_by` keeps the first of
-        // equal minima.
-        let pick = |score: &dyn Fn(&Vec<usize>) -> f64, keep: &dyn Fn(&Vec<usize>) -> bool| {
-            pool.iter().copied().filter(|c| keep(c)).map(|c| (score(c), c)).min_by(|a, b| a.0.total_cmp(&b.0)).map(|(_, c)| c)
-        };
+        let comps = self.linked(if rule == Instance::Referenced { GAP } else { 1 });
+        let pick = Picker::new(&comps, self.width as usize);
         let mut kept: Vec<&Vec<usize>> = Vec::new();
         match rule {
             // Negated mass: the smallest score wins.
-            Instance::Largest => kept.extend(pick(&|c| -c.iter().map(|&i| heat.get(i).copied().unwrap_or(0.0) as f64).sum::<f64>(), &|_| true)),
-            _ => kept.extend(pick(&|c| distance(c, focus), &|_| true)),
+            Instance::Largest => kept.extend(pick.best(&|c| -c.iter().map(|&i| heat.get(i).copied().unwrap_or(0.0) as f64).sum::<f64>(), &|_| true)),
+            _ => kept.extend(pick.nearest(focus, &|_| true)),
         }
-        if rule == Instance::Objects {
+        if matches!(rule, Instance::Objects | Instance::Referenced) {
             for (roi, f) in props {
-                let inside = |c: &Vec<usize>| c.iter().any(|&i| roi.contains((i % w) as u32, (i / w) as u32));
-                kept.extend(pick(&|c| distance(c, *f), &inside));
+                kept.extend(pick.nearest(*f, &|c| pick.touches(c, roi)));
             }
         }
         let mut data = vec![false; self.data.len()];
@@ -234,6 +240,45 @@ impl Mask {
             data[i] = true;
         }
         Mask { width: self.width, height: self.height, data }
+    }
+
+    /// The props (indices into `props`) whose rectangle holds a component of this mask other
+    /// than the task object's (`Referenced`'s nearest to `focus`): what a reference frame's
+    /// whole mask says each prop affords.
+    pub fn covered_props(&self, focus: [f32; 2], props: &[(Roi, [f32; 2])]) -> Vec<usize> {
+        let comps = self.linked(GAP);
+        let pick = Picker::new(&comps, self.width as usize);
+        let own = pick.nearest(focus, &|_| true);
+        (0..props.len()).filter(|&j| pick.pool.iter().any(|&c| Some(c) != own && pick.touches(c, &props[j].0))).collect()
+    }
+}
+
+/// Chooses among a mask's components, ignoring speckle unless nothing else is there.
+struct Picker<'a> {
+    pool: Vec<&'a Vec<usize>>,
+    width: usize,
+}
+
+impl<'a> Picker<'a> {
+    fn new(comps: &'a [Vec<usize>], width: usize) -> Self {
+        let big: Vec<&Vec<usize>> = comps.iter().filter(|c| c.len() >= SPECKLE).collect();
+        Picker { pool: if big.is_empty() { comps.iter().collect() } else { big }, width }
+    }
+
+    /// The component with the smallest score among those `keep` admits; `min_by` keeps the
+    /// first of equal minima, so the choice is deterministic.
+    fn best(&self, score: &dyn Fn(&Vec<usize>) -> f64, keep: &dyn Fn(&Vec<usize>) -> bool) -> Option<&'a Vec<usize>> {
+        self.pool.iter().copied().filter(|c| keep(c)).map(|c| (score(c), c)).min_by(|a, b| a.0.total_cmp(&b.0)).map(|(_, c)| c)
+    }
+
+    /// The admitted component with a pixel nearest `f`.
+    fn nearest(&self, f: [f32; 2], keep: &dyn Fn(&Vec<usize>) -> bool) -> Option<&'a Vec<usize>> {
+        let w = self.width;
+        self.best(&|c| c.iter().map(|&i| ((i % w) as f64 + 0.5 - f[0] as f64).hypot((i / w) as f64 + 0.5 - f[1] as f64)).fold(f64::INFINITY, f64::min), keep)
+    }
+
+    fn touches(&self, c: &[usize], roi: &Roi) -> bool {
+        c.iter().any(|&i| roi.contains((i % self.width) as u32, (i / self.width) as u32))
     }
 }
 
@@ -331,5 +376,36 @@ mod tests {
         let empty = (Roi { x0: 5, y0: 0, x1: 9, y1: 4 }, [4.5, 1.5]);
         let speckled = (Roi { x0: 9, y0: 7, x1: 12, y1: 10 }, [10.5, 8.5]);
         assert_eq!(m.one_instance(Instance::Objects, &heat, focus, &[empty, speckled]).count(), 10);
+    }
+
+    #[test]
+    fn linked_components_bridge_a_one_pixel_gap_and_no_wider() {
+        // A thin blade in three pieces: columns 0–3, 5–7 (one-pixel gap) and 10–12 (two).
+        let blade = mask_of(14, 3, &[(0, 1), (1, 1), (2, 1), (3, 1), (5, 1), (6, 1), (7, 1), (10, 1), (11, 1), (12, 1)]);
+        assert_eq!(blade.components().len(), 3);
+        let sizes: Vec<usize> = blade.linked(2).iter().map(Vec::len).collect();
+        assert_eq!(sizes, vec![7, 3]);
+        assert_eq!(blade.linked(3).len(), 1);
+        // `Referenced` keeps both bridged pieces where `Nearest` keeps one.
+        let heat = vec![1.0; 42];
+        assert_eq!(blade.one_instance(Instance::Nearest, &heat, [0.5, 1.5], &[]).count(), 4);
+        assert_eq!(blade.one_instance(Instance::Referenced, &heat, [0.5, 1.5], &[]).count(), 7);
+    }
+
+    #[test]
+    fn a_reference_mask_names_the_props_it_covers_and_only_those_join() {
+        // The object's component is the bar (focus beside it); a prop over the block is
+        // covered, a prop over empty ground or the bar itself is not.
+        let m = block_bar_speckle();
+        let focus = [12.5, 8.5];
+        let bowl = (Roi { x0: 0, y0: 0, x1: 4, y1: 4 }, [1.5, 1.5]);
+        let empty = (Roi { x0: 5, y0: 0, x1: 9, y1: 4 }, [6.5, 1.5]);
+        let under_bar = (Roi { x0: 15, y0: 0, x1: 20, y1: 6 }, [17.5, 2.5]);
+        assert_eq!(m.covered_props(focus, &[empty, bowl, under_bar]), vec![1]);
+        // Given the covered prop, `Referenced` keeps the block and the bar, as `Objects` does;
+        // given none (a prompt that covered no prop), only the bar, whatever stands by a prop.
+        let heat = vec![1.0; 200];
+        assert_eq!(m.one_instance(Instance::Referenced, &heat, focus, &[bowl]), m.one_instance(Instance::Objects, &heat, focus, &[bowl]));
+        assert_eq!(m.one_instance(Instance::Referenced, &heat, focus, &[]).count(), 10);
     }
 }

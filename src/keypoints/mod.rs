@@ -203,6 +203,10 @@ pub struct Reference {
     /// anchors each); left out of the file when there are none.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub targets: Vec<String>,
+    /// Per object prompt, the workspace's props its mask covered in the reference frame
+    /// (`Instance::Referenced`); left out of the file when the rule is another.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub covered: Vec<Vec<usize>>,
 }
 
 /// The keypoints of one step: K object points then the end-effector points, in pixels.
@@ -298,17 +302,32 @@ impl Pipeline {
     /// (`Nearest` measures from the workspace's focus, or the frame's centre without a
     /// workspace; `Objects` adds the workspace's props). Target prompts' masks stay whole:
     /// they are props' regions, and one of them is many pieces (sweep's crumbs).
-    fn masks_in(&mut self, obs: &Observation, prompts: &[String], object_prompts: usize, workspace: Option<&Workspace>) -> Result<(Vec<Heatmap>, Vec<Mask>)> {
+    ///
+    /// `Referenced` keeps, per object prompt, the props listed in `covered` (the reference's);
+    /// with `None` (making the reference) it finds them in this frame's whole masks. The lists
+    /// used come back third.
+    fn masks_in(&mut self, obs: &Observation, prompts: &[String], object_prompts: usize, workspace: Option<&Workspace>, covered: Option<&[Vec<usize>]>) -> Result<(Vec<Heatmap>, Vec<Mask>, Vec<Vec<usize>>)> {
         let (hs, ms_) = self.masks(obs, prompts, Self::affordance_roi(obs, workspace))?;
         let rule = self.config.instance;
         if rule.is_all() {
-            return Ok((hs, ms_));
+            return Ok((hs, ms_, Vec::new()));
         }
         let (w, h) = (obs.frame.width, obs.frame.height);
         let focus = workspace.and_then(|ws| ws.focus_pixel(&obs.camera)).unwrap_or([w as f32 / 2.0, h as f32 / 2.0]);
         let props = workspace.map_or(Vec::new(), |ws| ws.prop_regions(&obs.camera, w, h));
-        let ms_ = ms_.into_iter().zip(&hs).enumerate().map(|(i, (m, hm))| if i < object_prompts { m.one_instance(rule, &hm.data, focus, &props) } else { m }).collect();
-        Ok((hs, ms_))
+        let covered: Vec<Vec<usize>> = match (rule, covered) {
+            (Instance::Referenced, Some(c)) => c.to_vec(),
+            (Instance::Referenced, None) => ms_.iter().take(object_prompts).map(|m| m.covered_props(focus, &props)).collect(),
+            _ => Vec::new(),
+        };
+        let props_for = |i: usize| -> Vec<(Roi, [f32; 2])> {
+            match rule {
+                Instance::Referenced => covered.get(i).map_or(Vec::new(), |js| js.iter().filter_map(|&j| props.get(j).copied()).collect()),
+                _ => props.clone(),
+            }
+        };
+        let ms_ = ms_.into_iter().zip(&hs).enumerate().map(|(i, (m, hm))| if i < object_prompts { m.one_instance(rule, &hm.data, focus, &props_for(i)) } else { m }).collect();
+        Ok((hs, ms_, covered))
     }
 
     /// Where the affordance stage looks: the projection of the reference's workspace, or the
@@ -354,8 +373,13 @@ impl Pipeline {
         let all: Vec<String> = prompts.iter().chain(targets).cloned().collect();
         let prompts = &all[..];
         let (w, h) = (obs.frame.width, obs.frame.height);
+        let mut covered = Vec::new();
         let groups: Vec<(String, Mask)> = match st {
-            Strategy::Afford2act | Strategy::HandPicked => prompts.iter().cloned().zip(self.masks_in(obs, prompts, n_prompts, workspace.as_ref())?.1).collect(),
+            Strategy::Afford2act | Strategy::HandPicked => {
+                let (_, ms_, c) = self.masks_in(obs, prompts, n_prompts, workspace.as_ref(), None)?;
+                covered = c;
+                prompts.iter().cloned().zip(ms_).collect()
+            }
             Strategy::DinoOnly => vec![("image".into(), strategy::full(w, h))],
             Strategy::DetectorFeatures | Strategy::DetectorGrid => vec![(category.to_string(), strategy::detect(obs, category)?.0)],
             Strategy::SegmenterFeatures => vec![(category.to_string(), strategy::segment(obs, category)?)],
@@ -384,6 +408,7 @@ impl Pipeline {
             backend: format!("{}+{}", self.affordance.name(), self.features.name()),
             workspace,
             targets: targets.to_vec(),
+            covered,
         })
     }
 
@@ -402,7 +427,10 @@ impl Pipeline {
         let (w, h) = (obs.frame.width, obs.frame.height);
         let t = Instant::now();
         let (heatmaps, masks): (Vec<Heatmap>, Vec<Mask>) = match reference.strategy {
-            Strategy::Afford2act => self.masks_in(obs, &reference.prompts, reference.prompts.len().saturating_sub(reference.targets.len()), reference.workspace.as_ref())?,
+            Strategy::Afford2act => {
+                let (hs, ms_, _) = self.masks_in(obs, &reference.prompts, reference.prompts.len().saturating_sub(reference.targets.len()), reference.workspace.as_ref(), Some(&reference.covered))?;
+                (hs, ms_)
+            }
             Strategy::HandPicked => (Vec::new(), reference.groups.iter().map(|_| strategy::full(w, h)).collect()),
             Strategy::DinoOnly => (Vec::new(), vec![strategy::full(w, h)]),
             Strategy::DetectorFeatures | Strategy::DetectorGrid => (Vec::new(), vec![strategy::detect(obs, &reference.category)?.0]),
@@ -597,14 +625,14 @@ mod tests {
         // frame's centre (16, 16), nearer the dim blob at (20..24)².
         let mut pipe = Pipeline::oracle(PipelineConfig { floor: 0.0, instance: Instance::Nearest, ..Default::default() }, "lk").unwrap();
         pipe.affordance = Box::new(TwoBlobs);
-        let (_, m) = pipe.masks_in(&obs, &["part".into(), "target".into()], 1, None).unwrap();
+        let (_, m, _) = pipe.masks_in(&obs, &["part".into(), "target".into()], 1, None, None).unwrap();
         assert_eq!((m[0].count(), m[0].at(21, 21), m[0].at(5, 5)), (16, true, false));
         assert_eq!(m[1].count(), 32);
         pipe.config.instance = Instance::Largest;
-        let (_, m) = pipe.masks_in(&obs, &["part".into()], 1, None).unwrap();
+        let (_, m, _) = pipe.masks_in(&obs, &["part".into()], 1, None, None).unwrap();
         assert_eq!((m[0].count(), m[0].at(5, 5)), (16, true));
         pipe.config.instance = Instance::All;
-        assert_eq!(pipe.masks_in(&obs, &["part".into()], 1, None).unwrap().1[0].count(), 32);
+        assert_eq!(pipe.masks_in(&obs, &["part".into()], 1, None, None).unwrap().1[0].count(), 32);
     }
 
     #[test]
