@@ -6,6 +6,11 @@ the test over all tasks at once: episodes are paired by (task, split, seed), and
 exact test (two-sided) is run on the discordant pairs of each arm against the control.
 
     python3 scripts/pooled_pairs.py results/validation/method/episodes.jsonl [--control default]
+
+Several files are read as one (an arm run later paired with a control stored before), and
+`--margin M` adds a non-inferiority column: with w pairs won and l lost of n, d = (w - l) / n,
+var = (w + l) / n^2 - d^2 / n, and the arm is non-inferior if d - 1.645 sqrt(var) > -M
+(its one-sided 95 % lower bound within M of the control).
 """
 import argparse
 import json
@@ -22,17 +27,20 @@ def mcnemar_exact(wins: int, losses: int) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("episodes")
-    ap.add_argument("--control", default=None, help="the control arm (default: the first arm in the file)")
+    ap.add_argument("episodes", nargs="+")
+    ap.add_argument("--control", default=None, help="the control arm (default: the first arm read)")
+    ap.add_argument("--margin", type=float, default=None, help="non-inferiority margin, a share (0.05 = 5 points)")
     a = ap.parse_args()
     success, arms = {}, OrderedDict()
-    with open(a.episodes) as f:
-        for line in f:
-            r = json.loads(line)
-            arms.setdefault(r["variant"], None)
-            success[(r["task"], r["variant"], r["split"], r["seed"])] = bool(r["success"])
+    for path in a.episodes:
+        with open(path) as f:
+            for line in f:
+                r = json.loads(line)
+                arms.setdefault(r["variant"], None)
+                success[(r["task"], r["variant"], r["split"], r["seed"])] = bool(r["success"])
     control = a.control or next(iter(arms))
-    print(f"| arm | successes | control | wins | losses | McNemar p |\n|---|---:|---:|---:|---:|---:|")
+    extra = ("", "") if a.margin is None else (f" | d | lower bound | non-inferior (margin {a.margin:g}) |", "---:|---:|---|")
+    print(f"| arm | successes | control | wins | losses | McNemar p{extra[0]}\n|---|---:|---:|---:|---:|---:|{extra[1]}")
     for arm in arms:
         if arm == control:
             continue
@@ -42,13 +50,18 @@ def main() -> None:
                 continue
             base = success.get((task, control, split, seed))
             if base is None:
-                raise SystemExit(f"{a.episodes}: {task} {split} seed {seed} has no '{control}' episode to pair with")
+                raise SystemExit(f"{', '.join(a.episodes)}: {task} {split} seed {seed} has no '{control}' episode to pair with")
             n += 1
             s += ok
             c += base
             wins += ok and not base
             losses += base and not ok
-        print(f"| {arm} | {s}/{n} | {c}/{n} | {wins} | {losses} | {mcnemar_exact(wins, losses):.2g} |")
+        row = f"| {arm} | {s}/{n} | {c}/{n} | {wins} | {losses} | {mcnemar_exact(wins, losses):.2g} |"
+        if a.margin is not None:
+            d = (wins - losses) / n
+            lower = d - 1.645 * math.sqrt(max((wins + losses) / n**2 - d * d / n, 0.0))
+            row += f" {d:+.3f} | {lower:+.3f} | {'yes' if lower > -a.margin else 'no'} |"
+        print(row)
 
 
 if __name__ == "__main__":
