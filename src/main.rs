@@ -153,11 +153,12 @@ enum Command {
         /// Look for the affordance in the whole frame, not in the task's workspace.
         #[arg(long)]
         full_frame: bool,
-        /// Which instances of each object prompt's mask the keypoints come from: `nearest`
-        /// (the connected component nearest the task object's place), `all` (the paper's
-        /// whole mask), `largest` (the component with the most heatmap mass) or `objects`
-        /// (nearest's component and each prop's own).
-        #[arg(long, value_enum, default_value_t = keypoints::Instance::Nearest)]
+        /// Which instances of each object prompt's mask the keypoints come from:
+        /// `referenced` (the component nearest the task object's place, one-pixel gaps
+        /// bridged, and the props the reference frame's mask covered), `nearest` (that
+        /// component alone), `all` (the paper's whole mask), `largest` (the component with the
+        /// most heatmap mass) or `objects` (nearest's component and each prop's own).
+        #[arg(long, value_enum, default_value_t = keypoints::Instance::Referenced)]
         mask_instance: keypoints::Instance,
         #[arg(long)]
         eval: bool,
@@ -293,11 +294,12 @@ enum Command {
         /// Transformer layers over the keypoint tokens (the paper's small transformer: 1).
         #[arg(long, default_value_t = 1)]
         layers: usize,
-        /// Which instances of each object prompt's mask the keypoints come from: `nearest`
-        /// (the connected component nearest the task object's place), `all` (the paper's
-        /// whole mask), `largest` (the component with the most heatmap mass) or `objects`
-        /// (nearest's component and each prop's own).
-        #[arg(long, value_enum, default_value_t = keypoints::Instance::Nearest)]
+        /// Which instances of each object prompt's mask the keypoints come from:
+        /// `referenced` (the component nearest the task object's place, one-pixel gaps
+        /// bridged, and the props the reference frame's mask covered), `nearest` (that
+        /// component alone), `all` (the paper's whole mask), `largest` (the component with the
+        /// most heatmap mass) or `objects` (nearest's component and each prop's own).
+        #[arg(long, value_enum, default_value_t = keypoints::Instance::Referenced)]
         mask_instance: keypoints::Instance,
         /// Weight of the gate's concentration Σ w² (1 / K_eff) in the training loss: a gate
         /// that collapses onto a few tokens pays for it (0 = the paper's loss).

@@ -278,35 +278,51 @@ fn the_task_workspace_holds_every_instances_affordance_parts_and_cuts_the_robot_
     }
 }
 
+/// First-frame keypoints, over six unseen resets of `scene`, that land on an object whose name
+/// starts with `prefix`, under the mask rule `instance` (the reference from `t`'s own scene).
+fn keypoints_on(t: &Arc<dyn Task>, scene: &SceneConfig, robot: &Arc<Robot>, instance: Instance, prefix: &str, r: &mut Renderer) -> usize {
+    let own = SceneConfig::load(&t.config().scene_path()).unwrap();
+    let mut pipe = Pipeline::oracle(PipelineConfig { instance, ..Default::default() }, "oracle").unwrap();
+    let (reference, _) = kpeval::reference(t, &own, robot, &mut pipe, r).unwrap();
+    (0..6u64)
+        .map(|seed| {
+            let (world, _, _) = episode::reset(t, scene, robot, Split::Unseen, seed as usize % 3, 41 + seed).unwrap();
+            let mut view = SceneView::new(r, &world);
+            let obs = observe(r, &mut view, &world, true, false).unwrap();
+            let first = pipe.start(&obs, &reference).unwrap();
+            first.matches.iter().filter(|m| object_at(&obs, m.pixel).is_some_and(|o| o.starts_with(prefix))).count()
+        })
+        .sum()
+}
+
 #[test]
 fn one_mask_instance_keeps_the_keypoints_off_clutter_that_affords_the_prompt() {
     // The clutter scene draws mugs, brushes and spoons: parts that afford "hold" beside the
     // task's own. The paper's whole mask spreads the keypoints over them; the component
-    // nearest the task object's place keeps every keypoint on the task's object.
+    // nearest the task object's place, and the referenced rule (which adds only the props the
+    // reference frame's mask covered), keep every keypoint on the task's objects.
     let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
     for name in ["lift", "stir"] {
         let (t, _, robot) = setup(name);
         let scene = SceneConfig::load(&common::path("scenes/clutter.toml")).unwrap();
-        let on_clutter = |instance: Instance, r: &mut Renderer| -> usize {
-            let mut pipe = Pipeline::oracle(PipelineConfig { instance, ..Default::default() }, "oracle").unwrap();
-            let (reference, _) = kpeval::reference(&t, &scene, &robot, &mut pipe, r).unwrap();
-            (0..6u64)
-                .map(|seed| {
-                    let (world, _, _) = episode::reset(&t, &scene, &robot, Split::Unseen, seed as usize % 3, 41 + seed).unwrap();
-                    let mut view = SceneView::new(r, &world);
-                    let obs = observe(r, &mut view, &world, true, false).unwrap();
-                    let first = pipe.start(&obs, &reference).unwrap();
-                    first
-                        .matches
-                        .iter()
-                        .filter(|m| object_at(&obs, m.pixel).is_some_and(|o| o.starts_with("clutter_")))
-                        .count()
-                })
-                .sum()
-        };
-        let all = on_clutter(Instance::All, &mut r);
-        let nearest = on_clutter(Instance::Nearest, &mut r);
+        let all = keypoints_on(&t, &scene, &robot, Instance::All, "clutter_", &mut r);
         assert!(all > 0, "{name}: no keypoint on clutter with the whole mask (the scenes test nothing)");
-        assert_eq!(nearest, 0, "{name}: {nearest} keypoints on clutter with the nearest component (whole mask: {all})");
+        for rule in [Instance::Nearest, Instance::Referenced] {
+            let n = keypoints_on(&t, &scene, &robot, rule, "clutter_", &mut r);
+            assert_eq!(n, 0, "{name}: {n} keypoints on clutter with the {} rule (whole mask: {all})", rule.name());
+        }
     }
+}
+
+#[test]
+fn the_referenced_mask_keeps_the_props_its_reference_frame_covered() {
+    // Stir's bowl affords "stir": the reference frame's whole mask covers it, so the referenced
+    // rule keeps keypoints on it as the whole mask does, where the nearest component puts
+    // every "stir" keypoint on the spoon.
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let (t, scene, robot) = setup("stir");
+    let on_bowl = |rule, r: &mut Renderer| keypoints_on(&t, &scene, &robot, rule, "bowl", r);
+    let (all, nearest, referenced) = (on_bowl(Instance::All, &mut r), on_bowl(Instance::Nearest, &mut r), on_bowl(Instance::Referenced, &mut r));
+    assert_eq!(nearest, 0, "nearest keeps {nearest} keypoints on the bowl");
+    assert!(referenced > 0 && referenced == all, "referenced {referenced} keypoints on the bowl, the whole mask {all}");
 }

@@ -122,7 +122,7 @@ impl Mask {
 /// stands in view (a clutter mug's handle beside the task's mug) the K keypoints split across
 /// the two. The other rules keep one 8-connected component of the mask. The enum's own default
 /// is the paper's (what a file without the field means); `PipelineConfig::default` picks
-/// `Nearest`, the rule chosen on validation seeds.
+/// `Referenced`, the rule chosen on validation seeds (stop 51; `Nearest` at stop 50).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Instance {

@@ -94,7 +94,8 @@ pub struct PipelineConfig {
     #[serde(default, skip_serializing_if = "is_zero")]
     pub k_target: usize,
     /// Which instances of each object prompt's mask the keypoints come from: one connected
-    /// component (`Instance::Nearest`, the default since stop 50) or all of it (the paper).
+    /// component and the props the reference frame's mask covered (`Instance::Referenced`,
+    /// the default since stop 51; `Nearest` at stop 50) or all of it (the paper).
     /// Left out of the file when all, and read as all when absent: every file written before
     /// the rule existed made its keypoints from the whole mask.
     #[serde(default, skip_serializing_if = "Instance::is_all")]
@@ -139,7 +140,7 @@ fn is_zero(v: &usize) -> bool {
 
 impl Default for PipelineConfig {
     fn default() -> Self {
-        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false, privileged_subset: None, k_target: 0, instance: Instance::Nearest }
+        PipelineConfig { quantile: 0.9, floor: 0.5, smooth: 0, k_object: 15, spatial: 1.0, strategy: Strategy::Afford2act, full_frame: false, privileged: false, privileged_subset: None, k_target: 0, instance: Instance::Referenced }
     }
 }
 
@@ -591,9 +592,9 @@ mod tests {
     #[test]
     fn a_config_without_the_mask_rule_reads_as_the_whole_mask_and_the_default_writes_its_rule() {
         // A checkpoint written before the rule existed made its keypoints from the whole mask,
-        // so it must keep doing so; the default (nearest) is written out, the paper's is not.
+        // so it must keep doing so; the default (referenced) is written out, the paper's is not.
         let mut old = serde_json::to_value(PipelineConfig::default()).unwrap();
-        assert_eq!(old["instance"], "nearest");
+        assert_eq!(old["instance"], "referenced");
         old.as_object_mut().unwrap().remove("instance");
         let read: PipelineConfig = serde_json::from_value(old).unwrap();
         assert_eq!(read.instance, Instance::All);
