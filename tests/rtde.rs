@@ -68,11 +68,13 @@ fn streams_at_500_hz_for_10_s_without_a_dropped_package() {
     let out = c.setup_outputs(&["timestamp", "actual_q", "actual_qd", "actual_TCP_pose", "actual_TCP_speed", "robot_mode", "safety_status", "runtime_state"], 500.0).unwrap();
     let s = c.start(out).unwrap();
     let start = Instant::now();
-    let (mut last_count, mut last_ts, mut gaps, mut seen) = (0u64, None::<f64>, 0usize, 0usize);
-    // Poll faster than the stream: each sample is checked for a gap in the controller's
-    // timestamps (a dropped package). How late packages arrive is a timing figure, measured by
-    // `bench --suite rtde` (rtde_stream_lag_max_ms), not here: on a loaded 2-core CI machine
-    // the test threads themselves are descheduled for milliseconds.
+    let (mut last_count, mut last_ts, mut first_ts, mut gaps) = (0u64, None::<f64>, None::<f64>, 0usize);
+    // Poll faster than the stream: between two polled samples the controller's timestamps must
+    // advance by exactly one period per package counted (a dropped package leaves a gap), so
+    // the check covers every package whatever share of them the poll sees. How late packages
+    // arrive, and how many a poll sees, are timing figures, measured by `bench --suite rtde`
+    // (rtde_stream_lag_max_ms), not here: on a loaded 2-core CI machine the test threads
+    // themselves are descheduled for milliseconds.
     while start.elapsed() < Duration::from_secs(10) {
         if let Some(v) = s.latest().unwrap().filter(|v| v.count != last_count) {
             let Value::Double(ts) = v.values[0] else { panic!("timestamp type") };
@@ -82,13 +84,15 @@ fn streams_at_500_hz_for_10_s_without_a_dropped_package() {
             }
             last_count = v.count;
             last_ts = Some(ts);
-            seen += 1;
+            first_ts.get_or_insert(ts);
         }
         std::thread::sleep(Duration::from_micros(200));
     }
     let received = s.received();
     assert!((4_900..=5_100).contains(&received), "{received} packages in 10 s");
-    assert!(seen > 4_000, "polled {seen} distinct samples");
+    // The polled samples span the stream, so the gap check above covered all of it.
+    let span = last_ts.zip(first_ts).map_or(0.0, |(l, f)| l - f);
+    assert!(span > 9.0, "the polled samples span {span} s of the controller's clock");
     assert_eq!(gaps, 0, "dropped packages");
 }
 
