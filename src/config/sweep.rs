@@ -103,6 +103,11 @@ pub struct Arm {
     pub dagger_episodes: Option<usize>,
     /// Dropout on the policy's head MLP (train time).
     pub dropout: Option<f32>,
+    /// The seed of the network's initialisation, batches and noise (train time;
+    /// `TrainConfig::seed`): arms that differ only in it measure training's own variance.
+    pub train_seed: Option<u64>,
+    /// Keypoint noise in training, pixels at 224 × 224 (train time; `TrainConfig::noise_px`).
+    pub noise_px: Option<f32>,
     /// Tokens also carry their displacement since the first frame (train time;
     /// `PolicyConfig::since_start`).
     pub since_start: Option<bool>,
@@ -163,6 +168,8 @@ impl Arm {
             dagger: self.dagger.or(base.dagger),
             dagger_episodes: self.dagger_episodes.or(base.dagger_episodes),
             dropout: self.dropout.or(base.dropout),
+            train_seed: self.train_seed.or(base.train_seed),
+            noise_px: self.noise_px.or(base.noise_px),
             since_start: self.since_start.or(base.since_start),
             clock: self.clock.or(base.clock),
             confidence: self.confidence.or(base.confidence),
@@ -303,6 +310,9 @@ impl SweepSpec {
             }
             if let Some(p) = a.dropout {
                 c.range(&field("dropout"), p as f64, 0.0, 0.9)?;
+            }
+            if let Some(n) = a.noise_px {
+                c.range(&field("noise_px"), n as f64, 0.0, 20.0)?;
             }
             if let Some(v) = a.value {
                 c.finite(&field("value"), &[v])?;
