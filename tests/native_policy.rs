@@ -191,6 +191,39 @@ fn training_on_the_l1_loss_learns() {
 }
 
 #[test]
+fn training_with_averaged_weights_learns_and_keeps_the_average() {
+    use afford2act::policy::train::{self, TrainConfig};
+    let config = PolicyConfig { chunk: 1, ..PolicyConfig::default() };
+    let all = demos(&config, 40, 30);
+    let (tr, val) = train::split_demos(&all, 0.25);
+    let norm = train::fit_normalizer(&config, tr).unwrap();
+    let tc = TrainConfig { epochs: 40.0, checks: 4, ..TrainConfig::default() };
+    let (plain, s_plain) = trained_on(2, &config, &norm, tr, val, &tc);
+    let avg = TrainConfig { ema: 0.9, ..tc.clone() };
+    let (w, s) = trained_on(2, &config, &norm, tr, val, &avg);
+    let (initial, last) = (s.losses[0].1, s.val_losses.last().unwrap().1);
+    assert!(last < 0.75 * initial, "averaged validation loss {last} did not fall below 3/4 of the untrained {initial}");
+    // The average follows the same trajectory (the training losses are the iterates'), and
+    // its weights and checks are its own: apart from the last iterate's, and nearer to them
+    // than the untrained weights are.
+    assert_eq!(s.losses, s_plain.losses, "averaging changed the optimiser's path");
+    assert_ne!(w, plain, "the averaged weights are the last step's");
+    assert_ne!(s.val_losses, s_plain.val_losses, "the checks did not read the average");
+    let init = NativePolicy::from_params(&config, &KeypointPolicy::init(config.clone(), 1).unwrap().params).unwrap().weights;
+    let dist = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt();
+    assert!(dist(&w, &plain) < 0.5 * dist(&init, &plain), "the average {} from the last iterate, the start {}", dist(&w, &plain), dist(&init, &plain));
+    // A vanishing decay is the last iterate itself.
+    let (w0, _) = trained_on(2, &config, &norm, tr, val, &TrainConfig { ema: 1e-9, ..tc.clone() });
+    assert!(w0.iter().zip(&plain).all(|(a, b)| (a - b).abs() <= 1e-6 * b.abs().max(1.0)), "decay 1e-9 is not the last iterate");
+    assert_eq!(trained_on(1, &config, &norm, tr, val, &avg).0, w, "1 and 2 threads averaged different weights");
+    // The checkpoint records the decay; off, it stays out of the file.
+    assert!(serde_json::to_string(&avg).unwrap().contains("\"ema\":0.9"));
+    assert!(!serde_json::to_string(&tc).unwrap().contains("\"ema\""));
+    let mut p = KeypointPolicy::init(config.clone(), 1).unwrap();
+    assert!(train::train(&mut p, &norm, tr, val, &TrainConfig { ema: 1.0, ..tc }, &|_, _, _| {}).is_err(), "a decay of 1 never moves: refused");
+}
+
+#[test]
 fn adamw_follows_candles_update() {
     // loss = Σ c·w + ½ Σ w², gradient c + w: the same gradients on both sides, so only the
     // update rule is compared (through a model, a near-zero gradient's sign flips Adam's step).

@@ -108,6 +108,8 @@ pub struct Arm {
     pub train_seed: Option<u64>,
     /// Keypoint noise in training, pixels at 224 × 224 (train time; `TrainConfig::noise_px`).
     pub noise_px: Option<f32>,
+    /// The weights' moving-average decay (train time; `TrainConfig::ema`, 0: off).
+    pub ema: Option<f32>,
     /// Tokens also carry their displacement since the first frame (train time;
     /// `PolicyConfig::since_start`).
     pub since_start: Option<bool>,
@@ -170,6 +172,7 @@ impl Arm {
             dropout: self.dropout.or(base.dropout),
             train_seed: self.train_seed.or(base.train_seed),
             noise_px: self.noise_px.or(base.noise_px),
+            ema: self.ema.or(base.ema),
             since_start: self.since_start.or(base.since_start),
             clock: self.clock.or(base.clock),
             confidence: self.confidence.or(base.confidence),
@@ -310,6 +313,9 @@ impl SweepSpec {
             }
             if let Some(p) = a.dropout {
                 c.range(&field("dropout"), p as f64, 0.0, 0.9)?;
+            }
+            if let Some(d) = a.ema {
+                c.range(&field("ema"), d as f64, 0.0, 0.99999)?;
             }
             if let Some(n) = a.noise_px {
                 c.range(&field("noise_px"), n as f64, 0.0, 20.0)?;

@@ -84,6 +84,14 @@ pub struct TrainConfig {
     /// or `l1`. Left out of the file when `mse` (older files and cache keys stay).
     #[serde(default, skip_serializing_if = "DeltaLoss::is_mse")]
     pub loss: DeltaLoss,
+    /// Polyak averaging of the weights (an exponential moving average with this per-step
+    /// decay, warmed up as `min(ema, (1 + s) / (10 + s))`): the checks and the kept weights
+    /// are the average's, not the last step's. Why: the same demonstrations trained from
+    /// other seeds give policies far apart in closed loop (sweep 25–43 of 60,
+    /// `results/validation/train_seed/`), and the last iterate carries its last batches'
+    /// luck. 0: off (the last step's weights); left out of the file when 0.
+    #[serde(default, skip_serializing_if = "crate::policy::model::is_zero")]
+    pub ema: f32,
     pub seed: u64,
 }
 
@@ -118,6 +126,7 @@ impl Default for TrainConfig {
             gate_penalty: 0.0,
             dagger: 0,
             dagger_episodes: 0,
+            ema: 0.0,
             loss: DeltaLoss::Mse,
             seed: 0,
         }
@@ -422,6 +431,10 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
     let (mut losses, mut val_losses) = (Vec::new(), Vec::new());
     let checks: Vec<usize> = (1..=tc.checks.max(1)).map(|k| (k * steps).div_ceil(tc.checks.max(1)) - 1).collect();
     let mut best: Option<(f32, usize, Vec<f32>)> = None;
+    if !(0.0..1.0).contains(&tc.ema) {
+        return Err(Error::Runtime(format!("train.ema is {}: the averaging decay must be in [0, 1)", tc.ema)));
+    }
+    let mut ema = (tc.ema > 0.0).then(|| net.weights.clone());
     for s in 0..steps {
         // Cosine decay to a tenth: the last steps settle instead of bouncing.
         opt.lr = crate::nn::cosine_lr(tc.lr, s, steps, 0.1);
@@ -430,18 +443,36 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         if !l.is_finite() {
             return Err(Error::Runtime(format!("policy training: the loss became {l} at step {s}")));
         }
+        if let Some(avg) = ema.as_mut() {
+            let d = tc.ema.min((1 + s) as f32 / (10 + s) as f32);
+            for (a, w) in avg.iter_mut().zip(&net.weights) {
+                *a = d * *a + (1.0 - d) * w;
+            }
+        }
         let last = s + 1 == steps;
         if s % 10 == 0 || last {
             losses.push((s, l));
             progress(s, steps, l);
         }
         if val_batch.len > 0 && checks.contains(&s) {
-            let v = val_batch.loss(&net, tc.objective())?;
+            // The averaged weights are the ones checked (and kept): swapped in for the check.
+            if let Some(avg) = ema.as_mut() {
+                std::mem::swap(&mut net.weights, avg);
+            }
+            let v = val_batch.loss(&net, tc.objective());
+            let kept = (tc.keep_best && matches!(&v, Ok(v) if best.as_ref().is_none_or(|b| *v < b.0))).then(|| net.weights.clone());
+            if let Some(avg) = ema.as_mut() {
+                std::mem::swap(&mut net.weights, avg);
+            }
+            let v = v?;
             val_losses.push((s + 1, v));
-            if tc.keep_best && best.as_ref().is_none_or(|b| v < b.0) {
-                best = Some((v, s + 1, net.weights.clone()));
+            if let Some(w) = kept {
+                best = Some((v, s + 1, w));
             }
         }
+    }
+    if let Some(avg) = ema {
+        net.weights = avg;
     }
     let selected_step = match best {
         Some((_, at, w)) => {

@@ -97,7 +97,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, instance: a.mask_instance.unwrap_or(PipelineConfig::default().instance), ..Default::default() } },
         policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
-        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), loss: a.loss.unwrap_or(tc.loss), seed: a.train_seed.unwrap_or(tc.seed), noise_px: a.noise_px.unwrap_or(tc.noise_px), ..tc },
+        train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), loss: a.loss.unwrap_or(tc.loss), seed: a.train_seed.unwrap_or(tc.seed), noise_px: a.noise_px.unwrap_or(tc.noise_px), ema: a.ema.unwrap_or(tc.ema), ..tc },
     }
 }
 
@@ -230,6 +230,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if m.train.seed != c.train.seed {
         out.push(format!("training seed {}", m.train.seed));
+    }
+    if m.train.ema != c.train.ema {
+        out.push(format!("weights averaged (decay {})", m.train.ema));
     }
     if m.train.noise_px != c.train.noise_px {
         out.push(format!("{} px of training keypoint noise", m.train.noise_px));
@@ -438,6 +441,9 @@ mod tests {
         let key = |a: &Arm| serde_json::to_string(&model_spec(a, &none)).unwrap();
         assert_eq!(key(&Arm { train_seed: Some(0), noise_px: Some(1.0), ..Arm::default() }), key(&Arm::default()));
         assert_eq!(describe(&Arm { train_seed: Some(2), noise_px: Some(0.5), ..Arm::default() }, &Arm::default(), &none), "training seed 2, 0.5 px of training keypoint noise");
+        assert!(serde_json::to_value(&c.train).unwrap().get("ema").is_none(), "{json}");
+        assert_eq!(model_spec(&Arm { ema: Some(0.999), ..Arm::default() }, &none).train.ema, 0.999);
+        assert_eq!(describe(&Arm { ema: Some(0.999), ..Arm::default() }, &Arm::default(), &none), "weights averaged (decay 0.999)");
         // The gate penalty trains its own policy; off, it stays out of the key.
         assert!(serde_json::to_value(&c.train).unwrap().get("gate_penalty").is_none(), "{json}");
         assert_eq!(model_spec(&Arm { gate_penalty: Some(0.1), ..Arm::default() }, &none).train.gate_penalty, 0.1);
