@@ -11,6 +11,10 @@ Several files are read as one (an arm run later paired with a control stored bef
 `--margin M` adds a non-inferiority column: with w pairs won and l lost of n, d = (w - l) / n,
 var = (w + l) / n^2 - d^2 / n, and the arm is non-inferior if d - 1.645 sqrt(var) > -M
 (its one-sided 95 % lower bound within M of the control).
+
+`--match ARM=CONTROL` (repeatable) pairs each named arm with its own control instead (an arm
+trained from seed i against the control trained from seed i), and adds a row pooling every
+matched pair.
 """
 import argparse
 import json
@@ -30,7 +34,14 @@ def main() -> None:
     ap.add_argument("episodes", nargs="+")
     ap.add_argument("--control", default=None, help="the control arm (default: the first arm read)")
     ap.add_argument("--margin", type=float, default=None, help="non-inferiority margin, a share (0.05 = 5 points)")
+    ap.add_argument("--match", action="append", default=[], metavar="ARM=CONTROL", help="pair ARM with its own CONTROL (repeatable)")
     a = ap.parse_args()
+    matched = OrderedDict()
+    for m in a.match:
+        arm, sep, ctl = m.partition("=")
+        if not sep or not arm or not ctl:
+            raise SystemExit(f"--match {m!r}: expected ARM=CONTROL")
+        matched[arm] = ctl
     success, arms = {}, OrderedDict()
     for path in a.episodes:
         with open(path) as f:
@@ -41,10 +52,17 @@ def main() -> None:
     control = a.control or next(iter(arms))
     extra = ("", "") if a.margin is None else (f" | d | lower bound | non-inferior (margin {a.margin:g}) |", "---:|---:|---|")
     print(f"| arm | successes | control | wins | losses | McNemar p{extra[0]}\n|---|---:|---:|---:|---:|---:|{extra[1]}")
-    for arm in arms:
-        if arm == control:
+    for name in arms if not matched else [m for m in matched if m in arms]:
+        if name in set(matched.values()) or (not matched and name == control):
             continue
-        s = c = wins = losses = n = 0
+        print(row_for(a, success, [(name, matched.get(name, control))], name))
+    if len(matched) > 1:
+        print(row_for(a, success, list(matched.items()), "pooled over the matched pairs"))
+
+
+def row_for(a, success, pairs, label) -> str:
+    s = c = wins = losses = n = 0
+    for arm, control in pairs:
         for (task, v, split, seed), ok in success.items():
             if v != arm:
                 continue
@@ -56,12 +74,14 @@ def main() -> None:
             c += base
             wins += ok and not base
             losses += base and not ok
-        row = f"| {arm} | {s}/{n} | {c}/{n} | {wins} | {losses} | {mcnemar_exact(wins, losses):.2g} |"
-        if a.margin is not None:
-            d = (wins - losses) / n
-            lower = d - 1.645 * math.sqrt(max((wins + losses) / n**2 - d * d / n, 0.0))
-            row += f" {d:+.3f} | {lower:+.3f} | {'yes' if lower > -a.margin else 'no'} |"
-        print(row)
+    if n == 0:
+        raise SystemExit(f"{', '.join(a.episodes)}: no episode of {', '.join(p[0] for p in pairs)}")
+    row = f"| {label} | {s}/{n} | {c}/{n} | {wins} | {losses} | {mcnemar_exact(wins, losses):.2g} |"
+    if a.margin is not None:
+        d = (wins - losses) / n
+        lower = d - 1.645 * math.sqrt(max((wins + losses) / n**2 - d * d / n, 0.0))
+        row += f" {d:+.3f} | {lower:+.3f} | {'yes' if lower > -a.margin else 'no'} |"
+    return row
 
 
 if __name__ == "__main__":
