@@ -89,7 +89,8 @@ pub struct TrainConfig {
     /// are the average's, not the last step's. Why: the same demonstrations trained from
     /// other seeds give policies far apart in closed loop (sweep 25–43 of 60,
     /// `results/validation/train_seed/`), and the last iterate carries its last batches'
-    /// luck. 0: off (the last step's weights); left out of the file when 0.
+    /// luck. 0: off (the last step's weights), the default: on validation seeds the average
+    /// did not hold up over six tasks (README); left out of the file when 0.
     #[serde(default, skip_serializing_if = "crate::policy::model::is_zero")]
     pub ema: f32,
     pub seed: u64,
@@ -386,6 +387,9 @@ pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
     if policy.config.members == 0 || policy.config.members > 32 {
         return Err(Error::Runtime(format!("policy.members is {}: an ensemble holds 1 to 32 networks", policy.config.members)));
     }
+    if !(0.0..1.0).contains(&tc.ema) {
+        return Err(Error::Runtime(format!("train.ema is {}: the averaging decay must be in [0, 1)", tc.ema)));
+    }
     if !(1..=8).contains(&policy.config.layers) {
         return Err(Error::Runtime(format!("policy.layers is {}: the transformer holds 1 to 8 layers", policy.config.layers)));
     }
@@ -431,9 +435,6 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
     let (mut losses, mut val_losses) = (Vec::new(), Vec::new());
     let checks: Vec<usize> = (1..=tc.checks.max(1)).map(|k| (k * steps).div_ceil(tc.checks.max(1)) - 1).collect();
     let mut best: Option<(f32, usize, Vec<f32>)> = None;
-    if !(0.0..1.0).contains(&tc.ema) {
-        return Err(Error::Runtime(format!("train.ema is {}: the averaging decay must be in [0, 1)", tc.ema)));
-    }
     let mut ema = (tc.ema > 0.0).then(|| net.weights.clone());
     for s in 0..steps {
         // Cosine decay to a tenth: the last steps settle instead of bouncing.
@@ -455,19 +456,18 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
             progress(s, steps, l);
         }
         if val_batch.len > 0 && checks.contains(&s) {
-            // The averaged weights are the ones checked (and kept): swapped in for the check.
+            // The averaged weights are the ones checked (and kept): swapped in for the check
+            // (an error abandons the run, so it needs no swap back).
             if let Some(avg) = ema.as_mut() {
                 std::mem::swap(&mut net.weights, avg);
             }
-            let v = val_batch.loss(&net, tc.objective());
-            let kept = (tc.keep_best && matches!(&v, Ok(v) if best.as_ref().is_none_or(|b| *v < b.0))).then(|| net.weights.clone());
-            if let Some(avg) = ema.as_mut() {
-                std::mem::swap(&mut net.weights, avg);
-            }
-            let v = v?;
+            let v = val_batch.loss(&net, tc.objective())?;
             val_losses.push((s + 1, v));
-            if let Some(w) = kept {
-                best = Some((v, s + 1, w));
+            if tc.keep_best && best.as_ref().is_none_or(|b| v < b.0) {
+                best = Some((v, s + 1, net.weights.clone()));
+            }
+            if let Some(avg) = ema.as_mut() {
+                std::mem::swap(&mut net.weights, avg);
             }
         }
     }
