@@ -21,6 +21,7 @@ mod physics;
 mod policy;
 mod render;
 mod rtde;
+mod suite;
 mod sweep;
 mod tasks;
 mod text;

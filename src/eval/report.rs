@@ -58,6 +58,47 @@ pub struct Table {
     /// tables made before it was recorded).
     #[serde(default)]
     pub provenance: Option<Provenance>,
+    /// Where a row's episodes were dealt to several trained policies: each one's successes,
+    /// the spread a single training run would have hidden.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub by_training_seed: Vec<SeedRow>,
+}
+
+/// One trained policy's share of a row: its successes per split, in the table's split order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeedRow {
+    pub task: String,
+    pub variant: String,
+    pub training_seed: u64,
+    /// (split, successes, episodes).
+    pub splits: Vec<(Split, usize, usize)>,
+}
+
+/// The per-training-seed rows of records that name their policy's seed, in the order tasks,
+/// variants and seeds first appear.
+pub fn by_training_seed(records: &[EpisodeRecord]) -> Vec<SeedRow> {
+    let mut out: Vec<SeedRow> = Vec::new();
+    for r in records {
+        let Some(seed) = r.policy_seed else { continue };
+        let i = match out.iter().position(|s| s.task == r.task && s.variant == r.variant && s.training_seed == seed) {
+            Some(i) => i,
+            None => {
+                out.push(SeedRow { task: r.task.clone(), variant: r.variant.clone(), training_seed: seed, splits: Vec::new() });
+                out.len() - 1
+            }
+        };
+        let splits = &mut out[i].splits;
+        let j = match splits.iter().position(|c| c.0 == r.split) {
+            Some(j) => j,
+            None => {
+                splits.push((r.split, 0, 0));
+                splits.len() - 1
+            }
+        };
+        splits[j].1 += r.success as usize;
+        splits[j].2 += 1;
+    }
+    out
 }
 
 impl Table {
@@ -74,6 +115,7 @@ impl Table {
             comparisons: crate::eval::stats::against_first(records),
             seeds: vec![format!("demonstrations on {}", TRAIN_DEMOS.label()), format!("episodes on {}", TEST_POLICY.label())],
             provenance: Some(crate::eval::provenance::rendering()),
+            by_training_seed: by_training_seed(records),
         }
     }
 }
@@ -172,6 +214,14 @@ pub fn markdown(t: &Table) -> String {
             "| {} | {} | {} | {} | {} | {} | [{}, {}] | {:.1} | {} |",
             r.task, r.variant, r.label(), r.episodes, r.successes, pct(r.rate), pct(r.ci95.0), pct(r.ci95.1), r.k_eff_mean, r.errors
         );
+    }
+    if !t.by_training_seed.is_empty() {
+        md += "\n## By training seed (each row's episodes dealt to its policies in blocks per split)\n\n| task | policy | training seed | successes per split | all |\n|---|---|---:|---|---:|\n";
+        for r in &t.by_training_seed {
+            let cells: Vec<String> = r.splits.iter().map(|(s, k, n)| format!("{} {k}/{n}", s.name())).collect();
+            let (k, n) = r.splits.iter().fold((0, 0), |a, c| (a.0 + c.1, a.1 + c.2));
+            let _ = writeln!(md, "| {} | {} | {} | {} | {k}/{n} |", r.task, r.variant, r.training_seed, cells.join(", "));
+        }
     }
     if !t.comparisons.is_empty() {
         md += "\n## Paired comparisons (same seeds and instances; McNemar exact, Holm-corrected across the table)\n\n| task | split | variants | pairs | successes | only first / only second | p | p (Holm) |\n|---|---|---|---:|---:|---:|---:|---:|\n";
@@ -356,6 +406,7 @@ mod tests {
             instance: "x".into(),
             novelty: None,
             seed,
+            policy_seed: None,
             success: sub.iter().all(|&s| s),
             subgoal_names: vec!["reach".into(), "done".into()],
             diagnostics: vec![],
@@ -370,7 +421,25 @@ mod tests {
     }
 
     fn table(records: &[EpisodeRecord]) -> Table {
-        Table { suite: "t".into(), machine: "m".into(), perception: "p".into(), wall_seconds: 1.0, notes: vec![], rows: rows(records), comparisons: vec![], seeds: vec![], provenance: None }
+        Table { suite: "t".into(), machine: "m".into(), perception: "p".into(), wall_seconds: 1.0, notes: vec![], rows: rows(records), comparisons: vec![], seeds: vec![], provenance: None, by_training_seed: vec![] }
+    }
+
+    #[test]
+    fn each_training_seed_gets_its_own_successes_and_one_policy_rows_none() {
+        assert!(by_training_seed(&[rec("lift", Split::Seen, 0, [true, true])]).is_empty());
+        let mut r: Vec<EpisodeRecord> = Vec::new();
+        for (split, seeds) in [(Split::Seen, [true, true, false, false, true, true]), (Split::Novel, [false, true, true, true, false, false])] {
+            for (i, ok) in seeds.into_iter().enumerate() {
+                r.push(EpisodeRecord { policy_seed: Some(i as u64 / 3), ..rec("sweep", split, i as u64, [true, ok]) });
+            }
+        }
+        let t = Table { by_training_seed: by_training_seed(&r), ..table(&r) };
+        let got: Vec<(u64, Vec<(Split, usize, usize)>)> = t.by_training_seed.iter().map(|s| (s.training_seed, s.splits.clone())).collect();
+        assert_eq!(got, vec![(0, vec![(Split::Seen, 2, 3), (Split::Novel, 2, 3)]), (1, vec![(Split::Seen, 2, 3), (Split::Novel, 1, 3)])]);
+        let md = markdown(&t);
+        assert!(md.contains("| sweep | gated | 1 | seen 2/3, novel 1/3 | 3/6 |"), "{md}");
+        // The row itself still pools both policies' episodes.
+        assert_eq!((t.rows[0].episodes, t.rows[0].successes), (6, 4));
     }
 
     #[test]

@@ -182,6 +182,7 @@ mod tests {
             instance: format!("knife#{}", seed % 3),
             novelty: None,
             seed,
+            policy_seed: None,
             success,
             subgoal_names: vec![],
             diagnostics: vec![],

@@ -49,6 +49,43 @@ pub fn evaluate_on<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sy
     crate::par::map_ordered(jobs, init, episode, bar)
 }
 
+/// The policy of a row's `policies` that runs episode `i` of a split's `n`: contiguous
+/// blocks (`i * policies / n`), so each block runs through the split's instances in turn
+/// (dealing round-robin would tie a training seed to an instance wherever their counts share
+/// a factor).
+pub fn dealt(i: usize, n: usize, policies: usize) -> usize {
+    if n == 0 { 0 } else { (i * policies / n).min(policies.saturating_sub(1)) }
+}
+
+/// Closed-loop episodes of one row's policies (the same method trained from several seeds):
+/// `n` per split on the test seeds, each split's episodes dealt to them in blocks (`dealt`),
+/// each record naming its policy's training seed. One policy is `evaluate_policy`.
+pub fn evaluate_policies(s: &Setup, ckpts: &[Arc<Checkpoint>], variant: &str, splits: &[Split], n: usize, bar: &ProgressBar) -> Result<Vec<Rollout>> {
+    if ckpts.len() <= 1 {
+        let one = ckpts.first().ok_or_else(|| Error::Runtime(format!("{variant}: no trained policy to evaluate")))?;
+        return evaluate_policy(s, one, variant, splits, n, bar);
+    }
+    let cfg = s.task.config();
+    for &split in splits {
+        if cfg.objects.get(split).is_empty() {
+            return Err(Error::invalid(&cfg.source, format!("objects.{}", split.name()), "has no instances to evaluate on"));
+        }
+    }
+    let seeds = crate::eval::protocol::TEST_POLICY;
+    let jobs: Vec<(Split, usize)> = splits.iter().flat_map(|&split| (0..n).map(move |i| (split, i))).collect();
+    // One agent per policy per worker: an agent carries its episode's tracks and chunk buffer.
+    let init = || -> Result<(Renderer, Vec<Box<dyn Agent>>)> { Ok((Renderer::new(Backend::Auto)?, ckpts.iter().map(|c| crate::policy::agent(c.clone())).collect::<Result<_>>()?)) };
+    let episode = |(renderer, agents): &mut (Renderer, Vec<Box<dyn Agent>>), (split, i): (Split, usize)| {
+        let j = dealt(i, n, ckpts.len());
+        let mut env = s.env(Some(renderer));
+        let k = cfg.objects.get(split).len();
+        let mut r = rollout(&mut env, &mut agents[j], &RolloutOptions::new(split, i % k, seeds.seed(i)).variant(variant), &mut ())?;
+        r.record.policy_seed = Some(ckpts[j].meta.train.seed);
+        Ok(r)
+    };
+    crate::par::map_ordered(jobs, init, episode, bar)
+}
+
 /// Closed-loop episodes of a checkpoint: `n` per split.
 pub fn evaluate_policy(s: &Setup, ckpt: &Arc<Checkpoint>, variant: &str, splits: &[Split], n: usize, bar: &ProgressBar) -> Result<Vec<Rollout>> {
     evaluate(s, &|| crate::policy::agent(ckpt.clone()), variant, splits, n, bar)
@@ -147,4 +184,23 @@ pub fn record(s: &Setup, ckpt: &Arc<Checkpoint>, variant: &str, split: Split, pa
     rec.finish()?;
     println!("recorded {} episode seed {seed} ({} steps, success {}) to {}", split.name(), r.record.steps, r.record.success, path.display());
     Ok(r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::dealt;
+
+    #[test]
+    fn a_splits_episodes_are_dealt_in_blocks_that_each_cycle_the_instances() {
+        let deal = |n: usize, p: usize| (0..n).map(|i| dealt(i, n, p)).collect::<Vec<_>>();
+        assert_eq!(deal(20, 3), [vec![0; 7], vec![1; 7], vec![2; 6]].concat());
+        assert_eq!(deal(6, 1), vec![0; 6]);
+        assert_eq!(deal(2, 3), vec![0, 1]);
+        // Episode i runs instance i % k: with 3 instances each block of 20 / 3 meets all three,
+        // where round-robin (i % 3) would give seed j instance j alone.
+        for j in 0..3 {
+            let instances: std::collections::BTreeSet<usize> = (0..20).filter(|&i| dealt(i, 20, 3) == j).map(|i| i % 3).collect();
+            assert_eq!(instances.len(), 3, "training seed {j}");
+        }
+    }
 }

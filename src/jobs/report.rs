@@ -18,6 +18,7 @@ pub fn run(dir: &Path) -> Result<()> {
     }
     table.rows = rows;
     table.comparisons = stats::against_first(&records);
+    table.by_training_seed = report::by_training_seed(&records);
     report::write(dir, &table)?;
     print!("{}", report::markdown(&table));
     println!("\nwritten to {}", dir.display());

@@ -85,6 +85,10 @@ pub struct EpisodeRecord {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub novelty: Option<crate::types::Novelty>,
     pub seed: u64,
+    /// The training seed of the policy that ran the episode, where a row's episodes are dealt
+    /// to several trained policies (`bench`'s `train_seeds`); absent for one policy per row.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_seed: Option<u64>,
     pub success: bool,
     pub subgoal_names: Vec<String>,
     /// Which of `subgoal_names` are diagnostics, outside the ordered chain and success.
@@ -221,6 +225,7 @@ where
         instance: id.instance,
         novelty: id.novelty,
         seed: opts.seed,
+        policy_seed: None,
         success: rubric.complete() && error.is_none(),
         subgoals: rubric.reached(),
         diagnostics: rubric.diagnostics(),

@@ -13,7 +13,8 @@ use crate::eval::report::{self, Table};
 use crate::jobs::train::{demonstrations, learn};
 use crate::jobs::{Progress, Setup};
 use crate::keypoints::{PerceptionSpec, Reference};
-use crate::policy::PolicyConfig;
+use crate::policy::{Checkpoint, PolicyConfig};
+use rayon::prelude::*;
 use crate::policy::train::{Demo, TrainConfig};
 
 /// A benchmark suite: which tasks, how many demonstrations, how long to train, how many
@@ -27,6 +28,11 @@ pub struct Suite {
     pub policy: PolicyConfig,
     pub episodes: usize,
     pub splits: Vec<Split>,
+    /// Policies trained per task and variant, from training seeds `train.seed + j`; each
+    /// split's episodes are dealt to them in blocks (`eval::dealt`), so a row's rate is the
+    /// method's over training runs, not one run's luck (on validation seeds one run's luck
+    /// moved sweep by up to 18 of 60 episodes: `results/validation/train_seed/`).
+    pub train_seeds: usize,
     /// The first is the one the others are compared with (paired, per episode).
     pub variants: Vec<Variant>,
 }
@@ -74,18 +80,21 @@ impl Suite {
             policy: PolicyConfig::default(),
             episodes: 6,
             splits: Split::ALL.to_vec(),
+            train_seeds: 1,
             variants: vec![Variant::gated(), Variant::learned()],
         }
     }
 
     /// The paper's protocol: all six tasks, 40 demonstrations, 20 episodes per split, the
-    /// gating ablation, the learned front end beside the oracle.
+    /// gating ablation, the learned front end beside the oracle; each row three training
+    /// runs (seeds 0, 1, 2) sharing its 20 episodes per split (7, 7 and 6).
     pub fn paper() -> Self {
         Suite {
             name: "paper".into(),
             tasks: crate::task::shipped_paths(),
             demos: 40,
             episodes: 20,
+            train_seeds: 3,
             variants: vec![Variant::gated(), Variant::no_gating(), Variant::learned()],
             ..Suite::quick()
         }
@@ -96,6 +105,15 @@ impl Suite {
     /// only (the learned one would add ~7 minutes to CI's budget; `keypoints` tests cover it).
     pub fn gate() -> Self {
         Suite { name: "gate".into(), tasks: crate::task::shipped_paths(), episodes: 10, variants: vec![Variant::gated()], ..Suite::quick() }
+    }
+}
+
+/// A phase's progress bar with a tag after its name (which training run it is).
+struct Tagged<'a>(&'a dyn Progress, String);
+
+impl Progress for Tagged<'_> {
+    fn phase(&self, what: &str, len: u64) -> indicatif::ProgressBar {
+        self.0.phase(&format!("{what}{}", self.1), len)
     }
 }
 
@@ -145,18 +163,34 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             };
             let (reference, demos) = (&data.0, &data.1);
             let variant = v.name.as_str();
-            let ckpt = learn(task, scene, robot, reference, demos, &spec, suite_policy(task.config(), &suite.policy, v.gating), &suite.train, progress)?;
-            crate::jobs::train::save(&ckpt, &out.join("models").join(format!("{name}_{variant}")))?;
-            let s = &ckpt.meta.summary;
-            notes.push(format!(
-                "{name} / {variant}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, chunk {}, {} parameters, {} steps in {:.1} s (weights of step {} kept), final loss {:.3}{}",
-                demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, ckpt.meta.policy.chunk(), s.parameters, s.steps, s.seconds, s.selected_step,
-                s.losses.last().map_or(f32::NAN, |l| l.1),
-                s.val_losses.last().map_or(String::new(), |v| format!(" (validation {:.3})", v.1)),
-            ));
-            let ckpt = Arc::new(ckpt);
+            let policy = suite_policy(task.config(), &suite.policy, v.gating);
+            // The seeds' runs in parallel: each is the same at any thread count, and two
+            // one-thread runs beat one two-thread run on 2 cores (16.5 against 11.1 ms a step).
+            let ckpts = (0..suite.train_seeds.max(1))
+                .into_par_iter()
+                .map(|j| {
+                    let tc = TrainConfig { seed: suite.train.seed.wrapping_add(j as u64), ..suite.train.clone() };
+                    let tag = if suite.train_seeds > 1 { format!(" [training seed {}]", tc.seed) } else { String::new() };
+                    learn(task, scene, robot, reference, demos, &spec, policy.clone(), &tc, &Tagged(progress, tag))
+                })
+                .collect::<Result<Vec<_>>>()?;
+            for (j, ckpt) in ckpts.iter().enumerate() {
+                let seed = ckpt.meta.train.seed;
+                let seeded = if ckpts.len() > 1 { format!(" (training seed {seed})") } else { String::new() };
+                // The first run's file keeps the one-policy name, where `eval` and `deploy` look.
+                let file = if j == 0 { format!("{name}_{variant}") } else { format!("{name}_{variant}_seed{seed}") };
+                crate::jobs::train::save(ckpt, &out.join("models").join(file))?;
+                let s = &ckpt.meta.summary;
+                notes.push(format!(
+                    "{name} / {variant}{seeded}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, chunk {}, {} parameters, {} steps in {:.1} s (weights of step {} kept), final loss {:.3}{}",
+                    demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, ckpt.meta.policy.chunk(), s.parameters, s.steps, s.seconds, s.selected_step,
+                    s.losses.last().map_or(f32::NAN, |l| l.1),
+                    s.val_losses.last().map_or(String::new(), |v| format!(" (validation {:.3})", v.1)),
+                ));
+            }
+            let ckpts: Vec<Arc<Checkpoint>> = ckpts.into_iter().map(Arc::new).collect();
             let bar = progress.phase(&format!("{name}: evaluating {variant}"), (suite.episodes * suite.splits.len()) as u64);
-            let res = crate::jobs::eval::evaluate_policy(&setup, &ckpt, variant, &suite.splits, suite.episodes, &bar)?;
+            let res = crate::jobs::eval::evaluate_policies(&setup, &ckpts, variant, &suite.splits, suite.episodes, &bar)?;
             bar.finish_and_clear();
             report::append_records(out, &res)?;
             records.extend(res.into_iter().map(|r| r.record));

@@ -183,6 +183,7 @@ mod tests {
             instance: "mug#1".into(),
             novelty: None,
             seed: 200_000,
+            policy_seed: None,
             success: true,
             subgoal_names: vec!["reach".into()],
             diagnostics: vec![],
