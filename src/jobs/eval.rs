@@ -33,6 +33,14 @@ pub fn evaluate<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sync)
 
 /// `evaluate` on the first `n` seeds of `seeds` (the validation range, where choices are made).
 pub fn evaluate_on<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sync), variant: &str, splits: &[Split], n: usize, seeds: SeedRange, bar: &ProgressBar) -> Result<Vec<Rollout>> {
+    episodes(s, &|| Ok(vec![make_agent()?]), &|_| 0, variant, splits, n, seeds, bar)
+}
+
+/// `evaluate_on` with several agents per worker: episode `i` of each split runs on agent
+/// `pick(i)` of `make_agents()` (an agent carries its episode's tracks and chunk buffer, so
+/// each worker holds its own).
+#[allow(clippy::too_many_arguments)]
+fn episodes<A: Agent>(s: &Setup, make_agents: &(dyn Fn() -> Result<Vec<A>> + Sync), pick: &(dyn Fn(usize) -> usize + Sync), variant: &str, splits: &[Split], n: usize, seeds: SeedRange, bar: &ProgressBar) -> Result<Vec<Rollout>> {
     let cfg = s.task.config();
     for &split in splits {
         if cfg.objects.get(split).is_empty() {
@@ -40,11 +48,11 @@ pub fn evaluate_on<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sy
         }
     }
     let jobs: Vec<(Split, usize)> = splits.iter().flat_map(|&split| (0..n).map(move |i| (split, i))).collect();
-    let init = || Renderer::new(Backend::Auto).and_then(|r| Ok((r, make_agent()?)));
-    let episode = |(renderer, agent): &mut (Renderer, A), (split, i): (Split, usize)| {
+    let init = || Renderer::new(Backend::Auto).and_then(|r| Ok((r, make_agents()?)));
+    let episode = |(renderer, agents): &mut (Renderer, Vec<A>), (split, i): (Split, usize)| {
         let mut env = s.env(Some(renderer));
         let k = cfg.objects.get(split).len();
-        rollout(&mut env, agent, &RolloutOptions::new(split, i % k, seeds.seed(i)).variant(variant), &mut ())
+        rollout(&mut env, &mut agents[pick(i)], &RolloutOptions::new(split, i % k, seeds.seed(i)).variant(variant), &mut ())
     };
     crate::par::map_ordered(jobs, init, episode, bar)
 }
@@ -61,29 +69,19 @@ pub fn dealt(i: usize, n: usize, policies: usize) -> usize {
 /// `n` per split on the test seeds, each split's episodes dealt to them in blocks (`dealt`),
 /// each record naming its policy's training seed. One policy is `evaluate_policy`.
 pub fn evaluate_policies(s: &Setup, ckpts: &[Arc<Checkpoint>], variant: &str, splits: &[Split], n: usize, bar: &ProgressBar) -> Result<Vec<Rollout>> {
-    if ckpts.len() <= 1 {
-        let one = ckpts.first().ok_or_else(|| Error::Runtime(format!("{variant}: no trained policy to evaluate")))?;
-        return evaluate_policy(s, one, variant, splits, n, bar);
+    match ckpts {
+        [] => return Err(Error::Runtime(format!("{variant}: no trained policy to evaluate"))),
+        [one] => return evaluate_policy(s, one, variant, splits, n, bar),
+        _ => {}
     }
-    let cfg = s.task.config();
-    for &split in splits {
-        if cfg.objects.get(split).is_empty() {
-            return Err(Error::invalid(&cfg.source, format!("objects.{}", split.name()), "has no instances to evaluate on"));
-        }
+    let pick = |i| dealt(i, n, ckpts.len());
+    let make = || ckpts.iter().map(|c| crate::policy::agent(c.clone())).collect::<Result<Vec<_>>>();
+    let mut out = episodes(s, &make, &pick, variant, splits, n, crate::eval::protocol::TEST_POLICY, bar)?;
+    // In job order: split by split, episode i of a split at position i mod n.
+    for (at, r) in out.iter_mut().enumerate() {
+        r.record.policy_seed = Some(ckpts[pick(at % n)].meta.train.seed);
     }
-    let seeds = crate::eval::protocol::TEST_POLICY;
-    let jobs: Vec<(Split, usize)> = splits.iter().flat_map(|&split| (0..n).map(move |i| (split, i))).collect();
-    // One agent per policy per worker: an agent carries its episode's tracks and chunk buffer.
-    let init = || -> Result<(Renderer, Vec<Box<dyn Agent>>)> { Ok((Renderer::new(Backend::Auto)?, ckpts.iter().map(|c| crate::policy::agent(c.clone())).collect::<Result<_>>()?)) };
-    let episode = |(renderer, agents): &mut (Renderer, Vec<Box<dyn Agent>>), (split, i): (Split, usize)| {
-        let j = dealt(i, n, ckpts.len());
-        let mut env = s.env(Some(renderer));
-        let k = cfg.objects.get(split).len();
-        let mut r = rollout(&mut env, &mut agents[j], &RolloutOptions::new(split, i % k, seeds.seed(i)).variant(variant), &mut ())?;
-        r.record.policy_seed = Some(ckpts[j].meta.train.seed);
-        Ok(r)
-    };
-    crate::par::map_ordered(jobs, init, episode, bar)
+    Ok(out)
 }
 
 /// Closed-loop episodes of a checkpoint: `n` per split.

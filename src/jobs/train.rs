@@ -108,6 +108,8 @@ pub fn learn(
     let fit_shown = |data: &[Demo], round: usize| {
         let what = if round == 0 { format!("{name}: training") } else { format!("{name}: training, DAgger round {round}") };
         let bar = progress.phase(&what, 1);
+        // The phase's own name (a suite tags it with the training seed) heads the loss.
+        let what = bar.message();
         let ckpt = fit(task.as_ref(), reference, data, perception, policy.clone(), tc, &|s, steps, l| {
             bar.set_length(steps as u64);
             bar.set_position(s as u64 + 1);
