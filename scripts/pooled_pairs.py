@@ -15,6 +15,10 @@ var = (w + l) / n^2 - d^2 / n, and the arm is non-inferior if d - 1.645 sqrt(var
 `--match ARM=CONTROL` (repeatable) pairs each named arm with its own control instead (an arm
 trained from seed i against the control trained from seed i), and adds a row pooling every
 matched pair.
+
+`--against-mean ARM=A+B+C` judges ARM against the mean of several arms on each episode (an
+ensemble against the single runs it averages): d = ARM's success - the arms' mean success, and
+the exact two-sided sign test over the episodes with d != 0, per task and pooled.
 """
 import argparse
 import json
@@ -35,6 +39,7 @@ def main() -> None:
     ap.add_argument("--control", default=None, help="the control arm (default: the first arm read)")
     ap.add_argument("--margin", type=float, default=None, help="non-inferiority margin, a share (0.05 = 5 points)")
     ap.add_argument("--match", action="append", default=[], metavar="ARM=CONTROL", help="pair ARM with its own CONTROL (repeatable)")
+    ap.add_argument("--against-mean", default=None, metavar="ARM=A+B+...", help="ARM against the per-episode mean of the named arms (sign test)")
     a = ap.parse_args()
     matched = OrderedDict()
     for m in a.match:
@@ -58,6 +63,40 @@ def main() -> None:
         print(row_for(a, success, [(name, matched.get(name, control))], name))
     if len(matched) > 1:
         print(row_for(a, success, list(matched.items()), "pooled over the matched pairs"))
+    if a.against_mean:
+        against_mean(a, success)
+
+
+def against_mean(a, success) -> None:
+    arm, sep, rest = a.against_mean.partition("=")
+    others = [o for o in rest.split("+") if o]
+    if not sep or not arm or not others:
+        raise SystemExit(f"--against-mean {a.against_mean!r}: expected ARM=A+B+...")
+    print(f"\n| task | {arm} | mean of {' + '.join(others)} | episodes ahead | behind | sign test p |\n|---|---:|---:|---:|---:|---:|")
+    tasks = OrderedDict((k[0], None) for k in success if k[1] == arm)
+    total = [0, 0.0, 0, 0, 0]
+    for task in list(tasks) + [None]:
+        if task is None:
+            s, m, ahead, behind, n = total
+            label = "pooled"
+        else:
+            s = m = ahead = behind = n = 0
+            for (t, v, split, seed), ok in success.items():
+                if t != task or v != arm:
+                    continue
+                base = [success.get((t, o, split, seed)) for o in others]
+                if any(b is None for b in base):
+                    raise SystemExit(f"{', '.join(a.episodes)}: {t} {split} seed {seed} lacks an episode of {', '.join(others)}")
+                mean = sum(base) / len(base)
+                n += 1
+                s += ok
+                m += mean
+                ahead += ok > mean
+                behind += ok < mean
+            for i, x in enumerate((s, m, ahead, behind, n)):
+                total[i] += x
+            label = task
+        print(f"| {label} | {s}/{n} | {m:.1f}/{n} | {ahead} | {behind} | {mcnemar_exact(ahead, behind):.2g} |")
 
 
 def row_for(a, success, pairs, label) -> str:
