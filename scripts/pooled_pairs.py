@@ -17,8 +17,12 @@ trained from seed i against the control trained from seed i), and adds a row poo
 matched pair.
 
 `--against-mean ARM=A+B+C` judges ARM against the mean of several arms on each episode (an
-ensemble against the single runs it averages): d = ARM's success - the arms' mean success, and
-the exact two-sided sign test over the episodes with d != 0, per task and pooled.
+ensemble against the single runs it averages): the sum over episodes of d = ARM's success -
+the arms' mean success, with two tests, per task and pooled. The sign test over the episodes
+with d != 0 (stop 53's first rule) is biased where rates exceed one half: a fourth run no
+better than the others is ahead (it succeeds where one of three fails) more often than behind.
+The exact permutation test is not: under the null ARM is exchangeable with the others within
+each episode, so its label falls on each of the episode's policies with equal chance.
 """
 import argparse
 import json
@@ -72,15 +76,18 @@ def against_mean(a, success) -> None:
     others = [o for o in rest.split("+") if o]
     if not sep or not arm or not others:
         raise SystemExit(f"--against-mean {a.against_mean!r}: expected ARM=A+B+...")
-    print(f"\n| task | {arm} | mean of {' + '.join(others)} | episodes ahead | behind | sign test p |\n|---|---:|---:|---:|---:|---:|")
+    print(f"\n| task | {arm} | mean of {' + '.join(others)} | sum of d | episodes ahead | behind | sign test p (biased) | permutation p |\n|---|---:|---:|---:|---:|---:|---:|---:|")
     tasks = OrderedDict((k[0], None) for k in success if k[1] == arm)
     total = [0, 0.0, 0, 0, 0]
+    counts = {}  # task -> (ARM's success, successes of all k+1 policies) per episode
     for task in list(tasks) + [None]:
         if task is None:
             s, m, ahead, behind, n = total
             label = "pooled"
+            cells = [c for cs in counts.values() for c in cs]
         else:
             s = m = ahead = behind = n = 0
+            cells = counts.setdefault(task, [])
             for (t, v, split, seed), ok in success.items():
                 if t != task or v != arm:
                     continue
@@ -93,10 +100,33 @@ def against_mean(a, success) -> None:
                 m += mean
                 ahead += ok > mean
                 behind += ok < mean
+                cells.append((int(ok), int(ok) + sum(base)))
             for i, x in enumerate((s, m, ahead, behind, n)):
                 total[i] += x
             label = task
-        print(f"| {label} | {s}/{n} | {m:.1f}/{n} | {ahead} | {behind} | {mcnemar_exact(ahead, behind):.2g} |")
+        p = permutation_p(cells, len(others) + 1)
+        print(f"| {label} | {s}/{n} | {m:.1f}/{n} | {s - m:+.2f} | {ahead} | {behind} | {mcnemar_exact(ahead, behind):.2g} | {p:.2g} |")
+
+
+def permutation_p(cells, k) -> float:
+    """Two-sided exact p of the sum of (x - mean of the others) when the arm's label falls on
+    any of an episode's k policies with equal chance; cells are (x, successes of all k).
+    In units of 1/(k-1): an episode with t successes adds k - t (label on a success, chance
+    t/k) or -t."""
+    from fractions import Fraction
+    observed = sum((k - 1) * x - (t - x) for x, t in cells)
+    dist = {0: Fraction(1)}
+    for _, t in cells:
+        if t in (0, k):
+            continue
+        nxt = {}
+        for v, pr in dist.items():
+            nxt[v + k - t] = nxt.get(v + k - t, 0) + pr * Fraction(t, k)
+            nxt[v - t] = nxt.get(v - t, 0) + pr * Fraction(k - t, k)
+        dist = nxt
+    hi = sum(pr for v, pr in dist.items() if v >= observed)
+    lo = sum(pr for v, pr in dist.items() if v <= observed)
+    return float(min(Fraction(1), 2 * min(hi, lo)))
 
 
 def row_for(a, success, pairs, label) -> str:
