@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
+use rayon::prelude::*;
+
 use crate::config::task::Split;
 use crate::error::Result;
 use crate::eval::report::{self, Table};
@@ -14,7 +16,6 @@ use crate::jobs::train::{demonstrations, learn};
 use crate::jobs::{Progress, Setup};
 use crate::keypoints::{PerceptionSpec, Reference};
 use crate::policy::{Checkpoint, PolicyConfig};
-use rayon::prelude::*;
 use crate::policy::train::{Demo, TrainConfig};
 
 /// A benchmark suite: which tasks, how many demonstrations, how long to train, how many
@@ -164,8 +165,9 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             let (reference, demos) = (&data.0, &data.1);
             let variant = v.name.as_str();
             let policy = suite_policy(task.config(), &suite.policy, v.gating);
-            // The seeds' runs in parallel: each is the same at any thread count, and two
-            // one-thread runs beat one two-thread run on 2 cores (16.5 against 11.1 ms a step).
+            // The seeds' runs in parallel (each is the same at any thread count): on 2 cores
+            // two one-thread runs side by side (16.5 ms a step each) beat two two-thread runs
+            // in turn (11.1 each).
             let ckpts = (0..suite.train_seeds.max(1))
                 .into_par_iter()
                 .map(|j| {
