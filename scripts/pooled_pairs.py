@@ -79,15 +79,15 @@ def against_mean(a, success) -> None:
     print(f"\n| task | {arm} | mean of {' + '.join(others)} | sum of d | episodes ahead | behind | sign test p (biased) | permutation p |\n|---|---:|---:|---:|---:|---:|---:|---:|")
     tasks = OrderedDict((k[0], None) for k in success if k[1] == arm)
     total = [0, 0.0, 0, 0, 0]
-    counts = {}  # task -> (ARM's success, successes of all k+1 policies) per episode
+    pooled = []  # (ARM's success, successes of all k+1 policies) per episode, every task
     for task in list(tasks) + [None]:
         if task is None:
             s, m, ahead, behind, n = total
             label = "pooled"
-            cells = [c for cs in counts.values() for c in cs]
+            cells = pooled
         else:
             s = m = ahead = behind = n = 0
-            cells = counts.setdefault(task, [])
+            cells = []
             for (t, v, split, seed), ok in success.items():
                 if t != task or v != arm:
                     continue
@@ -101,6 +101,7 @@ def against_mean(a, success) -> None:
                 ahead += ok > mean
                 behind += ok < mean
                 cells.append((int(ok), int(ok) + sum(base)))
+            pooled.extend(cells)
             for i, x in enumerate((s, m, ahead, behind, n)):
                 total[i] += x
             label = task

@@ -57,12 +57,12 @@ fn episodes<A: Agent>(s: &Setup, make_agents: &(dyn Fn() -> Result<Vec<A>> + Syn
     crate::par::map_ordered(jobs, init, episode, bar)
 }
 
-/// The policy of a row's `policies` that runs episode `i` of a split's `n`: contiguous
+/// The policy of a row's `policies` that runs episode `i < n` of a split's `n`: contiguous
 /// blocks (`i * policies / n`), so each block runs through the split's instances in turn
 /// (dealing round-robin would tie a training seed to an instance wherever their counts share
 /// a factor).
 pub fn dealt(i: usize, n: usize, policies: usize) -> usize {
-    if n == 0 { 0 } else { (i * policies / n).min(policies.saturating_sub(1)) }
+    if n == 0 { 0 } else { i * policies / n }
 }
 
 /// Closed-loop episodes of one row's policies (the same method trained from several seeds):
