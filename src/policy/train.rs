@@ -332,39 +332,62 @@ pub fn sample_index(demos: &[Demo]) -> Vec<(usize, usize)> {
 /// threads, and the chunks run in parallel.
 pub const CHUNK: usize = 32;
 
+/// A training step's buffers: the summed gradient, each gradient chunk's partial gradient, and
+/// forward/backward buffers lent to the chunks as they run (a stack, so one thread reuses one
+/// set, still in its cache). Kept across steps (one per run): fresh buffers cost a page fault per
+/// 4 KiB touched, about a tenth of a step.
+#[derive(Default)]
+pub struct Workspace {
+    pub grad: Vec<f32>,
+    parts: Vec<Vec<f32>>,
+    lent: std::sync::Mutex<Vec<(native::Forward, native::BackScratch)>>,
+}
+
 /// One AdamW step of the native trainer on `b` minimising `obj`: the behaviour-cloning loss
 /// before the step (without the gate penalty, so runs with and without it report the same
 /// quantity). With the policy's head dropout on, each gradient chunk draws its masks from
 /// `dropout_seed` and its index (so the step stays the same at any thread count).
-pub fn step(net: &mut NativePolicy, opt: &mut AdamW, grad: &mut Vec<f32>, b: &Batch, obj: native::Objective, dropout_seed: u64) -> Result<f32> {
+pub fn step(net: &mut NativePolicy, opt: &mut AdamW, ws: &mut Workspace, b: &Batch, obj: native::Objective, dropout_seed: u64) -> Result<f32> {
     let grip_weight = obj.grip_weight;
     use rayon::prelude::*;
     let per = net.config.tokens() * net.config.token_dim();
     let (g, ch) = (net.config.global_dim(), net.config.chunk());
     let chunks: Vec<std::ops::Range<usize>> = (0..b.len).step_by(CHUNK).map(|s| s..(s + CHUNK).min(b.len)).collect();
+    ws.parts.resize_with(chunks.len(), Vec::new);
     let model: &NativePolicy = net;
     let p = model.config.dropout;
-    let parts = chunks
-        .par_iter()
+    let lent = &ws.lent;
+    let results = ws
+        .parts
+        .par_iter_mut()
+        .zip(chunks.par_iter())
         .enumerate()
-        .map(|(i, r)| -> Result<(f32, f32, Vec<f32>)> {
+        .map(|(i, (part, r))| -> Result<(f32, f32)> {
             let masks = (p > 0.0).then(|| model.dropout_masks(r.len(), p, &mut ChaCha8Rng::seed_from_u64(dropout_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ i as u64)));
-            let fw = model.forward_masked(&b.tokens[r.start * per..r.end * per], &b.global[r.start * g..r.end * g], r.len(), masks)?;
-            let (delta, grip) = (&b.delta[r.start * 6 * ch..r.end * 6 * ch], &b.grip[r.start * ch..r.end * ch]);
-            let (sq, bce) = native::loss_sums(&fw, delta, grip, obj.delta_loss);
-            let mut part = vec![0.0f32; model.weights.len()];
-            model.backward(&fw, delta, grip, obj, b.len, &mut part);
-            Ok((sq, bce, part))
+            // A poisoned lock only means another chunk panicked; its buffers are as good.
+            let (mut fw, mut back) = lent.lock().unwrap_or_else(|e| e.into_inner()).pop().unwrap_or_default();
+            let out = (|| {
+                model.forward_into(&b.tokens[r.start * per..r.end * per], &b.global[r.start * g..r.end * g], r.len(), masks, &mut fw)?;
+                let (delta, grip) = (&b.delta[r.start * 6 * ch..r.end * 6 * ch], &b.grip[r.start * ch..r.end * ch]);
+                let sums = native::loss_sums(&fw, delta, grip, obj.delta_loss);
+                part.clear();
+                part.resize(model.weights.len(), 0.0);
+                model.backward_with(&fw, delta, grip, obj, b.len, part, &mut back);
+                Ok(sums)
+            })();
+            lent.lock().unwrap_or_else(|e| e.into_inner()).push((fw, back));
+            out
         })
         .collect::<Vec<_>>();
     let (mut sq, mut bce) = (0.0f32, 0.0f32);
+    let grad = &mut ws.grad;
     grad.clear();
     grad.resize(net.weights.len(), 0.0);
-    for p in parts {
-        let (s, e, part) = p?;
+    for (res, part) in results.into_iter().zip(&ws.parts) {
+        let (s, e) = res?;
         sq += s;
         bce += e;
-        for (a, v) in grad.iter_mut().zip(&part) {
+        for (a, v) in grad.iter_mut().zip(part) {
             *a += v;
         }
     }
@@ -430,7 +453,7 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
     let steps = tc.steps_for(index.len());
     let mut net = NativePolicy::from_params(&c, &policy.params)?;
     let mut opt = AdamW::new(net.weights.len(), tc.lr, tc.weight_decay);
-    let mut grad = Vec::new();
+    let mut ws = Workspace::default();
     let mut rng = ChaCha8Rng::seed_from_u64(tc.seed);
     let (mut losses, mut val_losses) = (Vec::new(), Vec::new());
     let checks: Vec<usize> = (1..=tc.checks.max(1)).map(|k| (k * steps).div_ceil(tc.checks.max(1)) - 1).collect();
@@ -440,7 +463,7 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         // Cosine decay to a tenth: the last steps settle instead of bouncing.
         opt.lr = crate::nn::cosine_lr(tc.lr, s, steps, 0.1);
         let b = draw(&c, norm, train, &index, tc, &mut rng)?;
-        let l = step(&mut net, &mut opt, &mut grad, &b, tc.objective(), tc.seed.wrapping_add(1 + s as u64))?;
+        let l = step(&mut net, &mut opt, &mut ws, &b, tc.objective(), tc.seed.wrapping_add(1 + s as u64))?;
         if !l.is_finite() {
             return Err(Error::Runtime(format!("policy training: the loss became {l} at step {s}")));
         }

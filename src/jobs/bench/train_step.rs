@@ -11,7 +11,7 @@ use crate::error::Result;
 use crate::jobs::bench::{Figure, median};
 use crate::nn::err;
 use crate::policy::native::{AdamW, NativePolicy};
-use crate::policy::train::{Batch, TrainConfig, step};
+use crate::policy::train::{Batch, TrainConfig, Workspace, step};
 use crate::policy::{KeypointPolicy, PolicyConfig};
 
 /// A deterministic batch of `batch` samples with standard-normal-like features.
@@ -61,8 +61,8 @@ pub fn suite(short: bool) -> Result<Vec<Figure>> {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(|e| crate::Error::Runtime(e.to_string()))?;
         let mut net = NativePolicy::from_params(&config, &reference.params)?;
         let mut opt = AdamW::new(net.weights.len(), tc.lr, tc.weight_decay);
-        let mut grad = Vec::new();
-        let ms = pool.install(|| time(n, reps, || step(&mut net, &mut opt, &mut grad, &b, crate::policy::native::Objective::bc(tc.grip_weight), 0).map(|_| ())))?;
+        let mut ws = Workspace::default();
+        let ms = pool.install(|| time(n, reps, || step(&mut net, &mut opt, &mut ws, &b, crate::policy::native::Objective::bc(tc.grip_weight), 0).map(|_| ())))?;
         figures.push(Figure::at_most(
             &format!("native_train_step_{threads}t_ms"),
             ms,
@@ -85,7 +85,7 @@ pub fn suite(short: bool) -> Result<Vec<Figure>> {
 mod tests {
     use super::batch;
     use crate::policy::native::{AdamW, NativePolicy};
-    use crate::policy::train::step;
+    use crate::policy::train::{Workspace, step};
     use crate::policy::{KeypointPolicy, PolicyConfig, Proprio};
 
     #[test]
@@ -95,7 +95,7 @@ mod tests {
             let b = batch(&config, 40);
             let mut net = NativePolicy::from_params(&config, &KeypointPolicy::init(config.clone(), 0).unwrap().params).unwrap();
             let mut opt = AdamW::new(net.weights.len(), 1e-3, 0.0);
-            let loss = step(&mut net, &mut opt, &mut Vec::new(), &b, crate::policy::native::Objective::bc(0.5), 0).unwrap();
+            let loss = step(&mut net, &mut opt, &mut Workspace::default(), &b, crate::policy::native::Objective::bc(0.5), 0).unwrap();
             assert!(loss.is_finite() && loss > 0.0, "{loss}");
         }
     }

@@ -7,6 +7,8 @@
 //! build of the kernel gives bit-identical results — the property candle's run-time-dispatched
 //! kernels lack (issue 16's finding 6), and what makes training reproducible across machines.
 
+use std::ops::Range;
+
 /// A row-major matrix view: element `(i, j)` at `data[i * ld + j]`.
 #[derive(Clone, Copy)]
 pub struct View<'a> {
@@ -23,13 +25,34 @@ impl<'a> View<'a> {
 /// `c[i, j] = (accumulate ? c[i, j] : 0) + Σ_k a[i, k] · b[k, j]` for an `m × n` result with
 /// inner dimension `k`, `c` row-major with leading dimension `ldc`.
 pub fn gemm(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, accumulate: bool) {
-    dispatch::<false>(m, n, k, a, b, c, ldc, accumulate)
+    dispatch::<false>(m, n, k, a, b, c, ldc, Init::of(accumulate))
+}
+
+/// `c[i, j] = bias[j] + Σ_k a[i, k] · b[k, j]`: the same operations as copying `bias` into every
+/// row of `c` and accumulating (`linear`'s product), without the copy's pass over `c`.
+pub fn gemm_bias(m: usize, n: usize, k: usize, a: View, b: View, bias: &[f32], c: &mut [f32], ldc: usize) {
+    assert!(bias.len() >= n, "gemm: the bias is shorter than a row");
+    dispatch::<false>(m, n, k, a, b, c, ldc, Init::Bias(bias))
 }
 
 /// `c (+)= aᵀ b` with `a` stored `k × m` (a weight gradient `doutᵀ x` without copying the
 /// transpose), same element order as `gemm`.
 pub fn gemm_at(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, accumulate: bool) {
-    dispatch::<true>(m, n, k, a, b, c, ldc, accumulate)
+    dispatch::<true>(m, n, k, a, b, c, ldc, Init::of(accumulate))
+}
+
+/// Where a block's accumulators start: zero, the stored `c`, or a bias row.
+#[derive(Clone, Copy)]
+enum Init<'a> {
+    Zero,
+    C,
+    Bias(&'a [f32]),
+}
+
+impl Init<'_> {
+    fn of(accumulate: bool) -> Self {
+        if accumulate { Init::C } else { Init::Zero }
+    }
 }
 
 /// The views' bounds, checked once so that the kernels can index without checks.
@@ -42,7 +65,7 @@ fn check<const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &[f3
 }
 
 #[allow(clippy::too_many_arguments)]
-fn dispatch<const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, accumulate: bool) {
+fn dispatch<const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, init: Init) {
     if m == 0 || n == 0 {
         return;
     }
@@ -51,14 +74,14 @@ fn dispatch<const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &
     {
         if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has AVX-512F and FMA (checked just above).
-            return unsafe { gemm_avx512::<TA>(m, n, k, a, b, c, ldc, accumulate) };
+            return unsafe { gemm_avx512::<TA>(m, n, k, a, b, c, ldc, init) };
         }
         if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
-            return unsafe { gemm_avx2::<TA>(m, n, k, a, b, c, ldc, accumulate) };
+            return unsafe { gemm_avx2::<TA>(m, n, k, a, b, c, ldc, init) };
         }
     }
-    gemm_generic::<8, TA>(m, n, k, a, b, c, ldc, accumulate)
+    gemm_generic::<8, TA>(m, n, k, a, b, c, ldc, init)
 }
 
 /// The kernel with one SIMD-width choice forced (for the test that the widths agree bit for bit).
@@ -67,87 +90,113 @@ pub fn gemm_width(width: usize, m: usize, n: usize, k: usize, a: View, b: View, 
         return;
     }
     check::<false>(m, n, k, a, b, c, ldc);
+    let init = Init::of(accumulate);
     match width {
-        32 => gemm_generic::<32, false>(m, n, k, a, b, c, ldc, accumulate),
-        16 => gemm_generic::<16, false>(m, n, k, a, b, c, ldc, accumulate),
-        8 => gemm_generic::<8, false>(m, n, k, a, b, c, ldc, accumulate),
-        _ => gemm_generic::<1, false>(m, n, k, a, b, c, ldc, accumulate),
+        32 => gemm_generic::<32, false>(m, n, k, a, b, c, ldc, init),
+        16 => gemm_generic::<16, false>(m, n, k, a, b, c, ldc, init),
+        8 => gemm_generic::<8, false>(m, n, k, a, b, c, ldc, init),
+        _ => gemm_generic::<1, false>(m, n, k, a, b, c, ldc, init),
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f,fma")]
-unsafe fn gemm_avx512<const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, accumulate: bool) {
-    gemm_generic::<32, TA>(m, n, k, a, b, c, ldc, accumulate)
+unsafe fn gemm_avx512<const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, init: Init) {
+    gemm_generic::<32, TA>(m, n, k, a, b, c, ldc, init)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn gemm_avx2<const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, accumulate: bool) {
-    gemm_generic::<16, TA>(m, n, k, a, b, c, ldc, accumulate)
+unsafe fn gemm_avx2<const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, init: Init) {
+    gemm_generic::<16, TA>(m, n, k, a, b, c, ldc, init)
 }
 
+// Four rows (six, 12 AVX2 accumulators, measured slower here: the compiler spills them).
 const MR: usize = 4;
 
-/// Blocks of `MR` rows × `NR` columns accumulated in registers over the whole `k`; the column
-/// tail in blocks of 8 and 4, then one column at a time; then the row tail the same way. Every
-/// path gives each element the same sequence of operations.
+/// Rows of `k` per pass. Between passes each element waits in `c` (an f32 store and load are
+/// exact, so its sum is the same sequence of operations); within one, a block's panels of `a`
+/// and `b` stay in the L1 cache instead of streaming the whole `k` (a weight gradient's `k` is
+/// a chunk's 608 token rows) from L2 for every block.
+const KC: usize = 64;
+
+/// Blocks of `MR` rows × `NR` columns accumulated in registers over `KC` rows of `k` at a time;
+/// the column tail in blocks of 8 and 4, then one column at a time; then the row tail the same
+/// way. Every path gives each element the same sequence of operations.
 #[inline(always)]
-fn gemm_generic<const NR: usize, const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, accumulate: bool) {
+fn gemm_generic<const NR: usize, const TA: bool>(m: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, init: Init) {
     let m_main = m / MR * MR;
-    for i0 in (0..m_main).step_by(MR) {
-        row_block::<MR, NR, TA>(i0, n, k, a, b, c, ldc, accumulate);
-    }
-    for i in m_main..m {
-        row_block::<1, NR, TA>(i, n, k, a, b, c, ldc, accumulate);
+    let mut k0 = 0;
+    loop {
+        let ks = k0..k.min(k0 + KC);
+        let init = if k0 == 0 { init } else { Init::C };
+        for i0 in (0..m_main).step_by(MR) {
+            row_block::<MR, NR, TA>(i0, n, ks.clone(), a, b, c, ldc, init);
+        }
+        for i in m_main..m {
+            row_block::<1, NR, TA>(i, n, ks.clone(), a, b, c, ldc, init);
+        }
+        k0 = ks.end;
+        if k0 >= k {
+            break;
+        }
     }
 }
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn row_block<const R: usize, const NR: usize, const TA: bool>(i0: usize, n: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, accumulate: bool) {
+fn row_block<const R: usize, const NR: usize, const TA: bool>(i0: usize, n: usize, ks: Range<usize>, a: View, b: View, c: &mut [f32], ldc: usize, init: Init) {
     let mut j = 0;
     while j + NR <= n {
-        block::<R, NR, TA>(i0, j, k, a, b, c, ldc, accumulate);
+        block::<R, NR, TA>(i0, j, ks.clone(), a, b, c, ldc, init);
         j += NR;
     }
     if NR > 8 {
         while j + 8 <= n {
-            block::<R, 8, TA>(i0, j, k, a, b, c, ldc, accumulate);
+            block::<R, 8, TA>(i0, j, ks.clone(), a, b, c, ldc, init);
             j += 8;
         }
     }
     if NR > 4 {
         while j + 4 <= n {
-            block::<R, 4, TA>(i0, j, k, a, b, c, ldc, accumulate);
+            block::<R, 4, TA>(i0, j, ks.clone(), a, b, c, ldc, init);
             j += 4;
         }
     }
     while j < n {
-        block::<R, 1, TA>(i0, j, k, a, b, c, ldc, accumulate);
+        block::<R, 1, TA>(i0, j, ks.clone(), a, b, c, ldc, init);
         j += 1;
     }
 }
 
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn block<const R: usize, const W: usize, const TA: bool>(i0: usize, j0: usize, k: usize, a: View, b: View, c: &mut [f32], ldc: usize, accumulate: bool) {
+fn block<const R: usize, const W: usize, const TA: bool>(i0: usize, j0: usize, ks: Range<usize>, a: View, b: View, c: &mut [f32], ldc: usize, init: Init) {
     let mut acc = [[0.0f32; W]; R];
-    if accumulate {
-        for (r, row) in acc.iter_mut().enumerate() {
-            row.copy_from_slice(&c[(i0 + r) * ldc + j0..][..W]);
+    match init {
+        Init::Zero => {}
+        Init::C => {
+            for (r, row) in acc.iter_mut().enumerate() {
+                row.copy_from_slice(&c[(i0 + r) * ldc + j0..][..W]);
+            }
+        }
+        Init::Bias(bias) => {
+            for row in acc.iter_mut() {
+                row.copy_from_slice(&bias[j0..][..W]);
+            }
         }
     }
     // SAFETY: `check` made sure that `a` holds `m × k` (or, transposed, `k × m`) at stride
     // `a.ld` and `b` rows `0..k` × columns `0..n`; this block reads rows `i0..i0 + R <= m` of
-    // `a` (columns when transposed) and columns `j0..j0 + W <= n` of `b`.
+    // `a` (columns when transposed) and columns `j0..j0 + W <= n` of `b`, over `ks` within `0..k`.
     // Pointers advance by a stride per `kk` (no index arithmetic in the loop: with debug
     // builds' overflow checks it kept the loop from vectorising).
     unsafe {
-        let mut bp = b.data.as_ptr().add(j0);
+        let k0 = ks.start;
+        let mut bp = b.data.as_ptr().add(k0 * b.ld + j0);
         // Transposed: row `kk` of the stored `a` holds this block's R values side by side.
-        let (mut ap, a_step, a_row) = if TA { (a.data.as_ptr().add(i0), a.ld, 1) } else { (a.data.as_ptr().add(i0 * a.ld), 1, a.ld) };
-        for _ in 0..k {
+        let (mut ap, a_step, a_row) = if TA { (a.data.as_ptr().add(k0 * a.ld + i0), a.ld, 1) } else { (a.data.as_ptr().add(i0 * a.ld + k0), 1, a.ld) };
+        for _ in ks {
             let brow = &*(bp as *const [f32; W]);
             let mut av_at = ap;
             for row in acc.iter_mut() {
@@ -221,6 +270,32 @@ mod tests {
         gemm(m, n, k, View::new(&a, k), View::new(&b, n), &mut c1, n, true);
         gemm_at(m, n, k, View::new(&at, m), View::new(&b, n), &mut c2, n, true);
         assert_eq!(c1, c2);
+    }
+
+    #[test]
+    fn every_element_is_one_in_order_fma_chain_across_passes_and_inits() {
+        // k spans several passes of KC rows (a weight gradient's shape); the contract the
+        // trained weights' reproducibility rests on is exact equality with the scalar chain.
+        let (m, n, k) = (10, 21, 3 * KC + 5);
+        let (a, at, b, bias, c0) = (data(m * k, 11), data(k * m, 12), data(k * n, 13), data(n, 14), data(m * n, 15));
+        let chain = |i: usize, j: usize, init: f32, t: bool| (0..k).fold(init, |c, kk| (if t { at[kk * m + i] } else { a[i * k + kk] }).mul_add(b[kk * n + j], c));
+        for t in [false, true] {
+            let av = if t { View::new(&at, m) } else { View::new(&a, k) };
+            let run = |init: Init, c: &mut Vec<f32>| if t { dispatch::<true>(m, n, k, av, View::new(&b, n), c, n, init) } else { dispatch::<false>(m, n, k, av, View::new(&b, n), c, n, init) };
+            for (name, init) in [("zero", Init::Zero), ("c", Init::C), ("bias", Init::Bias(&bias))] {
+                let mut c = c0.clone();
+                run(init, &mut c);
+                for (e, got) in c.iter().enumerate() {
+                    let (i, j) = (e / n, e % n);
+                    let start = match name {
+                        "zero" => 0.0,
+                        "c" => c0[e],
+                        _ => bias[j],
+                    };
+                    assert_eq!(got.to_bits(), chain(i, j, start, t).to_bits(), "transposed {t}, init {name}, element ({i}, {j})");
+                }
+            }
+        }
     }
 
     #[test]

@@ -20,9 +20,10 @@ use std::ops::Range;
 use crate::error::{Error, Result};
 use crate::nn::{Params, err};
 use crate::policy::PolicyConfig;
-use gemm::{View, gemm, transpose};
+use gemm::{View, gemm, gemm_bias, transpose};
 
 pub use adam::AdamW;
+pub use backward::BackScratch;
 
 /// Where each parameter tensor lives in the flat vector.
 #[derive(Debug, Clone)]
@@ -94,15 +95,13 @@ pub(crate) fn dot(x: &[f32], y: &[f32]) -> f32 {
 }
 
 /// `out = x Wᵀ + b` for `x` `[m, k]`, `W` `[n, k]`.
-pub(crate) fn linear(x: &[f32], m: usize, k: usize, w: &[f32], b: &[f32], out: &mut Vec<f32>) {
+/// `wt` is scratch space for `W`'s transpose.
+pub(crate) fn linear(x: &[f32], m: usize, k: usize, w: &[f32], b: &[f32], out: &mut Vec<f32>, wt: &mut Vec<f32>) {
     let n = b.len();
-    let mut wt = Vec::new();
-    transpose(w, n, k, k, &mut wt);
-    out.clear();
-    for _ in 0..m {
-        out.extend_from_slice(b);
-    }
-    gemm(m, n, k, View::new(x, k), View::new(&wt, n), out, n, true);
+    transpose(w, n, k, k, wt);
+    // Every element is written by the product (no zeroing pass over a reused buffer).
+    out.resize(m * n, 0.0);
+    gemm_bias(m, n, k, View::new(x, k), View::new(wt, n), b, out, n);
 }
 
 /// Row-wise LayerNorm over `d` (biased variance, ε = 1e-5 as `nn::layer_norm`): `y`, and the
@@ -181,6 +180,16 @@ pub struct Forward {
     pub delta: Vec<f32>,
     /// `[B, chunk]` gripper logits.
     pub grip: Vec<f32>,
+    pub(crate) scratch: Scratch,
+}
+
+/// The forward pass's working buffers (the residual stream, a branch's output, a transpose),
+/// kept with it so that a reused `Forward` allocates nothing.
+#[derive(Default)]
+pub(crate) struct Scratch {
+    z: Vec<f32>,
+    o: Vec<f32>,
+    t: Vec<f32>,
 }
 
 impl NativePolicy {
@@ -223,15 +232,30 @@ impl NativePolicy {
 
     /// The forward pass with the head MLP's dropout `masks` applied (training).
     pub fn forward_masked(&self, tokens: &[f32], global: &[f32], batch: usize, masks: Option<(Vec<f32>, Vec<f32>)>) -> Result<Forward> {
+        let mut out = Forward::default();
+        self.forward_into(tokens, global, batch, masks, &mut out)?;
+        Ok(out)
+    }
+
+    /// `forward_masked` into `out`, reusing its buffers (the trainer keeps one per gradient
+    /// chunk: fresh ones cost a page fault per 4 KiB and a zeroing pass every step).
+    pub fn forward_into(&self, tokens: &[f32], global: &[f32], batch: usize, masks: Option<(Vec<f32>, Vec<f32>)>, out: &mut Forward) -> Result<()> {
         let c = &self.config;
         let (n, f, d) = (c.tokens(), c.token_dim(), c.d_model);
         if tokens.len() != batch * n * f || global.len() != batch * c.global_dim() || c.heads == 0 || d % c.heads != 0 {
             return Err(Error::Runtime(format!("policy input: {} token values and {} global for batch {batch} of {n} tokens × {f} features", tokens.len(), global.len())));
         }
+        let hd = c.mlp_hidden;
+        if masks.as_ref().is_some_and(|(a, b)| a.len() != batch * hd || b.len() != batch * hd) {
+            return Err(Error::Runtime(format!("policy dropout masks: expected {} values per layer", batch * hd)));
+        }
         let rows = batch * n;
-        let mut out = Forward { batch, tokens: tokens.to_vec(), ..Default::default() };
-        let mut z = Vec::new();
-        linear(tokens, rows, f, self.w("embed.w"), self.w("embed.b"), &mut z);
+        out.batch = batch;
+        out.tokens.clear();
+        out.tokens.extend_from_slice(tokens);
+        out.layers.resize_with(c.layers, LayerCache::default);
+        let Scratch { z, o, t: kt } = &mut out.scratch;
+        linear(tokens, rows, f, self.w("embed.w"), self.w("embed.b"), z, kt);
         let index = self.w("index");
         for (r, row) in z.chunks_exact_mut(d).enumerate() {
             for (v, e) in row.iter_mut().zip(&index[(r % n) * d..][..d]) {
@@ -240,20 +264,19 @@ impl NativePolicy {
         }
         let (heads, dh) = (c.heads, d / c.heads);
         let scale = (dh as f64).sqrt() as f32;
-        for l in 0..c.layers {
+        for (l, lc) in out.layers.iter_mut().enumerate() {
             let q = |s: &str| self.w(&format!("l{l}.{s}"));
-            let mut lc = LayerCache::default();
-            layer_norm(&z, d, q("ln1.g"), q("ln1.b"), &mut lc.x1, &mut lc.xhat1, &mut lc.rstd1);
-            linear(&lc.x1, rows, d, q("qkv.w"), q("qkv.b"), &mut lc.qkv);
-            lc.p = vec![0.0; batch * heads * n * n];
-            lc.y = vec![0.0; rows * d];
-            let mut kt = Vec::new();
+            layer_norm(z, d, q("ln1.g"), q("ln1.b"), &mut lc.x1, &mut lc.xhat1, &mut lc.rstd1);
+            linear(&lc.x1, rows, d, q("qkv.w"), q("qkv.b"), &mut lc.qkv, kt);
+            // Both are written whole below (each head's product fills its block).
+            lc.p.resize(batch * heads * n * n, 0.0);
+            lc.y.resize(rows * d, 0.0);
             for b in 0..batch {
                 let base = b * n * 3 * d;
                 for h in 0..heads {
                     let s = &mut lc.p[(b * heads + h) * n * n..][..n * n];
-                    transpose(&lc.qkv[base + d + h * dh..], n, dh, 3 * d, &mut kt);
-                    gemm(n, n, dh, View::new(&lc.qkv[base + h * dh..], 3 * d), View::new(&kt, n), s, n, false);
+                    transpose(&lc.qkv[base + d + h * dh..], n, dh, 3 * d, kt);
+                    gemm(n, n, dh, View::new(&lc.qkv[base + h * dh..], 3 * d), View::new(kt, n), s, n, false);
                     for v in s.iter_mut() {
                         *v /= scale;
                     }
@@ -261,33 +284,32 @@ impl NativePolicy {
                     gemm(n, dh, n, View::new(s, n), View::new(&lc.qkv[base + 2 * d + h * dh..], 3 * d), &mut lc.y[b * n * d + h * dh..], d, false);
                 }
             }
-            let mut o = Vec::new();
-            linear(&lc.y, rows, d, q("out.w"), q("out.b"), &mut o);
-            for (v, a) in z.iter_mut().zip(&o) {
+            linear(&lc.y, rows, d, q("out.w"), q("out.b"), o, kt);
+            for (v, a) in z.iter_mut().zip(o.iter()) {
                 *v += a;
             }
-            layer_norm(&z, d, q("ln2.g"), q("ln2.b"), &mut lc.x2, &mut lc.xhat2, &mut lc.rstd2);
-            linear(&lc.x2, rows, d, q("ff1.w"), q("ff1.b"), &mut lc.h1);
+            layer_norm(z, d, q("ln2.g"), q("ln2.b"), &mut lc.x2, &mut lc.xhat2, &mut lc.rstd2);
+            linear(&lc.x2, rows, d, q("ff1.w"), q("ff1.b"), &mut lc.h1, kt);
             for v in lc.h1.iter_mut() {
                 *v = v.max(0.0);
             }
-            linear(&lc.h1, rows, 2 * d, q("ff2.w"), q("ff2.b"), &mut o);
-            for (v, a) in z.iter_mut().zip(&o) {
+            linear(&lc.h1, rows, 2 * d, q("ff2.w"), q("ff2.b"), o, kt);
+            for (v, a) in z.iter_mut().zip(o.iter()) {
                 *v += a;
             }
-            out.layers.push(lc);
         }
-        layer_norm(&z, d, self.w("lnf.g"), self.w("lnf.b"), &mut out.zf, &mut out.xhatf, &mut out.rstdf);
-        out.gate = if c.gating {
+        layer_norm(z, d, self.w("lnf.g"), self.w("lnf.b"), &mut out.zf, &mut out.xhatf, &mut out.rstdf);
+        out.gate.clear();
+        if c.gating {
             let (wg, bg) = (self.w("gate.w"), self.w("gate.b")[0]);
-            let mut s: Vec<f32> = out.zf.chunks_exact(d).map(|row| dot(row, wg) + bg).collect();
-            softmax_rows(&mut s, n);
-            s
+            out.gate.extend(out.zf.chunks_exact(d).map(|row| dot(row, wg) + bg));
+            softmax_rows(&mut out.gate, n);
         } else {
-            vec![1.0 / n as f32; rows]
-        };
+            out.gate.resize(rows, 1.0 / n as f32);
+        }
         let gd = d + c.global_dim();
-        out.hin = vec![0.0; batch * gd];
+        out.hin.clear();
+        out.hin.resize(batch * gd, 0.0);
         for b in 0..batch {
             let h = &mut out.hin[b * gd..][..gd];
             for t in 0..n {
@@ -298,24 +320,20 @@ impl NativePolicy {
             }
             h[d..].copy_from_slice(&global[b * c.global_dim()..][..c.global_dim()]);
         }
-        let hd = c.mlp_hidden;
-        if masks.as_ref().is_some_and(|(a, b)| a.len() != batch * hd || b.len() != batch * hd) {
-            return Err(Error::Runtime(format!("policy dropout masks: expected {} values per layer", batch * hd)));
-        }
-        linear(&out.hin, batch, gd, self.w("mlp1.w"), self.w("mlp1.b"), &mut out.m1);
+        linear(&out.hin, batch, gd, self.w("mlp1.w"), self.w("mlp1.b"), &mut out.m1, kt);
         out.m1.iter_mut().for_each(|v| *v = v.max(0.0));
         if let Some((m, _)) = &masks {
             out.m1.iter_mut().zip(m).for_each(|(v, k)| *v *= k);
         }
-        linear(&out.m1, batch, hd, self.w("mlp2.w"), self.w("mlp2.b"), &mut out.m2);
+        linear(&out.m1, batch, hd, self.w("mlp2.w"), self.w("mlp2.b"), &mut out.m2, kt);
         out.m2.iter_mut().for_each(|v| *v = v.max(0.0));
         if let Some((_, m)) = &masks {
             out.m2.iter_mut().zip(m).for_each(|(v, k)| *v *= k);
         }
         out.masks = masks;
-        linear(&out.m2, batch, hd, self.w("delta.w"), self.w("delta.b"), &mut out.delta);
-        linear(&out.m2, batch, hd, self.w("grip.w"), self.w("grip.b"), &mut out.grip);
-        Ok(out)
+        linear(&out.m2, batch, hd, self.w("delta.w"), self.w("delta.b"), &mut out.delta, kt);
+        linear(&out.m2, batch, hd, self.w("grip.w"), self.w("grip.b"), &mut out.grip, kt);
+        Ok(())
     }
 }
 
