@@ -55,8 +55,8 @@ fn grads<'a, const N: usize>(p: &NativePolicy, grad: &'a mut [f32], names: [&str
     out
 }
 
-/// The backward pass's working buffers, kept by the trainer per gradient chunk so that a step
-/// allocates nothing.
+/// The backward pass's working buffers, lent to the gradient chunks by the trainer's
+/// `train::Workspace` so that a step allocates nothing.
 #[derive(Default)]
 pub struct BackScratch {
     ddelta: Vec<f32>,

@@ -237,8 +237,8 @@ impl NativePolicy {
         Ok(out)
     }
 
-    /// `forward_masked` into `out`, reusing its buffers (the trainer keeps one per gradient
-    /// chunk: fresh ones cost a page fault per 4 KiB and a zeroing pass every step).
+    /// `forward_masked` into `out`, reusing its buffers (the trainer lends its chunks reused
+    /// ones: fresh ones cost a page fault per 4 KiB and a zeroing pass every step).
     pub fn forward_into(&self, tokens: &[f32], global: &[f32], batch: usize, masks: Option<(Vec<f32>, Vec<f32>)>, out: &mut Forward) -> Result<()> {
         let c = &self.config;
         let (n, f, d) = (c.tokens(), c.token_dim(), c.d_model);
