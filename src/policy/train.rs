@@ -338,7 +338,7 @@ pub const CHUNK: usize = 32;
 /// 4 KiB touched, about a tenth of a step.
 #[derive(Default)]
 pub struct Workspace {
-    pub grad: Vec<f32>,
+    grad: Vec<f32>,
     parts: Vec<Vec<f32>>,
     lent: std::sync::Mutex<Vec<(native::Forward, native::BackScratch)>>,
 }
