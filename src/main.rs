@@ -346,9 +346,9 @@ enum Command {
         #[arg(long)]
         proprio_held: bool,
         /// Independently trained networks whose predictions the agent averages (1 = the
-        /// paper's single network).
-        #[arg(long, default_value_t = 1)]
-        members: usize,
+        /// paper's single network). Not given: the task file's `[policy]` table, else 1.
+        #[arg(long)]
+        members: Option<usize>,
         /// Observability diagnostic: the points the task's expert reads (poses, sweep's
         /// crumbs) join the object tokens (simulation only).
         #[arg(long)]
@@ -609,11 +609,11 @@ fn run(cli: Cli) -> afford2act::Result<()> {
             // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
             let targets = (tracker, k_target);
             let pipeline = keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, instance: mask_instance, ..Default::default() };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, clock, members, depth: !no_depth, xyz, gate_zero_init: !gate_random_init, ..Default::default() };
-            // Without --proprio the task file's [policy] table decides (jobs::train::run).
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, clock, depth: !no_depth, xyz, gate_zero_init: !gate_random_init, ..Default::default() };
+            // Without --proprio (or --members) the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, demo_tail, gate_penalty, loss, dagger, dagger_episodes, ema, ..Default::default() };
-            jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, pipeline, targets, policy, proprio, train, out })
+            jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, pipeline, targets, policy, proprio, members, train, out })
         }
         Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {
             let runtime = policy_runtime.resolve(&checkpoint, policy_onnx);

@@ -422,6 +422,20 @@ fn an_ensembles_member_zero_is_the_single_network_and_the_others_train_apart() {
     assert_eq!(e.members.len(), 2);
     assert!(e.members.iter().all(|m| m.steps == s.steps && m.losses != s.losses));
     assert_eq!(e.parameters, 3 * s.parameters);
+    // Each member is its own run from `seed + i` (trained side by side, the same as alone),
+    // and one thread trains the same ensemble as two.
+    let alone = {
+        let mut m = KeypointPolicy::init(three.clone(), 1).unwrap().member(2).unwrap();
+        train::train(&mut m, &norm, tr, val, &TrainConfig { seed: tc.seed + 2, ..tc.clone() }, &|_, _, _| {}).unwrap();
+        NativePolicy::from_params(&m.config, &m.params).unwrap().weights
+    };
+    assert_eq!(weights(2), alone);
+    let serial = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| {
+        let mut p = KeypointPolicy::init(three.clone(), 1).unwrap();
+        train::train(&mut p, &norm, tr, val, &tc, &|_, _, _| {}).unwrap();
+        p
+    });
+    assert!((0..3).all(|i| NativePolicy::from_params(&serial.member(i).unwrap().config, &serial.member(i).unwrap().params).unwrap().weights == weights(i)));
     // An ensemble of no networks is refused by its field, not trained as one.
     let mut none = KeypointPolicy::init(single.clone(), 1).unwrap();
     none.config.members = 0;

@@ -179,7 +179,9 @@ fn malformed_task_files_name_file_and_field() {
         (text.replace("eval = [\"grab_handle\"", "targets = [\"mug\", \" \"]\neval = [\"grab_handle\""), "prompts.targets[1]: is empty"),
         (format!("{text}\n[policy]\nproprio_held = true\n"), "policy.proprio_held"),
         (format!("{text}\n[policy]\nproprio = \"elbow\"\n"), "proprio 'elbow' is not off, rotation or pose"),
-        (format!("{text}\n[policy]\nmembers = 3\n"), "unknown field `members`"),
+        (format!("{text}\n[policy]\nmembers = 0\n"), "policy.members: is 0; an ensemble holds 1 to 32 networks"),
+        (format!("{text}\n[policy]\nmembers = 33\n"), "policy.members: is 33"),
+        (format!("{text}\n[policy]\nmembers = -1\n"), "members"),
         (format!("{text}\n[policy]\ntracker = \"klt\"\n"), "policy.tracker: unknown tracker 'klt'"),
         (format!("{text}\n[policy]\nk_target = 4\n"), "policy.k_target: is 4, and prompts.targets names no target prompt"),
     ] {
@@ -193,6 +195,10 @@ fn malformed_task_files_name_file_and_field() {
     let pour = afford2act::config::task::TaskConfig::load(&common::path("tasks/pour.toml")).unwrap();
     assert_eq!(pour.policy.resolve(None, None), (afford2act::policy::Proprio::Pose, true));
     assert_eq!(task::load(&common::path("tasks/lift.toml")).unwrap().config().policy.resolve(None, None), (afford2act::policy::Proprio::Off, false));
+    // Sweep's asks for a 3-member ensemble (confirmed on validation seeds, stop 54); the others
+    // for one network, and an explicit choice replaces the table's.
+    let sweep = afford2act::config::task::TaskConfig::load(&common::path("tasks/sweep.toml")).unwrap();
+    assert_eq!((sweep.policy.members(None), sweep.policy.members(Some(1)), pour.policy.members(None)), (3, 1, 1));
     // A pour or stir bowl that cannot hold anything is refused at load, naming the prop.
     for name in ["pour", "stir"] {
         let text = std::fs::read_to_string(common::path(&format!("tasks/{name}.toml"))).unwrap().replace("../scenes/default.toml", scene.to_str().unwrap());

@@ -131,10 +131,11 @@ pub struct TaskConfig {
 }
 
 /// A task's `[policy]` table: the proprioception its policy reads (`PolicyConfig::proprio`
-/// and `proprio_held`), and the keypoints on its target prompts with their tracker. A
-/// `train --proprio` or a sweep arm's (or base's) `proprio` replaces both proprioception
-/// fields, and an explicit `--tracker` or `--k-target` both target fields, so an explicit
-/// choice is never mixed with the task's.
+/// and `proprio_held`), the keypoints on its target prompts with their tracker, and the
+/// networks its policy ensemble averages (`PolicyConfig::members`). A `train --proprio` or a
+/// sweep arm's (or base's) `proprio` replaces both proprioception fields, an explicit
+/// `--tracker` or `--k-target` both target fields, and `--members` (an arm's `members`)
+/// the ensemble's size, so an explicit choice is never mixed with the task's.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TaskPolicy {
@@ -150,6 +151,11 @@ pub struct TaskPolicy {
     /// The point tracker (a `--tracker` name) of the policies that take `k_target`.
     #[serde(default)]
     pub tracker: Option<String>,
+    /// Networks in this task's policy ensemble (1 to 32; 1, the paper's single network, when
+    /// left out). Each member trains on the same demonstrations from its own seed, and the
+    /// agent averages their predictions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub members: Option<usize>,
 }
 
 impl TaskPolicy {
@@ -175,6 +181,12 @@ impl TaskPolicy {
             return (DEFAULT_TRACKER.to_string(), 0);
         }
         (self.tracker.clone().unwrap_or_else(|| DEFAULT_TRACKER.to_string()), self.k_target.unwrap_or(0))
+    }
+
+    /// The networks in a policy of this task: `explicit` where it was asked for, else this
+    /// table's, else one.
+    pub fn members(&self, explicit: Option<usize>) -> usize {
+        explicit.or(self.members).unwrap_or(1)
     }
 
     /// `spec` with this table's tracker and target keypoints (no explicit choice made).
@@ -239,6 +251,11 @@ impl TaskConfig {
             }
             if k > 0 && self.prompts.targets.is_empty() {
                 return Err(Error::invalid(p, "policy.k_target", format!("is {k}, and prompts.targets names no target prompt to put them on")));
+            }
+        }
+        if let Some(m) = self.policy.members {
+            if !(1..=32).contains(&m) {
+                return Err(Error::invalid(p, "policy.members", format!("is {m}; an ensemble holds 1 to 32 networks")));
             }
         }
         if self.horizon == 0 || self.horizon > 10_000 {

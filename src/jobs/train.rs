@@ -49,7 +49,7 @@ pub fn recorded_demonstrations(task: &Arc<dyn Task>, scene: &SceneConfig, robot:
 }
 
 /// Trains a policy on keypoint demonstrations. `progress(step, steps, loss)` reports training.
-pub fn fit(task: &dyn Task, reference: &Reference, demos: &[Demo], perception: &PerceptionSpec, policy: PolicyConfig, tc: &TrainConfig, progress: &dyn Fn(usize, usize, f32)) -> Result<Checkpoint> {
+pub fn fit(task: &dyn Task, reference: &Reference, demos: &[Demo], perception: &PerceptionSpec, policy: PolicyConfig, tc: &TrainConfig, progress: &(dyn Fn(usize, usize, f32) + Sync)) -> Result<Checkpoint> {
     // The privileged diagnostic's state points are object tokens too (as many per frame as
     // the task's `expert_reads` gives).
     let extra = match (perception.config.privileged, demos.first().and_then(|d| d.frames.first())) {
@@ -166,6 +166,8 @@ pub struct TrainArgs {
     /// against these explicit choices (`TaskPolicy::resolve`).
     pub policy: PolicyConfig,
     pub proprio: (Option<crate::policy::Proprio>, Option<bool>),
+    /// The explicit `--members`, where given; else the task file's (`TaskPolicy::members`).
+    pub members: Option<usize>,
     pub train: TrainConfig,
     pub out: PathBuf,
 }
@@ -182,7 +184,7 @@ pub fn run(a: &TrainArgs) -> Result<()> {
     };
     dbar.finish_and_clear();
     let (proprio, proprio_held) = s.task.config().policy.resolve(a.proprio.0, a.proprio.1);
-    let policy = PolicyConfig { proprio, proprio_held, ..a.policy.clone() };
+    let policy = PolicyConfig { proprio, proprio_held, members: s.task.config().policy.members(a.members), ..a.policy.clone() };
     let ckpt = learn(&s.task, &s.scene, &s.robot, &reference, &data, &perception, policy, &a.train, &crate::jobs::Bars)?;
     save(&ckpt, &a.out)?;
     let m = &ckpt.meta.summary;

@@ -2,10 +2,12 @@
 //! and dropout on the object points, an episode-level validation split, AdamW on the native
 //! engine for a number of epochs, the best validation check kept; all seeded.
 
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use rand::{Rng, SeedableRng};
+use rayon::prelude::*;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
@@ -349,7 +351,6 @@ pub struct Workspace {
 /// `dropout_seed` and its index (so the step stays the same at any thread count).
 pub fn step(net: &mut NativePolicy, opt: &mut AdamW, ws: &mut Workspace, b: &Batch, obj: native::Objective, dropout_seed: u64) -> Result<f32> {
     let grip_weight = obj.grip_weight;
-    use rayon::prelude::*;
     let per = net.config.tokens() * net.config.token_dim();
     let (g, ch) = (net.config.global_dim(), net.config.chunk());
     let chunks: Vec<std::ops::Range<usize>> = (0..b.len).step_by(CHUNK).map(|s| s..(s + CHUNK).min(b.len)).collect();
@@ -400,10 +401,12 @@ pub fn step(net: &mut NativePolicy, opt: &mut AdamW, ws: &mut Workspace, b: &Bat
 /// the best check's weights kept when `tc.keep_best` (else the last step's). `progress(step, steps, loss)` is called
 /// every 10 steps.
 ///
-/// An ensemble (`PolicyConfig::members`) trains its members one after the other, member `i`
-/// on batches drawn from `tc.seed + i` (member 0's run is the single network's); the summary
-/// is member 0's, with the others' in `TrainSummary::members` and the time of all.
-pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[Demo], tc: &TrainConfig, progress: &dyn Fn(usize, usize, f32)) -> Result<TrainSummary> {
+/// An ensemble (`PolicyConfig::members`) trains its members side by side on the rayon pool,
+/// member `i` on batches drawn from `tc.seed + i` (member 0's run is the single network's;
+/// each run is the same at any thread count, so the weights are what training them one after
+/// the other gives); the summary is member 0's, with the others' in `TrainSummary::members`
+/// and the wall time of all. `progress` then sees the members' steps summed.
+pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[Demo], tc: &TrainConfig, progress: &(dyn Fn(usize, usize, f32) + Sync)) -> Result<TrainSummary> {
     if policy.config.proprio_held && policy.config.proprio.is_off() {
         return Err(Error::Runtime("policy.proprio_held reads the TCP only while the gripper is closed, and policy.proprio is off (set it to rotation or pose)".into()));
     }
@@ -421,14 +424,22 @@ pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         return train_one(policy, norm, train, val, tc, progress);
     }
     let start = Instant::now();
-    let (mut nets, mut summaries) = (Vec::new(), Vec::new());
-    for i in 0..m {
-        let mut net = policy.member(i)?;
-        let tci = TrainConfig { seed: tc.seed.wrapping_add(i as u64), ..tc.clone() };
-        let at = |s: usize, steps: usize, l: f32| progress(i * steps + s, m * steps, l);
-        summaries.push(train_one(&mut net, norm, train, val, &tci, &at)?);
-        nets.push(net);
-    }
+    let done: Vec<AtomicUsize> = (0..m).map(|_| AtomicUsize::new(0)).collect();
+    let runs = (0..m)
+        .into_par_iter()
+        .map(|i| {
+            let mut net = policy.member(i)?;
+            let tci = TrainConfig { seed: tc.seed.wrapping_add(i as u64), ..tc.clone() };
+            let at = |s: usize, steps: usize, l: f32| {
+                done[i].store(s + 1, Ordering::Relaxed);
+                let all: usize = done.iter().map(|d| d.load(Ordering::Relaxed)).sum();
+                progress(all.saturating_sub(1), m * steps, l)
+            };
+            let summary = train_one(&mut net, norm, train, val, &tci, &at)?;
+            Ok((net, summary))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let (nets, mut summaries): (Vec<KeypointPolicy>, Vec<TrainSummary>) = runs.into_iter().unzip();
     *policy = KeypointPolicy::join(policy.config.clone(), &nets)?;
     let mut summary = summaries.remove(0);
     summary.parameters = policy.params.count();
@@ -437,7 +448,7 @@ pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
     Ok(summary)
 }
 
-fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[Demo], tc: &TrainConfig, progress: &dyn Fn(usize, usize, f32)) -> Result<TrainSummary> {
+fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[Demo], tc: &TrainConfig, progress: &(dyn Fn(usize, usize, f32) + Sync)) -> Result<TrainSummary> {
     let start = Instant::now();
     let index = sample_index(train);
     if index.is_empty() {

@@ -118,11 +118,22 @@ impl Progress for Tagged<'_> {
     }
 }
 
-/// A variant's policy: the suite's, with the task's proprioception (its `[policy]` table)
-/// unless the suite names one.
+/// A variant's policy: the suite's, with the task's proprioception and ensemble size (its
+/// `[policy]` table) unless the suite names them.
 fn suite_policy(task: &crate::config::task::TaskConfig, policy: &PolicyConfig, gating: bool) -> PolicyConfig {
     let (proprio, proprio_held) = if policy.proprio.is_off() { task.policy.resolve(None, None) } else { (policy.proprio, policy.proprio_held) };
-    PolicyConfig { gating, proprio, proprio_held, ..policy.clone() }
+    let members = task.policy.members((policy.members > 1).then_some(policy.members));
+    PolicyConfig { gating, proprio, proprio_held, members, ..policy.clone() }
+}
+
+/// The training seeds of a row's policies: `runs` training runs where each policy is an
+/// ensemble of `members`. The runs are the members, so a row of three runs on a 3-member task
+/// is one ensemble from `base` (its members' batches from `base`, `base + 1`, `base + 2`), at
+/// the training cost of the three single runs; fewer runs than members still train one whole
+/// ensemble.
+fn policy_seeds(base: u64, runs: usize, members: usize) -> Vec<u64> {
+    let m = members.max(1);
+    (0..runs.max(1).div_ceil(m)).map(|q| base.wrapping_add((q * m) as u64)).collect()
 }
 
 /// Runs a suite: per task, demonstrations, training (and the no-gating ablation), closed-loop
@@ -165,27 +176,33 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             let (reference, demos) = (&data.0, &data.1);
             let variant = v.name.as_str();
             let policy = suite_policy(task.config(), &suite.policy, v.gating);
-            // The seeds' runs in parallel (each is the same at any thread count): on 2 cores
-            // two one-thread runs side by side (16.5 ms a step each) beat two two-thread runs
-            // in turn (11.1 each).
-            let ckpts = (0..suite.train_seeds.max(1))
-                .into_par_iter()
-                .map(|j| {
-                    let tc = TrainConfig { seed: suite.train.seed.wrapping_add(j as u64), ..suite.train.clone() };
-                    let tag = if suite.train_seeds > 1 { format!(" [training seed {}]", tc.seed) } else { String::new() };
+            // The seeds' runs in parallel (each is the same at any thread count), and an
+            // ensemble's members side by side within its run (`policy::train::train`).
+            let seeds = policy_seeds(suite.train.seed, suite.train_seeds, policy.members());
+            let ckpts = seeds
+                .par_iter()
+                .map(|&seed| {
+                    let tc = TrainConfig { seed, ..suite.train.clone() };
+                    let tag = if seeds.len() > 1 { format!(" [training seed {seed}]") } else { String::new() };
                     learn(task, scene, robot, reference, demos, &spec, policy.clone(), &tc, &Tagged(progress, tag))
                 })
                 .collect::<Result<Vec<_>>>()?;
             for (j, ckpt) in ckpts.iter().enumerate() {
                 let seed = ckpt.meta.train.seed;
-                let seeded = if ckpts.len() > 1 { format!(" (training seed {seed})") } else { String::new() };
+                let m = ckpt.meta.policy.members();
+                let seeded = match (ckpts.len() > 1, m > 1) {
+                    (true, true) => format!(" (an ensemble of {m} from training seed {seed})"),
+                    (true, false) => format!(" (training seed {seed})"),
+                    (false, true) => format!(" (an ensemble of {m}, members' training seeds {seed} to {})", seed + m as u64 - 1),
+                    (false, false) => String::new(),
+                };
                 // The first run's file keeps the one-policy name, where `eval` and `deploy` look.
                 let file = if j == 0 { format!("{name}_{variant}") } else { format!("{name}_{variant}_seed{seed}") };
                 crate::jobs::train::save(ckpt, &out.join("models").join(file))?;
                 let s = &ckpt.meta.summary;
                 notes.push(format!(
-                    "{name} / {variant}{seeded}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, chunk {}, {} parameters, {} steps in {:.1} s (weights of step {} kept), final loss {:.3}{}",
-                    demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, ckpt.meta.policy.chunk(), s.parameters, s.steps, s.seconds, s.selected_step,
+                    "{name} / {variant}{seeded}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, chunk {}, {} parameters, {} steps{} in {:.1} s (weights of step {} kept), {}final loss {:.3}{}",
+                    demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, ckpt.meta.policy.chunk(), s.parameters, s.steps, if m > 1 { " per member" } else { "" }, s.seconds, s.selected_step, if m > 1 { "member 0's " } else { "" },
                     s.losses.last().map_or(f32::NAN, |l| l.1),
                     s.val_losses.last().map_or(String::new(), |v| format!(" (validation {:.3})", v.1)),
                 ));
@@ -221,5 +238,21 @@ mod tests {
         assert_eq!((p.proprio, p.proprio_held), (Proprio::Rotation, false));
         pour.policy = TaskPolicy::default();
         assert_eq!(suite_policy(&pour, &PolicyConfig::default(), true), PolicyConfig::default());
+        // The ensemble's size the same way: the task's unless the suite asks for one.
+        pour.policy.members = Some(3);
+        assert_eq!(suite_policy(&pour, &PolicyConfig::default(), true).members, 3);
+        assert_eq!(suite_policy(&pour, &PolicyConfig { members: 2, ..PolicyConfig::default() }, true).members, 2);
+    }
+
+    #[test]
+    fn a_rows_runs_are_its_ensembles_members() {
+        use super::policy_seeds;
+        // Three runs of single networks; three runs as one 3-member ensemble; one run of a
+        // 3-member task still trains the whole ensemble; members never share a seed.
+        assert_eq!(policy_seeds(0, 3, 1), vec![0, 1, 2]);
+        assert_eq!(policy_seeds(0, 3, 3), vec![0]);
+        assert_eq!(policy_seeds(0, 1, 3), vec![0]);
+        assert_eq!(policy_seeds(5, 3, 2), vec![5, 7]);
+        assert_eq!(policy_seeds(0, 0, 0), vec![0]);
     }
 }

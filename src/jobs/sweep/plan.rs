@@ -96,7 +96,7 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, instance: a.mask_instance.unwrap_or(PipelineConfig::default().instance), ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: a.members.unwrap_or(pc.members), ..pc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: task.members(a.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), loss: a.loss.unwrap_or(tc.loss), seed: a.train_seed.unwrap_or(tc.seed), noise_px: a.noise_px.unwrap_or(tc.noise_px), ema: a.ema.unwrap_or(tc.ema), ..tc },
     }
 }
@@ -503,6 +503,12 @@ mod tests {
         assert_eq!(model_spec(&Arm { proprio_held: Some(true), ..Arm::default() }, &TaskPolicy::default()).policy.proprio_held, true);
         // And the control's key stays what it was without a table.
         assert_eq!(serde_json::to_string(&model_spec(&Arm { proprio: Some(Proprio::Off), ..Arm::default() }, &pour)).unwrap(), serde_json::to_string(&model_spec(&Arm::default(), &TaskPolicy::default())).unwrap());
+        // The ensemble's size the same way: the table's unless the arm names one, and the
+        // shipped specs' `members = 1` pin keeps the key they had.
+        let sweep = TaskPolicy { members: Some(3), ..TaskPolicy::default() };
+        assert_eq!(model_spec(&Arm::default(), &sweep).policy.members, 3);
+        assert_eq!(model_spec(&Arm { members: Some(2), ..Arm::default() }, &sweep).policy.members, 2);
+        assert_eq!(serde_json::to_string(&model_spec(&Arm { members: Some(1), ..Arm::default() }, &sweep)).unwrap(), serde_json::to_string(&model_spec(&Arm::default(), &TaskPolicy::default())).unwrap());
     }
 
     #[test]
