@@ -254,8 +254,9 @@ impl TaskConfig {
             }
         }
         if let Some(m) = self.policy.members {
-            if !(1..=32).contains(&m) {
-                return Err(Error::invalid(p, "policy.members", format!("is {m}; an ensemble holds 1 to 32 networks")));
+            let range = crate::policy::PolicyConfig::MEMBERS;
+            if !range.contains(&m) {
+                return Err(Error::invalid(p, "policy.members", format!("is {m}; an ensemble holds {} to {} networks", range.start(), range.end())));
             }
         }
         if self.horizon == 0 || self.horizon > 10_000 {

@@ -94,8 +94,8 @@ impl Checkpoint {
         if meta.normalizer.feature_mean.len() != f || meta.normalizer.feature_std.len() != f {
             return Err(Error::invalid(&js, "normalizer.feature_mean", format!("has {} entries, the tokens have {f} features", meta.normalizer.feature_mean.len())));
         }
-        if c.members == 0 || c.members > 32 {
-            return Err(Error::invalid(&js, "policy.members", format!("is {}, an ensemble holds 1 to 32 networks", c.members)));
+        if !PolicyConfig::MEMBERS.contains(&c.members) {
+            return Err(Error::invalid(&js, "policy.members", format!("is {}, an ensemble holds {} to {} networks", c.members, PolicyConfig::MEMBERS.start(), PolicyConfig::MEMBERS.end())));
         }
         if c.proprio_held && c.proprio.is_off() {
             return Err(Error::invalid(&js, "policy.proprio_held", "is set, and policy.proprio is off: there is no proprioception to hold back"));

@@ -231,6 +231,9 @@ impl PolicyConfig {
         if self.xyz { 3 } else { 2 }
     }
 
+    /// The ensemble sizes a checkpoint, a trainer or a task file accepts.
+    pub const MEMBERS: std::ops::RangeInclusive<usize> = 1..=32;
+
     /// Networks in the ensemble (at least 1).
     pub fn members(&self) -> usize {
         self.members.max(1)

@@ -410,8 +410,8 @@ pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
     if policy.config.proprio_held && policy.config.proprio.is_off() {
         return Err(Error::Runtime("policy.proprio_held reads the TCP only while the gripper is closed, and policy.proprio is off (set it to rotation or pose)".into()));
     }
-    if policy.config.members == 0 || policy.config.members > 32 {
-        return Err(Error::Runtime(format!("policy.members is {}: an ensemble holds 1 to 32 networks", policy.config.members)));
+    if !PolicyConfig::MEMBERS.contains(&policy.config.members) {
+        return Err(Error::Runtime(format!("policy.members is {}: an ensemble holds {} to {} networks", policy.config.members, PolicyConfig::MEMBERS.start(), PolicyConfig::MEMBERS.end())));
     }
     if !(0.0..1.0).contains(&tc.ema) {
         return Err(Error::Runtime(format!("train.ema is {}: the averaging decay must be in [0, 1)", tc.ema)));

@@ -193,7 +193,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
                 let seeded = match (ckpts.len() > 1, m > 1) {
                     (true, true) => format!(" (an ensemble of {m} from training seed {seed})"),
                     (true, false) => format!(" (training seed {seed})"),
-                    (false, true) => format!(" (an ensemble of {m}, members' training seeds {seed} to {})", seed + m as u64 - 1),
+                    (false, true) => format!(" (an ensemble of {m}, members' training seeds {seed} to {})", seed.wrapping_add(m as u64 - 1)),
                     (false, false) => String::new(),
                 };
                 // The first run's file keeps the one-policy name, where `eval` and `deploy` look.
