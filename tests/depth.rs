@@ -149,3 +149,56 @@ fn a_depth_sensor_beside_the_colour_camera_registers_to_its_depth() {
     let (holes, share) = agreement(&DepthCalibration::from_pose(sensor.intrinsics, &Iso::identity(), 0.001));
     assert!(share < 0.8, "without the extrinsics: {:.2} % empty, {:.1} % seen within 2 px", 100.0 * holes, 100.0 * share);
 }
+
+/// Every frame an expert episode shows its watcher: (depth bits, colour bytes, ids, the truth's
+/// part poses) after the first.
+#[derive(Default)]
+struct Frames(Vec<(Vec<u32>, usize, usize, Vec<[f64; 7]>)>);
+
+impl<A: ?Sized> afford2act::types::Hooks<SimEnv<'_>, A> for Frames {
+    fn decided(&mut self, _: &SimEnv<'_>, _: &A, _: usize, obs: &afford2act::types::Observation, _: &afford2act::types::Decision) -> afford2act::Result<()> {
+        let f = &obs.frame;
+        let poses = obs.truth.as_ref().map(|t| t.parts.iter().map(|p| {
+            let (v, q) = (p.pose.translation.vector, p.pose.rotation.coords);
+            [v.x, v.y, v.z, q.x, q.y, q.z, q.w]
+        }).collect()).unwrap_or_default();
+        self.0.push((f.depth.iter().map(|d| d.to_bits()).collect(), f.rgb.len(), f.instance_id.len() + f.surface_coord.len(), poses));
+        Ok(())
+    }
+}
+
+/// The exact-track oracle reads a later frame's depth and ground truth alone, so its agents ask
+/// for depth-only later frames: no colour image, ids or surface coordinates, the full render's
+/// depth bit for bit, the same ground truth. An image tracker's agent still gets its images.
+#[test]
+fn an_exact_tracks_later_frames_are_the_full_renders_depth_alone() {
+    use afford2act::keypoints::Pipeline;
+    use afford2act::task::ExpertAgent;
+    assert!(Pipeline::oracle(PipelineConfig::default(), "oracle").unwrap().tracking_reads_depth_only());
+    assert!(!Pipeline::oracle(PipelineConfig::default(), "lk").unwrap().tracking_reads_depth_only());
+    assert!(!Pipeline::oracle(PipelineConfig { privileged: true, ..Default::default() }, "lk").unwrap().tracking_reads_depth_only());
+    let (t, scene, robot) = setup();
+    let mut r = Renderer::new(Default::default()).expect("a wgpu adapter");
+    let full = Needs { frames: true, truth_first: true, truth_tracking: true, ..Needs::default() };
+    let mut run = |needs: Needs| {
+        let mut env = SimEnv::new(t.clone(), &scene, robot.clone(), Some(&mut r));
+        let mut frames = Frames::default();
+        let rec = rollout(&mut env, &mut ExpertAgent::observing(needs), &RolloutOptions { max_steps: Some(40), ..RolloutOptions::new(Split::Seen, 1, 21) }, &mut frames).unwrap().record;
+        (rec, frames.0)
+    };
+    let (a, fa) = run(full);
+    let (b, fb) = run(Needs { tracking_depth_only: true, ..full });
+    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
+    assert_eq!(fa.len(), 40);
+    assert_eq!(fa.len(), fb.len());
+    let px = fa[0].0.len();
+    // The first frame is the full one in both; every later one is depth and truth alone.
+    assert_eq!(fa[0], fb[0]);
+    assert!(fa[0].1 == 3 * px && fa[0].2 > 0);
+    for (k, (x, y)) in fa.iter().zip(&fb).enumerate().skip(1) {
+        assert!(x.0 == y.0, "frame {k}: the depth differs from the full render's");
+        assert_eq!(x.3, y.3, "frame {k}: ground truth");
+        assert!(!x.3.is_empty());
+        assert_eq!((y.1, y.2, x.1), (0, 0, 3 * px), "frame {k}");
+    }
+}

@@ -182,6 +182,34 @@ fn rgb_only_path_matches_the_full_path() {
     assert!(!fast.has_buffers());
 }
 
+/// Each reduced mode fills exactly its buffers, with the full render's bits in them, on the
+/// default scene seen from its camera and from a second, nearer viewpoint.
+#[test]
+fn every_buffer_mode_writes_the_full_renders_bits() {
+    use afford2act::render::Buffers;
+    let (scene, world) = default_world();
+    let mut r = renderer();
+    let view = SceneView::new(&mut r, &world);
+    let rs = view.render_scene(&world);
+    let near = Camera { pose: look_at(Point3::new(0.75, -0.35, 0.45), Point3::new(0.4, 0.0, 0.05), Vector3::z()), ..scene.camera.camera() };
+    for cam in [scene.camera.camera(), near] {
+        let full = r.render_buffers(&rs, &cam, Buffers::All).unwrap();
+        let bits = |d: &[f32]| d.iter().map(|z| z.to_bits()).collect::<Vec<_>>();
+        assert!(full.depth.iter().filter(|z| **z > 0.0).count() > full.depth.len() / 2);
+        let rgbd = r.render_buffers(&rs, &cam, Buffers::RgbDepth).unwrap();
+        assert_eq!(rgbd.rgb, full.rgb);
+        assert_eq!(bits(&rgbd.depth), bits(&full.depth));
+        assert!(rgbd.instance_id.is_empty() && rgbd.part_id.is_empty() && rgbd.surface_coord.is_empty());
+        let depth = r.render_buffers(&rs, &cam, Buffers::Depth).unwrap();
+        assert_eq!(bits(&depth.depth), bits(&full.depth));
+        assert!(depth.rgb.is_empty() && depth.instance_id.is_empty() && depth.surface_coord.is_empty());
+        assert_eq!((depth.width, depth.height), (full.width, full.height));
+        let rgb = r.render_buffers(&rs, &cam, Buffers::Rgb).unwrap();
+        assert_eq!(rgb.rgb, full.rgb);
+        assert!(rgb.depth.is_empty());
+    }
+}
+
 #[test]
 fn default_camera_sees_the_workspace_and_the_cube() {
     let (scene, world) = default_world();

@@ -55,13 +55,20 @@ struct Labeller<'a> {
 
 impl Agent for Labeller<'_> {
     fn needs(&self) -> Needs {
-        let truth_tracking = match &self.eyes {
-            Eyes::Own(p, _) => p.tracking_needs_truth(),
-            Eyes::Driver(d) => d.pipeline.tracking_needs_truth(),
+        let pipe = match &self.eyes {
+            Eyes::Own(p, _) => &**p,
+            Eyes::Driver(d) => &d.pipeline,
         };
         // Depth with every frame whatever the policy to come reads: the keypoint trajectory is
         // the same either way (the colour image is), and a `depth` policy can train on it.
-        Needs { frames: true, truth_first: true, truth_tracking, privileged: matches!(self.source, Source::Expert), depth: true }
+        Needs {
+            frames: true,
+            truth_first: true,
+            truth_tracking: pipe.tracking_needs_truth(),
+            tracking_depth_only: pipe.tracking_reads_depth_only(),
+            privileged: matches!(self.source, Source::Expert),
+            depth: true,
+        }
     }
 
     fn reset(&mut self) {

@@ -172,7 +172,7 @@ pub fn run(a: &EvalArgs) -> Result<()> {
 /// A rerun recording of the episode on `POLICY_SEED_BASE`, instance 0 of `split`.
 pub fn record(s: &Setup, ckpt: &Arc<Checkpoint>, variant: &str, split: Split, path: &Path) -> Result<Rollout> {
     let mut rec = crate::viz::Recording::create(path)?;
-    let mut agent = KeypointAgent::new(ckpt.clone())?;
+    let mut agent = KeypointAgent::new(ckpt.clone())?.watched();
     let mut renderer = Renderer::new(Backend::Auto)?;
     let seed = POLICY_SEED_BASE;
     let r = {

@@ -275,6 +275,13 @@ impl Pipeline {
         self.tracker.name() == "oracle" || self.config.privileged
     }
 
+    /// Later frames are read for their depth and ground truth alone (the exact-track oracle;
+    /// privileged points are projected from the truth): no colour image, ids or surface
+    /// coordinates need rendering after the first frame.
+    pub fn tracking_reads_depth_only(&self) -> bool {
+        self.tracker.name() == "oracle"
+    }
+
     /// `affordance+features+tracker`, e.g. `oracle+oracle+lucas-kanade`.
     pub fn label(&self) -> String {
         format!("{}+{}+{}", self.affordance.name(), self.features.name(), self.tracker.name())

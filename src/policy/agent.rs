@@ -43,6 +43,8 @@ pub struct KeypointAgent {
     first: Option<FirstFrame>,
     /// Decisions made since the episode began (for `PolicyConfig::clock`).
     steps: usize,
+    /// Every frame keeps its colour image, whatever the pipeline reads (recordings).
+    watched: bool,
 }
 
 impl KeypointAgent {
@@ -67,7 +69,14 @@ impl KeypointAgent {
             Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, c)?)),
         };
         let ensemble = Ensemble::new(checkpoint.policy.config.chunk());
-        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), start: None, ensemble, keypoints: None, first: None, steps: 0 })
+        Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), start: None, ensemble, keypoints: None, first: None, steps: 0, watched: false })
+    }
+
+    /// The agent asking for every frame's colour image, for a recording to show, where the
+    /// exact-track oracle reads only depth after the first; its decisions are the same.
+    pub fn watched(mut self) -> Self {
+        self.watched = true;
+        self
     }
 
     /// The keypoints of the last decision (for recordings).
@@ -85,7 +94,14 @@ impl Agent for KeypointAgent {
     fn needs(&self) -> Needs {
         // The first frame always renders ground truth (the oracle backends and the embedded
         // detector and segmenter read it there); tracking only for the exact-track oracle.
-        Needs { frames: true, truth_first: true, truth_tracking: self.pipeline.tracking_needs_truth(), privileged: false, depth: self.checkpoint.policy.config.depth || self.checkpoint.policy.config.xyz }
+        Needs {
+            frames: true,
+            truth_first: true,
+            truth_tracking: self.pipeline.tracking_needs_truth(),
+            tracking_depth_only: self.pipeline.tracking_reads_depth_only() && !self.watched,
+            privileged: false,
+            depth: self.checkpoint.policy.config.depth || self.checkpoint.policy.config.xyz,
+        }
     }
 
     fn reset(&mut self) {

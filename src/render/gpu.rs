@@ -19,6 +19,20 @@ const IDS: wgpu::TextureFormat = wgpu::TextureFormat::R32Uint;
 const GEO: wgpu::TextureFormat = wgpu::TextureFormat::Rgba32Uint;
 const DEPTH: wgpu::TextureFormat = wgpu::TextureFormat::Depth32Float;
 
+/// Which of a frame's buffers a render fills (`Frame`'s other fields stay empty). Every mode
+/// writes the same bits into the buffers it fills.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Buffers {
+    /// The colour image alone (a policy's camera).
+    Rgb,
+    /// Colour and metric depth (a depth camera).
+    RgbDepth,
+    /// Metric depth alone, nothing shaded (the exact-track oracle's later frames).
+    Depth,
+    /// Colour, depth, ids and surface coordinates (ground truth).
+    All,
+}
+
 /// Which wgpu backend to ask for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum Backend {
@@ -90,6 +104,8 @@ pub struct Renderer {
     info: wgpu::AdapterInfo,
     full: wgpu::RenderPipeline,
     rgb_only: wgpu::RenderPipeline,
+    rgb_depth: wgpu::RenderPipeline,
+    depth_only: wgpu::RenderPipeline,
     globals: wgpu::Buffer,
     bind_group: wgpu::BindGroup,
     instances: wgpu::Buffer,
@@ -243,13 +259,16 @@ impl Renderer {
         let target = |f| Some(wgpu::ColorTargetState { format: f, blend: None, write_mask: wgpu::ColorWrites::ALL });
         let full = make("fs_full", &[target(COLOR), target(IDS), target(GEO)]);
         let rgb_only = make("fs_rgb", &[target(COLOR)]);
+        // Depth as bits in an ids-format target (the ids texture serves both).
+        let rgb_depth = make("fs_rgb_depth", &[target(COLOR), target(IDS)]);
+        let depth_only = make("fs_depth", &[target(IDS)]);
         let instances = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("instances"),
             size: 64 * std::mem::size_of::<Instance>() as u64,
             usage: wgpu::BufferUsages::VERTEX | wgpu::BufferUsages::COPY_DST,
             mapped_at_creation: false,
         });
-        Ok(Renderer { last_timings: RenderTimings::default(), device, queue, info, full, rgb_only, globals, bind_group, instances, instance_capacity: 64, meshes: Vec::new(), targets: None })
+        Ok(Renderer { last_timings: RenderTimings::default(), device, queue, info, full, rgb_only, rgb_depth, depth_only, globals, bind_group, instances, instance_capacity: 64, meshes: Vec::new(), targets: None })
     }
 
     /// Adapter name and backend, for benchmark reports.
@@ -332,6 +351,11 @@ impl Renderer {
     /// Renders the scene. With `buffers` false only `rgb` is filled (the fast path a policy
     /// needs); with true, also depth, ids and surface coordinates.
     pub fn render(&mut self, scene: &RenderScene, camera: &Camera, buffers: bool) -> Result<Frame> {
+        self.render_buffers(scene, camera, if buffers { Buffers::All } else { Buffers::Rgb })
+    }
+
+    /// Renders the scene into the buffers `which` names.
+    pub fn render_buffers(&mut self, scene: &RenderScene, camera: &Camera, which: Buffers) -> Result<Frame> {
         if scene.lights.len() > MAX_LIGHTS {
             return Err(Error::Runtime(format!("at most {MAX_LIGHTS} lights, got {}", scene.lights.len())));
         }
@@ -351,9 +375,20 @@ impl Renderer {
         fn attach(v: &wgpu::TextureView, ops: wgpu::Operations<wgpu::Color>) -> Option<wgpu::RenderPassColorAttachment<'_>> {
             Some(wgpu::RenderPassColorAttachment { view: v, depth_slice: None, resolve_target: None, ops })
         }
-        let mut attachments = vec![attach(&views[0], clear(wgpu::Color { r: bg[0], g: bg[1], b: bg[2], a: 1.0 }))];
-        if buffers {
+        let (rgb, ids, geo) = match which {
+            Buffers::Rgb => (true, false, false),
+            Buffers::RgbDepth => (true, true, false),
+            Buffers::Depth => (false, true, false),
+            Buffers::All => (true, true, true),
+        };
+        let mut attachments = Vec::new();
+        if rgb {
+            attachments.push(attach(&views[0], clear(wgpu::Color { r: bg[0], g: bg[1], b: bg[2], a: 1.0 })));
+        }
+        if ids {
             attachments.push(attach(&views[1], clear(wgpu::Color::TRANSPARENT)));
+        }
+        if geo {
             attachments.push(attach(&views[2], clear(wgpu::Color::TRANSPARENT)));
         }
         let mut enc = self.device.create_command_encoder(&Default::default());
@@ -370,7 +405,12 @@ impl Renderer {
                 occlusion_query_set: None,
                 multiview_mask: None,
             });
-            pass.set_pipeline(if buffers { &self.full } else { &self.rgb_only });
+            pass.set_pipeline(match which {
+                Buffers::Rgb => &self.rgb_only,
+                Buffers::RgbDepth => &self.rgb_depth,
+                Buffers::Depth => &self.depth_only,
+                Buffers::All => &self.full,
+            });
             pass.set_bind_group(0, &self.bind_group, &[]);
             pass.set_vertex_buffer(1, self.instances.slice(..));
             for (k, item) in scene.items.iter().enumerate() {
@@ -390,20 +430,17 @@ impl Renderer {
                 wgpu::Extent3d { width, height, depth_or_array_layers: 1 },
             );
         };
-        copy(&mut enc, &t.color, &t.read_color, 4);
-        if buffers {
-            copy(&mut enc, &t.ids, &t.read_ids, 4);
-            copy(&mut enc, &t.geo, &t.read_geo, 16);
+        let mut reads = Vec::new();
+        for (on, tex, buf, bpp) in [(rgb, &t.color, &t.read_color, 4), (ids, &t.ids, &t.read_ids, 4), (geo, &t.geo, &t.read_geo, 16)] {
+            if on {
+                copy(&mut enc, tex, buf, bpp);
+                reads.push(buf);
+            }
         }
         self.queue.submit([enc.finish()]);
         let t1 = std::time::Instant::now();
 
-        let mut reads = vec![(&t.read_color, 4u32)];
-        if buffers {
-            reads.push((&t.read_ids, 4));
-            reads.push((&t.read_geo, 16));
-        }
-        for (buf, _) in &reads {
+        for buf in &reads {
             buf.map_async(wgpu::MapMode::Read, .., |r| {
                 if let Err(e) = r {
                     eprintln!("render: readback failed: {e}");
@@ -423,18 +460,22 @@ impl Renderer {
             }
             Ok(out)
         };
-        let rgba = rows(&t.read_color, 4)?;
-        let rgb = rgba.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
-        let mut frame = Frame { width, height, rgb, depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };
-        if buffers {
+        let mut frame = Frame { width, height, rgb: vec![], depth: vec![], instance_id: vec![], part_id: vec![], surface_coord: vec![] };
+        if rgb {
+            frame.rgb = rows(&t.read_color, 4)?.chunks_exact(4).flat_map(|p| [p[0], p[1], p[2]]).collect();
+        }
+        if geo {
             let ids: Vec<u32> = bytemuck::pod_collect_to_vec(&rows(&t.read_ids, 4)?);
             let geo: Vec<[f32; 4]> = bytemuck::pod_collect_to_vec(&rows(&t.read_geo, 16)?);
             frame.instance_id = ids.iter().map(|v| (v >> 16) as u16).collect();
             frame.part_id = ids.iter().map(|v| (v & 0xffff) as u16).collect();
             frame.depth = geo.iter().map(|g| g[3]).collect();
             frame.surface_coord = geo.iter().map(|g| [g[0], g[1], g[2]]).collect();
+        } else if ids {
+            // The ids target holds the depth's bits in these modes.
+            frame.depth = bytemuck::pod_collect_to_vec(&rows(&t.read_ids, 4)?);
         }
-        for (buf, _) in reads {
+        for buf in reads {
             buf.unmap();
         }
         self.last_timings = RenderTimings {

@@ -10,6 +10,6 @@ pub mod scene;
 pub use crate::types::{camera, frame};
 pub use crate::types::camera::{Camera, Intrinsics, Projection, look_at};
 pub use crate::types::frame::Frame;
-pub use gpu::{Backend, RenderTimings, Renderer};
+pub use gpu::{Backend, Buffers, RenderTimings, Renderer};
 pub use mesh::Mesh;
 pub use scene::{DrawItem, Light, Material, MeshId, Pattern, RenderScene};

@@ -113,11 +113,37 @@ struct FullOut {
     @location(2) geo: vec4<u32>,
 };
 
+// Metric depth along the optical axis; one function, so every pass writes the same bits.
+fn axis_depth(o: VOut) -> f32 {
+    return dot(o.world - g.cam_pos.xyz, g.cam_fwd.xyz);
+}
+
 @fragment
 fn fs_full(o: VOut) -> FullOut {
     var out: FullOut;
     out.color = shade(o);
     out.ids = o.ids;
-    out.geo = bitcast<vec4<u32>>(vec4<f32>(o.surf, dot(o.world - g.cam_pos.xyz, g.cam_fwd.xyz)));
+    out.geo = bitcast<vec4<u32>>(vec4<f32>(o.surf, axis_depth(o)));
+    return out;
+}
+
+// Depth alone, no shading: what the exact-track oracle reads of a later frame. Shading is
+// about half of a frame's time on a software rasteriser.
+@fragment
+fn fs_depth(o: VOut) -> @location(0) u32 {
+    return bitcast<u32>(axis_depth(o));
+}
+
+struct RgbDepthOut {
+    @location(0) color: vec4<f32>,
+    @location(1) depth: u32,
+};
+
+// Colour and depth, no ids or surface coordinates: a depth camera's frame.
+@fragment
+fn fs_rgb_depth(o: VOut) -> RgbDepthOut {
+    var out: RgbDepthOut;
+    out.color = shade(o);
+    out.depth = bitcast<u32>(axis_depth(o));
     return out;
 }

@@ -6,7 +6,7 @@ use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
 use crate::error::Result;
 use crate::math::Iso;
-use crate::render::{DrawItem, Material, Mesh, MeshId, RenderScene, Renderer};
+use crate::render::{Buffers, DrawItem, Material, Mesh, MeshId, RenderScene, Renderer};
 use crate::sim::objects::prim_mesh;
 use crate::sim::variation::Distractor;
 use crate::sim::urdf::{Geom, LinkModel};
@@ -163,15 +163,20 @@ pub fn unrendered(world: &World) -> Observation {
 /// ground-truth buffers and fills `Observation::truth`, `depth` keeps only the depth buffer
 /// (a depth camera's frame, no ground truth).
 pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, truth: bool, depth: bool) -> Result<Observation> {
+    // A depth camera's frame has no ids or surface coordinates: they are ground truth.
+    let which = match (truth, depth) {
+        (true, _) => Buffers::All,
+        (false, true) => Buffers::RgbDepth,
+        (false, false) => Buffers::Rgb,
+    };
+    observe_buffers(renderer, view, world, which, truth)
+}
+
+/// `observe` with the frame's buffers named (`which`) and `Observation::truth` filled or not.
+pub fn observe_buffers(renderer: &mut Renderer, view: &mut SceneView, world: &World, which: Buffers, truth: bool) -> Result<Observation> {
     view.sync_objects(renderer, world);
     let camera = world.scene().camera.camera();
-    let mut frame = renderer.render(&view.render_scene(world), &camera, truth || depth)?;
-    if !truth {
-        // A depth camera's frame: the ids and surface coordinates are ground truth.
-        frame.instance_id = Vec::new();
-        frame.part_id = Vec::new();
-        frame.surface_coord = Vec::new();
-    }
+    let frame = renderer.render_buffers(&view.render_scene(world), &camera, which)?;
     let truth = truth.then(|| GroundTruth {
         parts: world
             .objects()

@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use crate::config::SceneConfig;
 use crate::config::task::Split;
 use crate::error::{Error, Result};
-use crate::render::Renderer;
+use crate::render::{Buffers, Renderer};
 use crate::sim::view::{self, SceneView};
 use crate::sim::{Robot, World};
 use crate::task::{Task, TaskEpisode, episode};
@@ -89,10 +89,18 @@ impl<'a> SimEnv<'a> {
 
     /// `observe` with the depth image asked for or not (the emulated robot's camera).
     pub fn observe_with(&mut self, truth: bool, depth: bool) -> Result<Observation> {
+        self.observe_buffers(None, truth, depth)
+    }
+
+    /// `observe_with`, or the buffers `which` names when given.
+    fn observe_buffers(&mut self, which: Option<Buffers>, truth: bool, depth: bool) -> Result<Observation> {
         let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: no episode (reset first)".into()))?;
         match (self.renderer.as_deref_mut(), ep.view.as_mut()) {
             (Some(r), Some(v)) => {
-                let mut obs = view::observe(r, v, &ep.world, truth, depth)?;
+                let mut obs = match which {
+                    Some(b) => view::observe_buffers(r, v, &ep.world, b, truth)?,
+                    None => view::observe(r, v, &ep.world, truth, depth)?,
+                };
                 if let Some(t) = obs.truth.as_mut() {
                     t.state = ep.task.expert_reads(&ep.world);
                 }
@@ -124,10 +132,18 @@ impl<'a> SimEnv<'a> {
         }
     }
 
-    fn current(&mut self, truth: bool) -> Result<Step> {
+    /// The episode's step, its frame rendered as the agent's needs ask for the `first` frame or
+    /// a later one.
+    fn current(&mut self, first: bool) -> Result<Step> {
         let t = Instant::now();
-        let frames = self.running().needs.frames;
-        let observation = if frames { self.observe(truth)? } else { view::unrendered(self.world()) };
+        let needs = self.running().needs;
+        let frames = needs.frames;
+        let observation = match (frames, first) {
+            (false, _) => view::unrendered(self.world()),
+            (true, true) => self.observe(needs.truth_first)?,
+            (true, false) if needs.truth_tracking && needs.tracking_depth_only => self.observe_buffers(Some(Buffers::Depth), true, true)?,
+            (true, false) => self.observe(needs.truth_tracking)?,
+        };
         let render_ms = if frames { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
         let ep = self.running();
         Ok(Step {
@@ -158,15 +174,14 @@ impl Env for SimEnv<'_> {
         };
         let novelty = self.task.config().objects.get(options.split).get(options.instance).and_then(|i| i.novelty);
         self.ep = Some(Running { world, task, rng, rubric, steps: 0, split: options.split, novelty, seed, needs, view, meshes });
-        self.current(needs.truth_first)
+        self.current(true)
     }
 
     fn step(&mut self, action: &Action) -> Result<Step> {
         let t = Instant::now();
         self.advance(action)?;
         let physics_ms = t.elapsed().as_secs_f64() * 1e3;
-        let truth = self.running().needs.truth_tracking;
-        let mut s = self.current(truth)?;
+        let mut s = self.current(false)?;
         s.info.physics_ms = physics_ms;
         Ok(s)
     }

@@ -272,6 +272,10 @@ pub struct Needs {
     /// Ground-truth buffers with the first frame, and with every later one (oracle backends).
     pub truth_first: bool,
     pub truth_tracking: bool,
+    /// With `truth_tracking`, later frames carry only metric depth besides the ground truth
+    /// (no colour image, ids or surface coordinates): all that the exact-track oracle reads,
+    /// at about half a software rasteriser's cost. Its depth is the full frame's, bit for bit.
+    pub tracking_depth_only: bool,
     /// The privileged channel (`Env::privileged`): scripted experts only.
     pub privileged: bool,
     /// Metric depth with every frame, as a depth camera gives it (`Frame::depth`, none of the

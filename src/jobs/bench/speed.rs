@@ -11,7 +11,7 @@ use crate::config::scene::{ObjectConfig, ShapeConfig};
 use crate::error::{Error, Result};
 use crate::jobs::bench::{Figure, median};
 use crate::math::apply_delta;
-use crate::render::{Backend, Renderer};
+use crate::render::{Backend, Buffers, Renderer};
 use crate::sim::view::SceneView;
 use crate::sim::{IkParams, Robot, World};
 
@@ -115,9 +115,11 @@ pub fn render_rate(scene: &SceneConfig, backend: Backend, frames: usize) -> Resu
     let cam = scene.camera.camera();
     let adapter = renderer.adapter();
     let mut out = Vec::new();
-    for (buffers, name, target) in [(false, "render_rgb_fps", 300.0), (true, "render_all_buffers_fps", 150.0)] {
+    // The two targets' modes, then the reduced ones that policies' later frames use.
+    let modes = [(Buffers::Rgb, "render_rgb_fps", Some(300.0)), (Buffers::All, "render_all_buffers_fps", Some(150.0)), (Buffers::RgbDepth, "render_rgb_depth_fps", None), (Buffers::Depth, "render_depth_fps", None)];
+    for (buffers, name, target) in modes {
         for _ in 0..5 {
-            renderer.render(&rs, &cam, buffers)?;
+            renderer.render_buffers(&rs, &cam, buffers)?;
         }
         // Median of 5 runs: this 2-core machine's timings swing by tens of percent.
         let mut runs = Vec::new();
@@ -125,7 +127,7 @@ pub fn render_rate(scene: &SceneConfig, backend: Backend, frames: usize) -> Resu
             let mut split = [0.0; 3];
             let start = Instant::now();
             for _ in 0..frames {
-                renderer.render(&rs, &cam, buffers)?;
+                renderer.render_buffers(&rs, &cam, buffers)?;
                 let t = renderer.last_timings;
                 split[0] += t.encode;
                 split[1] += t.gpu;
@@ -139,7 +141,7 @@ pub fn render_rate(scene: &SceneConfig, backend: Backend, frames: usize) -> Resu
             &format!("{name}_{backend:?}").to_lowercase(),
             1.0 / per,
             "frames/s",
-            Some(target),
+            target,
             format!(
                 "{:.2} ms/frame at {}x{}, {} draws, {} triangles; encode {:.2} ms, GPU {:.2} ms, readback {:.2} ms; median of 5 x {frames} frames; {adapter}",
                 per * 1e3, cam.intrinsics.width, cam.intrinsics.height, rs.items.len(), tris, ms[0], ms[1], ms[2]
