@@ -58,3 +58,31 @@ fn a_row_trained_from_two_seeds_deals_its_episodes_to_runs_that_match_the_runs_t
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// A task's variants train and run side by side: the records keep the variants' order, and
+/// each variant's are the ones it gives in a suite of its own.
+#[test]
+fn variants_side_by_side_give_the_records_each_gives_alone() {
+    let out = std::env::temp_dir().join(format!("a2a_side_by_side_{}", std::process::id()));
+    let suite = |variants: Vec<Variant>| Suite {
+        name: "side-by-side".into(),
+        tasks: vec![common::path("tasks/lift.toml")],
+        demos: 3,
+        train: TrainConfig { steps: 40, ..TrainConfig::default() },
+        policy: PolicyConfig::default(),
+        episodes: 2,
+        splits: vec![Split::Unseen],
+        train_seeds: 1,
+        variants,
+    };
+    let run = |variants: Vec<Variant>, dir: &str| {
+        let d = out.join(dir);
+        run_suite(&suite(variants), None, &d, &Quiet).unwrap();
+        report::read_records(&d.join("episodes.jsonl")).unwrap()
+    };
+    let both = run(vec![Variant::gated(), Variant::no_gating()], "both");
+    assert_eq!(both.iter().map(|r| r.variant.as_str()).collect::<Vec<_>>(), ["gated", "gated", "no-gating", "no-gating"]);
+    assert_eq!(both[2..], run(vec![Variant::no_gating()], "alone")[..]);
+    assert_eq!(both[..2], run(vec![Variant::gated()], "gated")[..]);
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -17,6 +17,7 @@ use crate::jobs::{Progress, Setup};
 use crate::keypoints::{PerceptionSpec, Reference};
 use crate::policy::{Checkpoint, PolicyConfig};
 use crate::policy::train::{Demo, TrainConfig};
+use crate::types::Rollout;
 
 /// A benchmark suite: which tasks, how many demonstrations, how long to train, how many
 /// episodes per split, and which policy variants to train and evaluate per task.
@@ -152,6 +153,7 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
         let name = task.config().name.clone();
         // Demonstrations once per front end: the variants on one share them.
         let mut collected: Vec<(String, Arc<(Reference, Vec<Demo>)>)> = Vec::new();
+        let mut plans = Vec::new();
         for v in &suite.variants {
             // The task's own target keypoints and tracker (its `[policy]` table), where the
             // variant's perception lights target prompts.
@@ -173,44 +175,18 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
                     d
                 }
             };
-            let (reference, demos) = (&data.0, &data.1);
-            let variant = v.name.as_str();
-            let policy = suite_policy(task.config(), &suite.policy, v.gating);
-            // The seeds' runs in parallel (each is the same at any thread count), and an
-            // ensemble's members side by side within its run (`policy::train::train`).
-            let seeds = policy_seeds(suite.train.seed, suite.train_seeds, policy.members());
-            let ckpts = seeds
-                .par_iter()
-                .map(|&seed| {
-                    let tc = TrainConfig { seed, ..suite.train.clone() };
-                    let tag = if seeds.len() > 1 { format!(" [training seed {seed}]") } else { String::new() };
-                    learn(task, scene, robot, reference, demos, &spec, policy.clone(), &tc, &Tagged(progress, tag))
-                })
-                .collect::<Result<Vec<_>>>()?;
-            for (j, ckpt) in ckpts.iter().enumerate() {
-                let seed = ckpt.meta.train.seed;
-                let m = ckpt.meta.policy.members();
-                let seeded = match (ckpts.len() > 1, m > 1) {
-                    (true, true) => format!(" (an ensemble of {m} from training seed {seed})"),
-                    (true, false) => format!(" (training seed {seed})"),
-                    (false, true) => format!(" (an ensemble of {m}, members' training seeds {seed} to {})", seed.wrapping_add(m as u64 - 1)),
-                    (false, false) => String::new(),
-                };
-                // The first run's file keeps the one-policy name, where `eval` and `deploy` look.
-                let file = if j == 0 { format!("{name}_{variant}") } else { format!("{name}_{variant}_seed{seed}") };
-                crate::jobs::train::save(ckpt, &out.join("models").join(file))?;
-                let s = &ckpt.meta.summary;
-                notes.push(format!(
-                    "{name} / {variant}{seeded}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, chunk {}, {} parameters, {} steps{} in {:.1} s (weights of step {} kept), {}final loss {:.3}{}",
-                    demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, ckpt.meta.policy.chunk(), s.parameters, s.steps, if m > 1 { " per member" } else { "" }, s.seconds, s.selected_step, if m > 1 { "member 0's " } else { "" },
-                    s.losses.last().map_or(f32::NAN, |l| l.1),
-                    s.val_losses.last().map_or(String::new(), |v| format!(" (validation {:.3})", v.1)),
-                ));
-            }
-            let ckpts: Vec<Arc<Checkpoint>> = ckpts.into_iter().map(Arc::new).collect();
-            let bar = progress.phase(&format!("{name}: evaluating {variant}"), (suite.episodes * suite.splits.len()) as u64);
-            let res = crate::jobs::eval::evaluate_policies(&setup, &ckpts, variant, &suite.splits, suite.episodes, &bar)?;
-            bar.finish_and_clear();
+            plans.push((v, spec, data));
+        }
+        // The variants' training and evaluation side by side on the pool, so that no core
+        // waits for a row's last training run or last episode: each one's policies and
+        // records are the same whatever runs beside it (both are the same at any thread
+        // count), and the notes and records keep the variants' order.
+        let rows = plans
+            .par_iter()
+            .map(|(v, spec, data)| variant_row(suite, &setup, out, v, spec, data, progress))
+            .collect::<Result<Vec<_>>>()?;
+        for (row_notes, res) in rows {
+            notes.extend(row_notes);
             report::append_records(out, &res)?;
             records.extend(res.into_iter().map(|r| r.record));
         }
@@ -219,6 +195,53 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
     let table = Table::of(suite.name.clone(), perception, start.elapsed().as_secs_f64(), notes, &records);
     report::write(out, &table)?;
     Ok(table)
+}
+
+/// One variant's row of a task: its training runs (checkpoints saved under `<out>/models/`),
+/// their notes, and its closed-loop episodes.
+fn variant_row(suite: &Suite, setup: &Setup, out: &Path, v: &Variant, spec: &PerceptionSpec, data: &(Reference, Vec<Demo>), progress: &dyn Progress) -> Result<(Vec<String>, Vec<Rollout>)> {
+    let Setup { task, scene, robot } = setup;
+    let name = &task.config().name;
+    let (reference, demos) = (&data.0, &data.1);
+    let variant = v.name.as_str();
+    let policy = suite_policy(task.config(), &suite.policy, v.gating);
+    // The seeds' runs in parallel (each is the same at any thread count), and an
+    // ensemble's members side by side within its run (`policy::train::train`).
+    let seeds = policy_seeds(suite.train.seed, suite.train_seeds, policy.members());
+    let ckpts = seeds
+        .par_iter()
+        .map(|&seed| {
+            let tc = TrainConfig { seed, ..suite.train.clone() };
+            let tag = if seeds.len() > 1 { format!(" [training seed {seed}]") } else { String::new() };
+            learn(task, scene, robot, reference, demos, spec, policy.clone(), &tc, &Tagged(progress, tag))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let mut notes = Vec::new();
+    for (j, ckpt) in ckpts.iter().enumerate() {
+        let seed = ckpt.meta.train.seed;
+        let m = ckpt.meta.policy.members();
+        let seeded = match (ckpts.len() > 1, m > 1) {
+            (true, true) => format!(" (an ensemble of {m} from training seed {seed})"),
+            (true, false) => format!(" (training seed {seed})"),
+            (false, true) => format!(" (an ensemble of {m}, members' training seeds {seed} to {})", seed.wrapping_add(m as u64 - 1)),
+            (false, false) => String::new(),
+        };
+        // The first run's file keeps the one-policy name, where `eval` and `deploy` look.
+        let file = if j == 0 { format!("{name}_{variant}") } else { format!("{name}_{variant}_seed{seed}") };
+        crate::jobs::train::save(ckpt, &out.join("models").join(file))?;
+        let s = &ckpt.meta.summary;
+        notes.push(format!(
+            "{name} / {variant}{seeded}: {} of {} demonstrations succeeded and were used ({} train, {} validation), K = {} + {}, chunk {}, {} parameters, {} steps{} in {:.1} s (weights of step {} kept), {}final loss {:.3}{}",
+            demos.len(), suite.demos, s.train_demos, s.val_demos, ckpt.meta.policy.k_object, ckpt.meta.policy.n_ee, ckpt.meta.policy.chunk(), s.parameters, s.steps, if m > 1 { " per member" } else { "" }, s.seconds, s.selected_step, if m > 1 { "member 0's " } else { "" },
+            s.losses.last().map_or(f32::NAN, |l| l.1),
+            s.val_losses.last().map_or(String::new(), |v| format!(" (validation {:.3})", v.1)),
+        ));
+    }
+    let ckpts: Vec<Arc<Checkpoint>> = ckpts.into_iter().map(Arc::new).collect();
+    let bar = progress.phase(&format!("{name}: evaluating {variant}"), (suite.episodes * suite.splits.len()) as u64);
+    let res = crate::jobs::eval::evaluate_policies(setup, &ckpts, variant, &suite.splits, suite.episodes, &bar)?;
+    bar.finish_and_clear();
+    Ok((notes, res))
 }
 
 #[cfg(test)]
