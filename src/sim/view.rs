@@ -163,13 +163,17 @@ pub fn unrendered(world: &World) -> Observation {
 /// ground-truth buffers and fills `Observation::truth`, `depth` keeps only the depth buffer
 /// (a depth camera's frame, no ground truth).
 pub fn observe(renderer: &mut Renderer, view: &mut SceneView, world: &World, truth: bool, depth: bool) -> Result<Observation> {
-    // A depth camera's frame has no ids or surface coordinates: they are ground truth.
-    let which = match (truth, depth) {
+    observe_buffers(renderer, view, world, buffers(truth, depth), truth)
+}
+
+/// The buffers an observation with ground truth (`truth`) or a depth image (`depth`) renders:
+/// a depth camera's frame has no ids or surface coordinates, which are ground truth.
+pub fn buffers(truth: bool, depth: bool) -> Buffers {
+    match (truth, depth) {
         (true, _) => Buffers::All,
         (false, true) => Buffers::RgbDepth,
         (false, false) => Buffers::Rgb,
-    };
-    observe_buffers(renderer, view, world, which, truth)
+    }
 }
 
 /// `observe` with the frame's buffers named (`which`) and `Observation::truth` filled or not.

@@ -89,18 +89,15 @@ impl<'a> SimEnv<'a> {
 
     /// `observe` with the depth image asked for or not (the emulated robot's camera).
     pub fn observe_with(&mut self, truth: bool, depth: bool) -> Result<Observation> {
-        self.observe_buffers(None, truth, depth)
+        self.observe_buffers(view::buffers(truth, depth), truth)
     }
 
-    /// `observe_with`, or the buffers `which` names when given.
-    fn observe_buffers(&mut self, which: Option<Buffers>, truth: bool, depth: bool) -> Result<Observation> {
+    /// The buffers `which` names, and the ground truth with `truth`.
+    fn observe_buffers(&mut self, which: Buffers, truth: bool) -> Result<Observation> {
         let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: no episode (reset first)".into()))?;
         match (self.renderer.as_deref_mut(), ep.view.as_mut()) {
             (Some(r), Some(v)) => {
-                let mut obs = match which {
-                    Some(b) => view::observe_buffers(r, v, &ep.world, b, truth)?,
-                    None => view::observe(r, v, &ep.world, truth, depth)?,
-                };
+                let mut obs = view::observe_buffers(r, v, &ep.world, which, truth)?;
                 if let Some(t) = obs.truth.as_mut() {
                     t.state = ep.task.expert_reads(&ep.world);
                 }
@@ -141,7 +138,7 @@ impl<'a> SimEnv<'a> {
         let observation = match (frames, first) {
             (false, _) => view::unrendered(self.world()),
             (true, true) => self.observe(needs.truth_first)?,
-            (true, false) if needs.truth_tracking && needs.tracking_depth_only => self.observe_buffers(Some(Buffers::Depth), true, true)?,
+            (true, false) if needs.truth_tracking && needs.tracking_depth_only => self.observe_buffers(Buffers::Depth, true)?,
             (true, false) => self.observe(needs.truth_tracking)?,
         };
         let render_ms = if frames { t.elapsed().as_secs_f64() * 1e3 } else { 0.0 };
