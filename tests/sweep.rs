@@ -117,12 +117,14 @@ fn every_shipped_spec_loads_and_plans() {
         if p.extension().is_some_and(|x| x == "toml") {
             let spec = SweepSpec::load(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
             let prompts = vec![("hold".to_string(), vec!["grab it".to_string()])];
-            // An ensemble only where a spec names one: the committed results were made with
-            // one network per arm, before stir's and sweep's task files asked for three.
+            // A validation spec is the record of a choice, made with one network per arm before
+            // stir's and sweep's task files asked for three: it trains an ensemble only where it
+            // names one. (Test-seed specs report the current method and follow the task files
+            // once re-run.)
             let named = spec.base.members.is_some() || spec.arms.iter().any(|a| a.members.is_some());
             let plan = Plan::new(spec, None, &prompts).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
             assert!(!plan.jobs().is_empty(), "{}", p.display());
-            for tp in &plan.tasks {
+            for tp in plan.tasks.iter().filter(|_| plan.seeds.name == "validation") {
                 let ensembles = tp.models.iter().filter(|m| m.policy.members > 1).count();
                 assert!(named || ensembles == 0, "{}: {} trains an ensemble its spec does not name", p.display(), tp.setup.task.config().name);
             }
