@@ -65,9 +65,9 @@ fn exported_policies_match_the_native_engine() {
     // Single networks: an ensemble's raw forward is its members' (the graph's mean is checked
     // in closed loop below), so the no-gating one is cut's, not stir's or sweep's ensemble.
     for stem in ["results/quick/models/lift_gated", "results/paper/models/cut_no-gating", single_stem.as_str(), wide_stem.as_str()] {
-        assert_eq!(Checkpoint::load(&common::path(stem)).unwrap().policy.config.members, 1, "{stem}");
         let ckpt = Checkpoint::load(&common::path(stem)).unwrap();
         let c = &ckpt.policy.config;
+        assert_eq!(c.members, 1, "{stem}");
         assert_eq!(c.chunk(), if stem == single_stem { 1 } else { 10 }, "{stem}");
         assert_eq!(c.global_dim(), if stem == wide_stem { 10 } else { 1 }, "{stem}");
         let onnx = dir.join(format!("{}.onnx", stem.replace('/', "_")));
