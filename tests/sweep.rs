@@ -124,9 +124,10 @@ fn every_shipped_spec_loads_and_plans() {
             let named = spec.base.members.is_some() || spec.arms.iter().any(|a| a.members.is_some());
             let plan = Plan::new(spec, None, &prompts).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
             assert!(!plan.jobs().is_empty(), "{}", p.display());
-            for tp in plan.tasks.iter().filter(|_| plan.seeds.name == "validation") {
-                let ensembles = tp.models.iter().filter(|m| m.policy.members > 1).count();
-                assert!(named || ensembles == 0, "{}: {} trains an ensemble its spec does not name", p.display(), tp.setup.task.config().name);
+            if plan.seeds.name == "validation" && !named {
+                for tp in &plan.tasks {
+                    assert!(tp.models.iter().all(|m| m.policy.members == 1), "{}: {} trains an ensemble its spec does not name", p.display(), tp.setup.task.config().name);
+                }
             }
             n += 1;
         }
