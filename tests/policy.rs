@@ -188,6 +188,12 @@ fn truncated_or_mismatched_checkpoints_are_clear_errors() {
     std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
     let e = Checkpoint::load(&stem).err().expect("proprio_held without proprio refused").to_string();
     assert!(e.contains("lift.json") && e.contains("policy.proprio_held"), "{e}");
+    // A temporal-ensemble decay whose weights overflow over the chunk.
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["policy"]["te_decay"] = 50.0.into();
+    std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
+    let e = Checkpoint::load(&stem).err().expect("an overflowing te_decay refused").to_string();
+    assert!(e.contains("lift.json") && e.contains("policy.te_decay"), "{e}");
     // Garbage JSON.
     std::fs::write(&js, "{ not json").unwrap();
     assert!(Checkpoint::load(&stem).err().unwrap().to_string().contains("lift.json"));

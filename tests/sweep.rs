@@ -135,6 +135,32 @@ fn every_shipped_spec_loads_and_plans() {
     assert!(n >= 9, "the shipped specs are {n}");
 }
 
+/// An arm that sets only `te_decay` runs the control's trained policy (no policy of its own)
+/// with its own execution setting; a decay whose weights overflow is refused naming the arm.
+#[test]
+fn a_te_decay_arm_runs_the_controls_policy_and_a_bad_one_is_refused() {
+    use afford2act::config::sweep::SweepSpec;
+    use afford2act::jobs::sweep::plan::Plan;
+    let dir = tmp("te_decay");
+    let root = std::env::current_dir().unwrap();
+    let write = |k: &str| {
+        let p = dir.join("te.toml");
+        std::fs::write(&p, format!("name = \"te\"\ntasks = [\"{}/tasks/cut.toml\"]\nepisodes = 2\n[[arms]]\nname = \"default\"\n[[arms]]\nname = \"newest\"\nte_decay = {k}\n", root.display())).unwrap();
+        SweepSpec::load(&p).unwrap()
+    };
+    let plan = Plan::new(write("-0.5"), None, &[]).unwrap();
+    let tp = &plan.tasks[0];
+    assert_eq!(tp.models.len(), 1, "one trained policy for both arms");
+    assert_eq!((tp.arms[0].model, tp.arms[1].model), (0, 0));
+    assert_eq!((tp.arms[0].te_decay, tp.arms[1].te_decay), (None, Some(-0.5)));
+    assert!(tp.arms[1].changes.contains("temporal ensemble k = -0.5"), "{}", tp.arms[1].changes);
+    for bad in ["10.0", "nan"] {
+        let err = Plan::new(write(bad), None, &[]).err().expect("refused").to_string();
+        assert!(err.contains("te.toml") && err.contains("arms[1].te_decay"), "{bad}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The paraphrase sweep runs only the phrases the learned affordance backend accepts: the arms
 /// it drops are exactly those whose phrase `LearnedAffordance` refuses, and the rest run.
 #[test]

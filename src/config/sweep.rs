@@ -133,6 +133,11 @@ pub struct Arm {
     pub proprio_held: Option<bool>,
     /// Networks in the policy ensemble (train and test time; `PolicyConfig::members`).
     pub members: Option<usize>,
+    /// The temporal ensemble's `k` the agent executes its chunks with (test time: the control's
+    /// trained policy runs with it; `PolicyConfig::te_decay`). Out of `plan.json` when unset,
+    /// so the fingerprints of sweeps run before it existed still match.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub te_decay: Option<f32>,
     /// The observability diagnostic: the expert's state points join the tokens (train and
     /// test time; `PipelineConfig::privileged`).
     pub privileged: Option<bool>,
@@ -182,6 +187,7 @@ impl Arm {
             proprio: self.proprio.or(base.proprio),
             proprio_held: self.proprio_held.or(base.proprio_held),
             members: self.members.or(base.members),
+            te_decay: self.te_decay.or(base.te_decay),
             privileged: self.privileged.or(base.privileged),
             privileged_subset: self.privileged_subset.or(base.privileged_subset),
         }

@@ -68,8 +68,15 @@ impl KeypointAgent {
             // An ensemble's export is one graph that gives its members' mean already.
             Runtime::Onnx(path) => Engine::Onnx(Box::new(OnnxPolicy::load(path, c)?)),
         };
-        let ensemble = Ensemble::new(checkpoint.policy.config.chunk());
+        let ensemble = Ensemble::new(c.chunk(), c.te_decay);
         Ok(KeypointAgent { checkpoint, pipeline, net, history: Vec::new(), start: None, ensemble, keypoints: None, first: None, steps: 0, watched: false })
+    }
+
+    /// The agent executing its chunks with temporal-ensemble decay `k` instead of the
+    /// checkpoint's (`PolicyConfig::te_decay`): an execution setting, the weights unchanged.
+    pub fn with_te_decay(mut self, k: f32) -> Self {
+        self.ensemble = Ensemble::new(self.checkpoint.policy.config.chunk(), k);
+        self
     }
 
     /// The agent asking for every frame's colour image, for a recording to show, where the

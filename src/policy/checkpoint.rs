@@ -97,6 +97,9 @@ impl Checkpoint {
         if !PolicyConfig::MEMBERS.contains(&c.members) {
             return Err(Error::invalid(&js, "policy.members", format!("is {}, an ensemble holds {} to {} networks", c.members, PolicyConfig::MEMBERS.start(), PolicyConfig::MEMBERS.end())));
         }
+        if let Some(why) = c.te_decay_problem() {
+            return Err(Error::invalid(&js, "policy.te_decay", why));
+        }
         if c.proprio_held && c.proprio.is_off() {
             return Err(Error::invalid(&js, "policy.proprio_held", "is set, and policy.proprio is off: there is no proprioception to hold back"));
         }

@@ -1,7 +1,8 @@
 //! ACT's temporal ensembling (Zhao et al., 2023) for a policy that predicts a chunk of actions
 //! per step: the action executed now is the weighted mean of every prediction made for now by
-//! the last `chunk` steps, with weight `exp(-DECAY · i)` for the i-th oldest (the oldest
-//! prediction weighs most, as in ACT). With a chunk of 1 it is the prediction itself.
+//! the last `chunk` steps, with weight `exp(-k · i)` for the i-th oldest (with k > 0 the oldest
+//! prediction weighs most, as in ACT; with k < 0 the newest does, so the executed action
+//! follows the latest observation more closely). With a chunk of 1 it is the prediction itself.
 
 use std::collections::VecDeque;
 
@@ -16,14 +17,17 @@ struct Prediction {
 
 pub struct Ensemble {
     chunk: usize,
+    /// `k` of the weights `exp(-k · i)`.
+    decay: f32,
     /// Oldest first; at most `chunk` (older ones predict nothing for now).
     past: VecDeque<Prediction>,
 }
 
 impl Ensemble {
-    pub fn new(chunk: usize) -> Self {
+    pub fn new(chunk: usize, decay: f32) -> Self {
         Ensemble {
             chunk: chunk.max(1),
+            decay,
             past: VecDeque::new(),
         }
     }
@@ -48,7 +52,7 @@ impl Ensemble {
         for (i, p) in self.past.iter().enumerate() {
             // The i-th oldest was made `newest - i` steps ago: its entry for now is that index.
             let at = newest - i;
-            let w = libm::expf(-DECAY * i as f32);
+            let w = libm::expf(-self.decay * i as f32);
             for (a, v) in d.iter_mut().zip(&p.delta[at]) {
                 *a += w * v;
             }
@@ -65,7 +69,7 @@ mod tests {
 
     #[test]
     fn each_step_averages_the_predictions_made_for_it() {
-        let mut e = Ensemble::new(3);
+        let mut e = Ensemble::new(3, DECAY);
         let chunk = |base: f32| {
             (
                 (0..3).map(|k| [base + k as f32; 6]).collect(),
@@ -109,8 +113,19 @@ mod tests {
     }
 
     #[test]
+    fn a_negative_decay_weighs_the_newest_prediction_most() {
+        // Chunk 2, k = -ln 3: the newest prediction weighs 3 times the oldest.
+        let mut e = Ensemble::new(2, -(3.0f32).ln());
+        e.push(vec![[0.0; 6], [4.0; 6]], vec![0.0, 1.0]);
+        let (d, g) = e.push(vec![[8.0; 6], [0.0; 6]], vec![0.0, 0.0]);
+        // For this step: the older prediction's entry 1 (4, closing 1), the newer's entry 0 (8, 0).
+        assert!((d[0] - (4.0 + 3.0 * 8.0) / 4.0).abs() < 1e-5, "{d:?}");
+        assert!((g - 0.25).abs() < 1e-6, "{g}");
+    }
+
+    #[test]
     fn a_chunk_of_one_is_the_prediction_itself() {
-        let mut e = Ensemble::new(1);
+        let mut e = Ensemble::new(1, DECAY);
         for v in [0.3f32, -1.7, 2.0] {
             assert_eq!(e.push(vec![[v; 6]], vec![0.25]), ([v; 6], 0.25));
         }

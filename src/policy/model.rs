@@ -72,6 +72,12 @@ pub struct PolicyConfig {
     /// `i` prefixes them with `m{i}.`.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub members: usize,
+    /// The temporal ensemble's `k` (`policy::ensemble`): the prediction made `i` steps after
+    /// the oldest still reaching the current step weighs `exp(-k · i)`. ACT's 0.01 (close to a
+    /// plain mean) is the default; a negative `k` weighs the newest most. It changes how the
+    /// agent executes, not what it learns. Left out of the file when the default.
+    #[serde(default = "act_decay", skip_serializing_if = "is_act_decay")]
+    pub te_decay: f32,
     /// Each token also carries its keypoint's metric depth along the camera's optical axis, and
     /// that depth relative to the end-effector points' mean (object points from the depth
     /// image at the keypoint, end-effector points from forward kinematics). From one low
@@ -196,6 +202,14 @@ fn one() -> usize {
     1
 }
 
+fn act_decay() -> f32 {
+    crate::policy::ensemble::DECAY
+}
+
+fn is_act_decay(v: &f32) -> bool {
+    *v == crate::policy::ensemble::DECAY
+}
+
 fn is_one(v: &usize) -> bool {
     *v == 1
 }
@@ -211,7 +225,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true, clock: false, xyz: false }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true, clock: false, xyz: false, te_decay: crate::policy::ensemble::DECAY }
     }
 }
 
@@ -233,6 +247,14 @@ impl PolicyConfig {
 
     /// The ensemble sizes a checkpoint, a trainer or a task file accepts.
     pub const MEMBERS: std::ops::RangeInclusive<usize> = 1..=32;
+
+    /// Why `te_decay` cannot weigh this chunk's predictions, if it cannot: it must be finite,
+    /// and the newest-to-oldest weight ratio `exp(|k| · (chunk - 1))` must stay far inside
+    /// f32's range.
+    pub fn te_decay_problem(&self) -> Option<String> {
+        let span = self.te_decay.abs() * (self.chunk().saturating_sub(1)) as f32;
+        (!self.te_decay.is_finite() || span > 60.0).then(|| format!("is {}: with a chunk of {} it needs |k| · (chunk - 1) ≤ 60", self.te_decay, self.chunk()))
+    }
 
     /// Networks in the ensemble (at least 1).
     pub fn members(&self) -> usize {

@@ -158,7 +158,13 @@ pub fn run(a: &SweepArgs, progress: &dyn Progress) -> Result<()> {
         let arm = &tp.arms[j.arm];
         let agent = match agents.entry((j.task, j.arm)) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
-            std::collections::hash_map::Entry::Vacant(e) => e.insert(KeypointAgent::new(ckpts[&(j.task, j.arm)].clone())?),
+            std::collections::hash_map::Entry::Vacant(e) => {
+                let agent = KeypointAgent::new(ckpts[&(j.task, j.arm)].clone())?;
+                e.insert(match arm.te_decay {
+                    Some(k) => agent.with_te_decay(k),
+                    None => agent,
+                })
+            }
         };
         let split = plan.split(&j);
         let k = tp.setup.task.config().objects.get(split).len();

@@ -34,6 +34,8 @@ pub struct ArmPlan {
     pub scene: SceneConfig,
     /// Prompts the affordance stage is asked at test time instead of the reference's.
     pub prompts: Option<Vec<String>>,
+    /// The temporal ensemble's `k` the agent runs with instead of the checkpoint's.
+    pub te_decay: Option<f32>,
     /// What the arm changes, for the report.
     pub changes: String,
 }
@@ -197,6 +199,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     if m.policy.members != c.policy.members {
         out.push(format!("an ensemble of {} networks", m.policy.members));
     }
+    if a.te_decay != control.te_decay {
+        out.push(format!("temporal ensemble k = {}", a.te_decay.unwrap_or(m.policy.te_decay)));
+    }
     if m.policy.proprio_held != c.policy.proprio_held {
         out.push(if m.policy.proprio_held { "proprioception only while the gripper is closed".into() } else { "proprioception in every phase".into() });
     }
@@ -273,6 +278,12 @@ impl Plan {
                         models.len() - 1
                     }
                 };
+                if let Some(k) = a.te_decay {
+                    let exec = PolicyConfig { te_decay: k, ..models[model].policy.clone() };
+                    if let Some(why) = exec.te_decay_problem() {
+                        return Err(Error::invalid(&spec.source, format!("{field}.te_decay"), why));
+                    }
+                }
                 let scene = arm_scene(&setup.scene, from.as_ref(), a, &spec.source, &field)?;
                 let changes = describe(a, &arms[0], &cfg.policy);
                 let canonical = cfg.prompts.canonical.clone();
@@ -288,13 +299,13 @@ impl Plan {
                     _ => Vec::new(),
                 };
                 if a.prompt_mode() == "canonical" {
-                    plans.push(ArmPlan { name: a.name.clone(), value: a.value, model, scene, prompts: None, changes });
+                    plans.push(ArmPlan { name: a.name.clone(), value: a.value, model, scene, prompts: None, te_decay: a.te_decay, changes });
                     continue;
                 }
                 for (n, (j, phrase)) in phrases.into_iter().enumerate() {
                     let mut prompts = canonical.clone();
                     let label = std::mem::replace(&mut prompts[j], phrase.clone());
-                    plans.push(ArmPlan { name: format!("{} {}", a.name, n + 1), value: a.value, model, scene: scene.clone(), prompts: Some(prompts), changes: format!("prompt \"{phrase}\" for '{label}'") });
+                    plans.push(ArmPlan { name: format!("{} {}", a.name, n + 1), value: a.value, model, scene: scene.clone(), prompts: Some(prompts), te_decay: a.te_decay, changes: format!("prompt \"{phrase}\" for '{label}'") });
                 }
             }
             for split in &spec.splits {
