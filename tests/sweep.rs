@@ -161,6 +161,22 @@ fn a_te_decay_arm_runs_the_controls_policy_and_a_bad_one_is_refused() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A cached policy is keyed by the renderer that drew its demonstrations: llvmpipe through GL
+/// and through Vulkan draw different pixels, so a policy trained under one is not reused under
+/// the other (stop 58 found one that was).
+#[test]
+fn the_policy_cache_key_names_the_renderer() {
+    use afford2act::config::sweep::SweepSpec;
+    use afford2act::jobs::sweep::{models, plan::Plan};
+    let plan = Plan::new(SweepSpec::load(Path::new("sweeps/k.toml")).unwrap(), None, &[]).unwrap();
+    let (tp, dir) = (&plan.tasks[0], Path::new("cache"));
+    let key = |r: &str| models::path(dir, tp, &tp.models[0], r).unwrap();
+    let (gl, vk) = ("llvmpipe (LLVM 15.0.6, 256 bits) (Gl, Cpu), driver 4.5 (Core Profile) Mesa 22.3.6", "llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan, Cpu), driver llvmpipe Mesa 22.3.6");
+    assert_eq!(key(gl), key(gl));
+    assert_ne!(key(gl), key(vk));
+    assert!(key(vk).starts_with("cache/lift-"), "{}", key(vk).display());
+}
+
 /// The paraphrase sweep runs only the phrases the learned affordance backend accepts: the arms
 /// it drops are exactly those whose phrase `LearnedAffordance` refuses, and the rest run.
 #[test]

@@ -65,9 +65,11 @@ pub fn drop_refused_phrases(plan: &mut Plan) -> Result<Vec<String>> {
     })
 }
 
-/// Every policy the plan's arms run: `stems[task][model]`.
+/// Every policy the plan's arms run: `stems[task][model]`, keyed with the renderer a default
+/// one gets here (it renders the demonstrations the policies learn from).
 fn stems(plan: &Plan, dir: &Path) -> Result<Vec<Vec<PathBuf>>> {
-    plan.tasks.iter().map(|tp| tp.models.iter().map(|m| models::path(dir, tp, m)).collect()).collect()
+    let renderer = Renderer::new(Backend::Auto)?.adapter_and_driver();
+    plan.tasks.iter().map(|tp| tp.models.iter().map(|m| models::path(dir, tp, m, &renderer)).collect()).collect()
 }
 
 /// The checkpoint each arm runs, with its test-time prompts in the reference.

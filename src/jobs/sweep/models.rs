@@ -1,7 +1,9 @@
 //! Trained policies of a sweep, cached by a hash of everything that makes them: the model spec
 //! (demonstrations, perception, policy and training configuration), the task, scene and robot
 //! files, the learned perception weights it reads and the order of their arithmetic
-//! (`nn::LEARNED_ARITHMETIC`), and the crate version. A second sweep (or
+//! (`nn::LEARNED_ARITHMETIC`), the renderer that draws the demonstrations' frames (adapter,
+//! backend and driver: llvmpipe through GL and through Vulkan draw different pixels, so their
+//! keypoints, and the policies trained on them, differ), and the crate version. A second sweep (or
 //! another shard) that needs the same policy loads it instead of training it again.
 
 use std::path::{Path, PathBuf};
@@ -16,9 +18,10 @@ use crate::jobs::train::{demonstrations, learn, save};
 use crate::policy::Checkpoint;
 
 /// The cache entry's stem: `<dir>/<task>-<first 16 hex digits of the hash>`.
-pub fn path(dir: &Path, tp: &TaskPlan, m: &ModelSpec) -> Result<PathBuf> {
+pub fn path(dir: &Path, tp: &TaskPlan, m: &ModelSpec, renderer: &str) -> Result<PathBuf> {
     let mut h = Sha256::new();
     h.update(env!("CARGO_PKG_VERSION").as_bytes());
+    h.update(renderer.as_bytes());
     h.update(serde_json::to_vec(m).map_err(|e| Error::Runtime(e.to_string()))?);
     let cfg = tp.setup.task.config();
     let mut files = vec![cfg.source.clone(), tp.setup.scene.source.clone(), tp.setup.scene.robot_path()];
