@@ -174,7 +174,8 @@ fn the_policy_cache_key_names_the_renderer() {
     let (gl, vk) = ("llvmpipe (LLVM 15.0.6, 256 bits) (Gl, Cpu), driver 4.5 (Core Profile) Mesa 22.3.6", "llvmpipe (LLVM 15.0.6, 256 bits) (Vulkan, Cpu), driver llvmpipe Mesa 22.3.6");
     assert_eq!(key(gl), key(gl));
     assert_ne!(key(gl), key(vk));
-    assert!(key(vk).starts_with("cache/lift-"), "{}", key(vk).display());
+    let stem = key(vk);
+    assert!(stem.parent() == Some(dir) && stem.file_name().unwrap().to_string_lossy().starts_with("lift-"), "{}", stem.display());
 }
 
 /// The paraphrase sweep runs only the phrases the learned affordance backend accepts: the arms
