@@ -384,6 +384,11 @@ enum Command {
         /// `rerun <file>`, viewer 0.36); needs a build with `--features rerun`.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Also write every episode's trace, step by step (TCP pose, gripper command, latched
+        /// sub-goals and the task's measures, e.g. cut's blade offset from the seam), one JSON
+        /// line per episode
+        #[arg(long)]
+        trace: Option<PathBuf>,
         /// Run on the validation seeds (where training length and variants are chosen)
         /// instead of the test seeds the tables report.
         #[arg(long)]
@@ -615,9 +620,9 @@ fn run(cli: Cli) -> afford2act::Result<()> {
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, demo_tail, gate_penalty, loss, dagger, dagger_episodes, ema, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, pipeline, targets, policy, proprio, members, train, out })
         }
-        Command::Eval { checkpoint, task, scene, episodes, splits, out, record, validation, seed, policy_runtime, policy_onnx } => {
+        Command::Eval { checkpoint, task, scene, episodes, splits, out, record, trace, validation, seed, policy_runtime, policy_onnx } => {
             let runtime = policy_runtime.resolve(&checkpoint, policy_onnx);
-            jobs::eval::run(&jobs::eval::EvalArgs { checkpoint, task, scene, episodes, splits, out, record, validation, seed, runtime })
+            jobs::eval::run(&jobs::eval::EvalArgs { checkpoint, task, scene, episodes, splits, out, record, validation, seed, runtime, trace })
         }
         Command::RtdeSim { robot, host, port, secondary_port, gripper_port, task, split, instance, seed, seconds } => {
             jobs::rtde_sim::serve(&jobs::rtde_sim::RtdeSimOptions { robot, host, rtde_port: port, secondary_port, gripper_port, task, split, instance, seed, seconds })

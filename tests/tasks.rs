@@ -87,6 +87,31 @@ fn ball_on_the_goal() -> (std::sync::Arc<dyn task::Task>, afford2act::sim::World
 }
 
 #[test]
+fn a_cut_trace_measures_what_the_rubric_thresholds() {
+    use afford2act::types::{RolloutOptions, rollout};
+    let (t, scene, robot) = setup("cut");
+    let plain = expert_episode(&t, &scene, &robot, Split::Seen, 0, 1003);
+    let mut env = task::SimEnv::new(t.clone(), &scene, robot.clone(), None);
+    let mut trace = episode::Trace::default();
+    let r = rollout(&mut env, &mut ExpertAgent::new(), &RolloutOptions::new(Split::Seen, 0, 1003), &mut trace).unwrap().record;
+    assert_eq!(serde_json::to_string(&r).unwrap(), serde_json::to_string(&plain).unwrap(), "tracing changed the episode");
+    assert!(r.success, "{:?}", r.first_step);
+    assert_eq!(trace.names, ["seam_offset", "along_seam", "edge_over_food_top", "blade_yaw"]);
+    assert_eq!(trace.steps.len(), r.steps + 1);
+    assert!(trace.steps.iter().enumerate().all(|(i, s)| s.step == i));
+    let m = |i: usize| &trace.steps[i].measures;
+    // At reset the knife lies `params.knife_offset` (0.2 m) from the food, on the table.
+    assert!(m(0)[0].hypot(m(0)[1]) > 0.15 && m(0)[2] < 0.0, "{:?}", m(0));
+    // Where `above_food` first latches the measures are inside its thresholds (the rubric's
+    // 8 mm across the seam, the edge over the top), and the expert's blade is along the seam.
+    let above = r.first_step[2].unwrap();
+    assert!(trace.steps[above].subgoals[2] && !trace.steps[above - 1].subgoals[2]);
+    let [offset, along, height, yaw] = m(above)[..] else { unreachable!() };
+    assert!(offset.abs() <= 0.008 && along.abs() < 0.05 && height > 0.0, "{:?}", m(above));
+    assert!(yaw.abs() < 0.1, "blade {yaw} rad off the seam");
+}
+
+#[test]
 fn a_ball_put_in_the_goal_is_no_kick() {
     // The outcome holds (ball at rest in the zone) but nothing touched the ball: the ordered
     // chain scores neither sub-goal, and the diagnostic waypoint plays no part.

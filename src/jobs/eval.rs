@@ -19,6 +19,7 @@ use crate::jobs::Setup;
 use crate::policy::{Checkpoint, KeypointAgent, Runtime};
 use crate::render::{Backend, Renderer};
 use crate::task::SimEnv;
+use crate::task::episode::Trace;
 use crate::types::{Agent, Decision, Hooks, Observation, Rollout, RolloutOptions, rollout};
 use crate::viz::StepView;
 
@@ -41,6 +42,16 @@ pub fn evaluate_on<A: Agent>(s: &Setup, make_agent: &(dyn Fn() -> Result<A> + Sy
 /// each worker holds its own).
 #[allow(clippy::too_many_arguments)]
 fn episodes<A: Agent>(s: &Setup, make_agents: &(dyn Fn() -> Result<Vec<A>> + Sync), pick: &(dyn Fn(usize) -> usize + Sync), variant: &str, splits: &[Split], n: usize, seeds: SeedRange, bar: &ProgressBar) -> Result<Vec<Rollout>> {
+    Ok(hooked(s, make_agents, pick, &|| (), variant, splits, n, seeds, bar)?.into_iter().map(|(r, ())| r).collect())
+}
+
+/// `episodes` with a fresh hook from `make_hook` on every episode, returned beside its rollout
+/// (a hook only reads, so the records are `episodes`' own).
+#[allow(clippy::too_many_arguments)]
+fn hooked<A: Agent, H>(s: &Setup, make_agents: &(dyn Fn() -> Result<Vec<A>> + Sync), pick: &(dyn Fn(usize) -> usize + Sync), make_hook: &(dyn Fn() -> H + Sync), variant: &str, splits: &[Split], n: usize, seeds: SeedRange, bar: &ProgressBar) -> Result<Vec<(Rollout, H)>>
+where
+    H: for<'e> Hooks<SimEnv<'e>, A> + Send,
+{
     let cfg = s.task.config();
     for &split in splits {
         if cfg.objects.get(split).is_empty() {
@@ -52,7 +63,9 @@ fn episodes<A: Agent>(s: &Setup, make_agents: &(dyn Fn() -> Result<Vec<A>> + Syn
     let episode = |(renderer, agents): &mut (Renderer, Vec<A>), (split, i): (Split, usize)| {
         let mut env = s.env(Some(renderer));
         let k = cfg.objects.get(split).len();
-        rollout(&mut env, &mut agents[pick(i)], &RolloutOptions::new(split, i % k, seeds.seed(i)).variant(variant), &mut ())
+        let mut hook = make_hook();
+        let r = rollout(&mut env, &mut agents[pick(i)], &RolloutOptions::new(split, i % k, seeds.seed(i)).variant(variant), &mut hook)?;
+        Ok((r, hook))
     };
     crate::par::map_ordered(jobs, init, episode, bar)
 }
@@ -100,6 +113,41 @@ pub fn evaluate_policy_with(s: &Setup, ckpt: &Arc<Checkpoint>, runtime: &Runtime
     evaluate_on(s, &|| crate::policy::agent_on(ckpt.clone(), runtime), variant, splits, n, seeds, bar)
 }
 
+/// `evaluate_policy_with`, each episode also traced step by step (`Trace`).
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate_traced(s: &Setup, ckpt: &Arc<Checkpoint>, runtime: &Runtime, variant: &str, splits: &[Split], n: usize, seeds: SeedRange, bar: &ProgressBar) -> Result<Vec<(Rollout, Trace)>> {
+    hooked(s, &|| Ok(vec![crate::policy::agent_on(ckpt.clone(), runtime)?]), &|_| 0, &Trace::default, variant, splits, n, seeds, bar)
+}
+
+/// One line of `eval --trace`'s file: an episode's record and its steps.
+#[derive(serde::Serialize)]
+struct TraceLine<'a> {
+    split: Split,
+    instance: &'a str,
+    seed: u64,
+    success: bool,
+    subgoal_names: &'a [String],
+    measure_names: &'a [&'static str],
+    steps: &'a [crate::task::episode::TraceStep],
+}
+
+/// Writes `traces` to `path`, one JSON line per episode, in the records' order.
+fn write_traces(path: &Path, traces: &[(Rollout, Trace)]) -> Result<()> {
+    use std::io::Write;
+    let io = |e: std::io::Error| Error::Runtime(format!("--trace {}: {e}", path.display()));
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let mut w = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+    for (r, t) in traces {
+        let c = &r.record;
+        let line = TraceLine { split: c.split, instance: &c.instance, seed: c.seed, success: c.success, subgoal_names: &c.subgoal_names, measure_names: &t.names, steps: &t.steps };
+        serde_json::to_writer(&mut w, &line).map_err(|e| Error::Runtime(format!("--trace {}: {e}", path.display())))?;
+        writeln!(w).map_err(io)?;
+    }
+    w.flush().map_err(io)
+}
+
 /// A hook that hands every step of a keypoint agent's episode to `f`.
 pub struct Recorder<F>(pub F);
 
@@ -124,6 +172,9 @@ pub struct EvalArgs {
     pub seed: Option<u64>,
     /// Where the policy runs (native engine or onnxruntime).
     pub runtime: Runtime,
+    /// Also write every episode's step-by-step trace (TCP, gripper, sub-goals, the task's
+    /// measures) to this JSONL file.
+    pub trace: Option<PathBuf>,
 }
 
 /// `eval`: the table, plots and records of `episodes` per split in `out`; with `record`, a
@@ -146,7 +197,14 @@ pub fn run(a: &EvalArgs) -> Result<()> {
         (false, Some(start)) => crate::eval::protocol::range_at(start, a.episodes)?,
         (false, None) => crate::eval::protocol::TEST_POLICY,
     };
-    let res = evaluate_policy_with(&s, &ckpt, &a.runtime, variant, &a.splits, a.episodes, seeds, &bar)?;
+    let res = match &a.trace {
+        None => evaluate_policy_with(&s, &ckpt, &a.runtime, variant, &a.splits, a.episodes, seeds, &bar)?,
+        Some(path) => {
+            let traced = evaluate_traced(&s, &ckpt, &a.runtime, variant, &a.splits, a.episodes, seeds, &bar)?;
+            write_traces(path, &traced)?;
+            traced.into_iter().map(|(r, _)| r).collect()
+        }
+    };
     bar.finish_and_clear();
     report::write_records(&a.out, &res)?;
     if let (Some(path), Some(&split)) = (&a.record, a.splits.first()) {

@@ -176,6 +176,23 @@ impl TaskSpec for Cut {
     fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Result<Vec<bool>> {
         Ok(self.conditions(world, st, ex))
     }
+
+    /// What `above_food` thresholds: the edge's offset across the seam (within
+    /// `rubric.seam_tolerance`) and along it (within the food's half length), its height over
+    /// the food's top, and the blade's heading against the seam's (wrapped to ±π/2: the
+    /// blade's plane has no front).
+    fn measures(&self, world: &World, st: &TaskState, ex: &Expert) -> Vec<(&'static str, f64)> {
+        let (offset, _, edge) = self.blade_vs_seam(world, st, ex);
+        let (knife, seam) = (world.object_pose(st.main), world.object_pose(ex.halves[0]));
+        let (blade, along) = (knife.rotation * Vector3::x(), seam.rotation * Vector3::y());
+        let mut yaw = (blade.x * along.y - blade.y * along.x).atan2(blade.x * along.x + blade.y * along.y);
+        if yaw > std::f64::consts::FRAC_PI_2 {
+            yaw -= std::f64::consts::PI;
+        } else if yaw < -std::f64::consts::FRAC_PI_2 {
+            yaw += std::f64::consts::PI;
+        }
+        vec![("seam_offset", offset), ("along_seam", seam.inverse_transform_point(&edge).y), ("edge_over_food_top", edge.z - ex.food_top), ("blade_yaw", yaw)]
+    }
 }
 
 impl Cut {

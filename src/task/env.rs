@@ -74,6 +74,12 @@ impl<'a> SimEnv<'a> {
         self.running().steps
     }
 
+    /// The task's named measures of the current state (`TaskSpec::measures`).
+    pub fn measures(&self) -> Vec<(&'static str, f64)> {
+        let ep = self.running();
+        ep.task.measures(&ep.world)
+    }
+
     /// This step's sub-goal conditions, not latched (what `render --task` prints).
     pub fn conditions(&mut self) -> Result<Vec<bool>> {
         let ep = self.ep.as_mut().ok_or_else(|| Error::Runtime("SimEnv: no episode (reset first)".into()))?;

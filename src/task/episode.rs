@@ -75,3 +75,52 @@ impl<A: ?Sized> Hooks<SimEnv<'_>, A> for RecordSteps {
         Ok(())
     }
 }
+
+/// One step of an episode trace (`eval --trace`): the robot and the task's measures.
+#[derive(Debug, Clone, Serialize)]
+pub struct TraceStep {
+    /// Control steps taken (0: the reset).
+    pub step: usize,
+    /// TCP position (m) and orientation quaternion (x, y, z, w), base frame.
+    pub tcp: [f64; 7],
+    pub gripper: f64,
+    /// Latched sub-goals.
+    pub subgoals: Vec<bool>,
+    /// `TaskSpec::measures`, in the order of `Trace::names`.
+    pub measures: Vec<f64>,
+}
+
+/// A hook that keeps every step's TCP, gripper command, latched sub-goals and task measures:
+/// how close a failed episode came, beside its record.
+#[derive(Default)]
+pub struct Trace {
+    pub names: Vec<&'static str>,
+    pub steps: Vec<TraceStep>,
+}
+
+impl Trace {
+    fn push(&mut self, env: &SimEnv<'_>, step: &Step) {
+        let world = env.world();
+        let measures = env.measures();
+        self.names = measures.iter().map(|(n, _)| *n).collect();
+        self.steps.push(TraceStep {
+            step: step.info.step,
+            tcp: pose7(&world.tcp_pose()),
+            gripper: world.gripper_command(),
+            subgoals: step.info.rubric.reached(),
+            measures: measures.into_iter().map(|(_, v)| v).collect(),
+        });
+    }
+}
+
+impl<A: ?Sized> Hooks<SimEnv<'_>, A> for Trace {
+    fn reset(&mut self, env: &SimEnv<'_>, step: &Step) -> Result<()> {
+        self.steps.clear();
+        self.push(env, step);
+        Ok(())
+    }
+    fn stepped(&mut self, env: &SimEnv<'_>, step: &Step, _decision: &Decision) -> Result<()> {
+        self.push(env, step);
+        Ok(())
+    }
+}

@@ -80,6 +80,12 @@ pub trait TaskSpec: Send + Sync + 'static {
     fn expert_reads(&self, world: &World, st: &TaskState, _ex: &Self::Expert) -> Vec<Point3<f64>> {
         pose_points(world, st)
     }
+    /// Named continuous quantities behind the rubric's conditions (cut: the blade's offset from
+    /// the seam), for episode traces (`eval --trace`); a failure analysis reads how close an
+    /// episode came, which the latched booleans do not say. None by default.
+    fn measures(&self, _world: &World, _st: &TaskState, _ex: &Self::Expert) -> Vec<(&'static str, f64)> {
+        Vec::new()
+    }
 }
 
 /// The default `TaskSpec::expert_reads`: centre and x-axis point of the object and each prop.
@@ -110,6 +116,7 @@ pub trait TaskEpisode: Send {
     fn after_step(&mut self, world: &mut World);
     fn evaluate(&mut self, world: &World) -> Result<Vec<bool>>;
     fn expert_reads(&self, world: &World) -> Vec<Point3<f64>>;
+    fn measures(&self, world: &World) -> Vec<(&'static str, f64)>;
 }
 
 struct Running<T: TaskSpec> {
@@ -136,6 +143,9 @@ impl<T: TaskSpec> TaskEpisode for Running<T> {
     }
     fn expert_reads(&self, world: &World) -> Vec<Point3<f64>> {
         self.task.expert_reads(world, &self.st, &self.ex)
+    }
+    fn measures(&self, world: &World) -> Vec<(&'static str, f64)> {
+        self.task.measures(world, &self.st, &self.ex)
     }
 }
 
