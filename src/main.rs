@@ -333,6 +333,10 @@ enum Command {
         /// depth features of its own.
         #[arg(long)]
         xyz: bool,
+        /// The head's deltas in the gripper's heading frame (the base frame turned about z by
+        /// the gripper's turn since the first frame) instead of the base frame
+        #[arg(long)]
+        heading_frame: bool,
         /// The gate's weight drawn at random like the other weights (before stop 37); without
         /// it the weight starts at zero, i.e. uniform token weights at the first step.
         #[arg(long)]
@@ -610,11 +614,11 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, mask_instance, gate_penalty, loss, dropout, ema, since_start, clock, no_depth, xyz, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, mask_instance, gate_penalty, loss, dropout, ema, since_start, clock, no_depth, xyz, heading_frame, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
             // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
             let targets = (tracker, k_target);
             let pipeline = keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, instance: mask_instance, ..Default::default() };
-            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, clock, depth: !no_depth, xyz, gate_zero_init: !gate_random_init, ..Default::default() };
+            let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, clock, depth: !no_depth, xyz, heading_frame, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio (or --members) the task file's [policy] table decides (jobs::train::run).
             let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, demo_tail, gate_penalty, loss, dagger, dagger_episodes, ema, ..Default::default() };

@@ -122,6 +122,9 @@ pub struct Arm {
     pub depth: Option<bool>,
     /// Tokens are their keypoints in the base frame (train time; `PolicyConfig::xyz`).
     pub xyz: Option<bool>,
+    /// The head's deltas in the gripper's heading frame (train time;
+    /// `PolicyConfig::heading_frame`).
+    pub heading_frame: Option<bool>,
     /// The gate's weight starts at zero, i.e. uniform token weights (train time;
     /// `PolicyConfig::gate_zero_init`).
     pub gate_zero_init: Option<bool>,
@@ -183,6 +186,7 @@ impl Arm {
             confidence: self.confidence.or(base.confidence),
             depth: self.depth.or(base.depth),
             xyz: self.xyz.or(base.xyz),
+            heading_frame: self.heading_frame.or(base.heading_frame),
             gate_zero_init: self.gate_zero_init.or(base.gate_zero_init),
             proprio: self.proprio.or(base.proprio),
             proprio_held: self.proprio_held.or(base.proprio_held),

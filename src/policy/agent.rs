@@ -167,7 +167,8 @@ impl Agent for KeypointAgent {
                 (out.delta, p, out.gate)
             }
         };
-        let deltas = delta.chunks_exact(6).map(|d| norm.denorm_action(d)).collect();
+        let psi = if c.heading_frame { crate::policy::features::heading(start, hist[hist.len() - 1])? } else { 0.0 };
+        let deltas = delta.chunks_exact(6).map(|d| norm.denorm_action(d)).map(|d| if c.heading_frame { crate::policy::features::turn(&d, psi) } else { d }).collect();
         let (ee_delta, gripper) = self.ensemble.push(deltas, closing);
         let action = Action { ee_delta, gripper };
         self.keypoints = Some(kp);

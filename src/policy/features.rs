@@ -61,6 +61,29 @@ impl KeypointFrame {
     }
 }
 
+/// The gripper's turn about the base z axis from `start`'s TCP to `now`'s (radians, in
+/// (-π, π]): the twist about z of `R_now · R_startᵀ`, `2 atan2(M₁₀ − M₀₁, 1 + tr M)`, which a
+/// tilt about any horizontal axis leaves alone (pour's). An error for frames recorded without
+/// the TCP pose.
+pub fn heading(start: &KeypointFrame, now: &KeypointFrame) -> Result<f32> {
+    let rot = |f: &KeypointFrame| {
+        let t = f.tcp.ok_or_else(|| Error::Runtime("a heading-frame policy needs the TCP pose in every keypoint frame; these frames were recorded without it".into()))?;
+        let (x, y) = (nalgebra::Vector3::new(t[3], t[4], t[5]).cast::<f64>(), nalgebra::Vector3::new(t[6], t[7], t[8]).cast::<f64>());
+        Ok::<_, Error>(nalgebra::Matrix3::from_columns(&[x, y, x.cross(&y)]))
+    };
+    let m = rot(now)? * rot(start)?.transpose();
+    Ok((2.0 * (m[(1, 0)] - m[(0, 1)]).atan2(1.0 + m.trace())) as f32)
+}
+
+/// `a`'s translation and rotation vector turned by `angle` about the base z axis: from the
+/// heading frame to the base frame with the heading, back with its negative.
+pub fn turn(a: &[f32; 6], angle: f32) -> [f32; 6] {
+    let (s, c) = (angle as f64).sin_cos();
+    let r = |x: f32, y: f32| ((c * x as f64 - s * y as f64) as f32, (s * x as f64 + c * y as f64) as f32);
+    let ((x, y), (rx, ry)) = (r(a[0], a[1]), r(a[3], a[4]));
+    [x, y, a[2], rx, ry, a[5]]
+}
+
 /// Each keypoint of `kp` in the base frame, given its `depth`: an object point back-projected
 /// through `obs.camera`, an end-effector point at its forward-kinematics position (the same
 /// sources `keypoint_depth` reads, so the two agree on every point).
@@ -459,5 +482,36 @@ mod tests {
         let both = PolicyConfig { depth: true, ..c.clone() };
         let r = token_features(&both, &f, &[&f]).unwrap();
         assert_eq!((both.token_dim(), r[both.token_dim() - 2]), (c.token_dim() + 2, 0.7));
+    }
+
+    #[test]
+    fn the_heading_is_the_grippers_turn_about_z_whatever_its_tilt() {
+        use nalgebra::{UnitQuaternion, Vector3};
+        use super::{heading, turn};
+        let at = |r: UnitQuaternion<f64>| {
+            let mut f = frame(vec![[0.0, 0.0]]);
+            let none = crate::keypoints::Keypoints { points: vec![], confidence: vec![], visible: vec![], n_object: 0 };
+            f.tcp = KeypointFrame::new(&none, 2, 2, 0.0, &crate::math::Iso::from_parts(Default::default(), r)).tcp;
+            f
+        };
+        // Tool down (the home pose's kind), then turned, then tilted about a horizontal axis.
+        let home = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let yaw = |a: f64| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a);
+        let tilt = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(Vector3::new(0.3, 1.0, 0.0)), 1.1);
+        let start = at(home);
+        assert!(heading(&start, &start).unwrap().abs() < 1e-6);
+        assert!((heading(&start, &at(yaw(0.4) * home)).unwrap() - 0.4).abs() < 1e-5);
+        assert!((heading(&start, &at(tilt * yaw(-1.2) * home)).unwrap() + 1.2).abs() < 1e-5);
+        // From a start already turned, only the turn since counts.
+        assert!((heading(&at(yaw(0.5) * home), &at(yaw(0.2) * home)).unwrap() + 0.3).abs() < 1e-5);
+        assert!(heading(&frame(vec![[0.0, 0.0]]), &start).unwrap_err().to_string().contains("TCP pose"));
+        // A quarter turn takes +x to +y for the translation and the rotation vector, z stays.
+        let q = turn(&[1.0, 0.0, 0.2, 0.0, -1.0, 0.3], std::f32::consts::FRAC_PI_2);
+        for (got, want) in q.iter().zip([0.0, 1.0, 0.2, 1.0, 0.0, 0.3]) {
+            assert!((got - want).abs() < 1e-6, "{q:?}");
+        }
+        let a = [0.01, -0.02, 0.003, 0.1, 0.2, -0.3];
+        let back = turn(&turn(&a, 0.7), -0.7);
+        assert!(a.iter().zip(back).all(|(x, y)| (x - y).abs() < 1e-6));
     }
 }

@@ -118,6 +118,18 @@ pub struct PolicyConfig {
     /// tokens are 2D; left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub xyz: bool,
+    /// The head's translation and rotation deltas are in the gripper's heading frame: the base
+    /// frame turned about its z axis by the gripper's turn since the episode's first frame
+    /// (`features::heading`, the twist of the TCP's rotation about z, so a tilt leaves it
+    /// alone). A tool held along the gripper's jaw moves along itself with the same action
+    /// whatever its heading on the table, where in the base frame the head must turn every
+    /// move by a heading it reads from a few pixels of keypoints (cut's blade, carried 26 cm
+    /// along its own axis to the seam, ends up about 12 mm across it, against an 8 mm
+    /// tolerance). The labels are turned at training, the predictions back at run time, so the
+    /// network and its exports are unchanged. The paper's actions are in the base frame; left
+    /// out of the file when off.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub heading_frame: bool,
 }
 
 /// The standardised clock's ceiling: an episode that runs longer than the demonstrations reads
@@ -225,7 +237,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true, clock: false, xyz: false, te_decay: crate::policy::ensemble::DECAY }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true, clock: false, xyz: false, heading_frame: false, te_decay: crate::policy::ensemble::DECAY }
     }
 }
 

@@ -13,7 +13,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::policy::features::{KeypointFrame, Normalizer, global_features, standard_global, token_features};
+use crate::policy::features::{KeypointFrame, Normalizer, global_features, heading, standard_global, token_features, turn};
 use crate::policy::native::{self, AdamW, DeltaLoss, NativePolicy};
 use crate::policy::{KeypointPolicy, PolicyConfig};
 
@@ -234,8 +234,12 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
     norm.features(&mut row);
     b.tokens.extend(row);
     b.global.extend(standard_global(config, norm, &demo.frames[t], t)?);
+    // The whole chunk in the heading frame of the step it is predicted at (the agent turns it
+    // back with that step's heading).
+    let psi = if config.heading_frame { heading(&demo.frames[0], &demo.frames[t])? } else { 0.0 };
     for k in 0..config.chunk() {
         let (delta, grip) = chunk_target(demo, t + k);
+        let delta = if config.heading_frame { turn(&delta, -psi) } else { delta };
         b.delta.extend(norm.action(&delta));
         b.grip.push(grip);
     }
@@ -304,7 +308,12 @@ pub fn fit_normalizer(config: &PolicyConfig, demos: &[Demo]) -> Result<Normalize
             let hist: Vec<&KeypointFrame> = (0..h).map(|k| &d.frames[t.saturating_sub(h - 1 - k)]).collect();
             rows.push(token_features(config, &d.frames[0], &hist)?);
             globals.push(global_features(config, &d.frames[t], t)?);
-            actions.push(d.actions[t]);
+            let mut a = d.actions[t];
+            if config.heading_frame {
+                let turned = turn(&std::array::from_fn(|k| a[k]), -heading(&d.frames[0], &d.frames[t])?);
+                a[..6].copy_from_slice(&turned);
+            }
+            actions.push(a);
         }
     }
     if rows.is_empty() {
