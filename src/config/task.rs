@@ -156,6 +156,10 @@ pub struct TaskPolicy {
     /// agent averages their predictions.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub members: Option<usize>,
+    /// The head's deltas in the gripper's heading frame (`PolicyConfig::heading_frame`; the
+    /// base frame, the paper's, when left out).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heading_frame: Option<bool>,
 }
 
 impl TaskPolicy {
@@ -187,6 +191,12 @@ impl TaskPolicy {
     /// table's, else one.
     pub fn members(&self, explicit: Option<usize>) -> usize {
         explicit.or(self.members).unwrap_or(1)
+    }
+
+    /// Whether a policy of this task acts in the heading frame: `explicit` where it was asked
+    /// for, else this table's, else not.
+    pub fn heading_frame(&self, explicit: Option<bool>) -> bool {
+        explicit.or(self.heading_frame).unwrap_or(false)
     }
 
     /// `spec` with this table's tracker and target keypoints (no explicit choice made).

@@ -539,3 +539,40 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         policy_episodes: 0,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::{Batch, Demo, fit_normalizer, sample};
+    use crate::policy::PolicyConfig;
+    use crate::policy::features::{KeypointFrame, turn};
+
+    #[test]
+    fn a_heading_frame_policy_learns_each_chunk_in_the_heading_of_its_step() {
+        use nalgebra::{UnitQuaternion, Vector3};
+        let home = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let frame = |yaw: f64| {
+            let kp = crate::keypoints::Keypoints { points: vec![[10.0, 10.0]; 19], confidence: vec![1.0; 19], visible: vec![true; 19], n_object: 15 };
+            KeypointFrame::new(&kp, 224, 224, 0.0, &crate::math::Iso::from_parts(Default::default(), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * home))
+        };
+        let a = [0.01, 0.0, 0.0, 0.0, 0.0, 0.2];
+        let demo = Demo { seed: 0, instance: "x".into(), frames: vec![frame(0.0), frame(0.5), frame(0.5)], actions: vec![[a[0], a[1], a[2], a[3], a[4], a[5], 0.0]; 3] };
+        let labels = |heading_frame: bool| {
+            let config = PolicyConfig { depth: false, chunk: 2, heading_frame, ..PolicyConfig::default() };
+            let norm = fit_normalizer(&config, std::slice::from_ref(&demo)).unwrap();
+            let mut b = Batch::new();
+            sample(&config, &norm, &demo, 1, None, &mut b).unwrap();
+            (norm.clone(), b.delta.chunks(6).map(|d| norm.denorm_action(d)).collect::<Vec<_>>())
+        };
+        // Step 1 is turned 0.5 rad from the first frame: its whole chunk is in that heading.
+        let (norm, chunk) = labels(true);
+        let want = turn(&a, -0.5);
+        for got in &chunk {
+            assert!(got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6), "{got:?} against {want:?}");
+        }
+        // The statistics are the turned labels' (step 0 in the base frame, 1 and 2 turned).
+        assert!((norm.action_mean[0] - (0.01 + 2.0 * 0.01 * 0.5f32.cos()) / 3.0).abs() < 1e-6, "{:?}", norm.action_mean);
+        // In the base frame the labels are the actions as they were.
+        let (_, chunk) = labels(false);
+        assert!(chunk.iter().all(|got| got.iter().zip(a).all(|(g, w)| (g - w).abs() < 1e-6)), "{chunk:?}");
+    }
+}
