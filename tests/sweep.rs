@@ -122,11 +122,21 @@ fn every_shipped_spec_loads_and_plans() {
             // names one. (Test-seed specs report the current method and follow the task files
             // once re-run.)
             let named = spec.base.members.is_some() || spec.arms.iter().any(|a| a.members.is_some());
+            // Cut's heading frame and seam keypoints (stop 59) likewise.
+            let names = |f: &dyn Fn(&afford2act::config::sweep::Arm) -> bool| f(&spec.base) || spec.arms.iter().any(|a| f(a));
+            let (named_frame, named_targets) = (names(&|a| a.heading_frame.is_some()), names(&|a| a.k_target.is_some() || a.tracker.is_some()));
             let plan = Plan::new(spec, None, &prompts).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
             assert!(!plan.jobs().is_empty(), "{}", p.display());
             if plan.seeds.name == "validation" && !named {
                 for tp in &plan.tasks {
                     assert!(tp.models.iter().all(|m| m.policy.members == 1), "{}: {} trains an ensemble its spec does not name", p.display(), tp.setup.task.config().name);
+                }
+            }
+            if plan.seeds.name == "validation" {
+                for tp in &plan.tasks {
+                    let task = tp.setup.task.config().name.clone();
+                    assert!(named_frame || tp.models.iter().all(|m| !m.policy.heading_frame), "{}: {task} trains a heading frame its spec does not name", p.display());
+                    assert!(named_targets || tp.models.iter().all(|m| m.perception.config.k_target == 0), "{}: {task} trains target keypoints its spec does not name", p.display());
                 }
             }
             n += 1;

@@ -157,7 +157,9 @@ pub struct TaskPolicy {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub members: Option<usize>,
     /// The head's deltas in the gripper's heading frame (`PolicyConfig::heading_frame`; the
-    /// base frame, the paper's, when left out).
+    /// base frame, the paper's, when left out). It goes with the table's target keypoints: it
+    /// applies where they do (the perceptions that light target prompts), because cut's
+    /// validation measured the two together and the heading frame alone gained nothing there.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub heading_frame: Option<bool>,
 }
@@ -193,10 +195,11 @@ impl TaskPolicy {
         explicit.or(self.members).unwrap_or(1)
     }
 
-    /// Whether a policy of this task acts in the heading frame: `explicit` where it was asked
-    /// for, else this table's, else not.
-    pub fn heading_frame(&self, explicit: Option<bool>) -> bool {
-        explicit.or(self.heading_frame).unwrap_or(false)
+    /// Whether a policy of this task on `perception` acts in the heading frame: `explicit`
+    /// where it was asked for, else this table's where `perception` lights target prompts,
+    /// else not.
+    pub fn heading_frame(&self, perception: &str, explicit: Option<bool>) -> bool {
+        explicit.unwrap_or_else(|| self.heading_frame == Some(true) && crate::keypoints::registry::lights_targets(perception))
     }
 
     /// `spec` with this table's tracker and target keypoints (no explicit choice made).

@@ -185,7 +185,7 @@ pub fn run(a: &TrainArgs) -> Result<()> {
     dbar.finish_and_clear();
     let (proprio, proprio_held) = s.task.config().policy.resolve(a.proprio.0, a.proprio.1);
     let table = &s.task.config().policy;
-    let policy = PolicyConfig { proprio, proprio_held, members: table.members(a.members), heading_frame: table.heading_frame(a.policy.heading_frame.then_some(true)), ..a.policy.clone() };
+    let policy = PolicyConfig { proprio, proprio_held, members: table.members(a.members), heading_frame: table.heading_frame(&a.perception, a.policy.heading_frame.then_some(true)), ..a.policy.clone() };
     let ckpt = learn(&s.task, &s.scene, &s.robot, &reference, &data, &perception, policy, &a.train, &crate::jobs::Bars)?;
     save(&ckpt, &a.out)?;
     let m = &ckpt.meta.summary;

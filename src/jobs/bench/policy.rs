@@ -121,10 +121,10 @@ impl Progress for Tagged<'_> {
 
 /// A variant's policy: the suite's, with the task's proprioception, ensemble size and action
 /// frame (its `[policy]` table) unless the suite names them.
-fn suite_policy(task: &crate::config::task::TaskConfig, policy: &PolicyConfig, gating: bool) -> PolicyConfig {
+fn suite_policy(task: &crate::config::task::TaskConfig, policy: &PolicyConfig, gating: bool, perception: &str) -> PolicyConfig {
     let (proprio, proprio_held) = if policy.proprio.is_off() { task.policy.resolve(None, None) } else { (policy.proprio, policy.proprio_held) };
     let members = task.policy.members((policy.members > 1).then_some(policy.members));
-    let heading_frame = task.policy.heading_frame(policy.heading_frame.then_some(true));
+    let heading_frame = task.policy.heading_frame(perception, policy.heading_frame.then_some(true));
     PolicyConfig { gating, proprio, proprio_held, members, heading_frame, ..policy.clone() }
 }
 
@@ -205,7 +205,7 @@ fn variant_row(suite: &Suite, setup: &Setup, out: &Path, v: &Variant, spec: &Per
     let name = &task.config().name;
     let (reference, demos) = (&data.0, &data.1);
     let variant = v.name.as_str();
-    let policy = suite_policy(task.config(), &suite.policy, v.gating);
+    let policy = suite_policy(task.config(), &suite.policy, v.gating, &spec.perception);
     // The seeds' runs in parallel (each is the same at any thread count), and an
     // ensemble's members side by side within its run (`policy::train::train`).
     let seeds = policy_seeds(suite.train.seed, suite.train_seeds, policy.members());
@@ -255,17 +255,23 @@ mod tests {
     fn a_suite_trains_each_task_with_its_files_proprioception_unless_it_names_one() {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tasks/pour.toml");
         let mut pour = TaskConfig::load(&path).expect("the shipped pour task");
-        let p = suite_policy(&pour, &PolicyConfig::default(), false);
+        let p = suite_policy(&pour, &PolicyConfig::default(), false, "oracle");
         assert_eq!((p.proprio, p.proprio_held, p.gating), (Proprio::Pose, true, false));
         let rotation = PolicyConfig { proprio: Proprio::Rotation, ..PolicyConfig::default() };
-        let p = suite_policy(&pour, &rotation, true);
+        let p = suite_policy(&pour, &rotation, true, "oracle");
         assert_eq!((p.proprio, p.proprio_held), (Proprio::Rotation, false));
         pour.policy = TaskPolicy::default();
-        assert_eq!(suite_policy(&pour, &PolicyConfig::default(), true), PolicyConfig::default());
+        assert_eq!(suite_policy(&pour, &PolicyConfig::default(), true, "oracle"), PolicyConfig::default());
         // The ensemble's size the same way: the task's unless the suite asks for one.
         pour.policy.members = Some(3);
-        assert_eq!(suite_policy(&pour, &PolicyConfig::default(), true).members, 3);
-        assert_eq!(suite_policy(&pour, &PolicyConfig { members: 2, ..PolicyConfig::default() }, true).members, 2);
+        assert_eq!(suite_policy(&pour, &PolicyConfig::default(), true, "oracle").members, 3);
+        assert_eq!(suite_policy(&pour, &PolicyConfig { members: 2, ..PolicyConfig::default() }, true, "oracle").members, 2);
+        // The heading frame goes with the table's target keypoints: on the oracle, not on the
+        // learned front end (no target labels), unless the suite asks for it.
+        pour.policy.heading_frame = Some(true);
+        assert!(suite_policy(&pour, &PolicyConfig::default(), true, "oracle").heading_frame);
+        assert!(!suite_policy(&pour, &PolicyConfig::default(), true, "learned").heading_frame);
+        assert!(suite_policy(&pour, &PolicyConfig { heading_frame: true, ..PolicyConfig::default() }, true, "learned").heading_frame);
     }
 
     #[test]

@@ -95,10 +95,11 @@ fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     let (proprio, proprio_held) = task.resolve(a.proprio, a.proprio_held);
     let perception = a.perception.clone().unwrap_or_else(|| "oracle".into());
     let (tracker, k_target) = task.targets(&perception, a.tracker.as_deref(), a.k_target);
+    let heading_frame = task.heading_frame(&perception, a.heading_frame);
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, instance: a.mask_instance.unwrap_or(PipelineConfig::default().instance), ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), heading_frame: task.heading_frame(a.heading_frame), gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: task.members(a.members), ..pc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), heading_frame, gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: task.members(a.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), loss: a.loss.unwrap_or(tc.loss), seed: a.train_seed.unwrap_or(tc.seed), noise_px: a.noise_px.unwrap_or(tc.noise_px), ema: a.ema.unwrap_or(tc.ema), ..tc },
     }
 }
@@ -526,6 +527,7 @@ mod tests {
         // The action frame likewise; a `heading_frame = false` pin keeps the base frame's key.
         let cut = TaskPolicy { heading_frame: Some(true), ..TaskPolicy::default() };
         assert!(model_spec(&Arm::default(), &cut).policy.heading_frame);
+        assert!(!model_spec(&Arm { perception: Some("learned".into()), ..Arm::default() }, &cut).policy.heading_frame);
         assert!(model_spec(&Arm { heading_frame: Some(true), ..Arm::default() }, &TaskPolicy::default()).policy.heading_frame);
         assert_eq!(serde_json::to_string(&model_spec(&Arm { heading_frame: Some(false), ..Arm::default() }, &cut)).unwrap(), serde_json::to_string(&model_spec(&Arm::default(), &TaskPolicy::default())).unwrap());
         assert_eq!(describe(&Arm { heading_frame: Some(true), ..Arm::default() }, &Arm::default(), &TaskPolicy::default()), "deltas in the gripper's heading frame");
