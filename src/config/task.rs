@@ -156,6 +156,12 @@ pub struct TaskPolicy {
     /// agent averages their predictions.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub members: Option<usize>,
+    /// The head's deltas in the gripper's heading frame (`PolicyConfig::heading_frame`; the
+    /// base frame, the paper's, when left out). It goes with the table's target keypoints: it
+    /// applies where they do (the perceptions that light target prompts), because cut's
+    /// validation measured the two together and the heading frame alone gained nothing there.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub heading_frame: Option<bool>,
 }
 
 impl TaskPolicy {
@@ -187,6 +193,13 @@ impl TaskPolicy {
     /// table's, else one.
     pub fn members(&self, explicit: Option<usize>) -> usize {
         explicit.or(self.members).unwrap_or(1)
+    }
+
+    /// Whether a policy of this task on `perception` acts in the heading frame: `explicit`
+    /// where it was asked for, else this table's where `perception` lights target prompts,
+    /// else not.
+    pub fn heading_frame(&self, perception: &str, explicit: Option<bool>) -> bool {
+        explicit.unwrap_or_else(|| self.heading_frame == Some(true) && crate::keypoints::registry::lights_targets(perception))
     }
 
     /// `spec` with this table's tracker and target keypoints (no explicit choice made).

@@ -13,7 +13,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::policy::features::{KeypointFrame, Normalizer, global_features, standard_global, token_features};
+use crate::policy::features::{KeypointFrame, Normalizer, global_features, heading, standard_global, token_features, turn};
 use crate::policy::native::{self, AdamW, DeltaLoss, NativePolicy};
 use crate::policy::{KeypointPolicy, PolicyConfig};
 
@@ -234,8 +234,12 @@ fn sample(config: &PolicyConfig, norm: &Normalizer, demo: &Demo, t: usize, aug: 
     norm.features(&mut row);
     b.tokens.extend(row);
     b.global.extend(standard_global(config, norm, &demo.frames[t], t)?);
+    // The whole chunk in the heading frame of the step it is predicted at (the agent turns it
+    // back with that step's heading).
+    let psi = if config.heading_frame { heading(&demo.frames[0], &demo.frames[t])? } else { 0.0 };
     for k in 0..config.chunk() {
         let (delta, grip) = chunk_target(demo, t + k);
+        let delta = if config.heading_frame { turn(&delta, -psi) } else { delta };
         b.delta.extend(norm.action(&delta));
         b.grip.push(grip);
     }
@@ -304,7 +308,12 @@ pub fn fit_normalizer(config: &PolicyConfig, demos: &[Demo]) -> Result<Normalize
             let hist: Vec<&KeypointFrame> = (0..h).map(|k| &d.frames[t.saturating_sub(h - 1 - k)]).collect();
             rows.push(token_features(config, &d.frames[0], &hist)?);
             globals.push(global_features(config, &d.frames[t], t)?);
-            actions.push(d.actions[t]);
+            let mut a = d.actions[t];
+            if config.heading_frame {
+                let turned = turn(&std::array::from_fn(|k| a[k]), -heading(&d.frames[0], &d.frames[t])?);
+                a[..6].copy_from_slice(&turned);
+            }
+            actions.push(a);
         }
     }
     if rows.is_empty() {
@@ -529,4 +538,41 @@ fn train_one(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val
         members: Vec::new(),
         policy_episodes: 0,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Batch, Demo, fit_normalizer, sample};
+    use crate::policy::PolicyConfig;
+    use crate::policy::features::{KeypointFrame, turn};
+
+    #[test]
+    fn a_heading_frame_policy_learns_each_chunk_in_the_heading_of_its_step() {
+        use nalgebra::{UnitQuaternion, Vector3};
+        let home = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let frame = |yaw: f64| {
+            let kp = crate::keypoints::Keypoints { points: vec![[10.0, 10.0]; 19], confidence: vec![1.0; 19], visible: vec![true; 19], n_object: 15 };
+            KeypointFrame::new(&kp, 224, 224, 0.0, &crate::math::Iso::from_parts(Default::default(), UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * home))
+        };
+        let a = [0.01, 0.0, 0.0, 0.0, 0.0, 0.2];
+        let demo = Demo { seed: 0, instance: "x".into(), frames: vec![frame(0.0), frame(0.5), frame(0.5)], actions: vec![[a[0], a[1], a[2], a[3], a[4], a[5], 0.0]; 3] };
+        let labels = |heading_frame: bool| {
+            let config = PolicyConfig { depth: false, chunk: 2, heading_frame, ..PolicyConfig::default() };
+            let norm = fit_normalizer(&config, std::slice::from_ref(&demo)).unwrap();
+            let mut b = Batch::new();
+            sample(&config, &norm, &demo, 1, None, &mut b).unwrap();
+            (norm.clone(), b.delta.chunks(6).map(|d| norm.denorm_action(d)).collect::<Vec<_>>())
+        };
+        // Step 1 is turned 0.5 rad from the first frame: its whole chunk is in that heading.
+        let (norm, chunk) = labels(true);
+        let want = turn(&a, -0.5);
+        for got in &chunk {
+            assert!(got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6), "{got:?} against {want:?}");
+        }
+        // The statistics are the turned labels' (step 0 in the base frame, 1 and 2 turned).
+        assert!((norm.action_mean[0] - (0.01 + 2.0 * 0.01 * 0.5f32.cos()) / 3.0).abs() < 1e-6, "{:?}", norm.action_mean);
+        // In the base frame the labels are the actions as they were.
+        let (_, chunk) = labels(false);
+        assert!(chunk.iter().all(|got| got.iter().zip(a).all(|(g, w)| (g - w).abs() < 1e-6)), "{chunk:?}");
+    }
 }
