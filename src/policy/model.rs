@@ -124,10 +124,10 @@ pub struct PolicyConfig {
     /// alone). A tool held along the gripper's jaw moves along itself with the same action
     /// whatever its heading on the table, where in the base frame the head must turn every
     /// move by a heading it reads from a few pixels of keypoints (cut's blade, carried 26 cm
-    /// along its own axis to the seam, ends up about 12 mm across it, against an 8 mm
-    /// tolerance). The labels are turned at training, the predictions back at run time, so the
-    /// network and its exports are unchanged. The paper's actions are in the base frame; left
-    /// out of the file when off.
+    /// along its own axis, comes down 8 ± 14 mm across the seam against an 8 mm tolerance;
+    /// with seam keypoints in this frame, 0 ± 8 mm). The labels are turned at training, the
+    /// predictions back at run time, so the network and its exports are unchanged. The paper's
+    /// actions are in the base frame; left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub heading_frame: bool,
 }

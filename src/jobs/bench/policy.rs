@@ -159,8 +159,10 @@ pub fn run_suite(suite: &Suite, scene: Option<&Path>, out: &Path, progress: &dyn
             // The task's own target keypoints and tracker (its `[policy]` table), where the
             // variant's perception lights target prompts.
             let spec = task.config().policy.perception(&v.perception);
-            if spec != v.perception {
-                let note = format!("{name}'s {}: tracker `{}`, {} keypoints per target prompt ({})", v.perception.perception, spec.tracker, spec.config.k_target, task.config().prompts.targets.join(", "));
+            let frame = !suite.policy.heading_frame && task.config().policy.heading_frame(&v.perception.perception, None);
+            if spec != v.perception || frame {
+                let frame = if frame { ", the head's deltas in the heading frame" } else { "" };
+                let note = format!("{name}'s {}: tracker `{}`, {} keypoints per target prompt ({}){frame}", v.perception.perception, spec.tracker, spec.config.k_target, task.config().prompts.targets.join(", "));
                 if !overrides.contains(&note) {
                     overrides.push(note);
                 }
