@@ -485,7 +485,7 @@ mod tests {
     }
 
     #[test]
-    fn the_heading_is_the_grippers_turn_about_z_whatever_its_tilt() {
+    fn the_heading_is_the_grippers_turn_about_z_whatever_its_tilt() -> crate::error::Result<()> {
         use nalgebra::{UnitQuaternion, Vector3};
         use super::{heading, turn};
         let at = |r: UnitQuaternion<f64>| {
@@ -499,11 +499,11 @@ mod tests {
         let yaw = |a: f64| UnitQuaternion::from_axis_angle(&Vector3::z_axis(), a);
         let tilt = UnitQuaternion::from_axis_angle(&nalgebra::Unit::new_normalize(Vector3::new(0.3, 1.0, 0.0)), 1.1);
         let start = at(home);
-        assert!(heading(&start, &start).unwrap().abs() < 1e-6);
-        assert!((heading(&start, &at(yaw(0.4) * home)).unwrap() - 0.4).abs() < 1e-5);
-        assert!((heading(&start, &at(tilt * yaw(-1.2) * home)).unwrap() + 1.2).abs() < 1e-5);
+        assert!(heading(&start, &start)?.abs() < 1e-6);
+        assert!((heading(&start, &at(yaw(0.4) * home))? - 0.4).abs() < 1e-5);
+        assert!((heading(&start, &at(tilt * yaw(-1.2) * home))? + 1.2).abs() < 1e-5);
         // From a start already turned, only the turn since counts.
-        assert!((heading(&at(yaw(0.5) * home), &at(yaw(0.2) * home)).unwrap() + 0.3).abs() < 1e-5);
+        assert!((heading(&at(yaw(0.5) * home), &at(yaw(0.2) * home))? + 0.3).abs() < 1e-5);
         assert!(heading(&frame(vec![[0.0, 0.0]]), &start).unwrap_err().to_string().contains("TCP pose"));
         // A quarter turn takes +x to +y for the translation and the rotation vector, z stays.
         let q = turn(&[1.0, 0.0, 0.2, 0.0, -1.0, 0.3], std::f32::consts::FRAC_PI_2);
@@ -513,5 +513,6 @@ mod tests {
         let a = [0.01, -0.02, 0.003, 0.1, 0.2, -0.3];
         let back = turn(&turn(&a, 0.7), -0.7);
         assert!(a.iter().zip(back).all(|(x, y)| (x - y).abs() < 1e-6));
+        Ok(())
     }
 }

@@ -547,7 +547,7 @@ mod tests {
     use crate::policy::features::{KeypointFrame, turn};
 
     #[test]
-    fn a_heading_frame_policy_learns_each_chunk_in_the_heading_of_its_step() {
+    fn a_heading_frame_policy_learns_each_chunk_in_the_heading_of_its_step() -> crate::error::Result<()> {
         use nalgebra::{UnitQuaternion, Vector3};
         let home = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
         let frame = |yaw: f64| {
@@ -558,13 +558,13 @@ mod tests {
         let demo = Demo { seed: 0, instance: "x".into(), frames: vec![frame(0.0), frame(0.5), frame(0.5)], actions: vec![[a[0], a[1], a[2], a[3], a[4], a[5], 0.0]; 3] };
         let labels = |heading_frame: bool| {
             let config = PolicyConfig { depth: false, chunk: 2, heading_frame, ..PolicyConfig::default() };
-            let norm = fit_normalizer(&config, std::slice::from_ref(&demo)).unwrap();
+            let norm = fit_normalizer(&config, std::slice::from_ref(&demo))?;
             let mut b = Batch::new();
-            sample(&config, &norm, &demo, 1, None, &mut b).unwrap();
-            (norm.clone(), b.delta.chunks(6).map(|d| norm.denorm_action(d)).collect::<Vec<_>>())
+            sample(&config, &norm, &demo, 1, None, &mut b)?;
+            Ok::<_, crate::error::Error>((norm.clone(), b.delta.chunks(6).map(|d| norm.denorm_action(d)).collect::<Vec<_>>()))
         };
         // Step 1 is turned 0.5 rad from the first frame: its whole chunk is in that heading.
-        let (norm, chunk) = labels(true);
+        let (norm, chunk) = labels(true)?;
         let want = turn(&a, -0.5);
         for got in &chunk {
             assert!(got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-6), "{got:?} against {want:?}");
@@ -572,7 +572,8 @@ mod tests {
         // The statistics are the turned labels' (step 0 in the base frame, 1 and 2 turned).
         assert!((norm.action_mean[0] - (0.01 + 2.0 * 0.01 * 0.5f32.cos()) / 3.0).abs() < 1e-6, "{:?}", norm.action_mean);
         // In the base frame the labels are the actions as they were.
-        let (_, chunk) = labels(false);
+        let (_, chunk) = labels(false)?;
         assert!(chunk.iter().all(|got| got.iter().zip(a).all(|(g, w)| (g - w).abs() < 1e-6)), "{chunk:?}");
+        Ok(())
     }
 }

@@ -524,12 +524,13 @@ mod tests {
         assert_eq!(model_spec(&Arm::default(), &sweep).policy.members, 3);
         assert_eq!(model_spec(&Arm { members: Some(2), ..Arm::default() }, &sweep).policy.members, 2);
         assert_eq!(serde_json::to_string(&model_spec(&Arm { members: Some(1), ..Arm::default() }, &sweep)).unwrap(), serde_json::to_string(&model_spec(&Arm::default(), &TaskPolicy::default())).unwrap());
-        // The action frame likewise; a `heading_frame = false` pin keeps the base frame's key.
+        // The action frame likewise; a `heading_frame = false` pin keeps the base frame's policy
+        // (and so its key: the field is left out of the file when off).
         let cut = TaskPolicy { heading_frame: Some(true), ..TaskPolicy::default() };
         assert!(model_spec(&Arm::default(), &cut).policy.heading_frame);
         assert!(!model_spec(&Arm { perception: Some("learned".into()), ..Arm::default() }, &cut).policy.heading_frame);
         assert!(model_spec(&Arm { heading_frame: Some(true), ..Arm::default() }, &TaskPolicy::default()).policy.heading_frame);
-        assert_eq!(serde_json::to_string(&model_spec(&Arm { heading_frame: Some(false), ..Arm::default() }, &cut)).unwrap(), serde_json::to_string(&model_spec(&Arm::default(), &TaskPolicy::default())).unwrap());
+        assert_eq!(model_spec(&Arm { heading_frame: Some(false), ..Arm::default() }, &cut).policy, model_spec(&Arm::default(), &TaskPolicy::default()).policy);
         assert_eq!(describe(&Arm { heading_frame: Some(true), ..Arm::default() }, &Arm::default(), &TaskPolicy::default()), "deltas in the gripper's heading frame");
     }
 
