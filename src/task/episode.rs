@@ -101,20 +101,20 @@ pub struct Trace {
 impl Trace {
     fn push(&mut self, env: &SimEnv<'_>, step: &Step) {
         let world = env.world();
-        let measures = env.measures();
-        self.names = measures.iter().map(|(n, _)| *n).collect();
         self.steps.push(TraceStep {
             step: step.info.step,
             tcp: pose7(&world.tcp_pose()),
             gripper: world.gripper_command(),
             subgoals: step.info.rubric.reached(),
-            measures: measures.into_iter().map(|(_, v)| v).collect(),
+            measures: env.measures().into_iter().map(|(_, v)| v).collect(),
         });
     }
 }
 
 impl<A: ?Sized> Hooks<SimEnv<'_>, A> for Trace {
     fn reset(&mut self, env: &SimEnv<'_>, step: &Step) -> Result<()> {
+        // A task's measures are always the same names; read them once per episode.
+        self.names = env.measures().into_iter().map(|(n, _)| n).collect();
         self.steps.clear();
         self.push(env, step);
         Ok(())
