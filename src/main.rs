@@ -108,6 +108,9 @@ enum Command {
         /// seeds the committed tables report.
         #[arg(long)]
         development: bool,
+        /// Also write every episode's trace, step by step (the format of `eval --trace`).
+        #[arg(long)]
+        trace: Option<PathBuf>,
     },
     /// The keypoint pipeline on a task: draws one reset's keypoints to --out, or with --eval
     /// measures masks, correspondence, tracking and timings → results/keypoints/.
@@ -613,7 +616,7 @@ fn run(cli: Cli) -> afford2act::Result<()> {
             jobs::train_perception::run(&scene, per_task, models, &cfg, &dcfg, &init, save_every, &out)
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
-        Command::Experts { task, scene, n, out, development } => jobs::experts::run(&task, scene.as_deref(), n, development, &out),
+        Command::Experts { task, scene, n, out, development, trace } => jobs::experts::run(&task, scene.as_deref(), n, development, &out, trace.as_deref()),
         Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, mask_instance, gate_penalty, loss, dropout, ema, since_start, clock, no_depth, xyz, heading_frame, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
             // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
             let targets = (tracker, k_target);

@@ -112,6 +112,49 @@ fn a_cut_trace_measures_what_the_rubric_thresholds() {
 }
 
 #[test]
+fn a_sweep_trace_counts_the_crumbs_the_rubric_counts() {
+    use afford2act::types::{RolloutOptions, rollout};
+    let (t, scene, robot) = setup("sweep");
+    let mut env = task::SimEnv::new(t.clone(), &scene, robot.clone(), None);
+    let mut trace = episode::Trace::default();
+    let r = rollout(&mut env, &mut ExpertAgent::new(), &RolloutOptions::new(Split::Seen, 0, 1004), &mut trace).unwrap().record;
+    assert!(r.success, "{:?}", r.first_step);
+    assert_eq!(trace.names, ["crumbs_in", "centroid_along", "centroid_across", "farthest_crumb", "bristles_height", "head_along", "stray_along", "stray_across"]);
+    let m = |i: usize| &trace.steps[i].measures;
+    // At reset every crumb is in the pile, `params.zone_distance` (0.16 m) before the zone's
+    // centre and within `pile_radius` (3 cm) of it, so none is in the zone and the first stray
+    // is the pile's.
+    let m0 = m(0);
+    assert_eq!(m0[0], 0.0);
+    assert!((m0[1] + 0.16).abs() < 0.035 && m0[2].abs() < 0.035, "{m0:?}");
+    assert!((m0[6] + 0.16).abs() < 0.045 && m0[7].abs() < 0.045, "{m0:?}");
+    // `swept` latches on the step the count first reaches 80 % of the six crumbs.
+    let swept = r.first_step[3].unwrap();
+    assert!(m(swept)[0] >= 5.0 && m(swept - 1)[0] < 5.0, "{} then {}", m(swept - 1)[0], m(swept)[0]);
+    // The bristles were on the table (within 1 cm) when the crumbs were pushed in.
+    assert!(m(swept)[4] < 0.01, "bristles {} m up", m(swept)[4]);
+}
+
+#[test]
+fn experts_trace_writes_one_line_per_episode_beside_the_report() {
+    let dir = std::env::temp_dir().join(format!("a2a_experts_trace_{}", std::process::id()));
+    let trace = dir.join("trace.jsonl");
+    afford2act::jobs::experts::run(std::path::Path::new("tasks/sweep.toml"), None, 1, true, &dir, Some(&trace)).unwrap();
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("sweep.json")).unwrap()).unwrap();
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&trace).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    // One episode per split, in the report's order, each traced from its reset to its end.
+    assert_eq!(lines.iter().map(|l| l["split"].as_str().unwrap()).collect::<Vec<_>>(), ["seen", "unseen", "novel"]);
+    let successes: u64 = report["splits"].as_array().unwrap().iter().map(|s| s["successes"].as_u64().unwrap()).sum();
+    assert_eq!(lines.iter().filter(|l| l["success"] == true).count() as u64, successes);
+    for l in &lines {
+        let steps = l["steps"].as_array().unwrap();
+        assert_eq!(steps[0]["step"], 0);
+        assert_eq!(l["measure_names"].as_array().unwrap().len(), steps[0]["measures"].as_array().unwrap().len());
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn a_ball_put_in_the_goal_is_no_kick() {
     // The outcome holds (ball at rest in the zone) but nothing touched the ball: the ordered
     // chain scores neither sub-goal, and the diagnostic waypoint plays no part.

@@ -132,7 +132,7 @@ struct TraceLine<'a> {
 }
 
 /// Writes `traces` to `path`, one JSON line per episode, in the records' order.
-fn write_traces(path: &Path, traces: &[(Rollout, Trace)]) -> Result<()> {
+pub fn write_traces(path: &Path, traces: &[(Rollout, Trace)]) -> Result<()> {
     use std::io::Write;
     let io = |e: std::io::Error| Error::Runtime(format!("--trace {}: {e}", path.display()));
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {

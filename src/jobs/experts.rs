@@ -12,10 +12,16 @@ use crate::eval::experts::{ExpertReport, write};
 use crate::eval::protocol::{SeedRange, TEST_EXPERTS};
 use crate::jobs::Setup;
 use crate::task::ExpertAgent;
-use crate::types::{EpisodeRecord, RolloutOptions, rollout};
+use crate::task::episode::Trace;
+use crate::types::{EpisodeRecord, Rollout, RolloutOptions, rollout};
 
 /// `n` expert episodes per split: seed `seeds.seed(i)`, instance i mod the split's size.
 pub fn episodes(s: &Setup, seeds: &SeedRange, n: usize, bar: &ProgressBar) -> Result<Vec<EpisodeRecord>> {
+    Ok(traced(s, seeds, n, bar, false)?.into_iter().map(|(r, _)| r.record).collect())
+}
+
+/// `episodes`, each also traced step by step (`Trace`) where `trace` is set.
+fn traced(s: &Setup, seeds: &SeedRange, n: usize, bar: &ProgressBar, trace: bool) -> Result<Vec<(Rollout, Trace)>> {
     let mut jobs = Vec::new();
     for split in Split::ALL {
         let k = s.task.config().objects.get(split).len();
@@ -24,22 +30,35 @@ pub fn episodes(s: &Setup, seeds: &SeedRange, n: usize, bar: &ProgressBar) -> Re
         }
         jobs.extend((0..n).map(|i| (split, i % k, seeds.seed(i))));
     }
-    let episode = |_: &mut (), (split, index, seed): (Split, usize, u64)| -> Result<EpisodeRecord> {
+    let episode = |_: &mut (), (split, index, seed): (Split, usize, u64)| -> Result<(Rollout, Trace)> {
         let mut env = s.env(None);
-        Ok(rollout(&mut env, &mut ExpertAgent::new(), &RolloutOptions::new(split, index, seed).variant("expert"), &mut ())?.record)
+        let opts = RolloutOptions::new(split, index, seed).variant("expert");
+        let mut t = Trace::default();
+        let r = if trace { rollout(&mut env, &mut ExpertAgent::new(), &opts, &mut t)? } else { rollout(&mut env, &mut ExpertAgent::new(), &opts, &mut ())? };
+        Ok((r, t))
     };
     crate::par::map_ordered(jobs, || Ok(()), episode, bar)
 }
 
 pub fn evaluate(s: &Setup, seeds: &SeedRange, n: usize, bar: &ProgressBar) -> Result<ExpertReport> {
-    Ok(ExpertReport::from_records(s.name(), &s.task.subgoals().iter().chain(s.task.diagnostics()).copied().collect::<Vec<_>>(), seeds, &episodes(s, seeds, n, bar)?))
+    report(s, seeds, &episodes(s, seeds, n, bar)?)
 }
 
-pub fn run(task: &Path, scene: Option<&Path>, n: usize, development: bool, out: &Path) -> Result<()> {
+fn report(s: &Setup, seeds: &SeedRange, records: &[EpisodeRecord]) -> Result<ExpertReport> {
+    Ok(ExpertReport::from_records(s.name(), &s.task.subgoals().iter().chain(s.task.diagnostics()).copied().collect::<Vec<_>>(), seeds, records))
+}
+
+/// `experts`; with `trace`, every episode's step-by-step trace is also written there (the
+/// format of `eval --trace`).
+pub fn run(task: &Path, scene: Option<&Path>, n: usize, development: bool, out: &Path, trace: Option<&Path>) -> Result<()> {
     let s = Setup::load(task, scene)?;
     let bar = crate::jobs::bar(3 * n as u64, "expert episodes");
     let seeds = if development { &crate::eval::protocol::EXPERT_DEVELOPMENT } else { &TEST_EXPERTS };
-    let report = evaluate(&s, seeds, n, &bar)?;
+    let runs = traced(&s, seeds, n, &bar, trace.is_some())?;
+    if let Some(path) = trace {
+        crate::jobs::eval::write_traces(path, &runs)?;
+    }
+    let report = report(&s, seeds, &runs.into_iter().map(|(r, _)| r.record).collect::<Vec<_>>())?;
     bar.finish_and_clear();
     for r in &report.splits {
         println!("{:<20} {:>3}/{:<3} {:>5.1}%  95% CI [{:.0}%, {:.0}%]", r.label(), r.successes, r.episodes, 100.0 * r.rate, 100.0 * r.ci95.0, 100.0 * r.ci95.1);

@@ -234,6 +234,35 @@ impl TaskSpec for Sweep {
     fn evaluate(&self, world: &World, st: &mut TaskState, ex: &Expert) -> Result<Vec<bool>> {
         Ok(self.conditions(world, st, ex))
     }
+
+    /// What `swept` counts and what the strokes depend on: the crumbs inside the zone, the
+    /// crumbs' centroid along the sweep direction from the zone's centre and across it, the
+    /// farthest crumb's distance from the zone's centre, the bristles' height over the table
+    /// and their progress along the sweep direction from the pile, and where the first crumb
+    /// still outside the zone lies (along and across, from the zone's centre; 0 when none).
+    fn measures(&self, world: &World, st: &TaskState, ex: &Expert) -> Vec<(&'static str, f64)> {
+        let zone = world.object_pose(st.prop("zone"));
+        let zc = zone.translation.vector;
+        let side = Vector3::new(-ex.dir.y, ex.dir.x, 0.0);
+        let at: Vec<Vector3<f64>> = ex.crumbs.iter().map(|&c| world.object_pose(c).translation.vector).collect();
+        let inside = at.iter().filter(|p| ex.in_zone(&zone, p, 0.0)).count() as f64;
+        let n = at.len().max(1) as f64;
+        let centroid = at.iter().sum::<Vector3<f64>>() / n;
+        let flat = |v: Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
+        let far = at.iter().map(|p| flat(p - zc).norm()).fold(0.0, f64::max);
+        let stray = at.iter().find(|p| !ex.in_zone(&zone, p, 0.0));
+        let head = world.object_pose(st.main) * ex.head_local;
+        vec![
+            ("crumbs_in", inside),
+            ("centroid_along", (centroid - zc).dot(&ex.dir)),
+            ("centroid_across", (centroid - zc).dot(&side)),
+            ("farthest_crumb", far),
+            ("bristles_height", head.z - ex.head_half[2]),
+            ("head_along", (head.coords - ex.pile).dot(&ex.dir)),
+            ("stray_along", stray.map_or(0.0, |p| (p - zc).dot(&ex.dir))),
+            ("stray_across", stray.map_or(0.0, |p| (p - zc).dot(&side))),
+        ]
+    }
 }
 
 impl Sweep {
