@@ -267,6 +267,11 @@ fn malformed_task_files_name_file_and_field() {
     // for one network, and an explicit choice replaces the table's.
     let sweep = afford2act::config::task::TaskConfig::load(&common::path("tasks/sweep.toml")).unwrap();
     assert_eq!((sweep.policy.members(None), sweep.policy.members(Some(1)), pour.policy.members(None)), (3, 1, 1));
+    // And six keypoints per target prompt with exact tracks (stop 60), on the oracle
+    // affordance only: the learned net lights no target prompt.
+    assert_eq!(sweep.policy.targets("oracle", None, None), ("oracle".to_string(), 6));
+    assert_eq!(sweep.policy.targets("learned", None, None), ("lk".to_string(), 0));
+    assert_eq!(sweep.policy.targets("oracle", None, Some(0)), ("lk".to_string(), 0));
     // A pour or stir bowl that cannot hold anything is refused at load, naming the prop.
     for name in ["pour", "stir"] {
         let text = std::fs::read_to_string(common::path(&format!("tasks/{name}.toml"))).unwrap().replace("../scenes/default.toml", scene.to_str().unwrap());
