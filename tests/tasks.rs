@@ -151,6 +151,13 @@ fn experts_trace_writes_one_line_per_episode_beside_the_report() {
         assert_eq!(steps[0]["step"], 0);
         assert_eq!(l["measure_names"].as_array().unwrap().len(), steps[0]["measures"].as_array().unwrap().len());
     }
+    // A trace that cannot be written (its folder is a file) is an error naming it, after the
+    // report is written.
+    let other = dir.join("again");
+    let bad = dir.join("sweep.json").join("trace.jsonl");
+    let err = afford2act::jobs::experts::run(std::path::Path::new("tasks/sweep.toml"), None, 1, true, &other, Some(&bad)).unwrap_err().to_string();
+    assert!(err.contains("--trace") && err.contains("trace.jsonl"), "{err}");
+    assert_eq!(std::fs::read_to_string(other.join("sweep.json")).unwrap(), std::fs::read_to_string(dir.join("sweep.json")).unwrap());
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -55,10 +55,7 @@ pub fn run(task: &Path, scene: Option<&Path>, n: usize, development: bool, out: 
     let bar = crate::jobs::bar(3 * n as u64, "expert episodes");
     let seeds = if development { &crate::eval::protocol::EXPERT_DEVELOPMENT } else { &TEST_EXPERTS };
     let runs = traced(&s, seeds, n, &bar, trace.is_some())?;
-    if let Some(path) = trace {
-        crate::jobs::eval::write_traces(path, &runs)?;
-    }
-    let report = report(&s, seeds, &runs.into_iter().map(|(r, _)| r.record).collect::<Vec<_>>())?;
+    let report = report(&s, seeds, &runs.iter().map(|(r, _)| r.record.clone()).collect::<Vec<_>>())?;
     bar.finish_and_clear();
     for r in &report.splits {
         println!("{:<20} {:>3}/{:<3} {:>5.1}%  95% CI [{:.0}%, {:.0}%]", r.label(), r.successes, r.episodes, 100.0 * r.rate, 100.0 * r.ci95.0, 100.0 * r.ci95.1);
@@ -66,5 +63,10 @@ pub fn run(task: &Path, scene: Option<&Path>, n: usize, development: bool, out: 
     let name = if s.scene.name == "default" { report.task.clone() } else { format!("{}_{}", report.task, s.scene.name) };
     write(out, &name, &report)?;
     println!("written to {}", out.display());
+    // After the report: a trace file that cannot be written loses no result.
+    if let Some(path) = trace {
+        crate::jobs::eval::write_traces(path, &runs)?;
+        println!("traces written to {}", path.display());
+    }
     Ok(())
 }
