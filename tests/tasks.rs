@@ -96,7 +96,7 @@ fn a_cut_trace_measures_what_the_rubric_thresholds() {
     let r = rollout(&mut env, &mut ExpertAgent::new(), &RolloutOptions::new(Split::Seen, 0, 1003), &mut trace).unwrap().record;
     assert_eq!(serde_json::to_string(&r).unwrap(), serde_json::to_string(&plain).unwrap(), "tracing changed the episode");
     assert!(r.success, "{:?}", r.first_step);
-    assert_eq!(trace.names, ["seam_offset", "along_seam", "edge_over_food_top", "blade_yaw"]);
+    assert_eq!(trace.names, ["seam_offset", "along_seam", "edge_over_food_top", "blade_yaw", "tcp_along_handle", "tcp_across_handle", "tcp_over_grasp"]);
     assert_eq!(trace.steps.len(), r.steps + 1);
     assert!(trace.steps.iter().enumerate().all(|(i, s)| s.step == i));
     let m = |i: usize| &trace.steps[i].measures;
@@ -106,9 +106,16 @@ fn a_cut_trace_measures_what_the_rubric_thresholds() {
     // 8 mm across the seam, the edge over the top), and the expert's blade is along the seam.
     let above = r.first_step[2].unwrap();
     assert!(trace.steps[above].subgoals[2] && !trace.steps[above - 1].subgoals[2]);
-    let [offset, along, height, yaw] = m(above)[..] else { unreachable!() };
+    let [offset, along, height, yaw, ..] = m(above)[..] else { unreachable!() };
     assert!(offset.abs() <= 0.008 && along.abs() < 0.05 && height > 0.0, "{:?}", m(above));
     assert!(yaw.abs() < 0.1, "blade {yaw} rad off the seam");
+    // At reset the TCP (home, 30 cm up) is far from the handle's grasp point; where `grasp`
+    // latches the expert's TCP is on it: along the handle within the pads' half width (1 cm),
+    // across it and above it within 2 cm (the closing fingers centre the handle between them).
+    assert!(m(0)[4..].iter().map(|v| v * v).sum::<f64>().sqrt() > 0.1, "{:?}", m(0));
+    let grasp = r.first_step[0].unwrap();
+    let [gx, gy, gz] = m(grasp)[4..] else { unreachable!() };
+    assert!(gx.abs() < 0.01 && gy.abs() < 0.02 && gz.abs() < 0.02, "TCP off the grasp point: {:?}", &m(grasp)[4..]);
 }
 
 #[test]

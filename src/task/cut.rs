@@ -180,7 +180,8 @@ impl TaskSpec for Cut {
     /// What `above_food` thresholds: the edge's offset across the seam (within
     /// `rubric.seam_tolerance`) and along it (within the food's half length), its height over
     /// the food's top, and the blade's heading against the seam's (wrapped to ±π/2: the
-    /// blade's plane has no front).
+    /// blade's plane has no front); and where the TCP is from the expert's grasp point on the
+    /// handle, in the knife's frame (`ToolGrasp::tcp_offset`).
     fn measures(&self, world: &World, st: &TaskState, ex: &Expert) -> Vec<(&'static str, f64)> {
         let (offset, _, edge) = self.blade_vs_seam(world, st, ex);
         let (knife, seam) = (world.object_pose(st.main), world.object_pose(ex.halves[0]));
@@ -191,7 +192,16 @@ impl TaskSpec for Cut {
         } else if yaw < -std::f64::consts::FRAC_PI_2 {
             yaw += std::f64::consts::PI;
         }
-        vec![("seam_offset", offset), ("along_seam", seam.inverse_transform_point(&edge).y), ("edge_over_food_top", edge.z - ex.food_top), ("blade_yaw", yaw)]
+        let grasp = ex.tool.tcp_offset(world, &knife);
+        vec![
+            ("seam_offset", offset),
+            ("along_seam", seam.inverse_transform_point(&edge).y),
+            ("edge_over_food_top", edge.z - ex.food_top),
+            ("blade_yaw", yaw),
+            ("tcp_along_handle", grasp.x),
+            ("tcp_across_handle", grasp.y),
+            ("tcp_over_grasp", grasp.z),
+        ]
     }
 }
 

@@ -119,6 +119,12 @@ impl ToolGrasp {
         ToolGrasp { style, phase: 0, wait: 0, grasp_local, hold_part }
     }
 
+    /// Where the TCP is from the grasp point, in the tool's frame (along the handle, across
+    /// it, above it): how far a grasp that closed on nothing missed.
+    pub fn tcp_offset(&self, world: &World, tool: &Iso) -> Vector3<f64> {
+        tool.inverse_transform_point(&Point3::from(world.tcp_pose().translation.vector)) - self.grasp_local
+    }
+
     /// Phases 0–2 (`grasp_phases`, closing along the tool's y) for the tool at `obj`; `None`
     /// once the gripper has closed on it (phase ≥ 3).
     /// `id` is the tool: closed on its hold part already while the expert still approaches
