@@ -66,6 +66,16 @@ impl Expert {
         l.x.abs() <= self.zone_half - margin && l.y.abs() <= self.zone_half - margin && l.z.abs() < 0.03
     }
 
+    /// Where the crumbs are now (world frame).
+    fn crumbs_at(&self, world: &World) -> Vec<Vector3<f64>> {
+        self.crumbs.iter().map(|&c| world.object_pose(c).translation.vector).collect()
+    }
+
+    /// How many of the crumbs at `at` lie inside the zone: what `swept` counts.
+    fn inside(&self, zone: &crate::math::Iso, at: &[Vector3<f64>]) -> usize {
+        at.iter().filter(|p| self.in_zone(zone, p, 0.0)).count()
+    }
+
     /// A stroke that pushes the crumbs still outside the zone into it: aimed from the stray
     /// crumb farthest from the zone straight through the zone's centre, starting behind it and
     /// every other stray within the bristles' width of that line. `None` when all are in.
@@ -73,9 +83,8 @@ impl Expert {
         let zc = zone.translation.vector;
         let flat = |p: Vector3<f64>| Vector3::new(p.x, p.y, 0.0);
         let out: Vec<Vector3<f64>> = self
-            .crumbs
-            .iter()
-            .map(|&c| world.object_pose(c).translation.vector)
+            .crumbs_at(world)
+            .into_iter()
             .filter(|p| !self.in_zone(zone, p, 0.004))
             .map(flat)
             .collect();
@@ -201,7 +210,7 @@ impl TaskSpec for Sweep {
     fn expert_reads(&self, world: &World, st: &TaskState, ex: &Expert) -> Vec<Point3<f64>> {
         let mut points = crate::task::pose_points(world, st);
         let n = ex.crumbs.len().max(1) as f64;
-        let centroid = ex.crumbs.iter().map(|&c| world.object_pose(c).translation.vector).sum::<Vector3<f64>>() / n;
+        let centroid = ex.crumbs_at(world).iter().sum::<Vector3<f64>>() / n;
         points.extend([Point3::from(centroid), Point3::from(ex.pile)]);
         points
     }
@@ -244,8 +253,8 @@ impl TaskSpec for Sweep {
         let zone = world.object_pose(st.prop("zone"));
         let zc = zone.translation.vector;
         let side = Vector3::new(-ex.dir.y, ex.dir.x, 0.0);
-        let at: Vec<Vector3<f64>> = ex.crumbs.iter().map(|&c| world.object_pose(c).translation.vector).collect();
-        let inside = at.iter().filter(|p| ex.in_zone(&zone, p, 0.0)).count() as f64;
+        let at = ex.crumbs_at(world);
+        let inside = ex.inside(&zone, &at) as f64;
         let n = at.len().max(1) as f64;
         let centroid = at.iter().sum::<Vector3<f64>>() / n;
         let flat = |v: Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
@@ -321,8 +330,9 @@ impl Sweep {
         // Bristles put down by the robot: only while held (the brush starts lying on the table).
         let down = grasp && head.z - ex.head_half[2] < 0.01 && behind_pile;
         let n = ex.crumbs.len() as f64;
-        let moved = ex.crumbs.iter().zip(&ex.crumb_start).map(|(&c, p0)| (world.object_pose(c).translation.vector - p0).norm()).sum::<f64>() / n;
-        let inside = ex.crumbs.iter().filter(|&&c| ex.in_zone(&zone, &world.object_pose(c).translation.vector, 0.0)).count() as f64;
+        let at = ex.crumbs_at(world);
+        let moved = at.iter().zip(&ex.crumb_start).map(|(p, p0)| (p - p0).norm()).sum::<f64>() / n;
+        let inside = ex.inside(&zone, &at) as f64;
         vec![grasp, down, moved >= self.cfg.rubric("moved"), inside >= self.cfg.rubric("swept_fraction") * n]
     }
 }
