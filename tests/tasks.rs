@@ -96,7 +96,7 @@ fn a_cut_trace_measures_what_the_rubric_thresholds() {
     let r = rollout(&mut env, &mut ExpertAgent::new(), &RolloutOptions::new(Split::Seen, 0, 1003), &mut trace).unwrap().record;
     assert_eq!(serde_json::to_string(&r).unwrap(), serde_json::to_string(&plain).unwrap(), "tracing changed the episode");
     assert!(r.success, "{:?}", r.first_step);
-    assert_eq!(trace.names, ["seam_offset", "along_seam", "edge_over_food_top", "blade_yaw", "tcp_along_handle", "tcp_across_handle", "tcp_over_grasp"]);
+    assert_eq!(trace.names, ["seam_offset", "along_seam", "edge_over_food_top", "blade_yaw", "tcp_along_handle", "tcp_across_handle", "tcp_over_grasp", "grip_yaw", "jaw_opening"]);
     assert_eq!(trace.steps.len(), r.steps + 1);
     assert!(trace.steps.iter().enumerate().all(|(i, s)| s.step == i));
     let m = |i: usize| &trace.steps[i].measures;
@@ -112,10 +112,15 @@ fn a_cut_trace_measures_what_the_rubric_thresholds() {
     // At reset the TCP (home, 30 cm up) is far from the handle's grasp point; where `grasp`
     // latches the expert's TCP is on it: along the handle within the pads' half width (1 cm),
     // across it and above it within 2 cm (the closing fingers centre the handle between them).
-    assert!(m(0)[4..].iter().map(|v| v * v).sum::<f64>().sqrt() > 0.1, "{:?}", m(0));
+    assert!(m(0)[4..7].iter().map(|v| v * v).sum::<f64>().sqrt() > 0.1, "{:?}", m(0));
     let grasp = r.first_step[0].unwrap();
-    let [gx, gy, gz] = m(grasp)[4..] else { unreachable!() };
+    let [gx, gy, gz, gyaw, jaw] = m(grasp)[4..] else { unreachable!() };
     assert!(gx.abs() < 0.01 && gy.abs() < 0.02 && gz.abs() < 0.02, "TCP off the grasp point: {:?}", &m(grasp)[4..]);
+    // The knife lies at the food's heading + π/2 and the expert turns its jaw to close across
+    // the handle (within its 0.05 rad rotation tolerance, and the knife's shift as the pads
+    // meet it), and its jaw is shut on the handle, neither open nor closed on nothing.
+    assert!(gyaw.abs() < 0.08, "pads {gyaw} rad oblique to the handle");
+    assert!(m(0)[8] > 0.08 && jaw > 0.005 && jaw < 0.04, "jaw {} mm at home, {} mm at the grasp", m(0)[8] * 1e3, jaw * 1e3);
 }
 
 #[test]

@@ -181,7 +181,8 @@ impl TaskSpec for Cut {
     /// `rubric.seam_tolerance`) and along it (within the food's half length), its height over
     /// the food's top, and the blade's heading against the seam's (wrapped to ±π/2: the
     /// blade's plane has no front); and where the TCP is from the expert's grasp point on the
-    /// handle, in the knife's frame (`ToolGrasp::tcp_offset`).
+    /// handle, in the knife's frame (`ToolGrasp::tcp_offset`), and how obliquely the pads meet it
+    /// (`ToolGrasp::grip_yaw`), and the distance between the pads.
     fn measures(&self, world: &World, st: &TaskState, ex: &Expert) -> Vec<(&'static str, f64)> {
         let (offset, _, edge) = self.blade_vs_seam(world, st, ex);
         let (knife, seam) = (world.object_pose(st.main), world.object_pose(ex.halves[0]));
@@ -201,6 +202,8 @@ impl TaskSpec for Cut {
             ("tcp_along_handle", grasp.x),
             ("tcp_across_handle", grasp.y),
             ("tcp_over_grasp", grasp.z),
+            ("grip_yaw", ToolGrasp::grip_yaw(world, &knife)),
+            ("jaw_opening", world.gripper_opening()),
         ]
     }
 }

@@ -125,6 +125,21 @@ impl ToolGrasp {
         tool.inverse_transform_point(&Point3::from(world.tcp_pose().translation.vector)) - self.grasp_local
     }
 
+    /// The turn about world z from the tool's closing axis (its y, across the hold part) to
+    /// the gripper's (the TCP's y), wrapped to ±π/2 (a parallel jaw has no front): how
+    /// obliquely the pads meet the handle.
+    pub fn grip_yaw(world: &World, tool: &Iso) -> f64 {
+        let (t, g) = (tool.rotation * Vector3::y(), world.tcp_pose().rotation * Vector3::y());
+        let yaw = (t.x * g.y - t.y * g.x).atan2(t.x * g.x + t.y * g.y);
+        if yaw > std::f64::consts::FRAC_PI_2 {
+            yaw - std::f64::consts::PI
+        } else if yaw < -std::f64::consts::FRAC_PI_2 {
+            yaw + std::f64::consts::PI
+        } else {
+            yaw
+        }
+    }
+
     /// Phases 0–2 (`grasp_phases`, closing along the tool's y) for the tool at `obj`; `None`
     /// once the gripper has closed on it (phase ≥ 3).
     /// `id` is the tool: closed on its hold part already while the expert still approaches
