@@ -350,8 +350,12 @@ enum Command {
         proprio: Option<afford2act::policy::Proprio>,
         /// The TCP inputs only while the gripper is commanded closed (the approach is left to
         /// the keypoints; with --proprio).
-        #[arg(long)]
+        #[arg(long, conflicts_with = "proprio_open")]
         proprio_held: bool,
+        /// The TCP inputs only while the gripper is commanded open (what follows the grasp is
+        /// left to the keypoints; with --proprio).
+        #[arg(long)]
+        proprio_open: bool,
         /// Independently trained networks whose predictions the agent averages (1 = the
         /// paper's single network). Not given: the task file's `[policy]` table, else 1.
         #[arg(long)]
@@ -617,13 +621,14 @@ fn run(cli: Cli) -> afford2act::Result<()> {
         }
         Command::Prompts { task, out } => jobs::prompts::run(&task, &out),
         Command::Experts { task, scene, n, out, development, trace } => jobs::experts::run(&task, scene.as_deref(), n, development, &out, trace.as_deref()),
-        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, mask_instance, gate_penalty, loss, dropout, ema, since_start, clock, no_depth, xyz, heading_frame, gate_random_init, proprio, proprio_held, members, privileged, privileged_subset, perception, tracker, out } => {
+        Command::Train { task, scene, demos, demos_dir, epochs, steps, keep_best, batch, seed, k, no_gating, history, chunk, dart, demo_tail, dagger, dagger_episodes, k_target, layers, mask_instance, gate_penalty, loss, dropout, ema, since_start, clock, no_depth, xyz, heading_frame, gate_random_init, proprio, proprio_held, proprio_open, members, privileged, privileged_subset, perception, tracker, out } => {
             // Without --tracker and --k-target the task file's [policy] table decides (jobs::train::run).
             let targets = (tracker, k_target);
             let pipeline = keypoints::PipelineConfig { k_object: k, privileged, privileged_subset, instance: mask_instance, ..Default::default() };
             let policy = afford2act::policy::PolicyConfig { k_object: k, gating: !no_gating, layers, history, chunk, dropout, since_start, clock, depth: !no_depth, xyz, heading_frame, gate_zero_init: !gate_random_init, ..Default::default() };
             // Without --proprio (or --members) the task file's [policy] table decides (jobs::train::run).
-            let proprio = (proprio, (proprio.is_some() || proprio_held).then_some(proprio_held));
+            let explicit = proprio.is_some() || proprio_held || proprio_open;
+            let proprio = (proprio, explicit.then_some(proprio_held), explicit.then_some(proprio_open));
             let train = afford2act::policy::train::TrainConfig { epochs, steps: steps.unwrap_or(0), keep_best, batch, seed, dart, demo_tail, gate_penalty, loss, dagger, dagger_episodes, ema, ..Default::default() };
             jobs::train::run(&jobs::train::TrainArgs { task, scene, demos, demos_dir, perception, pipeline, targets, policy, proprio, members, train, out })
         }

@@ -271,6 +271,8 @@ fn malformed_task_files_name_file_and_field() {
         (format!("{text}\n[policy]\nmembers = -1\n"), "members"),
         (format!("{text}\n[policy]\ntracker = \"klt\"\n"), "policy.tracker: unknown tracker 'klt'"),
         (format!("{text}\n[policy]\nk_target = 4\n"), "policy.k_target: is 4, and prompts.targets names no target prompt"),
+        (format!("{text}\n[policy]\nproprio_open = true\n"), "policy.proprio_open: is true, and policy.proprio names no proprioception"),
+        (format!("{text}\n[policy]\nproprio = true\nproprio_held = true\nproprio_open = true\n"), "policy.proprio_open: is true"),
     ] {
         assert_ne!(edit, text, "edit for '{expect}' changed nothing");
         let p = dir.join("task.toml");
@@ -280,8 +282,8 @@ fn malformed_task_files_name_file_and_field() {
     }
     // The shipped pour file asks for the held TCP pose; lift for nothing.
     let pour = afford2act::config::task::TaskConfig::load(&common::path("tasks/pour.toml")).unwrap();
-    assert_eq!(pour.policy.resolve(None, None), (afford2act::policy::Proprio::Pose, true));
-    assert_eq!(task::load(&common::path("tasks/lift.toml")).unwrap().config().policy.resolve(None, None), (afford2act::policy::Proprio::Off, false));
+    assert_eq!(pour.policy.resolve(None, None, None), (afford2act::policy::Proprio::Pose, true, false));
+    assert_eq!(task::load(&common::path("tasks/lift.toml")).unwrap().config().policy.resolve(None, None, None), (afford2act::policy::Proprio::Off, false, false));
     // Sweep's asks for a 3-member ensemble (confirmed on validation seeds, stop 54); the others
     // for one network, and an explicit choice replaces the table's.
     let sweep = afford2act::config::task::TaskConfig::load(&common::path("tasks/sweep.toml")).unwrap();

@@ -134,6 +134,9 @@ pub struct Arm {
     /// The proprioception read only while the gripper is closed (train time;
     /// `PolicyConfig::proprio_held`).
     pub proprio_held: Option<bool>,
+    /// The proprioception read only while the gripper is open (train time;
+    /// `PolicyConfig::proprio_open`).
+    pub proprio_open: Option<bool>,
     /// Networks in the policy ensemble (train and test time; `PolicyConfig::members`).
     pub members: Option<usize>,
     /// The temporal ensemble's `k` the agent executes its chunks with (test time: the control's
@@ -190,6 +193,7 @@ impl Arm {
             gate_zero_init: self.gate_zero_init.or(base.gate_zero_init),
             proprio: self.proprio.or(base.proprio),
             proprio_held: self.proprio_held.or(base.proprio_held),
+            proprio_open: self.proprio_open.or(base.proprio_open),
             members: self.members.or(base.members),
             te_decay: self.te_decay.or(base.te_decay),
             privileged: self.privileged.or(base.privileged),

@@ -143,6 +143,9 @@ pub struct TaskPolicy {
     pub proprio: Option<crate::policy::Proprio>,
     #[serde(default)]
     pub proprio_held: Option<bool>,
+    /// The proprioception read only while the gripper is open (`PolicyConfig::proprio_open`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub proprio_open: Option<bool>,
     /// Keypoints on each target prompt (`PipelineConfig::k_target`). They are applied only
     /// where the perception's affordance stage lights target prompts (the oracle); the learned
     /// net has no target labels, so its policies keep the paper's prompts and `lk`.
@@ -166,13 +169,14 @@ pub struct TaskPolicy {
 
 impl TaskPolicy {
     /// The proprioception a policy of this task reads, given an explicit `proprio` and held
-    /// flag where they were asked for. The table's own held flag lapses with its proprioception
-    /// (a sweep's `proprio = false` pin); an explicit held flag is kept as asked, so held
-    /// proprioception without any is refused when training starts, not dropped in silence.
-    pub fn resolve(&self, proprio: Option<crate::policy::Proprio>, held: Option<bool>) -> (crate::policy::Proprio, bool) {
+    /// and open flags where they were asked for. The table's own flags lapse with its
+    /// proprioception (a sweep's `proprio = false` pin); an explicit flag is kept as asked, so
+    /// held or open proprioception without any is refused when training starts, not dropped
+    /// in silence.
+    pub fn resolve(&self, proprio: Option<crate::policy::Proprio>, held: Option<bool>, open: Option<bool>) -> (crate::policy::Proprio, bool, bool) {
         let p = proprio.or(self.proprio).unwrap_or_default();
-        let table_held = || proprio.is_none() && self.proprio_held == Some(true) && !p.is_off();
-        (p, held.unwrap_or_else(table_held))
+        let table = |flag: Option<bool>| proprio.is_none() && flag == Some(true) && !p.is_off();
+        (p, held.unwrap_or_else(|| table(self.proprio_held)), open.unwrap_or_else(|| table(self.proprio_open)))
     }
 
     /// The tracker and target keypoints of a policy on `perception`, given an explicit
@@ -252,6 +256,9 @@ impl TaskConfig {
         let c = Check { path: p };
         if self.policy.proprio_held == Some(true) && self.policy.proprio.is_none_or(|v| v.is_off()) {
             return Err(Error::invalid(p, "policy.proprio_held", "is true, and policy.proprio names no proprioception to hold back (set it to \"rotation\" or true)"));
+        }
+        if self.policy.proprio_open == Some(true) && (self.policy.proprio.is_none_or(|v| v.is_off()) || self.policy.proprio_held == Some(true)) {
+            return Err(Error::invalid(p, "policy.proprio_open", "is true, and policy.proprio names no proprioception or policy.proprio_held is true too (the TCP would be read in no phase)"));
         }
         if let Some(t) = &self.policy.tracker {
             if let Err(known) = crate::keypoints::registry::check_tracker(t) {

@@ -165,7 +165,8 @@ pub struct TrainArgs {
     /// `policy`'s proprioception is replaced by the task file's `[policy]` table resolved
     /// against these explicit choices (`TaskPolicy::resolve`).
     pub policy: PolicyConfig,
-    pub proprio: (Option<crate::policy::Proprio>, Option<bool>),
+    /// The explicit `--proprio`, `--proprio-held` and `--proprio-open`, where given.
+    pub proprio: (Option<crate::policy::Proprio>, Option<bool>, Option<bool>),
     /// The explicit `--members`, where given; else the task file's (`TaskPolicy::members`).
     pub members: Option<usize>,
     pub train: TrainConfig,
@@ -183,9 +184,9 @@ pub fn run(a: &TrainArgs) -> Result<()> {
         None => demonstrations(&s.task, &s.scene, &s.robot, &perception, a.demos, &a.train, &dbar)?,
     };
     dbar.finish_and_clear();
-    let (proprio, proprio_held) = s.task.config().policy.resolve(a.proprio.0, a.proprio.1);
+    let (proprio, proprio_held, proprio_open) = s.task.config().policy.resolve(a.proprio.0, a.proprio.1, a.proprio.2);
     let table = &s.task.config().policy;
-    let policy = PolicyConfig { proprio, proprio_held, members: table.members(a.members), heading_frame: table.heading_frame(&a.perception, a.policy.heading_frame.then_some(true)), ..a.policy.clone() };
+    let policy = PolicyConfig { proprio, proprio_held, proprio_open, members: table.members(a.members), heading_frame: table.heading_frame(&a.perception, a.policy.heading_frame.then_some(true)), ..a.policy.clone() };
     let ckpt = learn(&s.task, &s.scene, &s.robot, &reference, &data, &perception, policy, &a.train, &crate::jobs::Bars)?;
     save(&ckpt, &a.out)?;
     let m = &ckpt.meta.summary;

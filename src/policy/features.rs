@@ -155,7 +155,8 @@ pub fn global_features(config: &PolicyConfig, frame: &KeypointFrame, step: usize
 
 /// The head's global input for `frame` at `step` as the network reads it: `global_features`
 /// standardised, the clock clipped at `CLOCK_CLIP`, and the proprioceptive part zeroed (the
-/// training mean) while the gripper is commanded open when `config.proprio_held`.
+/// training mean) while the gripper is commanded open when `config.proprio_held`, or while it
+/// is commanded closed when `config.proprio_open`.
 pub fn standard_global(config: &PolicyConfig, norm: &Normalizer, frame: &KeypointFrame, step: usize) -> Result<Vec<f32>> {
     let mut g = global_features(config, frame, step)?;
     norm.global(&mut g);
@@ -164,7 +165,7 @@ pub fn standard_global(config: &PolicyConfig, norm: &Normalizer, frame: &Keypoin
             *c = c.min(CLOCK_CLIP);
         }
     }
-    if config.proprio_held && frame.gripper < 0.5 {
+    if (config.proprio_held && frame.gripper < 0.5) || (config.proprio_open && frame.gripper >= 0.5) {
         g[1..1 + config.proprio.dim()].fill(0.0);
     }
     Ok(g)
@@ -351,6 +352,10 @@ mod tests {
         // Without the option the open gripper's pose is read.
         let every = PolicyConfig { proprio_held: false, ..c.clone() };
         assert_eq!(standard_global(&every, &n, &tcp(0.2, 3.0), 0).unwrap(), vec![0.2, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        // Its mirror reads the pose while the gripper is open and holds it back once closed.
+        let open = PolicyConfig { proprio_held: false, proprio_open: true, ..c.clone() };
+        assert_eq!(standard_global(&open, &n, &tcp(0.2, 3.0), 0).unwrap(), vec![0.2, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(standard_global(&open, &n, &tcp(1.0, 3.0), 0).unwrap(), vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
     }
 
     #[test]

@@ -64,6 +64,13 @@ pub struct PolicyConfig {
     /// still known. Left out of the file when off.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub proprio_held: bool,
+    /// The mirror of `proprio_held`: the proprioceptive inputs are read only while the gripper
+    /// is commanded open (the training mean once it closes). The approach to a grasp then
+    /// knows the TCP's height over the table, which a few pixels of keypoints carry poorly,
+    /// and what follows the grasp is decided by the keypoints alone. Left out of the file
+    /// when off; exclusive with `proprio_held`.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub proprio_open: bool,
     /// Independently initialised and trained copies of the network whose predictions the
     /// agent averages (a deep ensemble: each member sees its own batches from its own seed).
     /// Training runs vary a task's success widely (`results/validation/demos/`); the average
@@ -237,7 +244,7 @@ pub const PROPRIO_DIM: usize = 9;
 
 impl Default for PolicyConfig {
     fn default() -> Self {
-        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, members: 1, depth: true, gate_zero_init: true, clock: false, xyz: false, heading_frame: false, te_decay: crate::policy::ensemble::DECAY }
+        PolicyConfig { k_object: 15, n_ee: 4, d_model: 64, heads: 2, layers: 1, mlp_hidden: 128, history: 2, gating: true, relative: true, confidence: true, chunk: 10, dropout: 0.0, since_start: false, proprio: Proprio::Off, proprio_held: false, proprio_open: false, members: 1, depth: true, gate_zero_init: true, clock: false, xyz: false, heading_frame: false, te_decay: crate::policy::ensemble::DECAY }
     }
 }
 

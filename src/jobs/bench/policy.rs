@@ -122,10 +122,10 @@ impl Progress for Tagged<'_> {
 /// A variant's policy: the suite's, with the task's proprioception, ensemble size and action
 /// frame (its `[policy]` table) unless the suite names them.
 fn suite_policy(task: &crate::config::task::TaskConfig, policy: &PolicyConfig, gating: bool, perception: &str) -> PolicyConfig {
-    let (proprio, proprio_held) = if policy.proprio.is_off() { task.policy.resolve(None, None) } else { (policy.proprio, policy.proprio_held) };
+    let (proprio, proprio_held, proprio_open) = if policy.proprio.is_off() { task.policy.resolve(None, None, None) } else { (policy.proprio, policy.proprio_held, policy.proprio_open) };
     let members = task.policy.members((policy.members > 1).then_some(policy.members));
     let heading_frame = task.policy.heading_frame(perception, policy.heading_frame.then_some(true));
-    PolicyConfig { gating, proprio, proprio_held, members, heading_frame, ..policy.clone() }
+    PolicyConfig { gating, proprio, proprio_held, proprio_open, members, heading_frame, ..policy.clone() }
 }
 
 /// The training seeds of a row's policies: `runs` training runs where each policy is an

@@ -92,14 +92,14 @@ impl Shard {
 fn model_spec(a: &Arm, task: &TaskPolicy) -> ModelSpec {
     let k = a.k.unwrap_or(PolicyConfig::default().k_object);
     let (tc, pc) = (TrainConfig::default(), PolicyConfig::default());
-    let (proprio, proprio_held) = task.resolve(a.proprio, a.proprio_held);
+    let (proprio, proprio_held, proprio_open) = task.resolve(a.proprio, a.proprio_held, a.proprio_open);
     let perception = a.perception.clone().unwrap_or_else(|| "oracle".into());
     let (tracker, k_target) = task.targets(&perception, a.tracker.as_deref(), a.k_target);
     let heading_frame = task.heading_frame(&perception, a.heading_frame);
     ModelSpec {
         demos: a.demos.unwrap_or(40),
         perception: PerceptionSpec { perception, tracker, config: PipelineConfig { k_object: k, privileged: a.privileged.unwrap_or(false), privileged_subset: a.privileged_subset, k_target, instance: a.mask_instance.unwrap_or(PipelineConfig::default().instance), ..Default::default() } },
-        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), heading_frame, gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, members: task.members(a.members), ..pc },
+        policy: PolicyConfig { k_object: k, gating: a.gating.unwrap_or(true), layers: a.layers.unwrap_or(pc.layers), history: a.history.unwrap_or(pc.history), chunk: a.chunk.unwrap_or(pc.chunk), dropout: a.dropout.unwrap_or(pc.dropout), since_start: a.since_start.unwrap_or(pc.since_start), clock: a.clock.unwrap_or(pc.clock), confidence: a.confidence.unwrap_or(pc.confidence), depth: a.depth.unwrap_or(pc.depth), xyz: a.xyz.unwrap_or(pc.xyz), heading_frame, gate_zero_init: a.gate_zero_init.unwrap_or(pc.gate_zero_init), proprio, proprio_held, proprio_open, members: task.members(a.members), ..pc },
         train: TrainConfig { epochs: a.epochs.unwrap_or(tc.epochs), dart: a.dart.unwrap_or(tc.dart), demo_tail: a.demo_tail.unwrap_or(tc.demo_tail), gate_penalty: a.gate_penalty.unwrap_or(tc.gate_penalty), dagger: a.dagger.unwrap_or(tc.dagger), dagger_episodes: a.dagger_episodes.unwrap_or(tc.dagger_episodes), loss: a.loss.unwrap_or(tc.loss), seed: a.train_seed.unwrap_or(tc.seed), noise_px: a.noise_px.unwrap_or(tc.noise_px), ema: a.ema.unwrap_or(tc.ema), ..tc },
     }
 }
@@ -208,6 +208,9 @@ fn describe(a: &Arm, control: &Arm, task: &TaskPolicy) -> String {
     }
     if m.policy.proprio_held != c.policy.proprio_held {
         out.push(if m.policy.proprio_held { "proprioception only while the gripper is closed".into() } else { "proprioception in every phase".into() });
+    }
+    if m.policy.proprio_open != c.policy.proprio_open {
+        out.push(if m.policy.proprio_open { "proprioception only while the gripper is open".into() } else { "proprioception after the grasp too".into() });
     }
     if m.perception.config.privileged != c.perception.config.privileged {
         out.push(if m.perception.config.privileged { "privileged state tokens".into() } else { "keypoints only".into() });
@@ -496,6 +499,11 @@ mod tests {
         assert_eq!(describe(&Arm { members: Some(3), ..Arm::default() }, &Arm::default(), &none), "an ensemble of 3 networks");
         let pose = Some(crate::policy::Proprio::Pose);
         assert_eq!(describe(&Arm { proprio: pose, proprio_held: Some(true), ..Arm::default() }, &Arm { proprio: pose, ..Arm::default() }, &none), "proprioception only while the gripper is closed");
+        // Its mirror, named the same way, and left out of the key when off.
+        let open = model_spec(&Arm { proprio: pose, proprio_open: Some(true), ..Arm::default() }, &none);
+        assert!(open.policy.proprio_open && !open.policy.proprio_held);
+        assert_eq!(describe(&Arm { proprio: pose, proprio_open: Some(true), ..Arm::default() }, &Arm { proprio: pose, ..Arm::default() }, &none), "proprioception only while the gripper is open");
+        assert!(serde_json::to_value(&model_spec(&Arm { proprio: pose, proprio_open: Some(false), ..Arm::default() }, &none).policy).unwrap().get("proprio_open").is_none());
     }
 
     #[test]
