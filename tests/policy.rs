@@ -188,6 +188,18 @@ fn truncated_or_mismatched_checkpoints_are_clear_errors() {
     std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
     let e = Checkpoint::load(&stem).err().expect("proprio_held without proprio refused").to_string();
     assert!(e.contains("lift.json") && e.contains("policy.proprio_held"), "{e}");
+    // Its mirror likewise, and the two together (the TCP read in no phase).
+    for held in [false, true] {
+        let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["policy"]["proprio_open"] = true.into();
+        if held {
+            v["policy"]["proprio"] = true.into();
+            v["policy"]["proprio_held"] = true.into();
+        }
+        std::fs::write(&js, serde_json::to_string(&v).unwrap()).unwrap();
+        let e = Checkpoint::load(&stem).err().expect("proprio_open without proprio, or with proprio_held, refused").to_string();
+        assert!(e.contains("lift.json") && e.contains("policy.proprio_open"), "{e}");
+    }
     // A temporal-ensemble decay whose weights overflow over the chunk.
     let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
     v["policy"]["te_decay"] = 50.0.into();
