@@ -125,6 +125,10 @@ fn every_shipped_spec_loads_and_plans() {
             // Cut's heading frame and seam keypoints (stop 59) likewise.
             let names = |f: &dyn Fn(&afford2act::config::sweep::Arm) -> bool| f(&spec.base) || spec.arms.iter().any(|a| f(a));
             let (named_frame, named_targets) = (names(&|a| a.heading_frame.is_some()), names(&|a| a.k_target.is_some() || a.tracker.is_some()));
+            // And cut's TCP pose while the gripper is open (stop 61), where the spec does not
+            // run pour: a `proprio = false` pin would take pour's held pose (stop 27) from it
+            // too, so specs that run both follow both task files if re-run (README, Sweeps).
+            let named_proprio = names(&|a| a.proprio.is_some() || a.proprio_open.is_some());
             let plan = Plan::new(spec, None, &prompts).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
             assert!(!plan.jobs().is_empty(), "{}", p.display());
             if plan.seeds.name == "validation" && !named {
@@ -137,6 +141,10 @@ fn every_shipped_spec_loads_and_plans() {
                     let task = tp.setup.task.config().name.clone();
                     assert!(named_frame || tp.models.iter().all(|m| !m.policy.heading_frame), "{}: {task} trains a heading frame its spec does not name", p.display());
                     assert!(named_targets || tp.models.iter().all(|m| m.perception.config.k_target == 0), "{}: {task} trains target keypoints its spec does not name", p.display());
+                }
+                let runs = |name: &str| plan.tasks.iter().any(|tp| tp.setup.task.config().name == name);
+                for tp in plan.tasks.iter().filter(|tp| tp.setup.task.config().name == "cut" && !runs("pour")) {
+                    assert!(named_proprio || tp.models.iter().all(|m| m.policy.proprio.is_off()), "{}: cut reads a proprioception its spec does not name", p.display());
                 }
             }
             n += 1;

@@ -284,6 +284,10 @@ fn malformed_task_files_name_file_and_field() {
     let pour = afford2act::config::task::TaskConfig::load(&common::path("tasks/pour.toml")).unwrap();
     assert_eq!(pour.policy.resolve(None, None, None), (afford2act::policy::Proprio::Pose, true, false));
     assert_eq!(task::load(&common::path("tasks/lift.toml")).unwrap().config().policy.resolve(None, None, None), (afford2act::policy::Proprio::Off, false, false));
+    // Cut's the TCP pose while the gripper is open (stop 61); a pinned `proprio = false` drops it.
+    let cut = afford2act::config::task::TaskConfig::load(&common::path("tasks/cut.toml")).unwrap();
+    assert_eq!(cut.policy.resolve(None, None, None), (afford2act::policy::Proprio::Pose, false, true));
+    assert_eq!(cut.policy.resolve(Some(afford2act::policy::Proprio::Off), None, None), (afford2act::policy::Proprio::Off, false, false));
     // Sweep's asks for a 3-member ensemble (confirmed on validation seeds, stop 54); the others
     // for one network, and an explicit choice replaces the table's.
     let sweep = afford2act::config::task::TaskConfig::load(&common::path("tasks/sweep.toml")).unwrap();
