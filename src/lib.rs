@@ -31,6 +31,8 @@ pub mod math;
 pub mod nn;
 pub mod onnx;
 pub(crate) mod par;
+#[cfg(test)]
+pub(crate) mod testing;
 pub mod policy;
 pub mod real;
 pub mod render;

@@ -50,9 +50,10 @@ fn replace_line(text: &str, prefix: &str, with: &str) -> String {
 }
 
 /// Writes a copy of the shipped robot files with one edit into a fresh directory.
-fn robot_variant(tag: &str, edit: impl Fn(String) -> String) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("afford2act-test-{}-{tag}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+/// The directory is removed when the returned guard drops.
+fn robot_variant(tag: &str, edit: impl Fn(String) -> String) -> (tempfile::TempDir, PathBuf) {
+    let scratch = tempfile::Builder::new().prefix(&format!("afford2act-test-{tag}-")).tempdir().unwrap();
+    let dir = scratch.path().to_path_buf();
     for f in ["ur3e.urdf", "robotiq_2f85.urdf"] {
         std::fs::copy(common::path(&format!("robots/{f}")), dir.join(f)).unwrap();
     }
@@ -61,7 +62,7 @@ fn robot_variant(tag: &str, edit: impl Fn(String) -> String) -> PathBuf {
     let edited = edit(text.clone());
     assert_ne!(edited, text, "variant '{tag}' did not edit the robot file");
     std::fs::write(&p, edited).unwrap();
-    p
+    (scratch, p)
 }
 
 #[test]
@@ -77,7 +78,7 @@ fn broken_robot_tomls_name_the_field() {
         ("urdf", Box::new(|t| t.replace("urdf = \"ur3e.urdf\"", "urdf = \"missing.urdf\"")), "missing.urdf: cannot read"),
     ];
     for (tag, edit, expect) in cases {
-        let p = robot_variant(tag, edit);
+        let (_scratch, p) = robot_variant(tag, edit);
         let err = Robot::load(&p).expect_err(tag).to_string();
         assert!(err.contains(expect), "{tag}: expected '{expect}' in: {err}");
         assert!(err.contains("ur3e.toml") || err.contains(".urdf"), "{tag}: no file named in: {err}");
@@ -86,7 +87,8 @@ fn broken_robot_tomls_name_the_field() {
 
 #[test]
 fn broken_scene_names_the_field() {
-    let dir = std::env::temp_dir().join(format!("afford2act-test-{}-scene", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("afford2act-test-{}-scene", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let text = std::fs::read_to_string(common::path("scenes/default.toml")).unwrap();
     let cases = [
@@ -106,7 +108,7 @@ fn broken_scene_names_the_field() {
 
 #[test]
 fn cli_exits_nonzero_with_the_error_and_no_panic() {
-    let p = robot_variant("cli", |t| replace_line(&t, "home = ", "home = [0.0]"));
+    let (_scratch, p) = robot_variant("cli", |t| replace_line(&t, "home = ", "home = [0.0]"));
     let out = Command::new(env!("CARGO_BIN_EXE_afford2act")).args(["robot", "--robot"]).arg(&p).output().unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "stderr: {stderr}");

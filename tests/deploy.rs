@@ -192,7 +192,8 @@ fn a_stalled_agent_is_stopped_by_the_watchdog() {
     let grip = GripperEmulator::start("127.0.0.1:0").unwrap();
     let scene = SceneConfig::load(&common::path("scenes/default.toml")).unwrap();
     let camera = scene.camera.camera();
-    let dir = std::env::temp_dir().join(format!("a2a_replay_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_replay_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let (w, h) = (camera.intrinsics.width, camera.intrinsics.height);
     afford2act::render::frame::write_png(&dir.join("f0.png"), w, h, png::ColorType::Rgb, &vec![128u8; (3 * w * h) as usize]).unwrap();
@@ -227,7 +228,8 @@ fn the_emulated_camera_gives_depth_and_a_replayed_one_reads_it_from_depth_images
     // A replayed camera without depth images: refused on the first frame, naming what is
     // missing. With the emulated camera's depth saved beside the frame (as `render --buffers`
     // writes it), the replay gives that depth back to the millimetre.
-    let dir = std::env::temp_dir().join(format!("a2a_replay_depth_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_replay_depth_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let f = &o.frame;
     f.save_rgb(&dir.join("f0.png")).unwrap();
@@ -246,7 +248,8 @@ fn the_emulated_camera_gives_depth_and_a_replayed_one_reads_it_from_depth_images
 
 #[test]
 fn a_real_camera_needs_a_calibration_and_a_policy_without_ground_truth() {
-    let dir = std::env::temp_dir().join(format!("a2a_replay_gt_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_replay_gt_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     afford2act::render::frame::write_png(&dir.join("f0.png"), 224, 224, png::ColorType::Rgb, &vec![90u8; 3 * 224 * 224]).unwrap();
     let mut cfg = config(200_001, 1, true, Some(2));

@@ -59,7 +59,8 @@ fn a_depth_policy_trains_on_recorded_depth_and_acts_from_depth_frames() {
     assert_eq!(ckpt.policy.config.token_dim(), PolicyConfig { depth: false, ..PolicyConfig::default() }.token_dim() + 2);
     let l = &ckpt.meta.summary.losses;
     assert!(l.last().unwrap().1 < l[0].1, "{l:?}");
-    let dir = std::env::temp_dir().join(format!("afford2act-test-{}-depth", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("afford2act-test-{}-depth", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let stem = dir.join("cut_depth");
     ckpt.save(&stem).unwrap();

@@ -49,7 +49,8 @@ fn edited(task: &str, from: &str, to: &str) -> TaskConfig {
     let src = path(&format!("tasks/{task}.toml"));
     let text = std::fs::read_to_string(&src).unwrap();
     assert!(text.contains(from), "{task}.toml no longer has {from}");
-    let dir = std::env::temp_dir().join(format!("afford2act-hygiene-{}-{task}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("afford2act-hygiene-{}-{task}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let p = dir.join(format!("{task}.toml"));
     std::fs::write(&p, text.replace(from, to).replace("../scenes/", &format!("{}/", path("scenes").display()))).unwrap();
@@ -105,7 +106,8 @@ fn a_novel_split_needs_a_never_seen_instance_and_every_instance_its_label() {
     assert!(e.contains("objects.unseen[0]") && e.contains("all_factors.toml"), "{e}");
     // The label is required on novel instances and refused elsewhere, at load.
     let src = std::fs::read_to_string(path("tasks/cut.toml")).unwrap();
-    let dir = std::env::temp_dir().join(format!("afford2act-hygiene-{}-label", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("afford2act-hygiene-{}-label", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let p = dir.join("cut.toml");
     std::fs::write(&p, src.replace(r#"{ family = "cleaver", seed = 2, novelty = "never_seen" }"#, r#"{ family = "cleaver", seed = 2 }"#)).unwrap();
@@ -115,7 +117,8 @@ fn a_novel_split_needs_a_never_seen_instance_and_every_instance_its_label() {
 
 #[test]
 fn a_record_without_families_cannot_vouch() {
-    let dir = std::env::temp_dir().join(format!("afford2act-hygiene-{}-rec", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("afford2act-hygiene-{}-rec", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     std::fs::write(dir.join("old.json"), r#"{ "model": "affordance", "scene": "all_factors" }"#).unwrap();
     let w = dir.join("old.safetensors").display().to_string();

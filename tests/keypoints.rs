@@ -202,7 +202,8 @@ fn a_prompt_no_part_carries_is_a_clear_error() {
 
 #[test]
 fn keypoints_command_draws_the_picture() {
-    let out = std::env::temp_dir().join(format!("afford2act_kp_{}.png", std::process::id()));
+    let scratch = common::scratch();
+    let out = scratch.path().join(format!("afford2act_kp_{}.png", std::process::id()));
     let st = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
         .args(["keypoints", "--task", "tasks/cut.toml", "--split", "novel", "--seed", "3", "--out"])
         .arg(&out)

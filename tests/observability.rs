@@ -75,7 +75,8 @@ fn a_privileged_policy_trains_saves_loads_and_runs_an_episode() {
     let c = train::train_policy(&t, &scene, &robot, &spec, PolicyConfig::default(), &tc, 3, &ProgressBar::hidden()).unwrap();
     // Lift's expert reads the mug's pose alone: two state points after the 15 anchors.
     assert_eq!((c.meta.reference.anchors.len(), c.meta.policy.k_object, c.meta.perception.config.k_object), (15, 17, 15));
-    let dir = std::env::temp_dir().join(format!("a2a_privileged_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_privileged_{}", std::process::id()));
     let stem = dir.join("lift");
     train::save(&c, &stem).unwrap();
     let loaded = Arc::new(Checkpoint::load(&stem).unwrap());
@@ -104,7 +105,8 @@ fn trained_and_replayed(pc: PolicyConfig, tag: &str, seeds: (u64, u64)) -> (Chec
     let spec = PerceptionSpec { perception: "oracle".into(), tracker: "lk".into(), config: PipelineConfig::default() };
     let tc = TrainConfig { steps: 20, ..TrainConfig::default() };
     let c = train::train_policy(&t, &scene, &robot, &spec, pc, &tc, 3, &ProgressBar::hidden()).unwrap();
-    let dir = std::env::temp_dir().join(format!("a2a_{tag}_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_{tag}_{}", std::process::id()));
     let stem = dir.join("lift");
     train::save(&c, &stem).unwrap();
     let loaded = Arc::new(Checkpoint::load(&stem).unwrap());

@@ -17,10 +17,9 @@ use afford2act::sim::view::{SceneView, observe};
 use afford2act::task::episode;
 use afford2act::types::Observation;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("a2a_onnxp_{name}_{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh scratch directory, removed when the guard drops (a failing test's too).
+fn tmp(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(&format!("a2a_onnxp_{name}_")).tempdir().unwrap()
 }
 
 /// The shipped nets exported into `dir` (a copy of `models/`).
@@ -53,7 +52,8 @@ fn worst(a: &[f32], b: &[f32]) -> f32 {
 #[test]
 fn onnx_heatmaps_features_and_keypoints_equal_the_candle_nets() {
     // The committed exports are what the script makes of the committed weights, byte for byte.
-    let dir = tmp("parity");
+    let scratch = tmp("parity");
+    let dir = scratch.path().to_path_buf();
     let (aff, feat) = exported(&dir);
     for (made, shipped) in [(&aff, "models/affordance.onnx"), (&feat, "models/descriptors.onnx")] {
         assert!(std::fs::read(made).unwrap() == std::fs::read(common::path(shipped)).unwrap(), "{shipped} is stale: re-run scripts/export_onnx.py --perception models");
@@ -107,7 +107,8 @@ fn foreign(dir: &Path, kind: &str) -> PathBuf {
 
 #[test]
 fn foreign_models_adapt_through_the_contract_or_are_refused_by_name() {
-    let dir = tmp("foreign");
+    let scratch = tmp("foreign");
+    let dir = scratch.path().to_path_buf();
     let obs = frames().remove(0).1;
     let (w, h) = (obs.frame.width, obs.frame.height);
     // Features at stride 4 with 8 channels: upsampled to the frame, normalised, 8-d.

@@ -22,10 +22,9 @@ fn export(stem: &str, out: &Path) {
     assert!(st.success(), "export of {stem} failed (scripts/setup.sh installs onnx)");
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("a2a_onnx_{name}_{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh scratch directory, removed when the guard drops (a failing test's too).
+fn tmp(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(&format!("a2a_onnx_{name}_")).tempdir().unwrap()
 }
 
 /// Deterministic pseudo-random inputs in [-2, 2].
@@ -43,7 +42,8 @@ fn inputs(len: usize, seed: u32) -> Vec<f32> {
 
 #[test]
 fn exported_policies_match_the_native_engine() {
-    let dir = tmp("match");
+    let scratch = tmp("match");
+    let dir = scratch.path().to_path_buf();
     // The shipped policies have the default 10-step action chunk; a single-step head (the
     // paper's, and the sweeps' pinned one) is exported too: the graph's heads follow the width.
     let mut single = Checkpoint::load(&common::path("results/quick/models/lift_gated")).unwrap();
@@ -69,7 +69,8 @@ fn exported_policies_match_the_native_engine() {
         let c = &ckpt.policy.config;
         assert_eq!(c.members, 1, "{stem}");
         assert_eq!(c.chunk(), if stem == single_stem { 1 } else { 10 }, "{stem}");
-        assert_eq!(c.global_dim(), if stem == wide_stem { 10 } else { 1 }, "{stem}");
+        // Cut's head reads the TCP pose too (while the gripper is open, since stop 61).
+        assert_eq!(c.global_dim(), if stem == wide_stem || stem.contains("cut_") { 10 } else { 1 }, "{stem}");
         let onnx = dir.join(format!("{}.onnx", stem.replace('/', "_")));
         export(stem, &onnx);
         let native = NativePolicy::from_params(c, &ckpt.policy.params).unwrap();
@@ -130,7 +131,8 @@ fn side_by_side(ckpt: Arc<Checkpoint>, onnx: PathBuf, split: Split, instance: us
 
 #[test]
 fn a_closed_loop_episode_gets_the_same_actions_on_onnxruntime() {
-    let dir = tmp("episode");
+    let scratch = tmp("episode");
+    let dir = scratch.path().to_path_buf();
     let stem = "results/quick/models/lift_gated";
     let onnx = dir.join("lift.onnx");
     export(stem, &onnx);
@@ -142,7 +144,8 @@ fn a_closed_loop_episode_gets_the_same_actions_on_onnxruntime() {
 
 #[test]
 fn an_exported_ensemble_acts_as_the_native_ensemble() {
-    let dir = tmp("ensemble");
+    let scratch = tmp("ensemble");
+    let dir = scratch.path().to_path_buf();
     let quick = Checkpoint::load(&common::path("results/quick/models/lift_gated")).unwrap();
     let single = quick.meta.policy.clone();
     let members = [quick.policy.member(0).unwrap(), afford2act::policy::KeypointPolicy::init(single.clone(), 8).unwrap()];
@@ -164,7 +167,8 @@ fn an_exported_ensemble_acts_as_the_native_ensemble() {
 
 #[test]
 fn models_that_break_the_contract_or_the_file_are_refused_by_name() {
-    let dir = tmp("refuse");
+    let scratch = tmp("refuse");
+    let dir = scratch.path().to_path_buf();
     let stem = "results/quick/models/lift_gated";
     let onnx = dir.join("lift.onnx");
     export(stem, &onnx);

@@ -127,7 +127,8 @@ fn nan_action_is_refused_and_nothing_moves() {
 
 #[test]
 fn demo_command_picks_the_cube_and_writes_frames() {
-    let dir = std::env::temp_dir().join(format!("afford2act-demo-{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("afford2act-demo-{}", std::process::id()));
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
         .args(["demo", "--frames"])
         .arg(&dir)

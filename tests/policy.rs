@@ -150,7 +150,8 @@ fn training_is_deterministic() {
 #[test]
 fn truncated_or_mismatched_checkpoints_are_clear_errors() {
     let (ckpt, _) = trained();
-    let dir = std::env::temp_dir().join(format!("a2a_ckpt_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_ckpt_{}", std::process::id()));
     let stem = dir.join("lift");
     ckpt.save(&stem).unwrap();
     let back = Checkpoint::load(&stem).unwrap();
@@ -248,7 +249,8 @@ fn a_nan_action_fails_the_episode_without_a_crash() {
 #[test]
 fn a_recorded_episode_is_a_rerun_file_with_every_step() {
     let (t, scene, robot) = setup();
-    let dir = std::env::temp_dir().join(format!("a2a_rrd_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_rrd_{}", std::process::id()));
     let path = dir.join("lift.rrd");
     let mut rec = afford2act::viz::Recording::create(&path).unwrap();
     let mut agent = KeypointAgent::new(trained().0.clone()).unwrap();
@@ -277,7 +279,8 @@ fn a_recorded_episode_is_a_rerun_file_with_every_step() {
 #[cfg(not(feature = "rerun"))]
 #[test]
 fn without_the_rerun_feature_record_is_refused_before_any_episode() {
-    let dir = std::env::temp_dir().join(format!("a2a_norrd_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_norrd_{}", std::process::id()));
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
         .args(["eval", "--checkpoint", common::path("results/quick/models/lift_gated").to_str().unwrap(), "--task", common::path("tasks/lift.toml").to_str().unwrap(), "--episodes", "1", "--out"])
         .arg(dir.join("eval"))
@@ -294,7 +297,8 @@ fn without_the_rerun_feature_record_is_refused_before_any_episode() {
 #[test]
 fn recorded_demos_replay_to_the_same_keypoint_trajectories() {
     let (t, scene, robot) = setup();
-    let dir = std::env::temp_dir().join(format!("a2a_demos_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_demos_{}", std::process::id()));
     let st = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
         .args(["demos", "--task", common::path("tasks/lift.toml").to_str().unwrap(), "--split", "seen", "--n", "2", "--out", dir.to_str().unwrap()])
         .status()
@@ -381,7 +385,8 @@ fn an_ensemble_acts_on_its_members_mean_and_survives_its_checkpoint() {
     assert_eq!((joined.config.members, joined.params.count()), (2, 2 * ckpt.policy.params.count()));
     let meta = afford2act::policy::checkpoint::CheckpointMeta { policy: joined.config.clone(), ..ckpt.meta.clone() };
     let ens = Checkpoint { meta, policy: joined };
-    let dir = std::env::temp_dir().join(format!("a2a_ensemble_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_ensemble_{}", std::process::id()));
     let stem = dir.join("lift");
     ens.save(&stem).unwrap();
     let back = Arc::new(Checkpoint::load(&stem).unwrap());

@@ -247,7 +247,8 @@ fn no_adapter_error_names_the_driver_package() {
 
 #[test]
 fn bad_camera_values_name_file_and_field() {
-    let dir = std::env::temp_dir().join(format!("afford2act-render-{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("afford2act-render-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let text = std::fs::read_to_string(common::path("scenes/default.toml")).unwrap();
     for (edit, expect) in [

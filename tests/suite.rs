@@ -16,7 +16,8 @@ use indicatif::ProgressBar;
 
 #[test]
 fn a_row_trained_from_two_seeds_deals_its_episodes_to_runs_that_match_the_runs_trained_alone() {
-    let out = std::env::temp_dir().join(format!("a2a_two_seeds_{}", std::process::id()));
+    let scratch = common::scratch();
+    let out = scratch.path().join(format!("a2a_two_seeds_{}", std::process::id()));
     let train = TrainConfig { steps: 40, ..TrainConfig::default() };
     let two = Suite {
         name: "two-seeds".into(),
@@ -63,7 +64,8 @@ fn a_row_trained_from_two_seeds_deals_its_episodes_to_runs_that_match_the_runs_t
 /// each variant's are the ones it gives in a suite of its own.
 #[test]
 fn variants_side_by_side_give_the_records_each_gives_alone() {
-    let out = std::env::temp_dir().join(format!("a2a_side_by_side_{}", std::process::id()));
+    let scratch = common::scratch();
+    let out = scratch.path().join(format!("a2a_side_by_side_{}", std::process::id()));
     let suite = |variants: Vec<Variant>| Suite {
         name: "side-by-side".into(),
         tasks: vec![common::path("tasks/lift.toml")],

@@ -11,11 +11,9 @@ use afford2act::jobs::sweep::plan::Shard;
 use afford2act::jobs::sweep::{SweepArgs, merge, run};
 use afford2act::jobs::Quiet;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("a2a_sweep_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A fresh scratch directory, removed when the guard drops (a failing test's too).
+fn tmp(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new().prefix(&format!("a2a_sweep_{name}_")).tempdir().unwrap()
 }
 
 fn spec(dir: &Path) -> PathBuf {
@@ -39,7 +37,8 @@ fn lines(p: &Path) -> usize {
 
 #[test]
 fn sharded_merged_and_resumed_sweeps_equal_the_unsharded_run() {
-    let dir = tmp("equal");
+    let scratch = tmp("equal");
+    let dir = scratch.path().to_path_buf();
     let spec = spec(&dir);
     let models = dir.join("models");
     let whole = dir.join("whole");
@@ -159,7 +158,8 @@ fn every_shipped_spec_loads_and_plans() {
 fn a_te_decay_arm_runs_the_controls_policy_and_a_bad_one_is_refused() {
     use afford2act::config::sweep::SweepSpec;
     use afford2act::jobs::sweep::plan::Plan;
-    let dir = tmp("te_decay");
+    let scratch = tmp("te_decay");
+    let dir = scratch.path().to_path_buf();
     let root = std::env::current_dir().unwrap();
     let write = |k: &str| {
         let p = dir.join("te.toml");

@@ -149,7 +149,8 @@ fn a_sweep_trace_counts_the_crumbs_the_rubric_counts() {
 
 #[test]
 fn experts_trace_writes_one_line_per_episode_beside_the_report() {
-    let dir = std::env::temp_dir().join(format!("a2a_experts_trace_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_experts_trace_{}", std::process::id()));
     let trace = dir.join("trace.jsonl");
     afford2act::jobs::experts::run(std::path::Path::new("tasks/sweep.toml"), None, 1, true, &dir, Some(&trace)).unwrap();
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("sweep.json")).unwrap()).unwrap();
@@ -217,7 +218,8 @@ fn same_seed_gives_the_same_episode() {
 
 #[test]
 fn demos_are_byte_identical_across_runs_and_read_back() {
-    let out = |tag: &str| std::env::temp_dir().join(format!("afford2act-demos-{}-{tag}", std::process::id()));
+    let scratch = common::scratch();
+    let out = |tag: &str| scratch.path().join(format!("afford2act-demos-{}-{tag}", std::process::id()));
     for tag in ["a", "b"] {
         let status = std::process::Command::new(env!("CARGO_BIN_EXE_afford2act"))
             .args(["demos", "--task", "tasks/kick.toml", "--split", "seen", "--n", "3", "--out"])
@@ -250,7 +252,8 @@ fn demos_are_byte_identical_across_runs_and_read_back() {
 
 #[test]
 fn malformed_task_files_name_file_and_field() {
-    let dir = std::env::temp_dir().join(format!("afford2act-tasks-{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("afford2act-tasks-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let text = std::fs::read_to_string(common::path("tasks/lift.toml")).unwrap();
     let scene = common::path("scenes/default.toml");

@@ -186,7 +186,8 @@ fn late_clutter_is_missing_from_the_first_frame_and_in_every_later_one() {
     let agree = off.iter().filter(|&&k| l0.frame.depth[k] == g0.frame.depth[k]).count();
     assert_eq!(agree, off.len(), "the late first frame differs from the ghosts' off the clutter");
     // And a scene file cannot ask for late clutter that the arm could touch.
-    let dir = std::env::temp_dir().join(format!("a2a_late_clutter_{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("a2a_late_clutter_{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let src = std::fs::read_to_string(common::path("scenes/clutter.toml")).unwrap();
     let bad = src.replace("[variation.clutter]", "[variation.clutter]\nlate = true");
@@ -235,7 +236,8 @@ fn experts_succeed_under_every_factor() {
 
 #[test]
 fn bad_variation_values_name_the_field() {
-    let dir = std::env::temp_dir().join(format!("afford2act-variation-{}", std::process::id()));
+    let scratch = common::scratch();
+    let dir = scratch.path().join(format!("afford2act-variation-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let text = std::fs::read_to_string(common::path("scenes/all_factors.toml")).unwrap().replace("../robots", common::path("robots").to_str().unwrap());
     for (edit, expect) in [

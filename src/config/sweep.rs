@@ -361,8 +361,8 @@ mod tests {
     use super::*;
 
     fn spec(body: &str) -> Result<SweepSpec> {
-        let dir = std::env::temp_dir().join(format!("a2a_sweep_spec_{}_{}", std::process::id(), body.len()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::testing::scratch();
+        let dir = scratch.path().to_path_buf();
         let p = dir.join("s.toml");
         let task = std::fs::canonicalize("tasks/lift.toml").unwrap();
         std::fs::write(&p, format!("name = \"t\"\ntasks = [\"{}\"]\nepisodes = 2\n{body}", task.display())).unwrap();

@@ -205,7 +205,8 @@ mod tests {
         assert_eq!(cpu_id("model name : AMD EPYC\n"), "");
         assert_eq!(machine_from(info).cpu, "AMD EPYC");
         assert_eq!(machine_from("").cpu, "unknown");
-        let dir = std::env::temp_dir().join(format!("a2a_caches_{}", std::process::id()));
+        let scratch = crate::testing::scratch();
+        let dir = scratch.path().join(format!("a2a_caches_{}", std::process::id()));
         for (i, level, kind, size) in [(0, "1", "Data", "48K"), (1, "1", "Instruction", "32K"), (2, "2", "Unified", "1024K"), (3, "3", "Unified", "32768K")] {
             let d = dir.join(format!("index{i}"));
             std::fs::create_dir_all(&d).unwrap();

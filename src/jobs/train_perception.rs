@@ -303,8 +303,8 @@ mod tests {
 
     #[test]
     fn a_fine_tuning_run_keeps_its_starting_points_record_and_a_corrupt_one_is_named() {
-        let dir = std::env::temp_dir().join(format!("afford2act-init-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::testing::scratch();
+        let dir = scratch.path().to_path_buf();
         let weights = dir.join("affordance.safetensors");
         // Weights without a record: traceable by path only.
         let bare = init_record(&weights).unwrap();

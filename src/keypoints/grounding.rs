@@ -257,8 +257,8 @@ mod tests {
 
     #[test]
     fn the_record_beside_the_weights_gives_the_vocabulary() {
-        let dir = std::env::temp_dir().join(format!("afford2act-vocab-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::testing::scratch();
+        let dir = scratch.path().to_path_buf();
         let w = dir.join("affordance.safetensors");
         assert!(Vocabulary::beside(&w).unwrap().is_none(), "no record: none");
         std::fs::write(dir.join("affordance.json"), r#"{"labels": ["hold"]}"#).unwrap();

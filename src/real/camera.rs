@@ -183,8 +183,8 @@ mod tests {
     #[test]
     fn calibration_round_trips_and_bad_fields_are_named() {
         let cam = Camera { intrinsics: Intrinsics::from_vfov(224, 224, 50.0), pose: crate::types::look_at(nalgebra::Point3::new(0.6, -0.9, 0.7), nalgebra::Point3::new(0.0, -0.3, 0.05), nalgebra::Vector3::z()), near: 0.05, far: 5.0 };
-        let dir = std::env::temp_dir().join(format!("a2a_calib_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::testing::scratch();
+        let dir = scratch.path().to_path_buf();
         let p = dir.join("cam.toml");
         Calibration::from_camera(&cam).save(&p).unwrap();
         let back = Calibration::load(&p).unwrap().camera();
@@ -216,8 +216,8 @@ mod tests {
 
     #[test]
     fn replayed_frames_carry_their_depth_images_and_bad_ones_are_named() {
-        let dir = std::env::temp_dir().join(format!("a2a_replay_depth_png_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::testing::scratch();
+        let dir = scratch.path().to_path_buf();
         crate::types::frame::write_png(&dir.join("f0.png"), 4, 3, png::ColorType::Rgb, &[90u8; 3 * 12]).unwrap();
         crate::types::frame::write_png(&dir.join("f1.png"), 4, 3, png::ColorType::Rgb, &[60u8; 3 * 12]).unwrap();
         // Depth in metres, with no reading (0) at one pixel; a millimetre apart per pixel.

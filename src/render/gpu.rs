@@ -127,6 +127,44 @@ fn no_adapter_help(tried: &str, why: &str) -> Error {
     ))
 }
 
+/// The private runtime directory a headless renderer sets when none is given: one per user
+/// (every run of every process once left its own behind in the temp dir), named by the login
+/// name or, where none is set (containers, CI), by the user id; per process where neither is
+/// known.
+fn xdg_runtime_dir() -> std::path::PathBuf {
+    let user = std::env::var("USER").or_else(|_| std::env::var("LOGNAME")).ok().filter(|u| !u.is_empty() && u.chars().all(|c| c.is_ascii_alphanumeric() || "-_.".contains(c)));
+    let tag = user.or_else(uid).unwrap_or_else(|| std::process::id().to_string());
+    std::env::temp_dir().join(format!("afford2act-xdg-{tag}"))
+}
+
+/// The process's user id, as `uid<N>` (Linux: the owner of `/proc/self`).
+fn uid() -> Option<String> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::MetadataExt;
+        std::fs::metadata("/proc/self").ok().map(|m| format!("uid{}", m.uid()))
+    }
+    #[cfg(not(unix))]
+    {
+        None
+    }
+}
+
+/// Whether `dir` is now readable by its owner only (the XDG spec's mode 0700); a directory
+/// another user owns cannot be made so, and is not used.
+fn private(dir: &std::path::Path) -> bool {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o700)).is_ok()
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = dir;
+        true
+    }
+}
+
 impl Renderer {
     pub fn new(backend: Backend) -> Result<Self> {
         let env = std::env::var("WGPU_BACKEND").ok().filter(|s| !s.is_empty());
@@ -142,8 +180,8 @@ impl Renderer {
         static XDG: std::sync::Once = std::sync::Once::new();
         XDG.call_once(|| {
             if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-                let dir = std::env::temp_dir().join(format!("afford2act-xdg-{}", std::process::id()));
-                if std::fs::create_dir_all(&dir).is_ok() {
+                let dir = xdg_runtime_dir();
+                if std::fs::create_dir_all(&dir).is_ok() && private(&dir) {
                     // SAFETY: the first renderer's set-up, before any Vulkan or GL instance of
                     // this process reads the environment; later callers wait on the Once.
                     unsafe { std::env::set_var("XDG_RUNTIME_DIR", &dir) };

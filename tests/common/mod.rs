@@ -9,6 +9,12 @@ pub fn path(rel: &str) -> PathBuf {
     root().join(rel)
 }
 
+/// A fresh scratch directory under the system's temp dir, removed with everything in it
+/// when the guard drops, a failing test's too (the tests once left one folder per run).
+pub fn scratch() -> tempfile::TempDir {
+    tempfile::Builder::new().prefix("afford2act-test-").tempdir().expect("a scratch directory in the temp dir")
+}
+
 pub fn exists(p: &Path) -> bool {
     p.exists()
 }

@@ -235,9 +235,8 @@ pub fn policy_rate(task_path: &Path, demos: usize) -> Result<Vec<Figure>> {
 /// The batch-1 forward pass of `ckpt` on onnxruntime: saved, exported with
 /// `scripts/export_onnx.py`, loaded, warmed up, then timed over `n` calls.
 fn onnx_step_ms(ckpt: &crate::policy::Checkpoint, x: &[f32], n: usize) -> Result<f64> {
-    let dir = std::env::temp_dir().join(format!("a2a_bench_onnx_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-    let stem = dir.join("policy");
+    let scratch = tempfile::Builder::new().prefix("afford2act-bench-onnx-").tempdir().map_err(|e| Error::io(&std::env::temp_dir(), e))?;
+    let stem = scratch.path().join("policy");
     ckpt.save(&stem)?;
     let onnx = stem.with_extension("onnx");
     let st = std::process::Command::new("python3").args(["scripts/export_onnx.py", "--checkpoint"]).arg(&stem).arg("--out").arg(&onnx).output().map_err(|e| Error::Runtime(format!("python3: {e}")))?;
@@ -252,7 +251,5 @@ fn onnx_step_ms(ckpt: &crate::policy::Checkpoint, x: &[f32], n: usize) -> Result
     for _ in 0..n {
         net.forward(x, &[0.0], 1)?;
     }
-    let ms = start.elapsed().as_secs_f64() * 1e3 / n as f64;
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(ms)
+    Ok(start.elapsed().as_secs_f64() * 1e3 / n as f64)
 }

@@ -386,8 +386,8 @@ mod tests {
 
     #[test]
     fn shards_split_the_episodes_once_each_and_bad_shards_are_refused() {
-        let dir = std::env::temp_dir().join(format!("a2a_plan_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::testing::scratch();
+        let dir = scratch.path().to_path_buf();
         let p = dir.join("s.toml");
         let root = std::env::current_dir().unwrap();
         std::fs::write(&p, format!("name = \"s\"\ntasks = [\"{0}/tasks/lift.toml\", \"{0}/tasks/kick.toml\"]\nepisodes = 5\n[[arms]]\nname = \"a\"\n[[arms]]\nname = \"b\"\ngating = false\n", root.display())).unwrap();
@@ -410,8 +410,8 @@ mod tests {
 
     #[test]
     fn arms_whose_phrase_is_refused_are_dropped_and_named() {
-        let dir = std::env::temp_dir().join(format!("a2a_plan_refused_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::testing::scratch();
+        let dir = scratch.path().to_path_buf();
         let p = dir.join("s.toml");
         let root = std::env::current_dir().unwrap();
         std::fs::write(&p, format!("name = \"s\"\ntasks = [\"{0}/tasks/kick.toml\"]\nepisodes = 2\n[base]\nperception = \"learned\"\n[[arms]]\nname = \"canonical\"\n[[arms]]\nname = \"eval\"\nprompt = \"eval\"\n", root.display())).unwrap();

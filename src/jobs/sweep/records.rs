@@ -173,8 +173,8 @@ mod tests {
 
     #[test]
     fn a_cut_off_last_line_is_dropped_and_a_bad_line_before_it_is_named() {
-        let dir = std::env::temp_dir().join(format!("a2a_records_{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = crate::testing::scratch();
+        let dir = scratch.path().to_path_buf();
         let p = dir.join("episodes.jsonl");
         let rec = EpisodeRecord {
             task: "lift".into(),
