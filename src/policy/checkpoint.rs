@@ -100,11 +100,8 @@ impl Checkpoint {
         if let Some(why) = c.te_decay_problem() {
             return Err(Error::invalid(&js, "policy.te_decay", why));
         }
-        if c.proprio_held && c.proprio.is_off() {
-            return Err(Error::invalid(&js, "policy.proprio_held", "is set, and policy.proprio is off: there is no proprioception to hold back"));
-        }
-        if c.proprio_open && (c.proprio.is_off() || c.proprio_held) {
-            return Err(Error::invalid(&js, "policy.proprio_open", "is set with policy.proprio off or policy.proprio_held set: the TCP would be read in no phase"));
+        if let Some((field, why)) = c.proprio_problem() {
+            return Err(Error::invalid(&js, field, why));
         }
         let g = c.global_dim() - 1;
         if meta.normalizer.proprio_mean.len() != g || meta.normalizer.proprio_std.len() != g {

@@ -275,6 +275,16 @@ impl PolicyConfig {
         (!self.te_decay.is_finite() || span > 60.0).then(|| format!("is {}: with a chunk of {} it needs |k| · (chunk - 1) ≤ 60", self.te_decay, self.chunk()))
     }
 
+    /// Which phase flag cannot apply, and why, if one cannot: `proprio_held` or `proprio_open`
+    /// without any proprioception to hold back, or both (the TCP read in no phase).
+    pub fn proprio_problem(&self) -> Option<(&'static str, &'static str)> {
+        if self.proprio.is_off() && (self.proprio_held || self.proprio_open) {
+            let field = if self.proprio_held { "policy.proprio_held" } else { "policy.proprio_open" };
+            return Some((field, "is set, and policy.proprio is off: there is no proprioception to hold back (set it to rotation or pose)"));
+        }
+        (self.proprio_held && self.proprio_open).then_some(("policy.proprio_open", "is set with policy.proprio_held: the TCP would be read in no phase"))
+    }
+
     /// Networks in the ensemble (at least 1).
     pub fn members(&self) -> usize {
         self.members.max(1)
@@ -438,6 +448,19 @@ pub use crate::types::k_eff;
 #[cfg(test)]
 mod tests {
     use super::PolicyConfig;
+
+    #[test]
+    fn a_phase_flag_without_proprioception_or_both_flags_are_named() {
+        use super::Proprio;
+        let c = |proprio, held, open| PolicyConfig { proprio, proprio_held: held, proprio_open: open, ..PolicyConfig::default() };
+        assert_eq!(c(Proprio::Pose, true, false).proprio_problem(), None);
+        assert_eq!(c(Proprio::Rotation, false, true).proprio_problem(), None);
+        assert_eq!(c(Proprio::Off, false, false).proprio_problem(), None);
+        assert_eq!(c(Proprio::Off, true, false).proprio_problem().map(|p| p.0), Some("policy.proprio_held"));
+        assert_eq!(c(Proprio::Off, false, true).proprio_problem().map(|p| p.0), Some("policy.proprio_open"));
+        let both = c(Proprio::Pose, true, true).proprio_problem();
+        assert!(both.is_some_and(|(f, why)| f == "policy.proprio_open" && why.contains("no phase")), "{both:?}");
+    }
 
     #[test]
     fn a_checkpoint_without_a_chunk_reads_as_the_single_step_head() {

@@ -416,14 +416,8 @@ pub fn step(net: &mut NativePolicy, opt: &mut AdamW, ws: &mut Workspace, b: &Bat
 /// the other gives); the summary is member 0's, with the others' in `TrainSummary::members`
 /// and the wall time of all. `progress` then sees the members' steps summed.
 pub fn train(policy: &mut KeypointPolicy, norm: &Normalizer, train: &[Demo], val: &[Demo], tc: &TrainConfig, progress: &(dyn Fn(usize, usize, f32) + Sync)) -> Result<TrainSummary> {
-    if policy.config.proprio_held && policy.config.proprio.is_off() {
-        return Err(Error::Runtime("policy.proprio_held reads the TCP only while the gripper is closed, and policy.proprio is off (set it to rotation or pose)".into()));
-    }
-    if policy.config.proprio_open && policy.config.proprio.is_off() {
-        return Err(Error::Runtime("policy.proprio_open reads the TCP only while the gripper is open, and policy.proprio is off (set it to rotation or pose)".into()));
-    }
-    if policy.config.proprio_open && policy.config.proprio_held {
-        return Err(Error::Runtime("policy.proprio_open and policy.proprio_held are both set: the TCP would be read in no phase".into()));
+    if let Some((field, why)) = policy.config.proprio_problem() {
+        return Err(Error::Runtime(format!("{field} {why}")));
     }
     if !PolicyConfig::MEMBERS.contains(&policy.config.members) {
         return Err(Error::Runtime(format!("policy.members is {}: an ensemble holds {} to {} networks", policy.config.members, PolicyConfig::MEMBERS.start(), PolicyConfig::MEMBERS.end())));
