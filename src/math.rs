@@ -43,6 +43,18 @@ pub fn from_rapier(pose: &RPose) -> Iso {
 }
 
 /// `v` scaled down to norm `max` if longer (the speed limits of one control period).
+/// A turn wrapped to ±π/2, for an axis with no front (a parallel jaw's closing axis, a blade's
+/// plane): a turn past a quarter is the smaller one the other way.
+pub fn wrap_half_turn(angle: f64) -> f64 {
+    if angle > std::f64::consts::FRAC_PI_2 {
+        angle - std::f64::consts::PI
+    } else if angle < -std::f64::consts::FRAC_PI_2 {
+        angle + std::f64::consts::PI
+    } else {
+        angle
+    }
+}
+
 pub fn clamp_norm(v: Vector3<f64>, max: f64) -> Vector3<f64> {
     let n = v.norm();
     if n > max { v * (max / n) } else { v }

@@ -187,12 +187,7 @@ impl TaskSpec for Cut {
         let (offset, _, edge) = self.blade_vs_seam(world, st, ex);
         let (knife, seam) = (world.object_pose(st.main), world.object_pose(ex.halves[0]));
         let (blade, along) = (knife.rotation * Vector3::x(), seam.rotation * Vector3::y());
-        let mut yaw = (blade.x * along.y - blade.y * along.x).atan2(blade.x * along.x + blade.y * along.y);
-        if yaw > std::f64::consts::FRAC_PI_2 {
-            yaw -= std::f64::consts::PI;
-        } else if yaw < -std::f64::consts::FRAC_PI_2 {
-            yaw += std::f64::consts::PI;
-        }
+        let yaw = crate::math::wrap_half_turn((blade.x * along.y - blade.y * along.x).atan2(blade.x * along.x + blade.y * along.y));
         let grasp = ex.tool.tcp_offset(world, &knife);
         vec![
             ("seam_offset", offset),

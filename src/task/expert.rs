@@ -58,12 +58,7 @@ pub fn grasp_rotation(world: &World, close_dir: Vector3<f64>) -> UnitQuaternion<
     let home = world.robot().tcp(world.robot().home()).rotation;
     let y = home * Vector3::y();
     let (a, b) = (Vector3::new(y.x, y.y, 0.0).normalize(), Vector3::new(close_dir.x, close_dir.y, 0.0).normalize());
-    let mut theta = a.cross(&b).z.atan2(a.dot(&b));
-    if theta > std::f64::consts::FRAC_PI_2 {
-        theta -= std::f64::consts::PI;
-    } else if theta < -std::f64::consts::FRAC_PI_2 {
-        theta += std::f64::consts::PI;
-    }
+    let theta = crate::math::wrap_half_turn(a.cross(&b).z.atan2(a.dot(&b)));
     UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta) * home
 }
 
@@ -130,14 +125,7 @@ impl ToolGrasp {
     /// obliquely the pads meet the handle.
     pub fn grip_yaw(world: &World, tool: &Iso) -> f64 {
         let (t, g) = (tool.rotation * Vector3::y(), world.tcp_pose().rotation * Vector3::y());
-        let yaw = (t.x * g.y - t.y * g.x).atan2(t.x * g.x + t.y * g.y);
-        if yaw > std::f64::consts::FRAC_PI_2 {
-            yaw - std::f64::consts::PI
-        } else if yaw < -std::f64::consts::FRAC_PI_2 {
-            yaw + std::f64::consts::PI
-        } else {
-            yaw
-        }
+        crate::math::wrap_half_turn((t.x * g.y - t.y * g.x).atan2(t.x * g.x + t.y * g.y))
     }
 
     /// Phases 0–2 (`grasp_phases`, closing along the tool's y) for the tool at `obj`; `None`
